@@ -1,0 +1,33 @@
+# One-command set-up: `make test` and `make demo` work on a fresh machine.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.setup-stamp
+PACKAGES := src/fsmc_dynamics src/fsmc_controller src/formation_planner src/fleet_bringup
+# Hard network rule: loopback discovery only, on a domain id chosen per process tree.
+export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
+export MPLBACKEND := Agg
+
+.PHONY: setup test demo bench clean
+
+setup: $(STAMP)
+
+$(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xml)
+	@$(PYTHON) -c 'import sys; assert sys.version_info >= (3, 11), "python3 >= 3.11 required, found " + sys.version'
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade 'pip==25.3'
+	$(BIN)/python -m pip install --quiet -r requirements.txt
+	$(BIN)/python -m pip install --quiet --no-build-isolation $(foreach p,$(PACKAGES),-e $(p))
+	touch $(STAMP)
+
+test: setup
+	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider
+
+demo: setup
+	$(BIN)/fleet run paper_formation --out runs/demo --record
+
+bench: setup
+	$(BIN)/python -m fleet_bringup.bench --out runs/bench
+
+clean:
+	rm -rf $(VENV) runs

@@ -1,0 +1,1 @@
+"""The ``fleet`` CLI: scenarios, orchestration, offline simulation, recording, topic tools, reports."""

@@ -1,0 +1,222 @@
+"""Performance measures of a run, computed from a :class:`RunRecord` alone.
+
+Conventions (documented in the README):
+* errors are measured minus desired, the desired value being the controller's filtered
+  reference (the paper's Figure 4 references are filtered too);
+* integrals use the rectangle rule on the tick grid (the command is held over a tick);
+* step response of z: the first mission step of z; rise time 10 % to 90 %, settling
+  time to the 2 % band, overshoot in % of the step;
+* ``control_effort``: integral of |u_i - u_i,hover| per input (u1 about m g) and total;
+* formation band ``FORMATION_BAND`` (m) for the settle and relocation times.
+"""
+from __future__ import annotations
+
+import itertools
+import math
+from typing import Any
+
+import numpy as np
+
+from .record import RunRecord, VehicleRecord
+from .scenario import Scenario
+
+FORMATION_BAND = 0.05
+SETTLING_BAND = 0.02
+
+
+def integral_absolute_error(record: VehicleRecord, axes=('x', 'y', 'z')) -> dict[str, float]:
+    """IAE of Eq. 12, total and per axis."""
+    h = _step(record)
+    result = {f'iae_{axis}': float(np.sum(np.abs(record.diag(f'e_{axis}'))) * h) for axis in axes}
+    result['iae'] = sum(result[f'iae_{axis}'] for axis in axes)
+    return result
+
+
+def _step(record: VehicleRecord) -> float:
+    return float(record.time[1] - record.time[0]) if record.time.size > 1 else 0.0
+
+
+def step_response(time: np.ndarray, signal: np.ndarray, t_step: float, initial: float, final: float,
+                  t_end: float | None = None) -> dict[str, float | None]:
+    """Rise time (10-90 %), settling time (2 % band, from the step) and overshoot (%)."""
+    window = (time >= t_step) & (time < (t_end if t_end is not None else np.inf))
+    t, y = time[window], signal[window]
+    amplitude = final - initial
+    if t.size == 0 or amplitude == 0.0:
+        return {'rise_time': None, 'settling_time': None, 'overshoot': None}
+    progress = (y - initial) / amplitude
+    above10, above90 = np.flatnonzero(progress >= 0.1), np.flatnonzero(progress >= 0.9)
+    rise = float(t[above90[0]] - t[above10[0]]) if above10.size and above90.size else None
+    outside = np.flatnonzero(np.abs(y - final) > SETTLING_BAND * abs(amplitude))
+    if outside.size == 0:
+        settling = 0.0
+    elif outside[-1] + 1 < t.size:
+        settling = float(t[outside[-1] + 1] - t_step)
+    else:
+        settling = None
+    overshoot = float(max(0.0, np.max(progress) - 1.0) * 100.0)
+    return {'rise_time': rise, 'settling_time': settling, 'overshoot': overshoot}
+
+
+def control_effort(record: VehicleRecord, hover_thrust: float) -> dict[str, float]:
+    h = _step(record)
+    offsets = np.array([hover_thrust, 0.0, 0.0, 0.0])
+    effort = np.sum(np.abs(record.command - offsets), axis=0) * h
+    result = {f'u{i + 1}': float(effort[i]) for i in range(4)}
+    result['total'] = float(effort.sum())
+    return result
+
+
+def z_step_of(scenario: Scenario) -> tuple[float, float, float] | None:
+    """(time, z before, z after) of the first change of the leader's z waypoint."""
+    waypoints = scenario.mission.waypoints
+    for previous, current in zip(waypoints, waypoints[1:]):
+        if current.position[2] != previous.position[2]:
+            return current.time, previous.position[2], current.position[2]
+    return None
+
+
+def perturbation_start(scenario: Scenario, vehicle: str) -> float | None:
+    terms = scenario.vehicle(vehicle).perturbation.terms
+    starts = [term.start for axis_terms in terms.values() for term in axis_terms]
+    return min(starts) if starts else None
+
+
+def vehicle_metrics(record: VehicleRecord, scenario: Scenario) -> dict[str, Any]:
+    """The single-vehicle measures of Section III-B for one vehicle."""
+    metrics: dict[str, Any] = integral_absolute_error(record)
+    step = z_step_of(scenario) if record.role == 'leader' else None
+    if step is not None:
+        t_step, z0, z1 = step
+        later = [w.time for w in scenario.mission.waypoints if w.time > t_step]
+        response = step_response(record.time, record.state[:, 2], t_step, z0, z1, later[0] if later else None)
+        metrics.update({f'{key}_z': value for key, value in response.items()})
+    start = perturbation_start(scenario, record.name)
+    if start is not None and np.any(record.time >= start):
+        after = record.time >= start
+        metrics['max_abs_error_after_perturbation'] = {
+            axis: float(np.max(np.abs(record.diag(f'e_{axis}')[after])))
+            for axis in ('x', 'y', 'z', 'phi', 'theta', 'psi')}
+    metrics['control_effort'] = control_effort(record, scenario.model.hover_thrust)
+    metrics['saturation_fraction'] = {
+        f'u{i + 1}': float(np.mean(record.diag(f'saturated_u{i + 1}'))) for i in range(4)}
+    metrics['safe_mode_samples'] = int(np.sum(record.diag('safe_mode')))
+    metrics['finite'] = bool(np.all(np.isfinite(record.state)))
+    return metrics
+
+
+def ring_neighbours(positions: np.ndarray, leader: np.ndarray) -> list[tuple[int, int]]:
+    """Pairs of followers adjacent in angle around the leader (all pairs when n <= 3)."""
+    n = positions.shape[0]
+    if n <= 3:
+        return list(itertools.combinations(range(n), 2))
+    offsets = positions[:, :2] - leader[:2]
+    order = list(np.argsort(np.arctan2(offsets[:, 1], offsets[:, 0])))
+    return sorted(tuple(sorted((int(order[i]), int(order[(i + 1) % n])))) for i in range(n))
+
+
+def _settle_time(time: np.ndarray, errors: np.ndarray, t_from: float, t_to: float) -> float | None:
+    """Time from ``t_from`` until every error stays inside the band up to ``t_to``."""
+    window = (time >= t_from) & (time < t_to)
+    t, worst = time[window], np.max(np.abs(errors[window]), axis=1)
+    if t.size == 0:
+        return None
+    outside = np.flatnonzero(worst > FORMATION_BAND)
+    if outside.size == 0:
+        return 0.0
+    if outside[-1] + 1 >= t.size:
+        return None
+    return float(t[outside[-1] + 1] - t_from)
+
+
+def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
+    leader = record.leader
+    followers = record.followers
+    formation = scenario.formation
+    metrics: dict[str, Any] = {'leader': vehicle_metrics(leader, scenario)}
+    metrics['iae'] = metrics['leader']['iae']
+    if not followers or formation is None:
+        return metrics
+    time = leader.time
+    leader_pos = leader.state[:, 0:3]
+    positions = np.stack([f.state[:, 0:3] for f in followers])  # (n, T, 3)
+    leader_distance = np.linalg.norm(positions - leader_pos[None], axis=2)  # (n, T)
+    pairs = ring_neighbours(positions[:, -1], leader_pos[-1])
+    all_pairs = list(itertools.combinations(range(len(followers)), 2))
+    pair_distance = {p: np.linalg.norm(positions[p[0]] - positions[p[1]], axis=1) for p in all_pairs}
+    names = [f.name for f in followers]
+    metrics['radius_R'] = formation.radius
+    metrics['spacing_d'] = formation.spacing
+    metrics['band_m'] = FORMATION_BAND
+    metrics['followers'] = {
+        name: {'final_leader_distance': float(leader_distance[i, -1]),
+               'final_leader_distance_error': float(abs(leader_distance[i, -1] - formation.radius)),
+               **{key: value for key, value in vehicle_metrics(followers[i], scenario).items()
+                  if key in ('iae', 'max_abs_error_after_perturbation', 'finite', 'safe_mode_samples')}}
+        for i, name in enumerate(names)}
+    metrics['pairs'] = {
+        f'{names[i]}-{names[j]}': {'final_distance': float(pair_distance[(i, j)][-1]),
+                                   'final_distance_error': float(abs(pair_distance[(i, j)][-1] - formation.spacing)),
+                                   'neighbours': (i, j) in pairs}
+        for i, j in all_pairs}
+    metrics['max_final_leader_distance_error'] = max(v['final_leader_distance_error']
+                                                     for v in metrics['followers'].values())
+    metrics['max_final_pair_distance_error'] = max(
+        (v['final_distance_error'] for v in metrics['pairs'].values() if v['neighbours']), default=0.0)
+    steps = [t for t in scenario.mission.step_times() if t < time[-1]]
+    first_end = steps[0] if steps else time[-1] + 1.0
+    r_errors = (leader_distance - formation.radius).T
+    d_errors = np.stack([pair_distance[p] - formation.spacing for p in pairs], axis=1)
+    metrics['settle_time_R'] = _settle_time(time, r_errors, 0.0, first_end)
+    metrics['settle_time_d'] = _settle_time(time, d_errors, 0.0, first_end)
+    bounds = steps + [time[-1] + 1.0]
+    metrics['relocation_times'] = [
+        {'leader_step_time': float(t0), 'time_to_R': _settle_time(time, r_errors, t0, t1),
+         'time_to_d': _settle_time(time, d_errors, t0, t1)}
+        for t0, t1 in zip(bounds[:-1], bounds[1:])]
+    metrics['min_pair_distance'] = float(min(np.min(d) for d in pair_distance.values())) if all_pairs else None
+    metrics['hold_end_errors'] = _hold_end_errors(time, r_errors, d_errors, steps)
+    return metrics
+
+
+def _hold_end_errors(time, r_errors, d_errors, steps) -> list[dict[str, float]]:
+    """Worst |r - R| and |r_ij - d| just before each leader step and at the end."""
+    ends = [t for t in steps if t > 0.0] + [float(time[-1]) + 1e-9]
+    out = []
+    for t_end in ends:
+        index = max(int(np.searchsorted(time, t_end)) - 1, 0)
+        out.append({'time': float(time[index]), 'max_leader_distance_error': float(np.max(np.abs(r_errors[index]))),
+                    'max_pair_distance_error': float(np.max(np.abs(d_errors[index])))})
+    return out
+
+
+def run_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
+    """metrics.json content: single-vehicle keys at the top for a leader-only fleet,
+    formation keys when there are followers; timing from the record's meta."""
+    if record.followers:
+        metrics = formation_metrics(record, scenario)
+    else:
+        metrics = vehicle_metrics(record.leader, scenario)
+    duration = record.meta.get('duration', scenario.duration)
+    wall = record.meta.get('wall_time_s')
+    metrics.update({'scenario': scenario.name, 'sample_time': record.sample_time,
+                    'planner_period': record.meta.get('planner_period'),
+                    'duration': duration, 'mode': record.meta.get('mode'),
+                    'wall_time_s': wall,
+                    'realtime_factor': (duration / wall) if wall else None})
+    return _clean(metrics)
+
+
+def _clean(value: Any) -> Any:
+    """JSON-safe: numpy scalars to float, NaN/Inf to None, tuple keys to strings."""
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value

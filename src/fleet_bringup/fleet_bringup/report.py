@@ -1,0 +1,27 @@
+"""Writes a run's report: metrics.json, figures and the trajectory archive."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from .figures import formation_figures, single_vehicle_figures
+from .metrics import run_metrics
+from .record import RunRecord
+from .scenario import Scenario
+
+
+def write_report(record: RunRecord, scenario: Scenario, out: Path,
+                 extra: dict[str, Any] | None = None) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = run_metrics(record, scenario)
+    if extra:
+        metrics.update(extra)
+    (out / 'metrics.json').write_text(json.dumps(metrics, indent=2, sort_keys=True) + '\n')
+    record.save(out / 'trajectory.npz')
+    figures = out / 'figures'
+    if record.followers and scenario.formation is not None:
+        formation_figures(record, scenario.formation.radius, scenario.formation.spacing, figures,
+                          scenario.mission.step_times())
+    single_vehicle_figures({record.leader.name: record.leader}, figures / record.leader.name)
+    return metrics

@@ -1,0 +1,242 @@
+"""Scenario files: loading and complete validation before anything starts.
+
+A scenario name resolves to ``fleet_bringup/scenarios/<name>.yaml``; a path also works.
+Every error names the key, the value and what is allowed (:class:`ConfigError`).
+"""
+from __future__ import annotations
+
+import copy
+import re
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from fsmc_controller.fsmc import ControllerConfig
+from fsmc_dynamics.model import QuadrotorParams
+from fsmc_dynamics.perturbation import Perturbation
+from fsmc_dynamics.timing import SimClock
+from fsmc_dynamics.validation import (ConfigError, require_finite, require_positive,
+                                      require_vector)
+from formation_planner.mission import LeaderMission
+from formation_planner.potential_field import FormationParams
+
+SCENARIO_DIR = Path(__file__).parent / 'scenarios'
+NAME_PATTERN = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
+TOP_LEVEL_KEYS = {'name', 'description', 'duration', 'sample_time', 'planner_period',
+                  'vehicle_model', 'controller', 'vehicles', 'mission', 'formation', 'timeouts',
+                  'sweep_defaults'}
+VEHICLE_KEYS = {'name', 'role', 'initial_position', 'initial_yaw', 'perturbation'}
+FORMATION_KEYS = {'radius', 'spacing', 'sensing_range', 'k_a', 'k_r', 'damping', 'max_speed',
+                  'max_acceleration', 'heading_weight'}
+TIMEOUT_KEYS = {'step', 'startup', 'stale_odometry'}
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    name: str
+    role: str
+    initial_position: tuple[float, float, float]
+    initial_yaw: float
+    perturbation: Perturbation
+
+
+@dataclass(frozen=True)
+class Timeouts:
+    """Wall-clock limits [s]: ``step`` for one lockstep exchange before a node is named as
+    unresponsive, ``startup`` for the graph to come up, ``stale_odometry`` after which
+    the planner stops counting a silent vehicle (realtime mode)."""
+
+    step: float = 5.0
+    startup: float = 60.0
+    stale_odometry: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    duration: float
+    clock: SimClock
+    model: QuadrotorParams
+    controller: ControllerConfig
+    vehicles: tuple[VehicleSpec, ...]
+    mission: LeaderMission
+    formation: FormationParams | None
+    timeouts: Timeouts
+    source: Mapping[str, Any]
+
+    @property
+    def sample_time(self) -> float:
+        return self.clock.sample_time
+
+    @property
+    def leader(self) -> VehicleSpec:
+        return next(v for v in self.vehicles if v.role == 'leader')
+
+    @property
+    def followers(self) -> tuple[VehicleSpec, ...]:
+        return tuple(v for v in self.vehicles if v.role == 'follower')
+
+    def vehicle(self, name: str) -> VehicleSpec:
+        for vehicle in self.vehicles:
+            if vehicle.name == name:
+                return vehicle
+        raise KeyError(name)
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(dict(self.source))
+
+
+def resolve_scenario_path(name_or_path: str | Path) -> Path:
+    path = Path(name_or_path)
+    if path.suffix in ('.yaml', '.yml') or path.exists():
+        if not path.exists():
+            raise ConfigError(f'scenario: file {str(path)!r} does not exist')
+        return path
+    shipped = SCENARIO_DIR / f'{name_or_path}.yaml'
+    if not shipped.exists():
+        names = sorted(p.stem for p in SCENARIO_DIR.glob('*.yaml'))
+        raise ConfigError(f'scenario: unknown scenario {str(name_or_path)!r}; shipped: {names}')
+    return shipped
+
+
+def shipped_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob('*.yaml'))
+
+
+def load_scenario(name_or_path: str | Path, duration: float | None = None,
+                  params_file: str | Path | None = None,
+                  overrides: Mapping[str, Any] | None = None) -> Scenario:
+    """Read and validate a scenario; ``params_file`` (e.g. a tuned ``best_params.yaml``)
+    replaces controller gains, ``overrides`` replaces top-level or dotted keys."""
+    path = resolve_scenario_path(name_or_path)
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as error:
+        raise ConfigError(f'scenario {str(path)!r}: not valid YAML: {error}') from None
+    if not isinstance(spec, dict):
+        raise ConfigError(f'scenario {str(path)!r}: expected a mapping at the top level')
+    spec.setdefault('name', path.stem)
+    if params_file is not None:
+        spec = apply_params_file(spec, params_file)
+    for key, value in (overrides or {}).items():
+        set_dotted(spec, key, value)
+    if duration is not None:
+        spec['duration'] = duration
+    return parse_scenario(spec)
+
+
+def apply_params_file(spec: dict[str, Any], params_file: str | Path) -> dict[str, Any]:
+    """Merge a params YAML ``{controller: {fsmc: {...}, pd: {...}}}`` into the scenario."""
+    try:
+        params = yaml.safe_load(Path(params_file).read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise ConfigError(f'params: cannot read {str(params_file)!r}: {error}') from None
+    if not isinstance(params, dict) or set(params) - {'controller', 'meta'}:
+        raise ConfigError(f'params: {str(params_file)!r} must hold a "controller" mapping')
+    spec = copy.deepcopy(spec)
+    controller = spec.setdefault('controller', {})
+    for section, values in (params.get('controller') or {}).items():
+        if isinstance(values, dict):
+            controller.setdefault(section, {}).update(values)
+        else:
+            controller[section] = values
+    return spec
+
+
+def set_dotted(spec: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split('.')
+    node = spec
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+
+
+def _check_keys(where: str, mapping: Any, allowed: set[str]) -> Mapping[str, Any]:
+    if not isinstance(mapping, Mapping):
+        raise ConfigError(f'{where}: expected a mapping, got {mapping!r}')
+    unknown = set(mapping) - allowed
+    if unknown:
+        raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed {sorted(allowed)}')
+    return mapping
+
+
+def _dataclass_from(kind, where: str, spec: Any):
+    allowed = {item.name for item in fields(kind)}
+    spec = dict(_check_keys(where, spec or {}, allowed))
+    for key, value in spec.items():
+        if isinstance(value, list):
+            spec[key] = tuple(value)
+    try:
+        return kind(**spec)
+    except ConfigError as error:
+        raise ConfigError(f'{where}.{error}') from None
+
+
+def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
+    _check_keys('scenario', spec, TOP_LEVEL_KEYS)
+    name = spec.get('name', 'scenario')
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f'name: expected a non-empty string, got {name!r}')
+    duration = require_positive('duration', spec.get('duration', 0.0))
+    sample_time = require_positive('sample_time', spec.get('sample_time', 0.001))
+    planner_period = require_positive('planner_period', spec.get('planner_period', sample_time))
+    clock = SimClock.from_seconds(sample_time, planner_period)
+    model = _dataclass_from(QuadrotorParams, 'vehicle_model', spec.get('vehicle_model'))
+    controller_spec = dict(spec.get('controller') or {})
+    controller_spec['sample_time'] = sample_time
+    controller = ControllerConfig.from_dict(controller_spec)
+    timeouts = _dataclass_from(Timeouts, 'timeouts', spec.get('timeouts'))
+    for item in fields(Timeouts):
+        require_positive(f'timeouts.{item.name}', getattr(timeouts, item.name))
+
+    raw_vehicles = spec.get('vehicles')
+    if not isinstance(raw_vehicles, list) or not raw_vehicles:
+        raise ConfigError(f'vehicles: expected a non-empty list, got {raw_vehicles!r}')
+    vehicles = []
+    for i, item in enumerate(raw_vehicles):
+        where = f'vehicles[{i}]'
+        _check_keys(where, item, VEHICLE_KEYS)
+        vehicle_name = item.get('name')
+        if not isinstance(vehicle_name, str) or not NAME_PATTERN.match(vehicle_name):
+            raise ConfigError(f'{where}.name: expected a ROS name ([A-Za-z][A-Za-z0-9_]*), got {vehicle_name!r}')
+        role = item.get('role', 'follower')
+        if role not in ('leader', 'follower'):
+            raise ConfigError(f"{where}.role: expected 'leader' or 'follower', got {role!r}")
+        vehicles.append(VehicleSpec(
+            name=vehicle_name, role=role,
+            initial_position=require_vector(f'{where}.initial_position', item.get('initial_position', (0, 0, 0)), 3),
+            initial_yaw=require_finite(f'{where}.initial_yaw', item.get('initial_yaw', 0.0)),
+            perturbation=Perturbation.from_dict(item.get('perturbation'), f'{where}.perturbation'),
+        ))
+    names = [v.name for v in vehicles]
+    duplicates = sorted({n for n in names if names.count(n) > 1})
+    if duplicates:
+        raise ConfigError(f'vehicles: duplicate vehicle name(s) {duplicates}')
+    leaders = [v.name for v in vehicles if v.role == 'leader']
+    if len(leaders) != 1:
+        raise ConfigError(f'vehicles: exactly one vehicle must have role leader, found {leaders}')
+
+    if 'mission' not in spec:
+        raise ConfigError('mission: missing; the leader needs waypoints')
+    mission = LeaderMission.from_dict(spec['mission'])
+
+    followers = [v for v in vehicles if v.role == 'follower']
+    formation = None
+    if followers:
+        formation_spec = dict(_check_keys('formation', spec.get('formation'), FORMATION_KEYS))
+        try:
+            formation = FormationParams.from_counts(len(followers), **formation_spec)
+        except ConfigError as error:
+            message = str(error)
+            raise ConfigError(message if message.startswith('formation') else f'formation.{message}') from None
+        except TypeError as error:
+            raise ConfigError(f'formation: {error}') from None
+    elif spec.get('formation') is not None:
+        _check_keys('formation', spec.get('formation'), FORMATION_KEYS)
+
+    return Scenario(name=name, description=str(spec.get('description', '')), duration=duration,
+                    clock=clock, model=model, controller=controller, vehicles=tuple(vehicles),
+                    mission=mission, formation=formation, timeouts=timeouts, source=spec)

@@ -1,0 +1,98 @@
+"""The leader's mission: timed waypoints (the paper's step sequence) plus optional sines.
+
+reference(t) = the last waypoint whose time is <= t, plus every sine term that has
+started: amplitude sin(omega t) on its axis (Eq. 45 uses A = 1 m, omega = 0.086 pi).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from fsmc_dynamics.validation import ConfigError, require_finite, require_non_negative, require_vector
+
+AXES = ('x', 'y', 'z', 'psi')
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    time: float
+    position: tuple[float, float, float]
+    yaw: float = 0.0
+
+
+@dataclass(frozen=True)
+class SineTerm:
+    axis: str
+    amplitude: float
+    omega: float
+    start: float = 0.0
+
+
+class LeaderMission:
+    def __init__(self, waypoints: Sequence[Waypoint], sines: Sequence[SineTerm] = ()) -> None:
+        if not waypoints:
+            raise ConfigError('mission.waypoints: at least one waypoint is required')
+        times = [w.time for w in waypoints]
+        if times[0] != 0.0:
+            raise ConfigError(f'mission.waypoints[0].time: the first waypoint must be at t = 0, got {times[0]!r}')
+        for i in range(1, len(times)):
+            if times[i] <= times[i - 1]:
+                raise ConfigError(f'mission.waypoints[{i}].time: times must increase, got {times[i]!r} '
+                                  f'after {times[i - 1]!r}')
+        self.waypoints = tuple(waypoints)
+        self.sines = tuple(sines)
+        self._times = np.array(times)
+
+    def reference(self, t: float) -> np.ndarray:
+        """(x_r, y_r, z_r, psi_r) at time t."""
+        index = int(np.searchsorted(self._times, t, side='right')) - 1
+        waypoint = self.waypoints[max(index, 0)]
+        reference = np.array([*waypoint.position, waypoint.yaw])
+        for sine in self.sines:
+            if t >= sine.start:
+                reference[AXES.index(sine.axis)] += sine.amplitude * math.sin(sine.omega * t)
+        return reference
+
+    def step_times(self) -> list[float]:
+        return [w.time for w in self.waypoints[1:]]
+
+    @classmethod
+    def from_dict(cls, spec: Mapping[str, Any], where: str = 'mission') -> 'LeaderMission':
+        if not isinstance(spec, Mapping):
+            raise ConfigError(f'{where}: expected a mapping, got {spec!r}')
+        unknown = set(spec) - {'waypoints', 'sines'}
+        if unknown:
+            raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed [sines, waypoints]')
+        waypoints = []
+        raw_waypoints = spec.get('waypoints')
+        if not isinstance(raw_waypoints, list) or not raw_waypoints:
+            raise ConfigError(f'{where}.waypoints: expected a non-empty list, got {raw_waypoints!r}')
+        for i, item in enumerate(raw_waypoints):
+            key = f'{where}.waypoints[{i}]'
+            if not isinstance(item, Mapping):
+                raise ConfigError(f'{key}: expected a mapping, got {item!r}')
+            unknown = set(item) - {'time', 'position', 'yaw'}
+            if unknown:
+                raise ConfigError(f'{key}: unknown key(s) {sorted(unknown)}, allowed [position, time, yaw]')
+            if 'time' not in item or 'position' not in item:
+                raise ConfigError(f'{key}: needs time and position')
+            waypoints.append(Waypoint(require_non_negative(f'{key}.time', item['time']),
+                                      require_vector(f'{key}.position', item['position'], 3),
+                                      require_finite(f'{key}.yaw', item.get('yaw', 0.0))))
+        sines = []
+        for i, item in enumerate(spec.get('sines') or []):
+            key = f'{where}.sines[{i}]'
+            if not isinstance(item, Mapping):
+                raise ConfigError(f'{key}: expected a mapping, got {item!r}')
+            unknown = set(item) - {'axis', 'amplitude', 'omega', 'start'}
+            if unknown:
+                raise ConfigError(f'{key}: unknown key(s) {sorted(unknown)}')
+            if item.get('axis') not in AXES:
+                raise ConfigError(f'{key}.axis: expected one of {list(AXES)}, got {item.get("axis")!r}')
+            sines.append(SineTerm(item['axis'], require_finite(f'{key}.amplitude', item.get('amplitude', 0.0)),
+                                  require_finite(f'{key}.omega', item.get('omega', 0.0)),
+                                  require_non_negative(f'{key}.start', item.get('start', 0.0))))
+        return cls(waypoints, sines)

@@ -1,0 +1,178 @@
+"""Attractive and repulsive potential fields of Section IV-B, on P = [x, y, z, psi].
+
+Forces are negative gradients of the potentials (Eqs. 51-52); distances include the
+heading difference exactly as Eqs. 55 and 66 define them.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fsmc_dynamics.validation import ConfigError, require_non_negative, require_positive
+
+
+def formation_radius(spacing: float, followers: int) -> float:
+    """R = d / (2 sin(pi / n)) (Eq. 47)."""
+    if followers < 2:
+        raise ConfigError(f'followers: Eq. 47 needs n >= 2 followers, got {followers!r}')
+    return spacing / (2.0 * math.sin(math.pi / followers))
+
+
+def formation_spacing(radius: float, followers: int) -> float:
+    """d = 2 R sin(pi / n), Eq. 47 solved for d."""
+    if followers < 2:
+        raise ConfigError(f'followers: Eq. 47 needs n >= 2 followers, got {followers!r}')
+    return 2.0 * radius * math.sin(math.pi / followers)
+
+
+def attractive_potential(p_i: np.ndarray, p_leader: np.ndarray, radius: float, k_a: float) -> float:
+    """U_a = k_a / 2 (r_oi - R)^2 (Eqs. 48, 53)."""
+    r = float(np.linalg.norm(np.asarray(p_i) - np.asarray(p_leader)))
+    return 0.5 * k_a * (r - radius) ** 2
+
+
+def attractive_force(p_i: np.ndarray, p_leader: np.ndarray, radius: float, k_a: float) -> np.ndarray:
+    """F_o = -k_a (r_oi - R) (P_i - P_o) / r_oi (Eq. 64), zero when P_i = P_o."""
+    delta = np.asarray(p_i, dtype=float) - np.asarray(p_leader, dtype=float)
+    r = float(np.linalg.norm(delta))  # Eqs. 55, 58-59
+    if r == 0.0:
+        return np.zeros_like(delta)
+    return -k_a * (r - radius) / r * delta
+
+
+def repulsive_potential(p_i: np.ndarray, p_j: np.ndarray, spacing: float, k_r: float) -> float:
+    """U_r = k_r / 2 (r_ij - d)^2 when r_ij < d, else 0 (Eqs. 49, 65)."""
+    r = float(np.linalg.norm(np.asarray(p_i) - np.asarray(p_j)))
+    return 0.5 * k_r * (r - spacing) ** 2 if r < spacing else 0.0
+
+
+def repulsive_force(p_i: np.ndarray, p_j: np.ndarray, spacing: float, k_r: float) -> np.ndarray:
+    """F_ij = -k_r (r_ij - d) [(P_i - P_j) - (P_j - P_i)] / r_ij for r_ij < d (Eq. 67).
+
+    The bracket equals 2 (P_i - P_j); we keep the paper's factor of 2. Coincident agents
+    get no force (the direction is undefined); the inner loops never bring them there.
+    """
+    delta = np.asarray(p_i, dtype=float) - np.asarray(p_j, dtype=float)
+    r = float(np.linalg.norm(delta))  # Eq. 66
+    if r >= spacing or r == 0.0:
+        return np.zeros_like(delta)
+    return -k_r * (r - spacing) / r * (delta - (-delta))
+
+
+def damping_action(velocity: np.ndarray, damping: float) -> np.ndarray:
+    """Da = -c v: the damping term of Eq. 50, on the follower's reference velocity."""
+    return -damping * np.asarray(velocity, dtype=float)
+
+
+@dataclass(frozen=True)
+class FormationParams:
+    """Formation geometry and gains; R and d follow Eq. 47 from n when one is missing.
+
+    ``k_a`` [1/s^2] and ``k_r`` [1/s^2] scale the forces, which act as accelerations of
+    each follower's reference point; ``damping`` [1/s] is the c of Da = -c v; speed and
+    acceleration limits shape the reference so the inner loop can follow it.
+    """
+
+    radius: float
+    spacing: float
+    sensing_range: float = 10.0
+    k_a: float = 0.5
+    k_r: float = 0.5
+    damping: float = 1.4
+    max_speed: float = 1.0
+    max_acceleration: float = 1.0
+    heading_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        require_positive('radius', self.radius)
+        require_positive('spacing', self.spacing)
+        require_positive('sensing_range', self.sensing_range)
+        require_positive('k_a', self.k_a)
+        require_non_negative('k_r', self.k_r)
+        require_non_negative('damping', self.damping)
+        require_positive('max_speed', self.max_speed)
+        require_positive('max_acceleration', self.max_acceleration)
+        require_non_negative('heading_weight', self.heading_weight)
+
+    @classmethod
+    def from_counts(cls, followers: int, radius: float | None = None, spacing: float | None = None,
+                    **options) -> 'FormationParams':
+        """Fill the missing one of R, d by Eq. 47; refuse a pair inconsistent with n."""
+        if radius is None and spacing is None:
+            raise ConfigError('formation: give radius (R) or spacing (d)')
+        if radius is None:
+            radius = formation_radius(spacing, followers)
+        elif spacing is None:
+            spacing = formation_spacing(radius, followers) if followers >= 2 else 2.0 * radius
+        elif followers >= 2:
+            expected = formation_spacing(radius, followers)
+            if abs(expected - spacing) > 1e-3 * expected:
+                raise ConfigError(f'formation.spacing: {spacing!r} is inconsistent with radius '
+                                  f'{radius!r} and n = {followers} (Eq. 47 gives d = {expected:.4f})')
+        return cls(radius=radius, spacing=spacing, **options)
+
+
+def formation_force(index: int, poses: np.ndarray, leader_pose: np.ndarray, velocity: np.ndarray,
+                    params: FormationParams) -> np.ndarray:
+    """F = F_o + sum_j F_ij + Da (Eq. 50) for follower ``index``.
+
+    ``poses`` is (n, 4) of all followers' P = [x, y, z, psi]. Neighbours farther than the
+    sensing range D are ignored; the leader is always sensed.
+    """
+    weights = np.array([1.0, 1.0, 1.0, params.heading_weight])
+    p_i = poses[index] * weights
+    force = attractive_force(p_i, leader_pose * weights, params.radius, params.k_a)
+    for j, p_j in enumerate(poses):
+        if j == index:
+            continue
+        p_j = p_j * weights
+        if np.linalg.norm(p_i - p_j) > params.sensing_range:
+            continue
+        force = force + repulsive_force(p_i, p_j, params.spacing, params.k_r)
+    return force + damping_action(velocity, params.damping)
+
+
+class FormationPlanner:
+    """Turns the field into a reference pose per follower, every planner period T.
+
+    Each follower has a reference point (position + yaw) with a velocity. Every period
+    the force of Eq. 50, evaluated at the measured poses, is the reference point's
+    acceleration, clipped to ``max_acceleration``; the velocity is clipped to
+    ``max_speed`` and integrated (semi-implicit Euler). The point starts at the
+    follower's first measured pose, at rest.
+    """
+
+    def __init__(self, params: FormationParams, followers: int, period: float) -> None:
+        require_positive('planner_period', period)
+        self.params = params
+        self.period = period
+        self.reference = np.zeros((followers, 4))
+        self.velocity = np.zeros((followers, 4))
+        self.initialised = False
+
+    def update(self, follower_poses: np.ndarray, leader_pose: np.ndarray,
+               valid: np.ndarray | None = None) -> np.ndarray:
+        """References (n, 4) for this period. ``valid[i]`` False holds follower i's
+        last reference (its odometry is stale or bad) and drops it as a neighbour."""
+        poses = np.asarray(follower_poses, dtype=float)
+        count = poses.shape[0]
+        valid = np.ones(count, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+        if not self.initialised:
+            self.reference = poses.copy()
+            self.initialised = True
+        members = np.flatnonzero(valid)
+        for i in members:
+            local = int(np.searchsorted(members, i))
+            force = formation_force(local, poses[members], leader_pose, self.velocity[i], self.params)
+            norm = float(np.linalg.norm(force))
+            if norm > self.params.max_acceleration:
+                force = force * (self.params.max_acceleration / norm)
+            velocity = self.velocity[i] + force * self.period
+            speed = float(np.linalg.norm(velocity))
+            if speed > self.params.max_speed:
+                velocity = velocity * (self.params.max_speed / speed)
+            self.velocity[i] = velocity
+            self.reference[i] = self.reference[i] + velocity * self.period
+        return self.reference.copy()

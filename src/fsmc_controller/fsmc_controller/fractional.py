@@ -1,0 +1,207 @@
+"""Fractional-order derivative operators D^alpha used by the sliding surfaces (Eqs. 16, 40).
+
+Two streaming operators share one interface (``step(u) -> D^alpha u`` of the signal fed
+so far, vectorised over channels, each channel with its own alpha):
+
+* :class:`OustaloupDerivative`: Oustaloup's recursive approximation built as FOMCON's
+  ``oustafod`` does, realised as a state-space cascade and discretised exactly (ZOH).
+  Its continuous matrices (:func:`oustaloup_state_space`) also go inside ODEs.
+* :class:`GrunwaldLetnikovDerivative`: the Grunwald-Letnikov sum of Eq. 2, first order
+  in h, with optional short memory. Short memory truncates the tail of the sum, which is
+  poor for signals that do not decay (a constant error never forgets its start).
+
+With zero initial state both behave like the Riemann-Liouville derivative (Eq. 3):
+D^alpha of a signal that jumps from 0 has a t^-alpha transient.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from scipy.linalg import expm
+
+from fsmc_dynamics.validation import ConfigError
+
+
+def validate_alpha(alpha: float | np.ndarray, name: str = 'alpha') -> np.ndarray:
+    """alpha as an array; every value must lie in the open interval (0, 1)."""
+    values = np.atleast_1d(np.asarray(alpha, dtype=float))
+    bad = ~np.isfinite(values) | (values <= 0.0) | (values >= 1.0)
+    if np.any(bad):
+        raise ConfigError(f'{name}: must be in (0, 1), got {values[bad][0]!r}')
+    return values
+
+
+@dataclass(frozen=True)
+class OustaloupZpk:
+    zeros: np.ndarray  # the zeros are at -zeros
+    poles: np.ndarray  # the poles are at -poles
+    gain: float
+
+
+def oustaloup_zpk(alpha: float, order: int = 5, band: tuple[float, float] = (1e-3, 1e3)) -> OustaloupZpk:
+    """Zeros, poles and gain of Oustaloup's approximation of s^alpha (FOMCON ``oustafod``).
+
+    2N+1 pairs, omega_k = wb (wh/wb)^((k + N + (1 + alpha)/2) / (2N + 1)) for the poles and
+    (1 - alpha) in place of (1 + alpha) for the zeros, k = -N..N, gain wh^alpha.
+    """
+    (a,) = validate_alpha(alpha)
+    low, high = band
+    if not 0.0 < low < high:
+        raise ConfigError(f'band: expected 0 < low < high, got {band!r}')
+    if order < 1:
+        raise ConfigError(f'order: must be >= 1, got {order!r}')
+    k = np.arange(-order, order + 1)
+    span = high / low
+    zeros = low * span ** ((k + order + (1.0 - a) / 2.0) / (2 * order + 1))
+    poles = low * span ** ((k + order + (1.0 + a) / 2.0) / (2 * order + 1))
+    return OustaloupZpk(zeros, poles, high ** a)
+
+
+def oustaloup_state_space(alpha: float, order: int = 5,
+                          band: tuple[float, float] = (1e-3, 1e3)) -> tuple[np.ndarray, ...]:
+    """(A, B, C, D) of the Oustaloup filter as a cascade of (s + z_i)/(s + p_i) sections.
+
+    A cascade keeps the matrices well scaled; the transfer function coefficients of the
+    same filter span about nine decades.
+    """
+    zpk = oustaloup_zpk(alpha, order, band)
+    n = zpk.poles.size
+    residue = zpk.zeros - zpk.poles
+    a_matrix = np.diag(-zpk.poles)
+    for i in range(n):
+        a_matrix[i, :i] = residue[:i]
+    b_vector = np.full(n, zpk.gain)
+    c_vector = residue.copy()
+    return a_matrix, b_vector, c_vector, np.array(zpk.gain)
+
+
+def zoh_discretize(a_matrix: np.ndarray, b_vector: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
+    """Exact zero-order-hold discretisation: x_{k+1} = Ad x_k + Bd u_k."""
+    n = a_matrix.shape[0]
+    augmented = np.zeros((n + 1, n + 1))
+    augmented[:n, :n] = a_matrix
+    augmented[:n, n] = b_vector
+    phi = expm(augmented * h)
+    return phi[:n, :n], phi[:n, n]
+
+
+class FractionalOperator(Protocol):
+    """Streaming D^alpha over ``channels`` signals sampled every ``sample_time``."""
+
+    channels: int
+
+    def step(self, u: np.ndarray) -> np.ndarray: ...
+
+    def reset(self) -> None: ...
+
+
+def _per_channel(alpha: float | np.ndarray, channels: int) -> np.ndarray:
+    alphas = validate_alpha(alpha)
+    if alphas.size == 1:
+        return np.full(channels, alphas[0])
+    if alphas.size != channels:
+        raise ConfigError(f'alpha: expected 1 or {channels} values, got {alphas.size}')
+    return alphas
+
+
+class OustaloupDerivative:
+    """D^alpha by the ZOH-discretised Oustaloup filter; one state vector per channel."""
+
+    def __init__(self, alpha: float | np.ndarray, sample_time: float, channels: int = 1,
+                 order: int = 5, band: tuple[float, float] = (1e-3, 1e3)) -> None:
+        if not sample_time > 0.0:
+            raise ConfigError(f'sample_time: must be > 0, got {sample_time!r}')
+        self.channels = channels
+        self.sample_time = sample_time
+        self.alpha = _per_channel(alpha, channels)
+        n = 2 * order + 1
+        self._ad = np.empty((channels, n, n))
+        self._bd = np.empty((channels, n))
+        self._c = np.empty((channels, n))
+        self._d = np.empty(channels)
+        for value in np.unique(self.alpha):
+            a_matrix, b_vector, c_vector, d_gain = oustaloup_state_space(value, order, band)
+            ad, bd = zoh_discretize(a_matrix, b_vector, sample_time)
+            rows = self.alpha == value
+            self._ad[rows], self._bd[rows], self._c[rows], self._d[rows] = ad, bd, c_vector, d_gain
+        self._shared = np.unique(self.alpha).size == 1
+        if self._shared:
+            self._ad_t = self._ad[0].T.copy()
+        self.state = np.zeros((channels, n))
+
+    def reset(self) -> None:
+        self.state[:] = 0.0
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        u = np.asarray(u, dtype=float)
+        output = np.einsum('cn,cn->c', self._c, self.state) + self._d * u
+        if self._shared:
+            self.state = self.state @ self._ad_t + self._bd * u[:, None]
+        else:
+            self.state = np.einsum('cij,cj->ci', self._ad, self.state) + self._bd * u[:, None]
+        return output
+
+
+def grunwald_letnikov_weights(alpha: float | np.ndarray, count: int) -> np.ndarray:
+    """w_0 = 1, w_j = w_{j-1} (1 - (alpha + 1) / j): (-1)^j binom(alpha, j) of Eq. 2."""
+    alphas = np.atleast_1d(np.asarray(alpha, dtype=float))
+    weights = np.ones((alphas.size, count))
+    for j in range(1, count):
+        weights[:, j] = weights[:, j - 1] * (1.0 - (alphas + 1.0) / j)
+    return weights
+
+
+class GrunwaldLetnikovDerivative:
+    """D^alpha f(t_k) ~ h^-alpha sum_{j=0}^{k} w_j f(t_{k-j}) (Eq. 2); O(h).
+
+    ``memory`` (samples) limits the sum to the most recent samples (short-memory
+    principle); None keeps the full history, whose cost grows linearly with time.
+    """
+
+    def __init__(self, alpha: float | np.ndarray, sample_time: float, channels: int = 1,
+                 memory: int | None = None) -> None:
+        if not sample_time > 0.0:
+            raise ConfigError(f'sample_time: must be > 0, got {sample_time!r}')
+        if memory is not None and memory < 1:
+            raise ConfigError(f'memory: must be >= 1 sample or None, got {memory!r}')
+        self.channels = channels
+        self.sample_time = sample_time
+        self.alpha = _per_channel(alpha, channels)
+        self.memory = memory
+        self._scale = sample_time ** -self.alpha
+        self._capacity = memory if memory is not None else 1024
+        self._weights = grunwald_letnikov_weights(self.alpha, self._capacity)
+        self._history = np.zeros((channels, self._capacity))  # newest first
+        self._count = 0
+
+    def reset(self) -> None:
+        self._history[:] = 0.0
+        self._count = 0
+
+    def _grow(self) -> None:
+        self._capacity *= 2
+        self._weights = grunwald_letnikov_weights(self.alpha, self._capacity)
+        history = np.zeros((self.channels, self._capacity))
+        history[:, :self._history.shape[1]] = self._history
+        self._history = history
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        if self.memory is None and self._count == self._capacity:
+            self._grow()
+        self._history[:, 1:] = self._history[:, :-1]
+        self._history[:, 0] = u
+        self._count = min(self._count + 1, self._capacity)
+        n = self._count
+        return self._scale * np.einsum('cj,cj->c', self._weights[:, :n], self._history[:, :n])
+
+
+def make_fractional_derivative(method: str, alpha: float | np.ndarray, sample_time: float,
+                               channels: int = 1, **options) -> FractionalOperator:
+    """Factory by name: ``'oustaloup'`` (default in the controller) or ``'grunwald_letnikov'``."""
+    if method == 'oustaloup':
+        return OustaloupDerivative(alpha, sample_time, channels, **options)
+    if method == 'grunwald_letnikov':
+        return GrunwaldLetnikovDerivative(alpha, sample_time, channels, **options)
+    raise ConfigError(f"fractional_method: expected 'oustaloup' or 'grunwald_letnikov', got {method!r}")

@@ -1,0 +1,70 @@
+"""Deterministic simulated time shared by the nodes and the offline simulator.
+
+Time is counted in integer nanoseconds so every process derives bit-identical stamps
+from a tick index: t_k = k * sample_time_ns. The planner (and the leader mission) run
+on every ``planner_period_ticks``-th tick; those ticks are the fleet-wide barrier of
+the lockstep protocol (see README, "Time").
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from .validation import ConfigError
+
+NS_PER_S = 1_000_000_000
+
+
+@dataclass(frozen=True)
+class SimClock:
+    sample_time_ns: int
+    planner_period_ticks: int = 1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sample_time_ns, int) or self.sample_time_ns <= 0:
+            raise ConfigError(f'sample_time_ns: must be a positive integer, got {self.sample_time_ns!r}')
+        if not isinstance(self.planner_period_ticks, int) or self.planner_period_ticks < 1:
+            raise ConfigError(f'planner_period_ticks: must be an integer >= 1, '
+                              f'got {self.planner_period_ticks!r}')
+
+    @classmethod
+    def from_seconds(cls, sample_time: float, planner_period: float | None = None) -> 'SimClock':
+        sample_time_ns = round(sample_time * NS_PER_S)
+        if sample_time_ns <= 0 or abs(sample_time_ns - sample_time * NS_PER_S) > 1e-3:
+            raise ConfigError(f'sample_time: must be a positive whole number of ns, got {sample_time!r}')
+        ticks = 1
+        if planner_period is not None:
+            ratio = planner_period / sample_time
+            ticks = round(ratio)
+            if ticks < 1 or abs(ratio - ticks) > 1e-9:
+                raise ConfigError(f'planner_period: must be a whole multiple of sample_time '
+                                  f'{sample_time!r}, got {planner_period!r}')
+        return cls(sample_time_ns, ticks)
+
+    @property
+    def sample_time(self) -> float:
+        return self.sample_time_ns / NS_PER_S
+
+    def stamp_ns(self, tick: int) -> int:
+        return tick * self.sample_time_ns
+
+    def time(self, tick: int) -> float:
+        return tick * self.sample_time_ns / NS_PER_S
+
+    def tick_of(self, stamp_ns: int) -> int | None:
+        """The tick of an exact stamp, or None when the stamp is off the tick grid."""
+        tick, rest = divmod(stamp_ns, self.sample_time_ns)
+        return tick if rest == 0 else None
+
+    def is_planner_tick(self, tick: int) -> bool:
+        return tick % self.planner_period_ticks == 0
+
+    def planner_tick_at_or_before(self, tick: int) -> int:
+        return tick - tick % self.planner_period_ticks
+
+    def ticks_for(self, duration: float) -> int:
+        return int(round(duration * NS_PER_S)) // self.sample_time_ns
+
+
+def split_stamp(stamp_ns: int) -> tuple[int, int]:
+    """(sec, nanosec) of a builtin_interfaces/Time."""
+    return divmod(stamp_ns, NS_PER_S)

@@ -1,0 +1,59 @@
+"""Small helpers that turn bad numbers into errors naming the field and the value."""
+from __future__ import annotations
+
+import math
+from typing import Iterable
+
+
+class ConfigError(ValueError):
+    """A parameter or scenario value is invalid; the message names the key and the value."""
+
+
+def require_finite(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f'{name}: expected a number, got {value!r}')
+    if not math.isfinite(value):
+        raise ConfigError(f'{name}: must be finite, got {value!r}')
+    return float(value)
+
+
+def require_positive(name: str, value: float) -> float:
+    value = require_finite(name, value)
+    if value <= 0.0:
+        raise ConfigError(f'{name}: must be > 0, got {value!r}')
+    return value
+
+
+def require_non_negative(name: str, value: float) -> float:
+    value = require_finite(name, value)
+    if value < 0.0:
+        raise ConfigError(f'{name}: must be >= 0, got {value!r}')
+    return value
+
+
+def require_in_open_interval(name: str, value: float, low: float, high: float) -> float:
+    value = require_finite(name, value)
+    if not low < value < high:
+        raise ConfigError(f'{name}: must be in ({low}, {high}), got {value!r}')
+    return value
+
+
+def require_limits(name: str, limits: Iterable[float]) -> tuple[float, float]:
+    values = tuple(limits)
+    if len(values) != 2:
+        raise ConfigError(f'{name}: expected [low, high], got {values!r}')
+    low = require_finite(f'{name}[0]', values[0])
+    high = require_finite(f'{name}[1]', values[1])
+    if not low < high:
+        raise ConfigError(f'{name}: lower limit must be below upper limit, got {list(values)!r}')
+    return low, high
+
+
+def require_vector(name: str, value: Iterable[float], length: int) -> tuple[float, ...]:
+    try:
+        values = tuple(value)
+    except TypeError:
+        raise ConfigError(f'{name}: expected a list of {length} numbers, got {value!r}') from None
+    if len(values) != length:
+        raise ConfigError(f'{name}: expected {length} numbers, got {list(values)!r}')
+    return tuple(require_finite(f'{name}[{i}]', v) for i, v in enumerate(values))
