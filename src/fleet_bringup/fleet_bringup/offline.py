@@ -37,31 +37,45 @@ def build_vehicle(scenario: Scenario, name: str) -> Quadrotor:
     return Quadrotor(scenario.model, initial_state(spec.initial_position, spec.initial_yaw), spec.perturbation)
 
 
+def build_fleet(scenario: Scenario) -> Quadrotor:
+    """All vehicles as one batched :class:`Quadrotor` (row i is ``scenario.vehicles[i]``)."""
+    specs = scenario.vehicles
+    profiles = [spec.perturbation for spec in specs]
+    states = np.stack([initial_state(spec.initial_position, spec.initial_yaw) for spec in specs])
+    if all(profile.is_zero() for profile in profiles):
+        zeros = np.zeros((len(specs), 6))
+        return Quadrotor(scenario.model, states, lambda t: zeros)
+    return Quadrotor(scenario.model, states, lambda t: np.stack([profile(t) for profile in profiles]))
+
+
 def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> RunRecord:
+    """Run the scenario; all vehicles share one batched controller and one batched model,
+    which computes each vehicle exactly as its own node would (elementwise numpy)."""
     clock = scenario.clock
     h = clock.sample_time
     ticks = clock.ticks_for(scenario.duration)
     names = [v.name for v in scenario.vehicles]
-    vehicles = {name: build_vehicle(scenario, name) for name in names}
-    controllers = {name: FsmcController(scenario.model, scenario.controller) for name in names}
+    fleet = build_fleet(scenario)
+    controller = FsmcController(scenario.model, scenario.controller, batch=len(names))
     planner = build_planner(scenario)
     records = {v.name: VehicleRecord.empty(v.name, v.role, ticks) for v in scenario.vehicles}
-    references: dict[str, np.ndarray] = {}
+    references = np.zeros((len(names), 4))
     started = time.perf_counter()
     for k in range(ticks):
         t = clock.time(k)
-        measured = {name: measured_state(vehicles[name].state) for name in names}
+        measured = np.stack([measured_state(state) for state in fleet.state])
         if clock.is_planner_tick(k):
-            references = planner.update(t, {name: pose_of(s) for name, s in measured.items()})
-        for name in names:
-            u, diag = controllers[name].step(measured[name], references[name], t)
+            planned = planner.update(t, {name: pose_of(measured[i]) for i, name in enumerate(names)})
+            references = np.stack([planned[name] for name in names])
+        u, diag = controller.step(measured, references, t)
+        for i, name in enumerate(names):
             record = records[name]
             record.time[k] = t
-            record.state[k] = measured[name]
-            record.command[k] = u
-            record.reference[k] = references[name]
-            record.controller_state[k] = controller_state_vector(diag)
-            vehicles[name].advance(t, h, u)
+            record.state[k] = measured[i]
+            record.command[k] = u[i]
+            record.reference[k] = references[i]
+            record.controller_state[k] = controller_state_vector({key: value[i] for key, value in diag.items()})
+        fleet.advance(t, h, u)
         if progress is not None and k % 1000 == 0:
             progress(k, ticks)
     wall = time.perf_counter() - started

@@ -1,2 +1,323 @@
-def add_run_parser(sub):
+"""``fleet run``: the distributed fleet, one OS process per node, on an isolated domain.
+
+Steps: validate the scenario (nothing starts on a bad file); choose a ROS_DOMAIN_ID
+(``--domain-id`` or one reserved with ros-jazzy-domain-coordinator) and LOCALHOST
+discovery; write one params file per node; start each node with ``--ros-args``; wait
+for the graph; run with a progress bar; stop at the duration; shut down (SIGINT, then
+SIGTERM, then SIGKILL, each child by PID); write metrics.json and figures.
+Exit codes: 0 done, 1 a node crashed or stalled, 2 bad scenario, 130/143 interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fsmc_dynamics.validation import ConfigError
+
+from .node_params import node_parameters, params_file_text
+from .scenario import Scenario, load_scenario
+
+SHUTDOWN_STEPS = ((signal.SIGINT, 3.0), (signal.SIGTERM, 1.5), (signal.SIGKILL, 1.0))
+EXECUTABLES = {'dynamics': 'dynamics_node', 'controller': 'controller_node', 'planner': 'planner_node'}
+
+
+class RunFailed(RuntimeError):
     pass
+
+
+@dataclass
+class NodeProcess:
+    name: str  # fully qualified node name, e.g. /uav1/controller
+    args: list[str]
+    log_path: Path
+    process: subprocess.Popen | None = None
+    log: object = None
+    restarts: int = 0
+
+    @property
+    def pid(self) -> int | None:
+        return self.process.pid if self.process else None
+
+
+def executable(name: str) -> str:
+    local = Path(sys.executable).parent / name
+    return str(local) if local.exists() else name
+
+
+def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | None) -> list[NodeProcess]:
+    params_dir = out / 'params'
+    logs = out / 'logs'
+    params_dir.mkdir(parents=True, exist_ok=True)
+    logs.mkdir(parents=True, exist_ok=True)
+    planned = []
+    for node, parameters in node_parameters(scenario, mode).items():
+        parts = node.strip('/').split('/')
+        namespace, kind = ('/' + parts[0], parts[1]) if len(parts) == 2 else ('/', parts[0])
+        file_name = node.strip('/').replace('/', '_')
+        params_path = params_dir / f'{file_name}.yaml'
+        params_path.write_text(params_file_text(node, parameters))
+        args = [executable(EXECUTABLES[kind]), '--ros-args', '-r', f'__ns:={namespace}', '-r', f'__node:={kind}',
+                '--params-file', str(params_path)]
+        planned.append(NodeProcess(node, args, logs / f'{file_name}.log'))
+    if only:
+        wanted = set()
+        for item in only:
+            item = item.strip().strip('/')
+            matches = [p for p in planned if p.name.strip('/') == item or p.name.strip('/').startswith(item + '/')]
+            if not matches:
+                raise ConfigError(f'--only: no node named {item!r}; nodes are {[p.name for p in planned]}')
+            wanted.update(p.name for p in matches)
+        planned = [p for p in planned if p.name in wanted]
+    return planned
+
+
+def child_environment(domain: int) -> dict[str, str]:
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def start(node: NodeProcess, env: dict[str, str]) -> None:
+    node.log = open(node.log_path, 'a')
+    node.process = subprocess.Popen(node.args, env=env, stdout=node.log, stderr=subprocess.STDOUT,
+                                    stdin=subprocess.DEVNULL, start_new_session=True)
+
+
+def stop_all(nodes: list[NodeProcess]) -> dict[str, int | None]:
+    """SIGINT, then SIGTERM, then SIGKILL, to each child by PID; returns exit codes."""
+    running = [n for n in nodes if n.process is not None and n.process.poll() is None]
+    for sig, grace in SHUTDOWN_STEPS:
+        for node in running:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(node.process.pid, sig)
+        deadline = time.monotonic() + grace
+        for node in running:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                node.process.wait(timeout=max(0.0, deadline - time.monotonic()))
+        running = [n for n in running if n.process.poll() is None]
+        if not running:
+            break
+    for node in nodes:
+        if node.log:
+            node.log.close()
+            node.log = None
+    return {n.name: (n.process.returncode if n.process else None) for n in nodes}
+
+
+def log_tail(node: NodeProcess, lines: int = 15) -> str:
+    try:
+        text = node.log_path.read_text(errors='replace').splitlines()
+    except OSError:
+        return '(no log)'
+    return '\n'.join(text[-lines:])
+
+
+class Interrupted(Exception):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.exit_code = 128 + signum
+
+
+@dataclass
+class RunOptions:
+    scenario: Scenario
+    out: Path
+    mode: str = 'lockstep'
+    domain_id: int | None = None
+    only: list[str] | None = None
+    progress: bool = True
+    restart: bool = False
+    record: bool = False
+    record_topics: list[str] | None = None
+    extra: dict = field(default_factory=dict)
+
+
+def run_fleet(options: RunOptions) -> int:
+    """Run the fleet; returns the process exit code."""
+    out = options.out
+    out.mkdir(parents=True, exist_ok=True)
+    with contextlib.ExitStack() as stack:
+        domain = options.domain_id
+        if domain is None:
+            from domain_coordinator import domain_id
+            domain = stack.enter_context(domain_id())
+        os.environ['ROS_DOMAIN_ID'] = str(domain)
+        os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+        print(f'fleet: ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE='
+              f'{os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"]} (inspect with: fleet topic list --domain-id {domain})',
+              flush=True)
+        return _run_on_domain(options, domain)
+
+
+def _run_on_domain(options: RunOptions, domain: int) -> int:
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from .monitor import FleetMonitor
+    from .report import write_report
+
+    scenario, out = options.scenario, options.out
+    nodes = plan_processes(scenario, options.mode, out, options.only)
+    env = child_environment(domain)
+    interrupted: list[int] = []
+
+    def on_signal(signum, frame):
+        interrupted.append(signum)
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    monitor = FleetMonitor(scenario, options.mode, context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(monitor)
+    spinner = threading.Thread(target=_spin, args=(executor, context), daemon=True)
+    spinner.start()
+    recorder = None
+    exit_code, failure = 0, None
+    started = time.monotonic()
+    try:
+        if options.record:
+            from .recorder import BagRecorder
+            recorder = BagRecorder(out / 'bag', context=context, topics=options.record_topics,
+                                   mode=options.mode, scenario=scenario)
+            executor.add_node(recorder.node)
+        for node in nodes:
+            start(node, env)
+        (out / 'pids.json').write_text(json.dumps({n.name: n.pid for n in nodes}, indent=2))
+        print(f'fleet: started {len(nodes)} node processes: ' + ', '.join(f'{n.name} (pid {n.pid})' for n in nodes),
+              flush=True)
+        _wait_for_graph(monitor, nodes, scenario, interrupted, env)
+        started = time.monotonic()
+        _supervise(monitor, nodes, scenario, options, interrupted, env, started)
+    except RunFailed as error:
+        exit_code, failure = 1, str(error)
+    except Interrupted as error:
+        exit_code, failure = error.exit_code, f'interrupted by {error}'
+    finally:
+        wall = time.monotonic() - started
+        codes = stop_all(nodes)
+        if recorder is not None:
+            recorder.close()
+        executor.shutdown(timeout_sec=1.0)
+        monitor.destroy_node()
+        rclpy.try_shutdown(context=context)
+        spinner.join(timeout=2.0)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+    record = monitor.build_record(wall)
+    summary = {'exit_codes': codes, 'domain_id': domain, 'failure': failure, 'mode': options.mode,
+               'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts}}
+    if record.leader.time.size > 1:
+        metrics = write_report(record, scenario, out, extra={'run': summary, **options.extra})
+        print(json.dumps({k: metrics.get(k) for k in ('iae', 'max_final_leader_distance_error',
+                                                       'max_final_pair_distance_error', 'realtime_factor')}))
+    else:
+        (out / 'metrics.json').write_text(json.dumps({'run': summary}, indent=2))
+    if failure:
+        print(f'fleet: run failed: {failure}', file=sys.stderr)
+    else:
+        print(f'fleet: done, report in {out}/metrics.json')
+    return exit_code
+
+
+def _spin(executor, context) -> None:
+    with contextlib.suppress(Exception):
+        while context.ok():
+            executor.spin_once(timeout_sec=0.1)
+
+
+def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str, str]) -> None:
+    for node in nodes:
+        code = node.process.poll()
+        if code is None:
+            continue
+        if options.restart:
+            node.restarts += 1
+            print(f'fleet: {node.name} (pid {node.pid}) exited with {code}; restarting', file=sys.stderr, flush=True)
+            start(node, env)
+            continue
+        raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
+
+
+def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, env) -> None:
+    deadline = time.monotonic() + scenario.timeouts.startup
+    while True:
+        if interrupted:
+            raise Interrupted(interrupted[0])
+        for node in nodes:
+            if node.process.poll() is not None:
+                raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {node.process.returncode} '
+                                f'during start-up; log tail:\n{log_tail(node)}')
+        complete, missing = monitor.graph_complete()
+        if complete:
+            return
+        if time.monotonic() > deadline:
+            raise RunFailed(f'graph incomplete after {scenario.timeouts.startup} s; no publisher on {missing}')
+        time.sleep(0.1)
+
+
+def _supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupted, env, started) -> None:
+    from tqdm import tqdm
+    total = monitor.ticks
+    h = scenario.sample_time
+    bar = tqdm(total=round(total * h, 3), unit='sim s', disable=not options.progress, file=sys.stderr,
+               bar_format='{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}{postfix}]')
+    monitor.last_progress_wall = time.monotonic()
+    try:
+        while True:
+            if interrupted:
+                raise Interrupted(interrupted[0])
+            _check_processes(nodes, options, env)
+            done = monitor.completed_ticks()
+            elapsed = time.monotonic() - started
+            bar.n = round(max(done, 0) * h, 3)
+            bar.set_postfix_str(f'RTF {done * h / max(elapsed, 1e-9):.2f}', refresh=True)
+            if options.mode == 'lockstep' and done >= total:
+                return
+            if options.mode == 'realtime' and elapsed >= scenario.duration:
+                return
+            stalled = time.monotonic() - monitor.last_progress_wall
+            if options.mode == 'lockstep' and stalled > scenario.timeouts.step and not options.restart:
+                raise RunFailed(f'lockstep stalled at t = {max(done, 0) * h:.3f} s: no answer for {stalled:.1f} s '
+                                f'from {monitor.lagging()}')
+            time.sleep(0.1)
+    finally:
+        bar.close()
+
+
+def add_run_parser(sub) -> None:
+    run = sub.add_parser('run', help='run a scenario as a distributed ROS 2 fleet (one process per node)')
+    run.add_argument('scenario', help='shipped scenario name or path to a YAML file')
+    run.add_argument('--out', default='runs/run', help='output directory (default runs/run)')
+    run.add_argument('--duration', type=float, help='override the scenario duration [s]')
+    run.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
+    run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one is reserved)')
+    run.add_argument('--only', help='comma-separated nodes to start here (e.g. planner,uav1): the rest runs elsewhere')
+    run.add_argument('--params', help='controller params YAML (e.g. a tuned best_params.yaml)')
+    run.add_argument('--restart', action='store_true', help='restart a node that dies instead of failing')
+    run.add_argument('--record', action='store_true', help='record a rosbag2 (MCAP) bag in OUT/bag')
+    run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
+    run.add_argument('--quiet', action='store_true', help='no progress bar')
+    run.set_defaults(func=cmd_run)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario, args.duration, args.params)
+    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
+        raise ConfigError(f'--domain-id: must be in [0, 232], got {args.domain_id}')
+    options = RunOptions(scenario=scenario, out=Path(args.out), mode=args.mode, domain_id=args.domain_id,
+                         only=args.only.split(',') if args.only else None, progress=not args.quiet,
+                         restart=args.restart, record=args.record,
+                         record_topics=args.topics.split(',') if args.topics else None)
+    return run_fleet(options)

@@ -12,10 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_controller.fsmc import DIAGNOSTIC_FIELDS
-
-DIAGNOSTIC_FLAGS = ('saturated_u1', 'saturated_u2', 'saturated_u3', 'saturated_u4', 'safe_mode')
-CONTROLLER_STATE_FIELDS = DIAGNOSTIC_FIELDS + DIAGNOSTIC_FLAGS
+from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS, diagnostics_vector
 
 
 @dataclass
@@ -39,9 +36,7 @@ class VehicleRecord:
 
 
 def controller_state_vector(diag: dict[str, Any]) -> np.ndarray:
-    values = [float(diag[name]) for name in DIAGNOSTIC_FIELDS]
-    values += [float(flag) for flag in diag['saturated']] + [float(diag['safe_mode'])]
-    return np.array(values)
+    return np.array(diagnostics_vector(diag))
 
 
 @dataclass

@@ -205,3 +205,36 @@ def make_fractional_derivative(method: str, alpha: float | np.ndarray, sample_ti
     if method == 'grunwald_letnikov':
         return GrunwaldLetnikovDerivative(alpha, sample_time, channels, **options)
     raise ConfigError(f"fractional_method: expected 'oustaloup' or 'grunwald_letnikov', got {method!r}")
+
+
+class ContinuousOustaloup:
+    """The Oustaloup filter with its state owned by an ODE solver.
+
+    ``state`` is set by the solver before each right-hand-side evaluation; ``step(u)``
+    returns C x + D u and remembers u so ``derivative()`` can give A x + B u.
+    """
+
+    def __init__(self, alpha: float | np.ndarray, channels: int, order: int = 5,
+                 band: tuple[float, float] = (1e-3, 1e3)) -> None:
+        self.channels = channels
+        self.alpha = _per_channel(alpha, channels)
+        n = 2 * order + 1
+        self._a = np.empty((channels, n, n))
+        self._b = np.empty((channels, n))
+        self._c = np.empty((channels, n))
+        self._d = np.empty(channels)
+        for value in np.unique(self.alpha):
+            rows = self.alpha == value
+            self._a[rows], self._b[rows], self._c[rows], self._d[rows] = oustaloup_state_space(value, order, band)
+        self.state = np.zeros((channels, n))
+        self.last_input = np.zeros(channels)
+
+    def reset(self) -> None:
+        self.state[:] = 0.0
+
+    def step(self, u: np.ndarray) -> np.ndarray:
+        self.last_input = np.asarray(u, dtype=float)
+        return np.einsum('cn,cn->c', self._c, self.state) + self._d * self.last_input
+
+    def derivative(self) -> np.ndarray:
+        return np.einsum('cij,cj->ci', self._a, self.state) + self._b * self.last_input[:, None]

@@ -236,6 +236,14 @@ DIAGNOSTIC_FIELDS = (
     'x_d', 'y_d', 'z_d', 'psi_d', 'phi_d', 'theta_d',
     'u1_raw', 'u2_raw', 'u3_raw', 'u4_raw',
 )
+DIAGNOSTIC_FLAGS = ('saturated_u1', 'saturated_u2', 'saturated_u3', 'saturated_u4', 'safe_mode')
+CONTROLLER_STATE_FIELDS = DIAGNOSTIC_FIELDS + DIAGNOSTIC_FLAGS
+
+
+def diagnostics_vector(diag: Mapping[str, Any]) -> list[float]:
+    """One member's diagnostics in ``CONTROLLER_STATE_FIELDS`` order (flags as 0/1)."""
+    return ([float(diag[name]) for name in DIAGNOSTIC_FIELDS] + [float(v) for v in diag['saturated']]
+            + [float(diag['safe_mode'])])
 
 
 class FsmcController:

@@ -120,7 +120,8 @@ def rk4_step(derivative: Callable[[float, np.ndarray], np.ndarray], t: float,
 
 @dataclass
 class Quadrotor:
-    """One simulated vehicle: state, held (saturated) input and perturbation profile.
+    """One simulated vehicle (or a batch: state (B, 12), perturbation giving (B, 6)):
+    state, held (saturated) input and perturbation profile.
 
     ``advance`` integrates with the input held constant (zero-order hold), which is what
     a sampled controller applies to the physical vehicle.
@@ -133,11 +134,12 @@ class Quadrotor:
 
     def __post_init__(self) -> None:
         self.state = np.asarray(self.state, dtype=float).copy()
-        if self.state.shape != (STATE_SIZE,):
-            raise ConfigError(f'state: expected {STATE_SIZE} values, got shape {self.state.shape}')
+        if self.state.shape[-1:] != (STATE_SIZE,):
+            raise ConfigError(f'state: expected {STATE_SIZE} values (or a batch of them), '
+                              f'got shape {self.state.shape}')
         if self.substeps < 1:
             raise ConfigError(f'substeps: must be >= 1, got {self.substeps!r}')
-        self.applied_input = np.zeros(4)
+        self.applied_input = np.zeros(self.state.shape[:-1] + (4,))
 
     def advance(self, t: float, h: float, u: np.ndarray) -> np.ndarray:
         """Integrate from ``t`` to ``t + h`` holding the saturated input ``u``."""

@@ -1,0 +1,77 @@
+"""Per-node ROS parameters derived from a scenario (pure; written as params YAML files)."""
+from __future__ import annotations
+
+from dataclasses import fields
+from typing import Any
+
+import yaml
+
+from fsmc_dynamics.model import QuadrotorParams
+
+from .scenario import Scenario
+
+INTEGER_KEYS = {'oustaloup_order', 'gl_memory'}
+
+
+def model_parameters(model: QuadrotorParams) -> dict[str, Any]:
+    out = {}
+    for item in fields(model):
+        value = getattr(model, item.name)
+        out[f'model.{item.name}'] = [float(v) for v in value] if isinstance(value, tuple) else float(value)
+    return out
+
+
+def controller_parameters(scenario: Scenario) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in scenario.controller.to_dict().items():
+        if key == 'sample_time':
+            continue
+        if isinstance(value, dict):
+            out.update({f'{key}.{sub}': float(v) for sub, v in value.items()})
+        elif value is None:
+            out[key] = 0
+        elif isinstance(value, (int, float)) and not isinstance(value, bool) and key not in INTEGER_KEYS:
+            out[key] = float(value)
+        else:
+            out[key] = value
+    return out
+
+
+def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
+    """{fully qualified node name: parameters} for every node of the fleet."""
+    common = {'sample_time': scenario.sample_time, 'mode': mode, 'use_sim_time': mode == 'lockstep'}
+    planner_period = scenario.clock.planner_period_ticks * scenario.sample_time
+    nodes: dict[str, dict[str, Any]] = {}
+    for vehicle in scenario.vehicles:
+        nodes[f'/{vehicle.name}/dynamics'] = {
+            **common, **model_parameters(scenario.model), 'duration': scenario.duration,
+            'initial_position': [float(v) for v in vehicle.initial_position],
+            'initial_yaw': float(vehicle.initial_yaw),
+            'perturbation': yaml.safe_dump(vehicle.perturbation.to_dict(), default_flow_style=True).strip(),
+        }
+        nodes[f'/{vehicle.name}/controller'] = {
+            **common, **model_parameters(scenario.model), **controller_parameters(scenario),
+            'planner_period': planner_period,
+        }
+    mission = scenario.source['mission']
+    planner = {**common, 'planner_period': planner_period, 'duration': scenario.duration,
+               'vehicles': [v.name for v in scenario.vehicles], 'leader': scenario.leader.name,
+               'mission': yaml.safe_dump(mission, default_flow_style=True).strip(),
+               'step_timeout': scenario.timeouts.step, 'stale_odometry': scenario.timeouts.stale_odometry}
+    if scenario.formation is not None:
+        planner.update({f'formation.{item.name}': float(getattr(scenario.formation, item.name))
+                        for item in fields(scenario.formation)})
+    nodes['/planner'] = planner
+    return nodes
+
+
+def params_file_text(node: str, parameters: dict[str, Any]) -> str:
+    """ROS 2 params YAML: nested keys, the way ``--params-file`` expects them."""
+    nested: dict[str, Any] = {}
+    for key, value in parameters.items():
+        target = nested
+        parts = key.split('.')
+        for part in parts[:-1]:
+            target = target.setdefault(part, {})
+        target[parts[-1]] = value
+    return yaml.safe_dump({node: {'ros__parameters': nested}}, sort_keys=True)

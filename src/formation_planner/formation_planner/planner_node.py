@@ -1,0 +1,163 @@
+"""Planner node: the leader's mission and the followers' potential field (Eqs. 47-67).
+
+Subscribes ``<vehicle>/odom`` for every vehicle; publishes ``<vehicle>/reference_pose``
+and, in lockstep, ``/clock`` (it owns the fleet-wide barrier, see
+:mod:`fsmc_dynamics.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
+text in the scenario's format), ``formation.*``, ``sample_time``, ``planner_period``,
+``duration``, ``mode``, ``step_timeout`` and ``stale_odometry`` (wall seconds).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
+from fsmc_dynamics.lockstep import PlannerBarrier
+from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
+from fsmc_dynamics.ros_common import CLOCK_QOS, DiagnosticsReporter, qos_for
+from fsmc_dynamics.timing import SimClock
+
+from .fleet_planner import FleetPlanner
+from .mission import LeaderMission
+from .potential_field import FormationParams
+
+FORMATION_DEFAULTS = {'radius': 1.5, 'spacing': 0.0, 'sensing_range': 10.0, 'k_a': 0.5, 'k_r': 0.5,
+                      'damping': 1.4, 'max_speed': 1.0, 'max_acceleration': 1.0, 'heading_weight': 1.0}
+
+
+class PlannerNode(Node):
+    def __init__(self) -> None:
+        super().__init__('planner')
+        self.vehicles = list(self.declare_parameter('vehicles', ['uav0']).value)
+        self.leader = self.declare_parameter('leader', self.vehicles[0]).value
+        mission = LeaderMission.from_dict(yaml.safe_load(self.declare_parameter(
+            'mission', '{waypoints: [{time: 0, position: [0, 0, 1]}]}').value))
+        sample_time = self.declare_parameter('sample_time', 0.001).value
+        planner_period = self.declare_parameter('planner_period', 0.02).value
+        duration = self.declare_parameter('duration', 0.0).value
+        self.mode = self.declare_parameter('mode', 'lockstep').value
+        self.step_timeout = self.declare_parameter('step_timeout', 5.0).value
+        self.stale_odometry = self.declare_parameter('stale_odometry', 1.0).value
+        values = {k: self.declare_parameter(f'formation.{k}', v).value for k, v in FORMATION_DEFAULTS.items()}
+        if self.leader not in self.vehicles:
+            raise ValueError(f'leader: {self.leader!r} is not in vehicles {self.vehicles}')
+        followers = [v for v in self.vehicles if v != self.leader]
+        formation = None
+        if followers:
+            spacing = values.pop('spacing') or None
+            formation = FormationParams.from_counts(len(followers), spacing=spacing, **values)
+        self.clock_model = SimClock.from_seconds(sample_time, planner_period)
+        self.planner = FleetPlanner(mission, self.leader, followers, formation, planner_period)
+        ticks = self.clock_model.ticks_for(duration) if duration else 2 ** 62
+        self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks)
+        self.diagnostics = DiagnosticsReporter(self)
+        qos = qos_for(self.mode)
+        self.reference_pubs = {v: self.create_publisher(PoseStamped, f'/{v}/reference_pose', qos)
+                               for v in self.vehicles}
+        self.clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+        self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
+        for vehicle in self.vehicles:
+            self.create_subscription(Odometry, f'/{vehicle}/odom',
+                                     lambda msg, v=vehicle: self.on_odometry(v, msg), qos)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._waiting_since = self._started = time.monotonic()
+        if self.mode == 'lockstep':
+            self.create_timer(0.5, self.watchdog, clock=steady)
+        else:
+            self.create_timer(planner_period, self.realtime_step, clock=steady)
+        self.get_logger().info(f'planner up: {self.mode}, leader {self.leader}, followers {followers}')
+
+    def pose_of(self, vehicle: str, msg: Odometry) -> np.ndarray | None:
+        try:
+            state = state_from_odometry(odometry_fields(msg))
+        except InvalidMeasurement as error:
+            self.diagnostics.report(f'bad_odometry_{vehicle}', f'{vehicle}: rejected odometry: {error}')
+            return None
+        return np.array([state[0], state[1], state[2], state[5]])
+
+    def on_odometry(self, vehicle: str, msg: Odometry) -> None:
+        stamp = stamp_ns_of(msg.header.stamp)
+        if self.mode == 'realtime':
+            self.latest[vehicle] = (time.monotonic(), self.pose_of(vehicle, msg))
+            return
+        tick = self.clock_model.tick_of(stamp)
+        if tick is None or not self.clock_model.is_planner_tick(tick):
+            return  # between planner ticks odometry is not needed here
+        verdict = self.barrier.on_odometry(vehicle, stamp, msg)
+        if verdict == 'ready':
+            self.plan_tick()
+        elif verdict == 'repeat':
+            self.publish(self.clock_model.stamp_ns(tick), self.barrier.done[tick], clock=False)
+
+    def plan_tick(self) -> None:
+        tick = self.barrier.tick
+        poses, valid = {}, {}
+        for vehicle, msg in self.barrier.poses.items():
+            pose = self.pose_of(vehicle, msg)
+            valid[vehicle] = pose is not None
+            poses[vehicle] = pose if pose is not None else np.zeros(4)
+        references = self.planner.update(self.clock_model.time(tick), poses, valid)
+        self.publish(self.clock_model.stamp_ns(tick), references, clock=True)
+        self.barrier.published(references)
+        self._waiting_since = time.monotonic()
+
+    def publish(self, stamp: int, references: dict[str, np.ndarray], clock: bool) -> None:
+        for vehicle, reference in references.items():
+            self.reference_pubs[vehicle].publish(pose_message(reference, stamp))
+        if clock:
+            self.clock_pub.publish(ClockMsg(clock=stamp_msg(stamp)))
+
+    def watchdog(self) -> None:
+        if self.barrier.finished:
+            return
+        waited = time.monotonic() - self._waiting_since
+        if waited > self.step_timeout:
+            missing = self.barrier.missing()
+            self.diagnostics.report('lockstep_stalled', f'lockstep stalled at t = '
+                                    f'{self.clock_model.time(self.barrier.tick):.3f} s for {waited:.1f} s: no '
+                                    f'odometry from {missing}', level=DiagnosticStatus.ERROR,
+                                    values={'missing': ','.join(missing)})
+
+    def realtime_step(self) -> None:
+        now = time.monotonic()
+        poses, valid = {}, {}
+        for vehicle in self.vehicles:
+            received, pose = self.latest.get(vehicle, (None, None))
+            fresh = pose is not None and now - received <= self.stale_odometry
+            valid[vehicle] = fresh
+            poses[vehicle] = pose if pose is not None else np.zeros(4)
+            if not fresh and received is not None:
+                self.diagnostics.report(f'stale_{vehicle}', f'{vehicle}: no fresh odometry for '
+                                        f'{now - received:.2f} s; not counted')
+        if not valid.get(self.leader, False) and not self.planner.last:
+            return  # nothing to plan around yet
+        references = self.planner.update(now - self._started, poses, valid)
+        self.publish(self.get_clock().now().nanoseconds, references, clock=False)
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlannerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,151 @@
+"""Controller node: the FSMC + PD law for one quadrotor.
+
+Subscribes ``odom`` and ``reference_pose``; publishes ``cmd_wrench`` and
+``controller_state`` (sensor_msgs/JointState: ``name[i]`` = a diagnostic, ``position[i]``
+its value; see README). Gains come from ``fsmc.*`` and ``pd.*`` parameters (a params
+YAML), the rest of :class:`ControllerConfig` likewise; ``planner_period`` tells the
+lockstep which ticks carry a new reference.
+"""
+from __future__ import annotations
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
+from fsmc_dynamics.lockstep import ControllerLockstep
+from fsmc_dynamics.messages import (named_values_message, odometry_fields, pose_reference, stamp_ns_of,
+                                    wrench_message)
+from fsmc_dynamics.ros_common import DiagnosticsReporter, declare_model, qos_for
+from fsmc_dynamics.timing import SimClock
+
+from .fsmc import CONTROLLER_STATE_FIELDS, ControllerConfig, FsmcController, diagnostics_vector
+
+
+
+def declare_controller_config(node: Node, sample_time: float) -> ControllerConfig:
+    """Declare every ControllerConfig field as a parameter (nested as ``fsmc.lambda_z``)."""
+    defaults = ControllerConfig(sample_time=sample_time).to_dict()
+    spec: dict = {}
+    for key, value in defaults.items():
+        if key == 'sample_time':
+            continue
+        if isinstance(value, dict):
+            spec[key] = {sub: node.declare_parameter(f'{key}.{sub}', float(v)).value for sub, v in value.items()}
+        elif value is None:  # gl_memory: 0 means full memory
+            spec[key] = node.declare_parameter(key, 0).value or None
+        else:
+            spec[key] = node.declare_parameter(key, value).value
+    spec['sample_time'] = sample_time
+    return ControllerConfig.from_dict(spec)
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__('controller')
+        model = declare_model(self)
+        sample_time = self.declare_parameter('sample_time', 0.001).value
+        planner_period = self.declare_parameter('planner_period', 0.02).value
+        self.mode = self.declare_parameter('mode', 'lockstep').value
+        config = declare_controller_config(self, sample_time)
+        self.controller = FsmcController(model, config)
+        self.clock_model = SimClock.from_seconds(sample_time, planner_period)
+        self.lockstep = ControllerLockstep(self.clock_model)
+        self.latest_reference: np.ndarray | None = None
+        self.names = list(CONTROLLER_STATE_FIELDS)
+        self.safe_command = np.array([model.hover_thrust, 0.0, 0.0, 0.0])
+        namespace = self.get_namespace().strip('/')
+        self.frame = f'{namespace}/base_link' if namespace else 'base_link'
+        self.diagnostics = DiagnosticsReporter(self)
+        qos = qos_for(self.mode)
+        self.cmd_pub = self.create_publisher(WrenchStamped, 'cmd_wrench', qos)
+        self.state_pub = self.create_publisher(JointState, 'controller_state', qos)
+        self.create_subscription(Odometry, 'odom', self.on_odometry, qos)
+        self.create_subscription(PoseStamped, 'reference_pose', self.on_reference, qos)
+        self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
+
+    def measure(self, msg: Odometry) -> np.ndarray | None:
+        if msg.header.frame_id != 'world' or msg.child_frame_id != self.frame:
+            self.diagnostics.report('bad_frame', f'odometry in frames {msg.header.frame_id!r} -> '
+                                    f'{msg.child_frame_id!r}, expected world -> {self.frame!r}')
+            return None
+        try:
+            return state_from_odometry(odometry_fields(msg))
+        except InvalidMeasurement as error:
+            self.diagnostics.report('bad_odometry', f'rejected odometry: {error}')
+            return None
+
+    def on_reference(self, msg: PoseStamped) -> None:
+        reference = pose_reference(msg)
+        if not np.all(np.isfinite(reference)) or np.any(np.abs(reference) > 1e6):
+            self.diagnostics.report('bad_reference', f'rejected reference_pose {reference.tolist()}; '
+                                    'holding the last good reference')
+            if self.latest_reference is None:
+                return
+            reference = self.latest_reference
+        self.latest_reference = reference
+        if self.mode == 'realtime':
+            return
+        if self.lockstep.on_reference(stamp_ns_of(msg.header.stamp), reference) == 'step':
+            self.step(*self.lockstep.take())
+
+    def on_odometry(self, msg: Odometry) -> None:
+        state = self.measure(msg)
+        stamp = stamp_ns_of(msg.header.stamp)
+        if self.mode == 'realtime':
+            if state is not None and self.latest_reference is not None:
+                self.publish(stamp, *self.controller.step(state, self.latest_reference))
+            elif self.latest_reference is not None:
+                self.publish(stamp, self.safe_command, None)
+            return
+        verdict = self.lockstep.on_odometry(stamp, state)
+        if verdict == 'step':
+            self.step(*self.lockstep.take())
+        elif verdict == 'repeat' and self.lockstep.last_answer is not None:
+            self.cmd_pub.publish(self.lockstep.last_answer)
+        elif verdict == 'unexpected':
+            self.diagnostics.report('unexpected_stamp', f'ignored odometry stamped {stamp} ns '
+                                    f'(last answered tick {self.lockstep.last_tick})')
+
+    def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> None:
+        stamp = self.clock_model.stamp_ns(tick)
+        if state is None:  # bad measurement: answer with the documented safe command
+            u, diag = self.safe_command, None
+        else:
+            u, diag = self.controller.step(state, reference, self.clock_model.time(tick))
+            if diag['safe_mode']:
+                self.diagnostics.report('safe_mode', 'controller output not finite; safe command sent')
+        msg = self.publish(stamp, u, diag)
+        self.lockstep.answered(tick, msg)
+
+    def publish(self, stamp: int, u: np.ndarray, diag: dict | None) -> WrenchStamped:
+        msg = wrench_message(u, stamp, self.frame)
+        self.cmd_pub.publish(msg)
+        if diag is None:
+            values = [float('nan')] * (len(self.names) - 1) + [1.0]
+        else:
+            values = diagnostics_vector(diag)
+        self.state_pub.publish(named_values_message(self.names, values, stamp, self.frame))
+        return msg
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

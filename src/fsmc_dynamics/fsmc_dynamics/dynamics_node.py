@@ -1,0 +1,140 @@
+"""Dynamics node: integrates one quadrotor (Eqs. 6-11) and publishes its odometry.
+
+Subscribes ``cmd_wrench``; publishes ``odom`` and ``rotor_speeds`` in its namespace.
+Parameters: ``model.*``, ``initial_position``, ``initial_yaw``, ``perturbation`` (YAML
+text in the scenario's format), ``sample_time``, ``duration`` (0 = unbounded),
+``mode`` (lockstep | realtime), ``resend_period`` (wall s, lockstep recovery).
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import rclpy
+import yaml
+from geometry_msgs.msg import WrenchStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+
+from .frames import odometry_from_state
+from .lockstep import DynamicsLockstep
+from .messages import odometry_message, rotor_speeds_message, stamp_ns_of, wrench_input
+from .mixer import rotor_speeds_from_wrench
+from .model import Quadrotor, initial_state
+from .perturbation import Perturbation
+from .ros_common import DiagnosticsReporter, declare_model, qos_for
+from .timing import SimClock
+
+MAX_ABS_INPUT = 1e4  # anything beyond is not a command but a corrupted message
+
+
+class DynamicsNode(Node):
+    def __init__(self) -> None:
+        super().__init__('dynamics')
+        model = declare_model(self)
+        position = self.declare_parameter('initial_position', [0.0, 0.0, 0.0]).value
+        yaw = self.declare_parameter('initial_yaw', 0.0).value
+        perturbation = Perturbation.from_dict(yaml.safe_load(self.declare_parameter('perturbation', '{}').value))
+        sample_time = self.declare_parameter('sample_time', 0.001).value
+        duration = self.declare_parameter('duration', 0.0).value
+        self.mode = self.declare_parameter('mode', 'lockstep').value
+        resend_period = self.declare_parameter('resend_period', 0.25).value
+        substeps = self.declare_parameter('substeps', 1).value
+        if self.mode not in ('lockstep', 'realtime'):
+            raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
+
+        self.clock_model = SimClock.from_seconds(sample_time)
+        self.vehicle = Quadrotor(model, initial_state(tuple(position), yaw), perturbation, substeps)
+        self.lockstep = DynamicsLockstep(self.clock_model, self.clock_model.ticks_for(duration) if duration else 0)
+        self.command = np.zeros(4)  # motors off until the first command
+        namespace = self.get_namespace().strip('/')
+        self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
+        self.diagnostics = DiagnosticsReporter(self)
+        qos = qos_for(self.mode)
+        self.odom_pub = self.create_publisher(Odometry, 'odom', qos)
+        self.rotor_pub = self.create_publisher(JointState, 'rotor_speeds', qos)
+        self.create_subscription(WrenchStamped, 'cmd_wrench', self.on_command, qos)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        if self.mode == 'lockstep':
+            self._progress_seen = -1
+            self.create_timer(resend_period, self.resend_if_stalled, clock=steady)
+            self.publish_state()
+        else:
+            self.create_timer(sample_time, self.realtime_step, clock=steady)
+        self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
+
+    def stamp_ns(self) -> int:
+        if self.mode == 'lockstep':
+            return self.clock_model.stamp_ns(self.lockstep.tick)
+        return self.get_clock().now().nanoseconds
+
+    def publish_state(self) -> None:
+        stamp = self.stamp_ns()
+        self.odom_pub.publish(odometry_message(odometry_from_state(self.vehicle.state), stamp, self.child_frame))
+        speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
+        self.rotor_pub.publish(rotor_speeds_message(speeds, stamp, self.child_frame))
+
+    def valid_command(self, msg: WrenchStamped) -> np.ndarray | None:
+        u = wrench_input(msg)
+        if not all(math.isfinite(v) and abs(v) < MAX_ABS_INPUT for v in u):
+            self.diagnostics.report('bad_command', f'rejected cmd_wrench with non-physical values {u.tolist()}; '
+                                    'holding the last good command')
+            return None
+        if msg.header.frame_id not in (self.child_frame, ''):
+            self.diagnostics.report('bad_frame', f'rejected cmd_wrench in frame {msg.header.frame_id!r}, '
+                                    f'expected {self.child_frame!r}; holding the last good command')
+            return None
+        return u
+
+    def on_command(self, msg: WrenchStamped) -> None:
+        u = self.valid_command(msg)
+        if self.mode == 'realtime':
+            if u is not None:
+                self.command = u
+            return
+        verdict = self.lockstep.on_command(stamp_ns_of(msg.header.stamp))
+        if verdict == 'unexpected':
+            self.diagnostics.report('unexpected_stamp', f'ignored cmd_wrench stamped {stamp_ns_of(msg.header.stamp)} ns '
+                                    f'while at tick {self.lockstep.tick}')
+            return
+        if verdict == 'old':
+            return  # a repeat of an answer already applied
+        if u is not None:
+            self.command = u
+        self.vehicle.advance(self.clock_model.time(self.lockstep.tick), self.clock_model.sample_time, self.command)
+        self.lockstep.advanced()
+        if not self.lockstep.finished:
+            self.publish_state()
+
+    def resend_if_stalled(self) -> None:
+        if self.lockstep.finished:
+            return
+        if self.lockstep.tick == self._progress_seen:
+            self.publish_state()
+        self._progress_seen = self.lockstep.tick
+
+    def realtime_step(self) -> None:
+        h = self.clock_model.sample_time
+        self.vehicle.advance(self.get_clock().now().nanoseconds * 1e-9, h, self.command)
+        self.publish_state()
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = DynamicsNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,118 @@
+"""Bookkeeping of the lockstep protocol, pure so it is tested without ROS.
+
+Protocol (tick k, t_k = k h; planner ticks every M ticks):
+* dynamics publishes odom(t_k), waits for cmd(t_k), integrates to t_k+1, publishes the
+  next odom; it stops after the last tick of the run;
+* a controller answers odom(t_k) with cmd(t_k) once it holds the reference for the
+  latest planner tick <= k; on a planner tick that reference is computed from odom(t_k)
+  of every vehicle, which is the fleet-wide barrier;
+* the planner waits for odom(t_k) of every vehicle on planner ticks, publishes every
+  reference stamped t_k and /clock = t_k.
+Every message is keyed by its stamp, so duplicates are recognised: a repeated odom is
+answered by repeating the answer (this is how a lost or unmatched message is recovered
+by the periodic resend), never by stepping twice.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from .timing import SimClock
+
+
+@dataclass
+class DynamicsLockstep:
+    clock: SimClock
+    ticks: int  # ticks to run; 0 means unbounded
+    tick: int = 0
+    finished: bool = False
+
+    def on_command(self, stamp_ns: int) -> str:
+        """'advance' (command for the current tick), 'old' (duplicate) or 'unexpected'."""
+        tick = self.clock.tick_of(stamp_ns)
+        if tick is None or tick > self.tick or self.finished:
+            return 'unexpected'
+        return 'advance' if tick == self.tick else 'old'
+
+    def advanced(self) -> None:
+        self.tick += 1
+        if self.ticks and self.tick >= self.ticks:
+            self.finished = True
+
+
+@dataclass
+class ControllerLockstep:
+    clock: SimClock
+    references: dict[int, Any] = field(default_factory=dict)  # planner tick -> reference
+    pending: tuple[int, Any] | None = None  # (tick, measurement) waiting for its reference
+    last_tick: int = -1
+    last_answer: Any = None
+
+    def on_odometry(self, stamp_ns: int, measurement: Any) -> str:
+        """'step', 'wait' (reference not here yet), 'repeat' (duplicate) or 'unexpected'."""
+        tick = self.clock.tick_of(stamp_ns)
+        if tick is None or tick < self.last_tick:
+            return 'unexpected'
+        if tick == self.last_tick:
+            return 'repeat'
+        self.pending = (tick, measurement)
+        return 'step' if self.reference_for(tick) is not None else 'wait'
+
+    def on_reference(self, stamp_ns: int, reference: Any) -> str:
+        """'stored', 'step' (a waiting odometry can go now) or 'unexpected'."""
+        tick = self.clock.tick_of(stamp_ns)
+        if tick is None or not self.clock.is_planner_tick(tick):
+            return 'unexpected'
+        self.references[tick] = reference
+        for old in [t for t in self.references if t < tick]:
+            del self.references[old]  # only the newest is ever needed again
+        if self.pending is not None and self.reference_for(self.pending[0]) is not None:
+            return 'step'
+        return 'stored'
+
+    def reference_for(self, tick: int) -> Any:
+        return self.references.get(self.clock.planner_tick_at_or_before(tick))
+
+    def take(self) -> tuple[int, Any, Any]:
+        tick, measurement = self.pending
+        self.pending = None
+        return tick, measurement, self.reference_for(tick)
+
+    def answered(self, tick: int, answer: Any) -> None:
+        self.last_tick, self.last_answer = tick, answer
+
+
+@dataclass
+class PlannerBarrier:
+    clock: SimClock
+    vehicles: tuple[str, ...]
+    ticks: int
+    tick: int = 0  # the planner tick being collected
+    poses: dict[str, Any] = field(default_factory=dict)
+    done: dict[int, Any] = field(default_factory=dict)  # last published outputs
+
+    def on_odometry(self, vehicle: str, stamp_ns: int, pose: Any) -> str:
+        """'ready' (all poses for this planner tick), 'collecting', 'repeat', 'ignore'."""
+        tick = self.clock.tick_of(stamp_ns)
+        if tick is None or vehicle not in self.vehicles:
+            return 'ignore'
+        if not self.clock.is_planner_tick(tick):
+            return 'ignore'
+        if tick < self.tick:
+            return 'repeat' if tick in self.done else 'ignore'
+        if tick > self.tick:
+            return 'ignore'
+        self.poses[vehicle] = pose
+        return 'ready' if len(self.poses) == len(self.vehicles) else 'collecting'
+
+    def missing(self) -> list[str]:
+        return [v for v in self.vehicles if v not in self.poses]
+
+    def published(self, outputs: Any) -> None:
+        self.done = {self.tick: outputs}
+        self.poses = {}
+        self.tick += self.clock.planner_period_ticks
+
+    @property
+    def finished(self) -> bool:
+        return self.tick >= self.ticks

@@ -1,0 +1,106 @@
+"""Conversions between ROS 2 messages and the pure types (no rclpy needed, only messages).
+
+Topic contract (README, "Topics"): ``<ns>/odom`` nav_msgs/Odometry, ``<ns>/cmd_wrench``
+geometry_msgs/WrenchStamped, ``<ns>/reference_pose`` geometry_msgs/PoseStamped,
+``<ns>/rotor_speeds`` sensor_msgs/JointState, ``<ns>/controller_state``
+sensor_msgs/JointState (one named value per diagnostic), ``/clock``.
+"""
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
+
+from .frames import OdometryFields, euler_from_quaternion, quaternion_from_euler
+from .timing import NS_PER_S, split_stamp
+
+WORLD_FRAME = 'world'
+ROTOR_NAMES = ['rotor_1', 'rotor_2', 'rotor_3', 'rotor_4']
+
+
+def stamp_msg(stamp_ns: int) -> Time:
+    sec, nanosec = split_stamp(stamp_ns)
+    return Time(sec=sec, nanosec=nanosec)
+
+
+def stamp_ns_of(stamp: Time) -> int:
+    return stamp.sec * NS_PER_S + stamp.nanosec
+
+
+def odometry_message(fields: OdometryFields, stamp_ns: int, child_frame: str) -> Odometry:
+    msg = Odometry()
+    msg.header.stamp = stamp_msg(stamp_ns)
+    msg.header.frame_id = WORLD_FRAME
+    msg.child_frame_id = child_frame
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    p.x, p.y, p.z = fields.position
+    q.x, q.y, q.z, q.w = fields.orientation
+    v, w = msg.twist.twist.linear, msg.twist.twist.angular
+    v.x, v.y, v.z = fields.linear_velocity_body
+    w.x, w.y, w.z = fields.angular_velocity_body
+    return msg
+
+
+def odometry_fields(msg: Odometry) -> OdometryFields:
+    p, q = msg.pose.pose.position, msg.pose.pose.orientation
+    v, w = msg.twist.twist.linear, msg.twist.twist.angular
+    return OdometryFields((p.x, p.y, p.z), (q.x, q.y, q.z, q.w), (v.x, v.y, v.z), (w.x, w.y, w.z))
+
+
+def wrench_message(u: Sequence[float], stamp_ns: int, frame: str) -> WrenchStamped:
+    msg = WrenchStamped()
+    msg.header.stamp = stamp_msg(stamp_ns)
+    msg.header.frame_id = frame
+    msg.wrench.force.z = float(u[0])
+    msg.wrench.torque.x, msg.wrench.torque.y, msg.wrench.torque.z = (float(u[1]), float(u[2]), float(u[3]))
+    return msg
+
+
+def wrench_input(msg: WrenchStamped) -> np.ndarray:
+    """(u1, u2, u3, u4); force.x/y must be zero for this model (a quadrotor pushes along z)."""
+    w = msg.wrench
+    return np.array([w.force.z, w.torque.x, w.torque.y, w.torque.z])
+
+
+def pose_message(reference: Sequence[float], stamp_ns: int) -> PoseStamped:
+    msg = PoseStamped()
+    msg.header.stamp = stamp_msg(stamp_ns)
+    msg.header.frame_id = WORLD_FRAME
+    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in reference[:3])
+    q = quaternion_from_euler(0.0, 0.0, float(reference[3]))
+    o = msg.pose.orientation
+    o.x, o.y, o.z, o.w = q
+    return msg
+
+
+def pose_reference(msg: PoseStamped) -> np.ndarray:
+    """(x, y, z, yaw) of a reference pose; roll and pitch of the orientation are ignored."""
+    p, o = msg.pose.position, msg.pose.orientation
+    norm = math.sqrt(o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w)
+    if not math.isfinite(norm) or abs(norm - 1.0) > 1e-3:
+        return np.array([p.x, p.y, p.z, math.nan])
+    return np.array([p.x, p.y, p.z, euler_from_quaternion((o.x, o.y, o.z, o.w))[2]])
+
+
+def named_values_message(names: Sequence[str], values: Sequence[float], stamp_ns: int,
+                         frame: str = '') -> JointState:
+    msg = JointState()
+    msg.header.stamp = stamp_msg(stamp_ns)
+    msg.header.frame_id = frame
+    msg.name = list(names)
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def rotor_speeds_message(speeds: Sequence[float], stamp_ns: int, frame: str) -> JointState:
+    msg = JointState()
+    msg.header.stamp = stamp_msg(stamp_ns)
+    msg.header.frame_id = frame
+    msg.name = ROTOR_NAMES
+    msg.velocity = [float(v) for v in speeds]
+    return msg

@@ -1,0 +1,70 @@
+"""rclpy helpers shared by the nodes: QoS profiles, parameter loading, diagnostics."""
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from .model import QuadrotorParams
+
+# Lockstep traffic must not lose a sample: reliable, deep enough for a planner period
+# of bursts. Realtime traffic would rather drop than queue.
+LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
+                          depth=200, durability=DurabilityPolicy.VOLATILE)
+REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
+                          depth=5, durability=DurabilityPolicy.VOLATILE)
+CLOCK_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
+DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50)
+
+
+def qos_for(mode: str) -> QoSProfile:
+    return LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
+
+
+MODEL_PARAMETERS = {
+    'mass': 1.4, 'inertia': [0.02, 0.02, 0.04], 'gravity': 9.81, 'arm_length': 0.25,
+    'thrust_coefficient': 8.55e-6, 'drag_coefficient': 1.37e-7, 'thrust_limits': [0.0, 30.0],
+    'roll_torque_limits': [-10.0, 10.0], 'pitch_torque_limits': [-10.0, 10.0],
+    'yaw_torque_limits': [-1.0, 1.0],
+}
+
+
+def declare_model(node: Node) -> QuadrotorParams:
+    """Declare ``model.*`` parameters and build the validated model from them."""
+    values = {}
+    for name, default in MODEL_PARAMETERS.items():
+        values[name] = node.declare_parameter(f'model.{name}', default).value
+    for name, value in values.items():
+        if isinstance(value, list):
+            values[name] = tuple(float(v) for v in value)
+    return QuadrotorParams(**values)
+
+
+class DiagnosticsReporter:
+    """Rate-limited warnings plus a /diagnostics entry per bad-input event."""
+
+    def __init__(self, node: Node, period: float = 2.0) -> None:
+        self._node = node
+        self._period = period
+        self._last: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+
+    def report(self, kind: str, message: str, level: bytes = DiagnosticStatus.WARN,
+               values: dict[str, Any] | None = None) -> None:
+        self.counts[kind] = self.counts.get(kind, 0) + 1
+        now = time.monotonic()
+        if now - self._last.get(kind, -1e9) < self._period:
+            return
+        self._last[kind] = now
+        self._node.get_logger().warning(f'{message} ({self.counts[kind]} so far)')
+        status = DiagnosticStatus(level=level, name=f'{self._node.get_fully_qualified_name()}: {kind}',
+                                  message=message, hardware_id=self._node.get_namespace())
+        status.values = [KeyValue(key='count', value=str(self.counts[kind]))] + [
+            KeyValue(key=str(k), value=str(v)) for k, v in (values or {}).items()]
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self._node.get_clock().now().to_msg()
+        self._pub.publish(array)

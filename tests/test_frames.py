@@ -1,0 +1,45 @@
+import math
+
+import numpy as np
+import pytest
+
+from fsmc_dynamics.frames import (InvalidMeasurement, OdometryFields, measured_state, odometry_from_state,
+                                  quaternion_from_euler, rotation_matrix, state_from_odometry)
+
+
+def test_quaternion_matches_rotation_matrix():
+    phi, theta, psi = 0.2, -0.3, 1.1
+    x, y, z, w = quaternion_from_euler(phi, theta, psi)
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    assert np.allclose(r, rotation_matrix(phi, theta, psi))
+
+
+def test_round_trip_recovers_state():
+    state = np.array([1, 2, 3, 0.1, -0.2, 0.5, 0.3, -0.4, 0.5, 0.6, -0.7, 0.8])
+    assert np.allclose(measured_state(state), state, atol=1e-12)
+
+
+def test_twist_is_in_body_frame():
+    state = np.zeros(12)
+    state[5] = math.pi / 2  # facing +y
+    state[7] = 1.0  # moving +y in world
+    fields = odometry_from_state(state)
+    assert np.allclose(fields.linear_velocity_body, (1.0, 0.0, 0.0), atol=1e-12)
+
+
+@pytest.mark.parametrize('orientation, fragment', [
+    ((0.0, 0.0, 0.0, 0.0), 'norm'), ((0.0, 0.0, 0.0, 2.0), 'norm'),
+    ((float('nan'), 0.0, 0.0, 1.0), 'orientation.x'),
+])
+def test_bad_orientation_is_rejected(orientation, fragment):
+    fields = OdometryFields((0, 0, 0), orientation, (0, 0, 0), (0, 0, 0))
+    with pytest.raises(InvalidMeasurement, match=fragment):
+        state_from_odometry(fields)
+
+
+def test_huge_values_are_rejected():
+    fields = OdometryFields((1e308, 0, 0), (0, 0, 0, 1), (0, 0, 0), (0, 0, 0))
+    with pytest.raises(InvalidMeasurement, match='position.x'):
+        state_from_odometry(fields)

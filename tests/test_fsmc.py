@@ -1,0 +1,162 @@
+import math
+
+import numpy as np
+import pytest
+
+from fsmc_controller.filters import SecondOrderFilter
+from fsmc_controller.fsmc import (ControllerConfig, FsmcController, FsmcGains, PdGains,
+                                  altitude_virtual_control, attitude_torque, pd_acceleration,
+                                  sliding_surface, smooth_sign, thrust_command, tilt_reference)
+from fsmc_dynamics.frames import measured_state
+from fsmc_dynamics.model import Quadrotor, QuadrotorParams, initial_state
+from fsmc_dynamics.perturbation import Perturbation
+from fsmc_dynamics.validation import ConfigError
+
+PARAMS = QuadrotorParams()
+
+
+def test_smooth_sign_is_the_papers_boundary_layer():
+    assert smooth_sign(0.005, 0.005) == pytest.approx(0.5)
+    assert smooth_sign(-1.0, 0.005) == pytest.approx(-1.0 / 1.005)
+    assert smooth_sign(0.0, 0.005) == 0.0
+
+
+def test_sliding_surface_eq_16():
+    assert sliding_surface(0.2, 0.3, -0.1, 7.0, 1.0) == pytest.approx(0.2 + 7 * 0.3 - 0.1)
+
+
+def test_altitude_law_eqs_32_33_by_hand():
+    p_z = altitude_virtual_control(z_d_ddot=0.5, frac_e_dot=0.1, e_dot=-0.2, s=0.01, lam=7.0, rho=1.0,
+                                   k=10.0, eps=0.005)
+    expected = 0.5 - 7 * 0.1 - 1.0 * (-0.2) - 10 * (0.01 / 0.015)
+    assert p_z == pytest.approx(expected)
+    u1 = thrust_command(p_z, 0.1, -0.2, 1.4, 9.81)
+    assert u1 == pytest.approx(1.4 / (math.cos(0.1) * math.cos(-0.2)) * (expected + 9.81))
+
+
+def test_attitude_torque_eq_42_by_hand():
+    u2 = attitude_torque(0.02, 1.0, 0.3, -0.1, 0.02, 1.0, 1.0, 1.5, 0.005)
+    assert u2 == pytest.approx(0.02 * (1.0 - 0.3 + 0.1 - 1.5 * 0.02 / 0.025))
+
+
+def test_pd_attitude_reference_eqs_38_39_by_hand():
+    a = pd_acceleration(acc_d=0.1, e=0.2, e_dot=-0.1, kp=30.0, kd=5.0)
+    assert a == pytest.approx(0.1 + 0.5 - 6.0)
+    assert tilt_reference(a, 9.81) == pytest.approx(math.atan(a / 9.81))
+
+
+def test_second_order_filter_reaches_step_with_consistent_derivatives():
+    h = 0.001
+    flt = SecondOrderFilter(3.0, 1.0, h, 1)
+    flt.reset_to(np.zeros(1))
+    values, rates = [], []
+    for _ in range(5000):
+        values.append(flt.value[0])
+        rates.append(flt.rate[0])
+        flt.update(np.ones(1))
+    t = np.arange(5000) * h
+    # critically damped step response: 1 - (1 + wn t) e^{-wn t}
+    assert np.allclose(values, 1 - (1 + 3 * t) * np.exp(-3 * t), atol=1e-12)
+    assert np.allclose(np.gradient(values, h)[1:-1], np.array(rates)[1:-1], atol=1e-4)
+
+
+def fly(controller, vehicle, reference, seconds, h, record=None):
+    for k in range(int(round(seconds / h))):
+        u, diag = controller.step(measured_state(vehicle.state), reference(k * h), k * h)
+        if record is not None:
+            record.append((k * h, diag, u))
+        vehicle.advance(k * h, h, u)
+
+
+def test_closed_loop_z_step_converges():
+    h = 0.001
+    controller = FsmcController(PARAMS, ControllerConfig(sample_time=h))
+    vehicle = Quadrotor(PARAMS, initial_state((0.0, 0.0, 0.0)))
+    fly(controller, vehicle, lambda t: np.array([0.0, 0.0, 1.0 if t >= 0.5 else 0.0, 0.0]), 6.0, h)
+    assert vehicle.state[2] == pytest.approx(1.0, abs=1e-3)
+    assert abs(vehicle.state[8]) < 1e-3
+
+
+def test_reaching_condition_holds_outside_boundary_layer_with_bounded_disturbance():
+    # s_z s_z' <= -eta |s_z| (Eq. 22) with |nu_z| <= kappa = 0.5 and k_z = 10
+    h = 0.0002
+    config = ControllerConfig(sample_time=h, fsmc=FsmcGains(alpha=0.5))
+    controller = FsmcController(PARAMS, config)
+    start = initial_state((0.0, 0.0, 0.0))
+    start[8] = 2.0  # e_z = 0, e_z' = 2 m/s: s_z starts at 2
+    disturbance = Perturbation.from_dict({'z': {'offset': -0.3, 'amplitude': 0.2, 'period': 0.5}})
+    vehicle = Quadrotor(PARAMS, start, disturbance)
+    record = []
+    fly(controller, vehicle, lambda t: np.zeros(4), 1.0, h, record)
+    s = np.array([d['s_z'] for _, d, _ in record])
+    saturated = np.array([d['saturated'][0] for _, d, _ in record])
+    s_dot = np.diff(s) / h
+    # The sudden e_z' makes D^alpha e_z' spike (t^-alpha), so u1 first saturates at 0 N:
+    # Eq. 22 is a claim about the unsaturated law, checked wherever u1 is not clipped.
+    assert not saturated[int(0.15 / h):].any()
+    active = (np.abs(s[:-1]) > 10 * config.fsmc.eps) & ~saturated[:-1]
+    eta = 8.0  # k_z (1 - eps/|s|) - kappa >= 10 * 10/11 - 0.5
+    assert active.sum() > 1000
+    assert np.all(s[:-1][active] * s_dot[active] <= -eta * np.abs(s[:-1][active]))
+    assert np.all(np.abs(s[-len(s) // 4:]) < 2 * config.fsmc.eps)  # reached and stays
+
+
+@pytest.mark.parametrize('bad', [float('nan'), float('inf')])
+def test_non_finite_state_gives_safe_command_and_flag(bad):
+    h = 0.001
+    controller = FsmcController(PARAMS, ControllerConfig(sample_time=h))
+    state = initial_state((0, 0, 1))
+    ref = np.array([0.0, 0.0, 1.0, 0.0])
+    controller.step(state, ref)
+    before = controller.fractional.state.copy()
+    broken = state.copy()
+    broken[4] = bad
+    u, diag = controller.step(broken, ref)
+    assert diag['safe_mode']
+    assert np.array_equal(u, [PARAMS.hover_thrust, 0.0, 0.0, 0.0])
+    assert np.array_equal(controller.fractional.state, before)
+    u, diag = controller.step(state, np.array([0.0, float('nan'), 1.0, 0.0]))
+    assert diag['safe_mode'] and np.all(np.isfinite(u))
+    u, diag = controller.step(state, ref)
+    assert not diag['safe_mode'] and np.all(np.isfinite(u))
+
+
+def test_output_is_saturated_and_flagged():
+    controller = FsmcController(PARAMS, ControllerConfig(sample_time=0.001))
+    state = initial_state((0, 0, 0))
+    state[8] = -50.0  # falling fast: asks for far more than 30 N
+    u, diag = controller.step(state, np.zeros(4))
+    assert u[0] == 30.0 and diag['saturated'][0]
+
+
+def test_batch_members_match_single_controllers():
+    h = 0.001
+    gains = FsmcGains(alpha=np.array([0.3, 0.7]), lambda_z=np.array([7.0, 3.0]))
+    batch = FsmcController(PARAMS, ControllerConfig(sample_time=h, fsmc=gains), batch=2)
+    singles = [FsmcController(PARAMS, ControllerConfig(sample_time=h, fsmc=FsmcGains(alpha=a, lambda_z=l)))
+               for a, l in ((0.3, 7.0), (0.7, 3.0))]
+    rng = np.random.default_rng(3)
+    for _ in range(50):
+        states = rng.normal(size=(2, 12)) * 0.1
+        refs = rng.normal(size=(2, 4)) * 0.1
+        u, _ = batch.step(states, refs)
+        for i in range(2):
+            assert np.allclose(u[i], singles[i].step(states[i], refs[i])[0], rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize('spec, fragment', [
+    ({'fsmc': {'alpha': 1.2}}, 'controller.fsmc.alpha'),
+    ({'fsmc': {'lambda_z': -1}}, 'controller.fsmc.lambda_z'),
+    ({'fsmc': {'lamda_z': 1}}, 'lamda_z'),
+    ({'pd': {'kp_x': float('nan')}}, 'controller.pd.kp_x'),
+    ({'max_tilt': 2.0}, 'max_tilt'),
+    ({'gains': {}}, 'gains'),
+])
+def test_bad_controller_config_names_the_key(spec, fragment):
+    with pytest.raises(ConfigError, match=fragment.replace('.', r'\.')):
+        ControllerConfig.from_dict(spec)
+
+
+def test_pd_gains_reject_negative():
+    with pytest.raises(ConfigError, match='kd_y'):
+        PdGains(kd_y=-1.0)
