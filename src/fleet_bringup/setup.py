@@ -21,5 +21,6 @@ setup(
     maintainer_email='fleet@example.org',
     description='The fleet CLI: scenarios, orchestration, offline simulation, recording, topic tools and reports.',
     license='Apache-2.0',
-    entry_points={'console_scripts': ['fleet = fleet_bringup.cli:main']},
+    entry_points={'console_scripts': ['fleet = fleet_bringup.cli:main',
+                                     'fleet_container = fleet_bringup.container:main']},
 )

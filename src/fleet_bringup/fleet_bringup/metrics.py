@@ -99,8 +99,8 @@ def vehicle_metrics(record: VehicleRecord, scenario: Scenario) -> dict[str, Any]
             for axis in ('x', 'y', 'z', 'phi', 'theta', 'psi')}
     metrics['control_effort'] = control_effort(record, scenario.model.hover_thrust)
     metrics['saturation_fraction'] = {
-        f'u{i + 1}': float(np.mean(record.diag(f'saturated_u{i + 1}'))) for i in range(4)}
-    metrics['safe_mode_samples'] = int(np.sum(record.diag('safe_mode')))
+        f'u{i + 1}': float(np.nanmean(record.diag(f'saturated_u{i + 1}'))) for i in range(4)}
+    metrics['safe_mode_samples'] = int(np.nansum(record.diag('safe_mode')))
     metrics['finite'] = bool(np.all(np.isfinite(record.state)))
     return metrics
 

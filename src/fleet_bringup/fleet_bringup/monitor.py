@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 
 from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
 from fsmc_dynamics.messages import odometry_fields, pose_reference, stamp_ns_of, wrench_input
-from fsmc_dynamics.ros_common import qos_for
+from fsmc_dynamics.ros_common import lean_subscription, qos_for
 from fsmc_dynamics.timing import SimClock
 
 from .record import CONTROLLER_STATE_FIELDS, RunRecord, VehicleRecord
@@ -42,11 +42,11 @@ class FleetMonitor(Node):
         qos = qos_for(mode)
         for vehicle in scenario.vehicles:
             name = vehicle.name
-            self.create_subscription(Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos)
-            self.create_subscription(WrenchStamped, f'/{name}/cmd_wrench', lambda m, v=name: self.on_cmd(v, m), qos)
-            self.create_subscription(JointState, f'/{name}/controller_state',
+            lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos)
+            lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench', lambda m, v=name: self.on_cmd(v, m), qos)
+            lean_subscription(self, JointState, f'/{name}/controller_state',
                                      lambda m, v=name: self.on_state(v, m), qos)
-            self.create_subscription(PoseStamped, f'/{name}/reference_pose',
+            lean_subscription(self, PoseStamped, f'/{name}/reference_pose',
                                      lambda m, v=name: self.on_reference(v, m), qos)
 
     def _tick(self, vehicle: str, topic: str, stamp) -> int | None:
@@ -109,12 +109,21 @@ class FleetMonitor(Node):
                 names.append(f'/{vehicle}/controller')
         return names or ['/planner']
 
-    def graph_complete(self) -> tuple[bool, list[str]]:
+    # subscribers each topic needs before the lockstep may start (this monitor included)
+    EXPECTED_SUBSCRIBERS = {'odom': 3, 'cmd_wrench': 2, 'controller_state': 1, 'reference_pose': 2}
+
+    def graph_complete(self, extra_subscribers: int = 0) -> tuple[bool, list[str]]:
+        """Every fleet topic has its publisher and all its subscribers (``extra`` for a
+        recorder in this process)."""
         missing = []
         for vehicle in self.scenario.vehicles:
-            for topic in ('odom', 'cmd_wrench', 'controller_state', 'reference_pose'):
-                if self.count_publishers(f'/{vehicle.name}/{topic}') == 0:
-                    missing.append(f'/{vehicle.name}/{topic}')
+            for topic, expected in self.EXPECTED_SUBSCRIBERS.items():
+                name = f'/{vehicle.name}/{topic}'
+                if self.count_publishers(name) == 0:
+                    missing.append(f'{name} (no publisher)')
+                elif self.count_subscribers(name) < expected + extra_subscribers:
+                    missing.append(f'{name} ({self.count_subscribers(name)} of {expected + extra_subscribers} '
+                                   'subscribers)')
         return not missing, missing
 
     def build_record(self, wall_time: float) -> RunRecord:

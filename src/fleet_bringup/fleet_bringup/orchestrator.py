@@ -53,30 +53,57 @@ def executable(name: str) -> str:
     return str(local) if local.exists() else name
 
 
-def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | None) -> list[NodeProcess]:
+LAYOUTS = ('per-node', 'per-vehicle', 'single')
+
+
+def group_nodes(names: list[str], layout: str) -> list[list[str]]:
+    """Which nodes share a process: one each, one per vehicle (+ the planner), or all."""
+    if layout == 'per-node':
+        return [[name] for name in names]
+    if layout == 'single':
+        return [list(names)]
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        parts = name.strip('/').split('/')
+        groups.setdefault(parts[0] if len(parts) == 2 else name, []).append(name)
+    return list(groups.values())
+
+
+def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | None,
+                   layout: str = 'per-node') -> list[NodeProcess]:
+    if layout not in LAYOUTS:
+        raise ConfigError(f'--processes: expected one of {list(LAYOUTS)}, got {layout!r}')
     params_dir = out / 'params'
     logs = out / 'logs'
     params_dir.mkdir(parents=True, exist_ok=True)
     logs.mkdir(parents=True, exist_ok=True)
-    planned = []
+    params_paths = {}
     for node, parameters in node_parameters(scenario, mode).items():
-        parts = node.strip('/').split('/')
-        namespace, kind = ('/' + parts[0], parts[1]) if len(parts) == 2 else ('/', parts[0])
-        file_name = node.strip('/').replace('/', '_')
-        params_path = params_dir / f'{file_name}.yaml'
-        params_path.write_text(params_file_text(node, parameters))
-        args = [executable(EXECUTABLES[kind]), '--ros-args', '-r', f'__ns:={namespace}', '-r', f'__node:={kind}',
-                '--params-file', str(params_path)]
-        planned.append(NodeProcess(node, args, logs / f'{file_name}.log'))
+        params_paths[node] = params_dir / f'{node.strip("/").replace("/", "_")}.yaml'
+        params_paths[node].write_text(params_file_text(node, parameters))
+    names = list(params_paths)
     if only:
         wanted = set()
         for item in only:
             item = item.strip().strip('/')
-            matches = [p for p in planned if p.name.strip('/') == item or p.name.strip('/').startswith(item + '/')]
+            matches = [n for n in names if n.strip('/') == item or n.strip('/').startswith(item + '/')]
             if not matches:
-                raise ConfigError(f'--only: no node named {item!r}; nodes are {[p.name for p in planned]}')
-            wanted.update(p.name for p in matches)
-        planned = [p for p in planned if p.name in wanted]
+                raise ConfigError(f'--only: no node named {item!r}; nodes are {names}')
+            wanted.update(matches)
+        names = [n for n in names if n in wanted]
+    planned = []
+    for group in group_nodes(names, layout):
+        label = '_'.join(n.strip('/').replace('/', '_') for n in group) if len(group) < 4 else 'fleet'
+        if len(group) == 1:
+            parts = group[0].strip('/').split('/')
+            namespace, kind = ('/' + parts[0], parts[1]) if len(parts) == 2 else ('/', parts[0])
+            args = [executable(EXECUTABLES[kind]), '--ros-args', '-r', f'__ns:={namespace}', '-r', f'__node:={kind}',
+                    '--params-file', str(params_paths[group[0]])]
+        else:
+            args = [executable('fleet_container'), '--nodes', ','.join(group), '--ros-args']
+            for node in group:
+                args += ['--params-file', str(params_paths[node])]
+        planned.append(NodeProcess(','.join(group), args, logs / f'{label}.log'))
     return planned
 
 
@@ -140,6 +167,7 @@ class RunOptions:
     restart: bool = False
     record: bool = False
     record_topics: list[str] | None = None
+    layout: str = 'per-node'
     extra: dict = field(default_factory=dict)
 
 
@@ -168,7 +196,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     from .report import write_report
 
     scenario, out = options.scenario, options.out
-    nodes = plan_processes(scenario, options.mode, out, options.only)
+    nodes = plan_processes(scenario, options.mode, out, options.only, options.layout)
     env = child_environment(domain)
     interrupted: list[int] = []
 
@@ -197,7 +225,9 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         (out / 'pids.json').write_text(json.dumps({n.name: n.pid for n in nodes}, indent=2))
         print(f'fleet: started {len(nodes)} node processes: ' + ', '.join(f'{n.name} (pid {n.pid})' for n in nodes),
               flush=True)
-        _wait_for_graph(monitor, nodes, scenario, interrupted, env)
+        _wait_for_graph(monitor, nodes, scenario, interrupted, 1 if recorder is not None else 0)
+        time.sleep(0.5)  # let every writer finish matching what the graph already shows
+        _publish_start(monitor)
         started = time.monotonic()
         _supervise(monitor, nodes, scenario, options, interrupted, env, started)
     except RunFailed as error:
@@ -250,7 +280,15 @@ def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[st
         raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
 
 
-def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, env) -> None:
+def _publish_start(monitor) -> None:
+    from std_msgs.msg import Empty
+
+    from fsmc_dynamics.ros_common import START_QOS, START_TOPIC
+    publisher = monitor.create_publisher(Empty, START_TOPIC, START_QOS)
+    publisher.publish(Empty())
+
+
+def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscribers: int) -> None:
     deadline = time.monotonic() + scenario.timeouts.startup
     while True:
         if interrupted:
@@ -259,7 +297,7 @@ def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, env) -> Non
             if node.process.poll() is not None:
                 raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {node.process.returncode} '
                                 f'during start-up; log tail:\n{log_tail(node)}')
-        complete, missing = monitor.graph_complete()
+        complete, missing = monitor.graph_complete(extra_subscribers)
         if complete:
             return
         if time.monotonic() > deadline:
@@ -305,6 +343,8 @@ def add_run_parser(sub) -> None:
     run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one is reserved)')
     run.add_argument('--only', help='comma-separated nodes to start here (e.g. planner,uav1): the rest runs elsewhere')
     run.add_argument('--params', help='controller params YAML (e.g. a tuned best_params.yaml)')
+    run.add_argument('--processes', choices=LAYOUTS, default='per-node',
+                     help='how nodes share OS processes (default per-node)')
     run.add_argument('--restart', action='store_true', help='restart a node that dies instead of failing')
     run.add_argument('--record', action='store_true', help='record a rosbag2 (MCAP) bag in OUT/bag')
     run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
@@ -318,6 +358,6 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise ConfigError(f'--domain-id: must be in [0, 232], got {args.domain_id}')
     options = RunOptions(scenario=scenario, out=Path(args.out), mode=args.mode, domain_id=args.domain_id,
                          only=args.only.split(',') if args.only else None, progress=not args.quiet,
-                         restart=args.restart, record=args.record,
+                         restart=args.restart, record=args.record, layout=args.processes,
                          record_topics=args.topics.split(',') if args.topics else None)
     return run_fleet(options)

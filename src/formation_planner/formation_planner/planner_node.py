@@ -11,20 +11,19 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
 from fsmc_dynamics.lockstep import PlannerBarrier
 from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
-from fsmc_dynamics.ros_common import CLOCK_QOS, DiagnosticsReporter, qos_for
+from fsmc_dynamics.ros_common import (CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription, qos_for,
+                                     run_node)
 from fsmc_dynamics.timing import SimClock
 
 from .fleet_planner import FleetPlanner
@@ -36,8 +35,8 @@ FORMATION_DEFAULTS = {'radius': 1.5, 'spacing': 0.0, 'sensing_range': 10.0, 'k_a
 
 
 class PlannerNode(Node):
-    def __init__(self) -> None:
-        super().__init__('planner')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('planner', **kwargs)
         self.vehicles = list(self.declare_parameter('vehicles', ['uav0']).value)
         self.leader = self.declare_parameter('leader', self.vehicles[0]).value
         mission = LeaderMission.from_dict(yaml.safe_load(self.declare_parameter(
@@ -62,12 +61,12 @@ class PlannerNode(Node):
         self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks)
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
-        self.reference_pubs = {v: self.create_publisher(PoseStamped, f'/{v}/reference_pose', qos)
+        self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
                                for v in self.vehicles}
         self.clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
         for vehicle in self.vehicles:
-            self.create_subscription(Odometry, f'/{vehicle}/odom',
+            lean_subscription(self, Odometry, f'/{vehicle}/odom',
                                      lambda msg, v=vehicle: self.on_odometry(v, msg), qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._waiting_since = self._started = time.monotonic()
@@ -146,17 +145,7 @@ class PlannerNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlannerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PlannerNode, args)
 
 
 if __name__ == '__main__':

@@ -9,10 +9,8 @@ lockstep which ticks carry a new reference.
 from __future__ import annotations
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -20,7 +18,8 @@ from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
 from fsmc_dynamics.lockstep import ControllerLockstep
 from fsmc_dynamics.messages import (named_values_message, odometry_fields, pose_reference, stamp_ns_of,
                                     wrench_message)
-from fsmc_dynamics.ros_common import DiagnosticsReporter, declare_model, qos_for
+from fsmc_dynamics.ros_common import (DiagnosticsReporter, declare_model, lean_publisher, lean_subscription,
+                                     qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 
 from .fsmc import CONTROLLER_STATE_FIELDS, ControllerConfig, FsmcController, diagnostics_vector
@@ -45,8 +44,8 @@ def declare_controller_config(node: Node, sample_time: float) -> ControllerConfi
 
 
 class ControllerNode(Node):
-    def __init__(self) -> None:
-        super().__init__('controller')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('controller', **kwargs)
         model = declare_model(self)
         sample_time = self.declare_parameter('sample_time', 0.001).value
         planner_period = self.declare_parameter('planner_period', 0.02).value
@@ -62,10 +61,10 @@ class ControllerNode(Node):
         self.frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
-        self.cmd_pub = self.create_publisher(WrenchStamped, 'cmd_wrench', qos)
-        self.state_pub = self.create_publisher(JointState, 'controller_state', qos)
-        self.create_subscription(Odometry, 'odom', self.on_odometry, qos)
-        self.create_subscription(PoseStamped, 'reference_pose', self.on_reference, qos)
+        self.cmd_pub = lean_publisher(self, WrenchStamped, 'cmd_wrench', qos)
+        self.state_pub = lean_publisher(self, JointState, 'controller_state', qos)
+        lean_subscription(self, Odometry, 'odom', self.on_odometry, qos)
+        lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
 
     def measure(self, msg: Odometry) -> np.ndarray | None:
@@ -134,17 +133,7 @@ class ControllerNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ControllerNode, args)
 
 
 if __name__ == '__main__':

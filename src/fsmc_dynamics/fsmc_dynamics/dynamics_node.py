@@ -3,21 +3,21 @@
 Subscribes ``cmd_wrench``; publishes ``odom`` and ``rotor_speeds`` in its namespace.
 Parameters: ``model.*``, ``initial_position``, ``initial_yaw``, ``perturbation`` (YAML
 text in the scenario's format), ``sample_time``, ``duration`` (0 = unbounded),
-``mode`` (lockstep | realtime), ``resend_period`` (wall s, lockstep recovery).
+``mode`` (lockstep | realtime), ``resend_period`` (wall s, lockstep recovery),
+``wait_for_start`` (lockstep: hold the first odometry until ``/fleet/start``).
 """
 from __future__ import annotations
 
 import math
 
 import numpy as np
-import rclpy
 import yaml
 from geometry_msgs.msg import WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Empty
 
 from .frames import odometry_from_state
 from .lockstep import DynamicsLockstep
@@ -25,15 +25,16 @@ from .messages import odometry_message, rotor_speeds_message, stamp_ns_of, wrenc
 from .mixer import rotor_speeds_from_wrench
 from .model import Quadrotor, initial_state
 from .perturbation import Perturbation
-from .ros_common import DiagnosticsReporter, declare_model, qos_for
+from .ros_common import (START_QOS, START_TOPIC, DiagnosticsReporter, declare_model, lean_publisher,
+                         lean_subscription, qos_for, run_node)
 from .timing import SimClock
 
 MAX_ABS_INPUT = 1e4  # anything beyond is not a command but a corrupted message
 
 
 class DynamicsNode(Node):
-    def __init__(self) -> None:
-        super().__init__('dynamics')
+    def __init__(self, **kwargs) -> None:
+        super().__init__('dynamics', **kwargs)
         model = declare_model(self)
         position = self.declare_parameter('initial_position', [0.0, 0.0, 0.0]).value
         yaw = self.declare_parameter('initial_yaw', 0.0).value
@@ -43,6 +44,8 @@ class DynamicsNode(Node):
         self.mode = self.declare_parameter('mode', 'lockstep').value
         resend_period = self.declare_parameter('resend_period', 0.25).value
         substeps = self.declare_parameter('substeps', 1).value
+        # under `fleet run` the first odometry waits until every subscriber is matched
+        wait_for_start = self.declare_parameter('wait_for_start', False).value
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
 
@@ -54,14 +57,18 @@ class DynamicsNode(Node):
         self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
-        self.odom_pub = self.create_publisher(Odometry, 'odom', qos)
-        self.rotor_pub = self.create_publisher(JointState, 'rotor_speeds', qos)
-        self.create_subscription(WrenchStamped, 'cmd_wrench', self.on_command, qos)
+        self.odom_pub = lean_publisher(self, Odometry, 'odom', qos)
+        self.rotor_pub = lean_publisher(self, JointState, 'rotor_speeds', qos)
+        lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         if self.mode == 'lockstep':
             self._progress_seen = -1
+            self.started = not wait_for_start
             self.create_timer(resend_period, self.resend_if_stalled, clock=steady)
-            self.publish_state()
+            if self.started:
+                self.publish_state()
+            else:
+                self.create_subscription(Empty, START_TOPIC, self.on_start, START_QOS)
         else:
             self.create_timer(sample_time, self.realtime_step, clock=steady)
         self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
@@ -109,8 +116,13 @@ class DynamicsNode(Node):
         if not self.lockstep.finished:
             self.publish_state()
 
+    def on_start(self, msg: Empty) -> None:
+        if not self.started:
+            self.started = True
+            self.publish_state()
+
     def resend_if_stalled(self) -> None:
-        if self.lockstep.finished:
+        if self.lockstep.finished or not self.started:
             return
         if self.lockstep.tick == self._progress_seen:
             self.publish_state()
@@ -123,17 +135,7 @@ class DynamicsNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = DynamicsNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(DynamicsNode, args)
 
 
 if __name__ == '__main__':

@@ -5,6 +5,7 @@ import time
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
@@ -17,7 +18,23 @@ LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=Histor
 REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
                           depth=5, durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
+# /fleet/start is latched so a node that comes up late still sees it
+START_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+START_TOPIC = '/fleet/start'
 DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50)
+
+
+def lean_publisher(node: Node, msg_type, topic: str, qos: QoSProfile):
+    """A publisher without QoS-event handlers: each handler is one more entity the
+    executor rebuilds into its wait set on every wake-up (a measured hot spot)."""
+    return node.create_publisher(msg_type, topic, qos,
+                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+
+
+def lean_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):
+    return node.create_subscription(msg_type, topic, callback, qos, raw=raw,
+                                    event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
 
 def qos_for(mode: str) -> QoSProfile:
@@ -68,3 +85,28 @@ class DiagnosticsReporter:
         array = DiagnosticArray(status=[status])
         array.header.stamp = self._node.get_clock().now().to_msg()
         self._pub.publish(array)
+
+
+def run_node(factory, args=None) -> None:
+    """``main()`` body shared by the nodes: init, spin, clean shutdown on SIGINT/SIGTERM.
+
+    SingleThreadedExecutor: rclpy's experimental EventsExecutor is faster but was seen
+    here to ignore SIGTERM and spin at full CPU, so it is not used.
+    """
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    rclpy.init(args=args)
+    node = None
+    executor = SingleThreadedExecutor()
+    try:
+        node = factory()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

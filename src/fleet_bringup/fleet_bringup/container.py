@@ -1,0 +1,62 @@
+"""``fleet_container``: several fleet nodes in one process sharing one executor.
+
+The Python counterpart of a ROS 2 component container: ``fleet_container --nodes
+/uav0/dynamics,/uav0/controller --ros-args --params-file A --params-file B``. Each node
+keeps its own name, namespace and parameters, so topics and results are those of the
+one-process-per-node layout.
+"""
+from __future__ import annotations
+
+import sys
+
+import rclpy
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+
+def node_classes() -> dict:
+    from formation_planner.planner_node import PlannerNode
+    from fsmc_controller.controller_node import ControllerNode
+    from fsmc_dynamics.dynamics_node import DynamicsNode
+    return {'dynamics': DynamicsNode, 'controller': ControllerNode, 'planner': PlannerNode}
+
+
+def parse_nodes(text: str) -> list[tuple[str, str]]:
+    """'/uav0/dynamics,/planner' -> [('/uav0', 'dynamics'), ('/', 'planner')]."""
+    specs = []
+    for item in text.split(','):
+        parts = item.strip().strip('/').split('/')
+        kind = parts[-1]
+        if kind not in ('dynamics', 'controller', 'planner') or len(parts) > 2:
+            raise SystemExit(f'fleet_container: bad node {item!r}; expected [/NS/]dynamics|controller|planner')
+        specs.append(('/' + parts[0] if len(parts) == 2 else '/', kind))
+    return specs
+
+
+def main(args=None) -> None:
+    argv = list(sys.argv[1:] if args is None else args)
+    if '--nodes' not in argv:
+        raise SystemExit('usage: fleet_container --nodes NS/KIND[,NS/KIND...] [--ros-args ...]')
+    index = argv.index('--nodes')
+    specs = parse_nodes(argv[index + 1])
+    ros_args = argv[:index] + argv[index + 2:]
+    rclpy.init(args=['fleet_container', *ros_args])
+    classes = node_classes()
+    nodes = []
+    executor = SingleThreadedExecutor()
+    try:
+        for namespace, kind in specs:
+            node = classes[kind](namespace=namespace)
+            nodes.append(node)
+            executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        for node in nodes:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
