@@ -60,8 +60,9 @@ def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
                'mission': yaml.safe_dump(mission, default_flow_style=True).strip(),
                'step_timeout': scenario.timeouts.step, 'stale_odometry': scenario.timeouts.stale_odometry}
     if scenario.formation is not None:
-        planner.update({f'formation.{item.name}': float(getattr(scenario.formation, item.name))
-                        for item in fields(scenario.formation)})
+        planner.update({f'formation.{item.name}': getattr(scenario.formation, item.name)
+                        if isinstance(getattr(scenario.formation, item.name), str)
+                        else float(getattr(scenario.formation, item.name)) for item in fields(scenario.formation)})
     nodes['/planner'] = planner
     return nodes
 

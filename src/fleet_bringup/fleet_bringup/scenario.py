@@ -29,7 +29,7 @@ TOP_LEVEL_KEYS = {'name', 'description', 'duration', 'sample_time', 'planner_per
                   'sweep_defaults'}
 VEHICLE_KEYS = {'name', 'role', 'initial_position', 'initial_yaw', 'perturbation'}
 FORMATION_KEYS = {'radius', 'spacing', 'sensing_range', 'k_a', 'k_r', 'damping', 'max_speed',
-                  'max_acceleration', 'heading_weight'}
+                  'max_acceleration', 'heading_weight', 'plane'}
 TIMEOUT_KEYS = {'step', 'startup', 'stale_odometry'}
 
 

@@ -31,7 +31,8 @@ from .mission import LeaderMission
 from .potential_field import FormationParams
 
 FORMATION_DEFAULTS = {'radius': 1.5, 'spacing': 0.0, 'sensing_range': 10.0, 'k_a': 0.5, 'k_r': 0.5,
-                      'damping': 1.4, 'max_speed': 1.0, 'max_acceleration': 1.0, 'heading_weight': 1.0}
+                      'damping': 1.4, 'max_speed': 1.0, 'max_acceleration': 1.0, 'heading_weight': 1.0,
+                      'plane': '3d'}
 
 
 class PlannerNode(Node):

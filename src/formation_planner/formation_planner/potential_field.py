@@ -84,8 +84,11 @@ class FormationParams:
     max_speed: float = 1.0
     max_acceleration: float = 1.0
     heading_weight: float = 1.0
+    plane: str = '3d'
 
     def __post_init__(self) -> None:
+        if self.plane not in ('3d', 'horizontal'):
+            raise ConfigError(f"plane: expected '3d' or 'horizontal', got {self.plane!r}")
         require_positive('radius', self.radius)
         require_positive('spacing', self.spacing)
         require_positive('sensing_range', self.sensing_range)
@@ -120,8 +123,14 @@ def formation_force(index: int, poses: np.ndarray, leader_pose: np.ndarray, velo
 
     ``poses`` is (n, 4) of all followers' P = [x, y, z, psi]. Neighbours farther than the
     sensing range D are ignored; the leader is always sensed.
+
+    ``plane = '3d'`` is the paper's field on the 4-D distance of Eq. 55. With
+    ``'horizontal'`` the distances leave out z and a spring -k_a (z_i - z_o) holds the
+    leader's altitude instead: only then must n followers at R with neighbours >= d form
+    the regular polygon (on a sphere, six points spread out in 3-D instead of a ring).
     """
-    weights = np.array([1.0, 1.0, 1.0, params.heading_weight])
+    horizontal = params.plane == 'horizontal'
+    weights = np.array([1.0, 1.0, 0.0 if horizontal else 1.0, params.heading_weight])
     p_i = poses[index] * weights
     force = attractive_force(p_i, leader_pose * weights, params.radius, params.k_a)
     for j, p_j in enumerate(poses):
@@ -131,6 +140,8 @@ def formation_force(index: int, poses: np.ndarray, leader_pose: np.ndarray, velo
         if np.linalg.norm(p_i - p_j) > params.sensing_range:
             continue
         force = force + repulsive_force(p_i, p_j, params.spacing, params.k_r)
+    if horizontal:
+        force[2] = -params.k_a * (poses[index][2] - leader_pose[2])
     return force + damping_action(velocity, params.damping)
 
 

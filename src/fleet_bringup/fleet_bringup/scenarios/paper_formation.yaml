@@ -1,11 +1,12 @@
 # Section IV-C: leader + 3 followers, Table 2 (GA) gains, k = (2, 5, 5, 10),
 # R = 1.5 m, n = 3, d = 2 R sin(pi / n) = 2.598 m. The leader steps through the
-# paper's waypoints; the hold time per waypoint (30 s) is our choice (the paper
-# reports ~13 s to relocate after each move).
+# paper's waypoints; the hold per waypoint (20 s) is our choice (the paper reports
+# ~13 s to relocate after each move). Sample time 2 ms: with Table 2's k the sampled
+# boundary layers stay bounded (README, "Time"), and it halves the lockstep traffic.
 name: paper_formation
 description: Leader + 3 followers in formation, potential fields + FSMC (Section IV-C, Figures 10-18)
-duration: 180.0
-sample_time: 0.001
+duration: 120.0
+sample_time: 0.002
 planner_period: 0.02
 controller: &table2
   fsmc: {lambda_z: 1.0, lambda_phi: 1.6, lambda_theta: 3.8, lambda_psi: 7.0,
@@ -21,11 +22,11 @@ vehicles:
 mission:
   waypoints:
     - {time: 0, position: [1, 1, 3]}
-    - {time: 30, position: [2, 2, 3]}
-    - {time: 60, position: [3, 3, 3]}
-    - {time: 90, position: [4, 4, 3]}
-    - {time: 120, position: [5, 5, 3]}
-    - {time: 150, position: [6, 6, 3]}
+    - {time: 20, position: [2, 2, 3]}
+    - {time: 40, position: [3, 3, 3]}
+    - {time: 60, position: [4, 4, 3]}
+    - {time: 80, position: [5, 5, 3]}
+    - {time: 100, position: [6, 6, 3]}
 formation:
   radius: 1.5            # R; d follows from Eq. 47
   sensing_range: 10.0    # D

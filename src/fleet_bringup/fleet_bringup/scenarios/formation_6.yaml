@@ -1,0 +1,40 @@
+# Section IV-C: leader + 3 followers, Table 2 (GA) gains, k = (2, 5, 5, 10),
+# R = 1.5 m, n = 3, d = 2 R sin(pi / n) = 2.598 m. The leader steps through the
+# paper's waypoints; the hold per waypoint (20 s) is our choice (the paper reports
+# ~13 s to relocate after each move). Sample time 2 ms: with Table 2's k the sampled
+# boundary layers stay bounded (README, "Time"), and it halves the lockstep traffic.
+name: formation_6
+description: Leader + 6 followers on a hexagon (R = d = 1.5 m by Eq. 47), same mission and gains
+duration: 120.0
+sample_time: 0.002
+planner_period: 0.02
+controller: &table2
+  fsmc: {lambda_z: 1.0, lambda_phi: 1.6, lambda_theta: 3.8, lambda_psi: 7.0,
+         rho_z: 0.012, rho_phi: 0.14, rho_theta: 0.11, rho_psi: 0.84,
+         k_z: 2, k_phi: 5, k_theta: 5, k_psi: 10, alpha: 0.0124, eps: 0.005}
+  pd: {kp_x: 44.3, kd_x: 38.2, kp_y: 85.9, kd_y: 15.5}
+  reference_bandwidth: [3.0, 3.0, 3.0, 3.0]
+vehicles:
+  - {name: uav0, role: leader, initial_position: [-1, 0, 0]}
+  - {name: uav1, role: follower, initial_position: [0, 0, 0]}
+  - {name: uav2, role: follower, initial_position: [1, 0, 0]}
+  - {name: uav3, role: follower, initial_position: [0, 2, 0]}
+  - {name: uav4, role: follower, initial_position: [2, 0, 0]}
+  - {name: uav5, role: follower, initial_position: [-1, 2, 0]}
+  - {name: uav6, role: follower, initial_position: [2, 2, 0]}
+mission:
+  waypoints:
+    - {time: 0, position: [1, 1, 3]}
+    - {time: 20, position: [2, 2, 3]}
+    - {time: 40, position: [3, 3, 3]}
+    - {time: 60, position: [4, 4, 3]}
+    - {time: 80, position: [5, 5, 3]}
+    - {time: 100, position: [6, 6, 3]}
+formation:
+  radius: 1.5            # R; d follows from Eq. 47
+  sensing_range: 10.0    # D
+  k_a: 0.5
+  k_r: 0.5
+  damping: 1.4
+  max_speed: 1.0
+  max_acceleration: 1.0

@@ -1,0 +1,60 @@
+from fsmc_dynamics.lockstep import ControllerLockstep, DynamicsLockstep, PlannerBarrier
+from fsmc_dynamics.timing import SimClock
+
+CLOCK = SimClock(1_000_000, planner_period_ticks=10)
+
+
+def test_timing_is_integer_exact():
+    clock = SimClock.from_seconds(0.002, 0.02)
+    assert clock.planner_period_ticks == 10
+    assert clock.stamp_ns(12345) == 24_690_000_000
+    assert clock.tick_of(clock.stamp_ns(777)) == 777
+    assert clock.tick_of(1_500_001) is None
+    assert clock.ticks_for(2.0) == 1000
+
+
+def test_dynamics_advances_once_per_tick():
+    lockstep = DynamicsLockstep(CLOCK, ticks=3)
+    assert lockstep.on_command(CLOCK.stamp_ns(0)) == 'advance'
+    lockstep.advanced()
+    assert lockstep.on_command(CLOCK.stamp_ns(0)) == 'old'
+    assert lockstep.on_command(CLOCK.stamp_ns(5)) == 'unexpected'
+    assert lockstep.on_command(CLOCK.stamp_ns(1) + 1) == 'unexpected'
+    lockstep.advanced()
+    lockstep.advanced()
+    assert lockstep.finished
+    assert lockstep.on_command(CLOCK.stamp_ns(3)) == 'unexpected'
+
+
+def test_controller_waits_for_reference_on_planner_ticks_only():
+    lockstep = ControllerLockstep(CLOCK)
+    assert lockstep.on_odometry(CLOCK.stamp_ns(0), 'odom0') == 'wait'
+    assert lockstep.on_reference(CLOCK.stamp_ns(0), 'ref0') == 'step'
+    tick, measurement, reference = lockstep.take()
+    assert (tick, measurement, reference) == (0, 'odom0', 'ref0')
+    lockstep.answered(0, 'cmd0')
+    assert lockstep.on_odometry(CLOCK.stamp_ns(0), 'odom0') == 'repeat'
+    assert lockstep.on_odometry(CLOCK.stamp_ns(1), 'odom1') == 'step'  # held reference
+    assert lockstep.take()[2] == 'ref0'
+    lockstep.answered(1, 'cmd1')
+    assert lockstep.on_odometry(CLOCK.stamp_ns(10), 'odom10') == 'wait'
+    assert lockstep.on_reference(CLOCK.stamp_ns(3), 'bad') == 'unexpected'  # not a planner tick
+    assert lockstep.on_reference(CLOCK.stamp_ns(10), 'ref10') == 'step'
+    assert lockstep.take()[2] == 'ref10'
+    assert 0 not in lockstep.references
+
+
+def test_planner_barrier_needs_every_vehicle():
+    barrier = PlannerBarrier(CLOCK, ('a', 'b'), ticks=20)
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(0), 1) == 'collecting'
+    assert barrier.missing() == ['b']
+    assert barrier.on_odometry('b', CLOCK.stamp_ns(3), 1) == 'ignore'
+    assert barrier.on_odometry('b', CLOCK.stamp_ns(0), 2) == 'ready'
+    barrier.published('refs0')
+    assert barrier.tick == 10
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(0), 1) == 'repeat'
+    assert barrier.on_odometry('z', CLOCK.stamp_ns(10), 1) == 'ignore'
+    barrier.on_odometry('a', CLOCK.stamp_ns(10), 1)
+    barrier.on_odometry('b', CLOCK.stamp_ns(10), 1)
+    barrier.published('refs10')
+    assert barrier.finished
