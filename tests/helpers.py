@@ -23,3 +23,54 @@ def fleet(args, env, processes, timeout=600):
 
 def metrics(out_dir: Path) -> dict:
     return json.loads((Path(out_dir) / 'metrics.json').read_text())
+
+
+class RosProbe:
+    """An rclpy node inside the test process, on the test's isolated domain."""
+
+    def __init__(self, env: dict) -> None:
+        import os
+
+        import rclpy
+        self._saved = {k: os.environ.get(k) for k in ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')}
+        os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID']
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('test_probe', context=self.context)
+        from rclpy.executors import SingleThreadedExecutor
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.received: dict[str, list] = {}
+
+    def listen(self, msg_type, topic: str, qos=None):
+        from fsmc_dynamics.ros_common import LOCKSTEP_QOS
+        self.received[topic] = []
+        self.node.create_subscription(msg_type, topic, self.received[topic].append, qos or LOCKSTEP_QOS)
+        return self.received[topic]
+
+    def publisher(self, msg_type, topic: str, qos=None):
+        from fsmc_dynamics.ros_common import LOCKSTEP_QOS
+        return self.node.create_publisher(msg_type, topic, qos or LOCKSTEP_QOS)
+
+    def spin_until(self, predicate, timeout: float = 30.0) -> bool:
+        import time
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return True
+            self.executor.spin_once(timeout_sec=0.05)
+        return predicate()
+
+    def close(self) -> None:
+        import os
+
+        import rclpy
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+        for key, value in self._saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value

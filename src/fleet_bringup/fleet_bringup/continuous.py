@@ -51,9 +51,8 @@ def simulate_continuous(scenario: Scenario, times: np.ndarray, rtol: float = 1e-
                                ref_filter.rate, ref_filter.acceleration(flat_reference),
                                att_filter.rate, att_filter.acceleration(attitude_raw)])
 
-    reference0 = scenario.mission.reference(0.0)
-    y0 = np.concatenate([initial_state(leader.initial_position, leader.initial_yaw), np.zeros(n_frac),
-                         reference0, np.zeros(4), np.zeros(2), np.zeros(2)])
+    start = initial_state(leader.initial_position, leader.initial_yaw)
+    y0 = np.concatenate([start, np.zeros(n_frac), start[[0, 1, 2, 5]], np.zeros(4), np.zeros(2), np.zeros(2)])
     ref_filter.initialised = True
     breaks = sorted({0.0, float(times[-1]), *[t for t in scenario.mission.step_times() if t < times[-1]],
                      *[s.start for s in scenario.mission.sines if s.start < times[-1]],

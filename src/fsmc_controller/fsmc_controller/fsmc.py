@@ -316,7 +316,9 @@ class FsmcController:
         ref_filter, att_filter = self.reference_filter, self.attitude_filter
         flat_reference = reference.reshape(-1)
         if not ref_filter.initialised:
-            ref_filter.reset_to(flat_reference)
+            # start the filtered reference where the vehicle is, at rest: a first
+            # reference far away is then approached smoothly, not as a step
+            ref_filter.reset_to(np.stack([state[:, 0], state[:, 1], state[:, 2], state[:, 5]], 1).reshape(-1))
             att_filter.reset_to(np.zeros(batch * 2))
         desired = ref_filter.value.reshape(batch, 4)
         desired_rate = ref_filter.rate.reshape(batch, 4)

@@ -1,0 +1,141 @@
+"""End-to-end: `fleet run` starts real node processes on an isolated domain."""
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from conftest import pid_alive
+from fleet_bringup.offline import simulate
+from fleet_bringup.record import RunRecord
+from fleet_bringup.scenario import load_scenario, resolve_scenario_path
+from helpers import BIN, fleet, metrics
+
+
+def run_pids(out):
+    return json.loads((out / 'pids.json').read_text())
+
+
+def assert_all_reaped(out):
+    alive = {name: pid for name, pid in run_pids(out).items() if pid_alive(pid)}
+    assert not alive, f'node processes survived the run: {alive}'
+
+
+def assert_equals_offline(out, scenario, tolerance=1e-9):
+    distributed = RunRecord.load(out / 'trajectory.npz')
+    offline = simulate(scenario)
+    assert set(distributed.vehicles) == set(offline.vehicles)
+    for name, vehicle in offline.vehicles.items():
+        other = distributed.vehicles[name]
+        assert other.state.shape == vehicle.state.shape, name
+        assert np.max(np.abs(other.state[:, 0:3] - vehicle.state[:, 0:3])) <= tolerance, name
+        assert np.max(np.abs(other.command - vehicle.command)) <= tolerance, name
+
+
+def test_lockstep_run_equals_offline_simulation(tmp_path, ros_env, processes):
+    code, out = fleet(['run', 'paper_formation', '--duration', '10', '--out', tmp_path, '--quiet'], ros_env, processes)
+    assert code == 0, out
+    assert 'ROS_DOMAIN_ID=' in out
+    assert_all_reaped(tmp_path)
+    assert_equals_offline(tmp_path, load_scenario('paper_formation', duration=10.0))
+    result = metrics(tmp_path)
+    for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error', 'settle_time_R',
+                'settle_time_d', 'relocation_times', 'min_pair_distance', 'iae', 'wall_time_s', 'realtime_factor'):
+        assert key in result
+    assert result['run']['failure'] is None
+    assert (tmp_path / 'figures' / 'formation_paths.png').exists()
+    assert (tmp_path / 'figures' / 'leader_distance.png').exists()
+
+
+@pytest.mark.parametrize('layout', ['per-vehicle', 'single'])
+def test_process_layouts_give_identical_results(layout, tmp_path, ros_env, processes):
+    code, out = fleet(['run', 'paper_formation', '--duration', '1', '--out', tmp_path, '--quiet',
+                       '--processes', layout], ros_env, processes)
+    assert code == 0, out
+    assert_all_reaped(tmp_path)
+    assert_equals_offline(tmp_path, load_scenario('paper_formation', duration=1.0), tolerance=0.0)
+
+
+def test_six_followers(tmp_path, ros_env, processes):
+    code, out = fleet(['run', 'formation_6', '--duration', '1', '--out', tmp_path, '--quiet',
+                       '--processes', 'per-vehicle'], ros_env, processes)
+    assert code == 0, out
+    assert len(metrics(tmp_path)['followers']) == 6
+    assert_equals_offline(tmp_path, load_scenario('formation_6', duration=1.0))
+
+
+def write_variant(tmp_path, base, changes, name='variant'):
+    spec = yaml.safe_load(resolve_scenario_path(base).read_text())
+    for key, value in changes.items():
+        node = spec
+        parts = key.split('.')
+        for part in parts[:-1]:
+            node = node[part]
+        node[parts[-1]] = value
+    path = tmp_path / f'{name}.yaml'
+    path.write_text(yaml.safe_dump(spec))
+    return path
+
+
+def test_neighbour_outside_sensing_range_is_ignored(tmp_path, ros_env, processes):
+    # followers 1 m apart start well inside d = 2.6 m: with D = 0.5 m they do not repel
+    small_range = write_variant(tmp_path, 'paper_formation', {'formation.sensing_range': 0.5})
+    no_repulsion = write_variant(tmp_path, 'paper_formation', {'formation.k_r': 0.0}, 'no_repulsion')
+    code, out = fleet(['run', small_range, '--duration', '2', '--out', tmp_path / 'run', '--quiet',
+                       '--processes', 'single'], ros_env, processes)
+    assert code == 0, out
+    scenario = load_scenario(small_range, duration=2.0)
+    assert_equals_offline(tmp_path / 'run', scenario)
+    distributed = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
+    ignored = simulate(load_scenario(no_repulsion, duration=2.0))
+    sensed = simulate(load_scenario('paper_formation', duration=2.0))
+    for name in ('uav1', 'uav2'):
+        assert np.array_equal(distributed.vehicles[name].state, ignored.vehicles[name].state)
+        assert not np.array_equal(distributed.vehicles[name].state, sensed.vehicles[name].state)
+
+
+def test_leader_only_fleet_flies_its_mission(tmp_path, ros_env, processes):
+    spec = {'name': 'leader_only', 'duration': 5.0, 'sample_time': 0.001, 'planner_period': 0.02,
+            'vehicles': [{'name': 'solo', 'role': 'leader', 'initial_position': [0, 0, 0]}],
+            'mission': {'waypoints': [{'time': 0, 'position': [0, 0, 0]}, {'time': 0.5, 'position': [0.5, -0.5, 1]}]}}
+    path = tmp_path / 'leader_only.yaml'
+    path.write_text(yaml.safe_dump(spec))
+    code, out = fleet(['run', path, '--out', tmp_path / 'run', '--quiet'], ros_env, processes)
+    assert code == 0, out
+    record = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
+    final = record.vehicles['solo'].state[-1, 0:3]
+    assert np.allclose(final, [0.5, -0.5, 1.0], atol=0.03), final
+    result = metrics(tmp_path / 'run')
+    assert result['rise_time_z'] is not None and 'followers' not in result
+
+
+def test_bad_scenario_refused_before_anything_starts(tmp_path, ros_env, processes):
+    bad = write_variant(tmp_path, 'paper_formation', {'controller.fsmc.alpha': 1.3})
+    code, out = fleet(['run', bad, '--out', tmp_path / 'run'], ros_env, processes)
+    assert code == 2
+    assert 'controller.fsmc.alpha' in out and '1.3' in out
+    assert not (tmp_path / 'run').exists()
+
+
+def test_killed_node_is_detected_and_named(tmp_path, ros_env, processes):
+    out_dir = tmp_path / 'run'
+    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
+                               str(out_dir), '--quiet'], ros_env)
+    deadline = time.monotonic() + 60
+    while not (out_dir / 'metrics.json').exists() and time.monotonic() < deadline:
+        if (out_dir / 'pids.json').exists() and list((out_dir / 'logs').glob('*.log')):
+            if any('controller up' in p.read_text() for p in (out_dir / 'logs').glob('uav2_controller.log')):
+                break
+        time.sleep(0.2)
+    time.sleep(2.0)
+    victim = run_pids(out_dir)['/uav2/controller']
+    os.kill(victim, signal.SIGKILL)
+    killed_at = time.monotonic()
+    output, _ = process.communicate(timeout=60)
+    assert process.returncode == 1, output
+    assert '/uav2/controller' in output and 'exited with code -9' in output
+    assert time.monotonic() - killed_at < 10.0
+    assert_all_reaped(out_dir)

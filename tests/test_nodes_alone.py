@@ -1,0 +1,75 @@
+"""Each node runs on its own with standard --ros-args, the way `ros2 run` starts it."""
+import math
+
+import pytest
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from fsmc_dynamics.frames import odometry_from_state
+from fsmc_dynamics.messages import odometry_message, pose_message, stamp_ns_of, wrench_message
+from fsmc_dynamics.model import QuadrotorParams, initial_state
+from fsmc_dynamics.ros_common import CLOCK_QOS
+from helpers import BIN, RosProbe
+
+
+@pytest.fixture
+def probe(ros_env):
+    probe = RosProbe(ros_env)
+    yield probe
+    probe.close()
+
+
+def test_dynamics_node_alone(ros_env, processes, probe):
+    odom = probe.listen(Odometry, '/uav7/odom')
+    speeds = probe.listen(JointState, '/uav7/rotor_speeds')
+    processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav7',
+                     '-p', 'initial_position:=[1.0, 2.0, 3.0]', '-p', 'use_sim_time:=true'], ros_env)
+    assert probe.spin_until(lambda: odom, 40), 'no odometry from the dynamics node'
+    first = odom[0]
+    assert (first.pose.pose.position.x, first.pose.pose.position.y, first.pose.pose.position.z) == (1.0, 2.0, 3.0)
+    assert first.header.frame_id == 'world' and first.child_frame_id == 'uav7/base_link'
+    assert stamp_ns_of(first.header.stamp) == 0
+    command = probe.publisher(WrenchStamped, '/uav7/cmd_wrench')
+    command.publish(wrench_message([QuadrotorParams().hover_thrust, 0, 0, 0], 0, 'uav7/base_link'))
+    assert probe.spin_until(lambda: any(stamp_ns_of(m.header.stamp) == 1_000_000 for m in odom), 20)
+    assert speeds and len(speeds[-1].velocity) == 4
+
+
+def test_controller_node_alone(ros_env, processes, probe):
+    commands = probe.listen(WrenchStamped, '/uav8/cmd_wrench')
+    states = probe.listen(JointState, '/uav8/controller_state')
+    processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav8',
+                     '-p', 'planner_period:=0.001', '-p', 'fsmc.alpha:=0.3'], ros_env)
+    odom = probe.publisher(Odometry, '/uav8/odom')
+    reference = probe.publisher(PoseStamped, '/uav8/reference_pose')
+
+    def send():
+        odom.publish(odometry_message(odometry_from_state(initial_state((0.0, 0.0, 1.0))), 0, 'uav8/base_link'))
+        reference.publish(pose_message([0.0, 0.0, 1.0, 0.0], 0))
+        return bool(commands)
+
+    assert probe.spin_until(send, 40), 'no command from the controller node'
+    assert commands[0].wrench.force.z == pytest.approx(QuadrotorParams().hover_thrust, rel=1e-6)
+    assert probe.spin_until(lambda: states, 10)
+    assert 's_z' in states[0].name and len(states[0].name) == len(states[0].position)
+
+
+def test_planner_node_alone(ros_env, processes, probe):
+    references = probe.listen(PoseStamped, '/uav0/reference_pose')
+    clock = probe.listen(Clock, '/clock', CLOCK_QOS)
+    processes.start([str(BIN / 'planner_node'), '--ros-args', '-p', "vehicles:=['uav0']", '-p', 'leader:=uav0',
+                     '-p', 'planner_period:=0.001', '-p',
+                     'mission:="{waypoints: [{time: 0, position: [1, 2, 3], yaw: 0.5}]}"'], ros_env)
+    odom = probe.publisher(Odometry, '/uav0/odom')
+
+    def send():
+        odom.publish(odometry_message(odometry_from_state(initial_state((0.0, 0.0, 0.0))), 0, 'uav0/base_link'))
+        return bool(references)
+
+    assert probe.spin_until(send, 40), 'no reference from the planner node'
+    pose = references[0].pose
+    assert (pose.position.x, pose.position.y, pose.position.z) == (1.0, 2.0, 3.0)
+    assert 2 * math.atan2(pose.orientation.z, pose.orientation.w) == pytest.approx(0.5)
+    assert probe.spin_until(lambda: clock, 10) and stamp_ns_of(clock[0].clock) == 0
