@@ -128,8 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     scenarios = sub.add_parser('scenarios', help='list the shipped scenarios')
     scenarios.set_defaults(func=cmd_scenarios)
 
-    from . import orchestrator
+    from . import orchestrator, tuning
     orchestrator.add_run_parser(sub)
+    tuning.add_tune_parser(sub)
     return parser
 
 

@@ -30,8 +30,9 @@ mission:
 formation:
   radius: 1.5            # R; d follows from Eq. 47
   sensing_range: 10.0    # D
-  k_a: 0.5
-  k_r: 0.5
-  damping: 1.4
-  max_speed: 1.0
-  max_acceleration: 1.0
+  plane: horizontal      # field on (x, y, psi), altitude held to the leader's (README, Section IV)
+  k_a: 2.0               # the paper gives no k_a, k_r or damping: chosen by the sweep in the README
+  k_r: 4.0
+  damping: 2.8
+  max_speed: 1.5
+  max_acceleration: 2.0

@@ -1,0 +1,256 @@
+"""``fleet tune``: GA (or scipy DE) tuning of the FSMC and PD gains, cost = IAE (Eq. 12).
+
+The cost of a candidate is the leader's IAE over the scenario's mission (a formation
+scenario is tuned on its leader alone). A whole population is simulated at once by
+:func:`candidate_costs` (numpy arrays with one row per candidate), split over
+``--workers`` processes. A candidate that diverges or goes non-finite gets
+``DIVERGED_COST`` and never stops the run.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from fsmc_controller import ga
+from fsmc_controller.fsmc import FsmcController, FsmcGains
+from fsmc_dynamics.model import Quadrotor, initial_state
+from fsmc_dynamics.validation import ConfigError
+
+from .scenario import Scenario, load_scenario
+
+DIVERGED_COST = 1e6
+DIVERGENCE_LIMIT = 1e3  # m or rad: a state beyond this has left the flight envelope
+FSMC_GENES = {f.name for f in FsmcGains.__dataclass_fields__.values()} - {'eps'}
+
+
+def candidate_costs(scenario: Scenario, gene_names: list[str], population: np.ndarray,
+                    fixed: dict[str, float] | None = None) -> np.ndarray:
+    """IAE of each row of ``population`` flying the scenario's leader mission.
+
+    The batch feeds each controller the true state (no odometry round trip); the test
+    suite shows this agrees with the single-run offline simulator to 1e-7 relative for
+    well-behaved candidates; a badly oscillating candidate amplifies that rounding
+    difference (its IAE is large either way, so its rank hardly changes).
+    """
+    population = np.atleast_2d(population)
+    count = population.shape[0]
+    genes = {name: population[:, i].copy() for i, name in enumerate(gene_names)}
+    config = scenario.controller.with_gains(**genes, **(fixed or {}))
+    controller = FsmcController(scenario.model, config, batch=count)
+    leader = scenario.leader
+    start = initial_state(leader.initial_position, leader.initial_yaw)
+    profile = leader.perturbation
+    vehicles = Quadrotor(scenario.model, np.tile(start, (count, 1)),
+                         lambda t: np.broadcast_to(profile(t), (count, 6)))
+    clock = scenario.clock
+    h = clock.sample_time
+    iae = np.zeros(count)
+    diverged = np.zeros(count, dtype=bool)
+    reference = None
+    for k in range(clock.ticks_for(scenario.duration)):
+        t = clock.time(k)
+        if clock.is_planner_tick(k):
+            reference = np.tile(scenario.mission.reference(t), (count, 1))
+        with np.errstate(all='ignore'):
+            u, diag = controller.step(vehicles.state, reference, t)
+            iae += h * (np.abs(diag['e_x']) + np.abs(diag['e_y']) + np.abs(diag['e_z']))
+            vehicles.advance(t, h, u)
+        bad = ~np.isfinite(vehicles.state).all(axis=1) | (np.abs(vehicles.state).max(axis=1) > DIVERGENCE_LIMIT)
+        if bad.any():
+            diverged |= bad
+            vehicles.state[bad] = start  # parked: keeps the batch finite; the cost is the penalty
+    iae = np.where(diverged | ~np.isfinite(iae), DIVERGED_COST, iae)
+    return np.minimum(iae, DIVERGED_COST)
+
+
+def _chunk_costs(job) -> np.ndarray:
+    scenario_name, duration, params, names, rows, fixed = job
+    return candidate_costs(load_scenario(scenario_name, duration, params), names, rows, fixed)
+
+
+class Evaluator:
+    """Evaluates a population, split in ``workers`` chunks over processes."""
+
+    def __init__(self, scenario_name: str, duration: float | None, params: str | None, names: list[str],
+                 fixed: dict[str, float], workers: int) -> None:
+        self.job = (scenario_name, duration, params, names, fixed)
+        self.workers = max(1, workers)
+        self.pool = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
+
+    def __call__(self, population: np.ndarray) -> np.ndarray:
+        name, duration, params, names, fixed = self.job
+        chunks = np.array_split(population, min(self.workers, population.shape[0]))
+        jobs = [(name, duration, params, names, chunk, fixed) for chunk in chunks if chunk.size]
+        if self.pool is None:
+            return np.concatenate([_chunk_costs(job) for job in jobs])
+        return np.concatenate(list(self.pool.map(_chunk_costs, jobs)))
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.shutdown()
+
+
+def load_tuning(path: str | None) -> tuple[dict[str, tuple[float, float]], dict[str, float]]:
+    """Genes with bounds and fixed gains; the paper's 13 genes and k = (2, 5, 5, 10) by default."""
+    if path is None:
+        return dict(ga.PAPER_GENES), dict(ga.PAPER_FIXED)
+    spec = yaml.safe_load(Path(path).read_text()) or {}
+    unknown = set(spec) - {'genes', 'fixed'}
+    if unknown:
+        raise ConfigError(f'tuning: unknown key(s) {sorted(unknown)}, allowed [fixed, genes]')
+    genes = {}
+    for name, bounds in (spec.get('genes') or {}).items():
+        if name not in FSMC_GENES | {'kp_x', 'kd_x', 'kp_y', 'kd_y'}:
+            raise ConfigError(f'tuning.genes.{name}: not a controller gain')
+        if not isinstance(bounds, list) or len(bounds) != 2:
+            raise ConfigError(f'tuning.genes.{name}: expected [lower, upper], got {bounds!r}')
+        genes[name] = (float(bounds[0]), float(bounds[1]))
+    if not genes:
+        raise ConfigError('tuning.genes: at least one gene is required')
+    return genes, {k: float(v) for k, v in (spec.get('fixed') or {}).items()}
+
+
+def params_document(names: list[str], values: np.ndarray, fixed: dict[str, float], meta: dict) -> dict:
+    fsmc, pd = {}, {}
+    for name, value in [*zip(names, values.tolist()), *fixed.items()]:
+        (fsmc if name in FSMC_GENES else pd)[name] = float(value)
+    return {'controller': {'fsmc': fsmc, 'pd': pd}, 'meta': meta}
+
+
+def save_checkpoint(path: Path, state: ga.GaState, names: list[str]) -> None:
+    np.savez(path, population=state.population, costs=state.costs if state.costs is not None else np.array([]),
+             meta=np.array(json.dumps({'generation': state.generation, 'rng_state': state.rng_state,
+                                       'history': state.history, 'evaluations': state.evaluations,
+                                       'names': names})))
+
+
+def load_checkpoint(path: Path) -> tuple[ga.GaState, list[str]]:
+    with np.load(path) as data:
+        meta = json.loads(str(data['meta']))
+        costs = data['costs'] if data['costs'].size else None
+        state = ga.GaState(meta['generation'], data['population'], costs, meta['rng_state'], meta['history'],
+                           meta['evaluations'])
+    return state, meta['names']
+
+
+def run_ga(args, scenario: Scenario, names, lower, upper, fixed, evaluator, out: Path) -> tuple[np.ndarray, float, int]:
+    from tqdm import tqdm
+    config = ga.GaConfig(population=args.population, generations=args.generations, seed=args.seed)
+    checkpoint = out / 'checkpoint.npz'
+    if args.resume:
+        state, saved_names = load_checkpoint(Path(args.resume) / 'checkpoint.npz')
+        if saved_names != names:
+            raise ConfigError(f'--resume: checkpoint genes {saved_names} differ from {names}')
+    else:
+        state = ga.initial_state(config, lower, upper)
+    bar = tqdm(total=config.generations, initial=len(state.history), unit='gen', file=sys.stderr,
+               disable=args.quiet)
+    while True:
+        if state.costs is None:
+            state = ga.evaluate(state, evaluator)
+            save_checkpoint(checkpoint, state, names)
+            last = state.history[-1]
+            bar.set_postfix_str(f"best {last['best_cost']:.4g} mean {last['mean_cost']:.4g}")
+            bar.update(1)
+        if len(state.history) >= config.generations:
+            break
+        state = ga.next_generation(state, config, lower, upper)
+    bar.close()
+    best, cost = ga.best_of(state)
+    _write_history(out, state.history)
+    return best, cost, state.evaluations
+
+
+def run_de(args, scenario: Scenario, names, lower, upper, fixed, evaluator, out: Path) -> tuple[np.ndarray, float, int]:
+    from scipy.optimize import differential_evolution
+    n = len(names)
+    multiplier = max(1, round(args.population / n))
+    iterations = max(1, round(args.population * args.generations / (multiplier * n)) - 1)
+    history: list[dict[str, float]] = []
+    evaluations = [0]
+
+    def vectorised(x: np.ndarray) -> np.ndarray:
+        costs = evaluator(x.T)
+        evaluations[0] += costs.size
+        history.append({'generation': len(history), 'best_cost': float(costs.min()),
+                        'mean_cost': float(costs.mean()), 'evaluations': evaluations[0]})
+        return costs
+
+    result = differential_evolution(vectorised, list(zip(lower, upper)), popsize=multiplier, maxiter=iterations,
+                                    seed=args.seed, polish=False, vectorized=True, updating='deferred', tol=0.0)
+    _write_history(out, history)
+    return result.x, float(result.fun), evaluations[0]
+
+
+def _write_history(out: Path, history: list[dict[str, float]]) -> None:
+    with open(out / 'history.csv', 'w', newline='') as handle:
+        writer = csv.DictWriter(handle, fieldnames=['generation', 'best_cost', 'mean_cost', 'evaluations'])
+        writer.writeheader()
+        writer.writerows(history)
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.semilogy([h['generation'] for h in history], [h['best_cost'] for h in history], 'o-', label='best')
+    ax.semilogy([h['generation'] for h in history], [min(h['mean_cost'], DIVERGED_COST) for h in history],
+                '.--', label='mean')
+    ax.set_xlabel('generation')
+    ax.set_ylabel('IAE (Eq. 12)')
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / 'convergence.png', dpi=110)
+    plt.close(fig)
+
+
+def cmd_tune(args: argparse.Namespace) -> int:
+    scenario = load_scenario(args.scenario, args.duration, args.params)
+    genes, fixed = load_tuning(args.tuning)
+    names = list(genes)
+    lower = np.array([genes[n][0] for n in names])
+    upper = np.array([genes[n][1] for n in names])
+    ga.check_bounds(lower, upper)
+    ga.GaConfig(population=args.population, generations=args.generations, seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    evaluator = Evaluator(args.scenario, args.duration, args.params, names, fixed, args.workers)
+    started = time.perf_counter()
+    try:
+        runner = run_de if args.optimizer == 'de' else run_ga
+        best, cost, evaluations = runner(args, scenario, names, lower, upper, fixed, evaluator, out)
+    finally:
+        evaluator.close()
+    wall = time.perf_counter() - started
+    meta = {'scenario': scenario.name, 'optimizer': args.optimizer, 'best_iae': cost, 'evaluations': evaluations,
+            'wall_time_s': wall, 'population': args.population, 'generations': args.generations, 'seed': args.seed,
+            'bounds': {n: [float(lower[i]), float(upper[i])] for i, n in enumerate(names)}}
+    (out / 'best_params.yaml').write_text(yaml.safe_dump(params_document(names, best, fixed, meta), sort_keys=False))
+    print(json.dumps({'best_iae': cost, 'evaluations': evaluations, 'wall_time_s': round(wall, 2)}))
+    print(f'best gains in {out}/best_params.yaml')
+    return 0
+
+
+def add_tune_parser(sub) -> None:
+    tune = sub.add_parser('tune', help='tune the FSMC + PD gains with a GA (or DE), cost = IAE')
+    tune.add_argument('scenario')
+    tune.add_argument('--population', type=int, default=200)
+    tune.add_argument('--generations', type=int, default=50)
+    tune.add_argument('--seed', type=int, default=0)
+    tune.add_argument('--workers', type=int, default=2, help='processes evaluating the population')
+    tune.add_argument('--out', default='runs/tune')
+    tune.add_argument('--resume', help='directory of an interrupted run (its checkpoint.npz)')
+    tune.add_argument('--optimizer', choices=('ga', 'de'), default='ga')
+    tune.add_argument('--tuning', help='YAML with genes: {name: [lower, upper]} and fixed: {name: value}')
+    tune.add_argument('--duration', type=float, help='override the scenario duration [s]')
+    tune.add_argument('--params', help='start from these controller params')
+    tune.add_argument('--quiet', action='store_true')
+    tune.set_defaults(func=cmd_tune)

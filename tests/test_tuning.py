@@ -1,0 +1,72 @@
+"""`fleet tune` and the batch evaluator (short scenarios, small populations)."""
+import csv
+
+import numpy as np
+import yaml
+
+from fleet_bringup.metrics import run_metrics
+from fleet_bringup.offline import simulate
+from fleet_bringup.scenario import load_scenario
+from fleet_bringup.tuning import DIVERGED_COST, candidate_costs
+from helpers import fleet
+
+
+def test_batch_costs_equal_single_runs():
+    scenario = load_scenario('paper_single', duration=12.0)
+    names = ['alpha', 'lambda_z', 'kp_x']
+    # well-conditioned candidates; an oscillating one (e.g. alpha 0.8, lambda_z 9, kp_x 20)
+    # amplifies the 1e-16 round-trip difference to a few % of its (large) IAE
+    population = np.array([[0.5, 7.0, 30.0], [0.2, 3.0, 50.0], [0.3, 5.0, 40.0]])
+    batch = candidate_costs(scenario, names, population)
+    for row, cost in zip(population, batch):
+        single = load_scenario('paper_single', 12.0, overrides={
+            'controller.fsmc.alpha': row[0], 'controller.fsmc.lambda_z': row[1], 'controller.pd.kp_x': row[2]})
+        # the single run passes each state through the odometry round trip (~1e-16), the
+        # batch does not; over 12 s of sliding mode that stays below 1e-7 relative
+        assert abs(cost - run_metrics(simulate(single), single)['iae']) <= 1e-7 * cost
+
+
+def test_diverging_candidate_gets_a_finite_penalty():
+    scenario = load_scenario('paper_single', duration=30.0)
+    costs = candidate_costs(scenario, ['k_z', 'k_psi'], np.array([[10.0, 10.0], [10.0, 10.0]]))
+    assert np.all(np.isfinite(costs))
+    bad = load_scenario('paper_single', duration=30.0, overrides={'sample_time': 0.005, 'planner_period': 0.005})
+    assert candidate_costs(bad, ['alpha'], np.array([[0.5]]))[0] == DIVERGED_COST
+
+
+def tune_args(out, extra=()):
+    return ['tune', 'paper_single', '--duration', '3', '--population', '8', '--generations', '3', '--seed', '4',
+            '--workers', '2', '--out', out, '--quiet', *extra]
+
+
+def test_tune_writes_outputs_and_resume_equals_uninterrupted(tmp_path, ros_env, processes):
+    code, out = fleet(tune_args(tmp_path / 'full'), ros_env, processes)
+    assert code == 0, out
+    best = yaml.safe_load((tmp_path / 'full' / 'best_params.yaml').read_text())
+    assert set(best['controller']['fsmc']) >= {'alpha', 'rho_z', 'lambda_psi', 'k_z'}
+    assert best['controller']['fsmc']['k_z'] == 2.0
+    assert 1.0 <= best['controller']['pd']['kp_x'] <= 100.0
+    rows = list(csv.DictReader(open(tmp_path / 'full' / 'history.csv')))
+    assert len(rows) == 3 and float(rows[-1]['best_cost']) <= float(rows[0]['best_cost'])
+    assert (tmp_path / 'full' / 'convergence.png').exists()
+    # interrupted after 2 generations, then resumed to 3
+    code, out = fleet(['tune', 'paper_single', '--duration', '3', '--population', '8', '--generations', '2',
+                       '--seed', '4', '--workers', '1', '--out', tmp_path / 'part', '--quiet'], ros_env, processes)
+    assert code == 0, out
+    code, out = fleet(tune_args(tmp_path / 'resumed', ['--resume', tmp_path / 'part']), ros_env, processes)
+    assert code == 0, out
+    resumed = yaml.safe_load((tmp_path / 'resumed' / 'best_params.yaml').read_text())
+    assert resumed['controller'] == best['controller']
+    assert list(csv.DictReader(open(tmp_path / 'resumed' / 'history.csv'))) == rows
+    # the tuned gains fly
+    code, out = fleet(['sim', 'paper_single', '--duration', '3', '--params', tmp_path / 'full' / 'best_params.yaml',
+                       '--out', tmp_path / 'fly', '--quiet'], ros_env, processes)
+    assert code == 0, out
+
+
+def test_differential_evolution_with_the_same_budget(tmp_path, ros_env, processes):
+    code, out = fleet(tune_args(tmp_path, ['--optimizer', 'de']), ros_env, processes)
+    assert code == 0, out
+    rows = list(csv.DictReader(open(tmp_path / 'history.csv')))
+    assert int(rows[-1]['evaluations']) <= 8 * 3 + 13
+    assert yaml.safe_load((tmp_path / 'best_params.yaml').read_text())['meta']['optimizer'] == 'de'
