@@ -33,6 +33,8 @@ class FleetMonitor(Node):
         self.ticks = scenario.clock.ticks_for(scenario.duration)
         self.lock = threading.Lock()
         self.records = {v.name: VehicleRecord.empty(v.name, v.role, self.ticks) for v in scenario.vehicles}
+        self.answered_at = np.full((len(scenario.vehicles), self.ticks), np.nan)  # wall time per answer
+        self._row = {v.name: i for i, v in enumerate(scenario.vehicles)}
         self.references: dict[str, dict[int, np.ndarray]] = {v.name: {} for v in scenario.vehicles}
         self.progress = {v.name: {'odom': -1, 'cmd_wrench': -1, 'controller_state': -1}
                          for v in scenario.vehicles}
@@ -87,6 +89,7 @@ class FleetMonitor(Node):
         tick = self._tick(vehicle, 'controller_state', msg.header.stamp)
         if tick is not None and len(msg.position) == len(CONTROLLER_STATE_FIELDS):
             self.records[vehicle].controller_state[tick] = msg.position
+            self.answered_at[self._row[vehicle], tick] = time.monotonic()
 
     def on_reference(self, vehicle: str, msg: PoseStamped) -> None:
         self.counts[f'/{vehicle}/reference_pose'] = self.counts.get(f'/{vehicle}/reference_pose', 0) + 1
@@ -143,7 +146,11 @@ class FleetMonitor(Node):
                                            record.command[:ticks].copy(), reference,
                                            record.controller_state[:ticks].copy())
         h = self.clock_model.sample_time
+        completed = np.max(self.answered_at[:, :ticks], axis=0)
+        tick_ms = np.diff(completed[np.isfinite(completed)]) * 1e3
+        latency = ({'tick_latency_ms_median': float(np.median(tick_ms)),
+                    'tick_latency_ms_p99': float(np.percentile(tick_ms, 99))} if tick_ms.size else {})
         return RunRecord(self.scenario.name, h, vehicles,
-                         meta={'mode': self.mode, 'wall_time_s': wall_time, 'duration': ticks * h,
+                         meta={'mode': self.mode, 'wall_time_s': wall_time, 'duration': ticks * h, **latency,
                                'planner_period': self.clock_model.planner_period_ticks * h,
                                'message_counts': dict(sorted(self.counts.items()))})

@@ -121,6 +121,15 @@ def start(node: NodeProcess, env: dict[str, str]) -> None:
                                     stdin=subprocess.DEVNULL, start_new_session=True)
 
 
+def cpu_seconds(pid: int) -> float | None:
+    """User + system CPU time of a live process (Linux /proc)."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+    except (OSError, IndexError, ValueError):
+        return None
+
+
 def stop_all(nodes: list[NodeProcess]) -> dict[str, int | None]:
     """SIGINT, then SIGTERM, then SIGKILL, to each child by PID; returns exit codes."""
     running = [n for n in nodes if n.process is not None and n.process.poll() is None]
@@ -236,6 +245,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         exit_code, failure = error.exit_code, f'interrupted by {error}'
     finally:
         wall = time.monotonic() - started
+        cpu = {n.name: cpu_seconds(n.pid) for n in nodes if n.process is not None}
         codes = stop_all(nodes)
         if recorder is not None:
             recorder.close()
@@ -247,6 +257,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
             signal.signal(sig, handler)
     record = monitor.build_record(wall)
     summary = {'exit_codes': codes, 'domain_id': domain, 'failure': failure, 'mode': options.mode,
+               'cpu_s': cpu, 'layout': options.layout,
                'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts}}
     if record.leader.time.size > 1:
         metrics = write_report(record, scenario, out, extra={'run': summary, **options.extra})

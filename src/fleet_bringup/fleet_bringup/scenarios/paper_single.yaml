@@ -4,7 +4,7 @@ name: paper_single
 description: Single-vehicle FSMC + PD experiment of Section III-B (Figures 4-7)
 duration: 50.0
 sample_time: 0.001        # 1 ms: stable through the perturbation; 2 ms diverges (README)
-planner_period: 0.001     # the reference is sampled every control tick
+# planner_period defaults to sample_time: the reference is sampled every control tick
 vehicle_model:
   mass: 1.4
   inertia: [0.02, 0.02, 0.04]
