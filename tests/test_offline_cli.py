@@ -26,7 +26,7 @@ def test_paper_single_through_the_perturbation(tmp_path, ros_env, processes):
     result = metrics(tmp_path)
     for key in SINGLE_KEYS:
         assert result[key] is not None, key
-    assert result['finite'] and result['sample_time'] == 0.001
+    assert not result['diverged'] and result['sample_time'] == 0.001
     assert result['max_abs_error_after_perturbation']['z'] < 0.01
     assert 0.5 < result['rise_time_z'] < 2.0
     for name in ('fig4_references', 'fig5_tracking', 'fig6_errors', 'fig7_control'):

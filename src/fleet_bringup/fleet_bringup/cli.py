@@ -83,7 +83,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 def _sweep_row(key: str, value: float, metrics: dict[str, Any]) -> dict[str, Any]:
     row: dict[str, Any] = {key: value}
-    for name in ('iae', 'iae_x', 'iae_y', 'iae_z', 'rise_time_z', 'settling_time_z', 'overshoot_z', 'finite'):
+    for name in ('iae', 'iae_x', 'iae_y', 'iae_z', 'rise_time_z', 'settling_time_z', 'overshoot_z', 'diverged'):
         row[name] = metrics.get(name)
     for axis, error in (metrics.get('max_abs_error_after_perturbation') or {}).items():
         row[f'max_err_after_pert_{axis}'] = error
@@ -128,9 +128,10 @@ def build_parser() -> argparse.ArgumentParser:
     scenarios = sub.add_parser('scenarios', help='list the shipped scenarios')
     scenarios.set_defaults(func=cmd_scenarios)
 
-    from . import orchestrator, tuning
+    from . import bags, orchestrator, tuning
     orchestrator.add_run_parser(sub)
     tuning.add_tune_parser(sub)
+    bags.add_parsers(sub)
     return parser
 
 

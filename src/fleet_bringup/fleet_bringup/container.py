@@ -52,6 +52,8 @@ def main(args=None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        from fsmc_dynamics.ros_common import log_published_counts
+        log_published_counts()
         executor.shutdown(timeout_sec=1.0)
         for node in nodes:
             node.destroy_node()

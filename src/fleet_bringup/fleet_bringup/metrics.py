@@ -82,6 +82,15 @@ def perturbation_start(scenario: Scenario, vehicle: str) -> float | None:
     return min(starts) if starts else None
 
 
+DIVERGENCE_LIMIT = 1e3  # m or rad
+
+
+def diverged(record: VehicleRecord) -> bool:
+    """The run left the flight envelope: a non-finite state or one beyond 1 km / 1000 rad."""
+    state = record.state[np.isfinite(record.time)]
+    return bool(not np.all(np.isfinite(state)) or np.max(np.abs(state), initial=0.0) > DIVERGENCE_LIMIT)
+
+
 def vehicle_metrics(record: VehicleRecord, scenario: Scenario) -> dict[str, Any]:
     """The single-vehicle measures of Section III-B for one vehicle."""
     metrics: dict[str, Any] = integral_absolute_error(record)
@@ -101,7 +110,7 @@ def vehicle_metrics(record: VehicleRecord, scenario: Scenario) -> dict[str, Any]
     metrics['saturation_fraction'] = {
         f'u{i + 1}': float(np.nanmean(record.diag(f'saturated_u{i + 1}'))) for i in range(4)}
     metrics['safe_mode_samples'] = int(np.nansum(record.diag('safe_mode')))
-    metrics['finite'] = bool(np.all(np.isfinite(record.state)))
+    metrics['diverged'] = diverged(record)
     return metrics
 
 
@@ -152,7 +161,7 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
         name: {'final_leader_distance': float(leader_distance[i, -1]),
                'final_leader_distance_error': float(abs(leader_distance[i, -1] - formation.radius)),
                **{key: value for key, value in vehicle_metrics(followers[i], scenario).items()
-                  if key in ('iae', 'max_abs_error_after_perturbation', 'finite', 'safe_mode_samples')}}
+                  if key in ('iae', 'max_abs_error_after_perturbation', 'diverged', 'safe_mode_samples')}}
         for i, name in enumerate(names)}
     metrics['pairs'] = {
         f'{names[i]}-{names[j]}': {'final_distance': float(pair_distance[(i, j)][-1]),

@@ -229,12 +229,16 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
             recorder = BagRecorder(out / 'bag', context=context, topics=options.record_topics,
                                    mode=options.mode, scenario=scenario)
             executor.add_node(recorder.node)
+            sample_ns = scenario.clock.sample_time_ns
+            monitor.observer_progress = lambda: (recorder.progress_ns() // sample_ns + 1
+                                                 if recorder.progress_ns() >= 0 else 0)
         for node in nodes:
             start(node, env)
         (out / 'pids.json').write_text(json.dumps({n.name: n.pid for n in nodes}, indent=2))
         print(f'fleet: started {len(nodes)} node processes: ' + ', '.join(f'{n.name} (pid {n.pid})' for n in nodes),
               flush=True)
-        _wait_for_graph(monitor, nodes, scenario, interrupted, 1 if recorder is not None else 0)
+        _wait_for_graph(monitor, nodes, scenario, interrupted,
+                        {topic: 1 for topic in recorder.types} if recorder is not None else {})
         time.sleep(0.5)  # let every writer finish matching what the graph already shows
         _publish_start(monitor)
         started = time.monotonic()
@@ -245,10 +249,11 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         exit_code, failure = error.exit_code, f'interrupted by {error}'
     finally:
         wall = time.monotonic() - started
+        _drain(monitor, recorder)
         cpu = {n.name: cpu_seconds(n.pid) for n in nodes if n.process is not None}
         codes = stop_all(nodes)
         if recorder is not None:
-            recorder.close()
+            recorder.close(wall)
         executor.shutdown(timeout_sec=1.0)
         monitor.destroy_node()
         rclpy.try_shutdown(context=context)
@@ -265,11 +270,30 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
                                                        'max_final_pair_distance_error', 'realtime_factor')}))
     else:
         (out / 'metrics.json').write_text(json.dumps({'run': summary}, indent=2))
+    if recorder is not None:
+        print(f'fleet: bag written to {out / "bag"} ({sum(recorder.counts.values())} messages)')
     if failure:
         print(f'fleet: run failed: {failure}', file=sys.stderr)
     else:
         print(f'fleet: done, report in {out}/metrics.json')
     return exit_code
+
+
+def _drain(monitor, recorder, quiet: float = 0.3, limit: float = 3.0) -> None:
+    """Let in-flight messages land: wait until no count changes for ``quiet`` seconds."""
+    deadline = time.monotonic() + limit
+
+    def snapshot():
+        return (sum(monitor.counts.values()), sum(recorder.counts.values()) if recorder else 0)
+
+    last, since = snapshot(), time.monotonic()
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+        now = snapshot()
+        if now != last:
+            last, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            return
 
 
 def _spin(executor, context) -> None:
@@ -299,7 +323,7 @@ def _publish_start(monitor) -> None:
     publisher.publish(Empty())
 
 
-def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscribers: int) -> None:
+def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscribers: dict) -> None:
     deadline = time.monotonic() + scenario.timeouts.startup
     while True:
         if interrupted:

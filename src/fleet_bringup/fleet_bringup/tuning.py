@@ -26,10 +26,10 @@ from fsmc_controller.fsmc import FsmcController, FsmcGains
 from fsmc_dynamics.model import Quadrotor, initial_state
 from fsmc_dynamics.validation import ConfigError
 
+from .metrics import DIVERGENCE_LIMIT
 from .scenario import Scenario, load_scenario
 
 DIVERGED_COST = 1e6
-DIVERGENCE_LIMIT = 1e3  # m or rad: a state beyond this has left the flight envelope
 FSMC_GENES = {f.name for f in FsmcGains.__dataclass_fields__.values()} - {'eps'}
 
 

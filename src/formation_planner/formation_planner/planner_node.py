@@ -22,8 +22,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
 from fsmc_dynamics.lockstep import PlannerBarrier
 from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
-from fsmc_dynamics.ros_common import (CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription, qos_for,
-                                     run_node)
+from fsmc_dynamics.ros_common import (ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription,
+                                     qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 
 from .fleet_planner import FleetPlanner
@@ -48,6 +48,8 @@ class PlannerNode(Node):
         self.mode = self.declare_parameter('mode', 'lockstep').value
         self.step_timeout = self.declare_parameter('step_timeout', 5.0).value
         self.stale_odometry = self.declare_parameter('stale_odometry', 1.0).value
+        # lockstep under `fleet run`: do not run ahead of the observers (monitor, recorder)
+        wait_for_observers = self.declare_parameter('wait_for_observers', False).value
         values = {k: self.declare_parameter(f'formation.{k}', v).value for k, v in FORMATION_DEFAULTS.items()}
         if self.leader not in self.vehicles:
             raise ValueError(f'leader: {self.leader!r} is not in vehicles {self.vehicles}')
@@ -64,11 +66,16 @@ class PlannerNode(Node):
         qos = qos_for(self.mode)
         self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
                                for v in self.vehicles}
-        self.clock_pub = self.create_publisher(ClockMsg, '/clock', CLOCK_QOS)
+        self.clock_pub = lean_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
         for vehicle in self.vehicles:
             lean_subscription(self, Odometry, f'/{vehicle}/odom',
                                      lambda msg, v=vehicle: self.on_odometry(v, msg), qos)
+        self.acked_ns = -1
+        self.plan_pending = False
+        self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'
+        if self.wait_for_observers:
+            self.create_subscription(ClockMsg, ACK_TOPIC, self.on_ack, CLOCK_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._waiting_since = self._started = time.monotonic()
         if self.mode == 'lockstep':
@@ -95,9 +102,25 @@ class PlannerNode(Node):
             return  # between planner ticks odometry is not needed here
         verdict = self.barrier.on_odometry(vehicle, stamp, msg)
         if verdict == 'ready':
-            self.plan_tick()
+            if self.observers_caught_up():
+                self.plan_tick()
+            else:
+                self.plan_pending = True
         elif verdict == 'repeat':
             self.publish(self.clock_model.stamp_ns(tick), self.barrier.done[tick], clock=False)
+
+    def observers_caught_up(self) -> bool:
+        """Observers must hold every message up to the previous planner tick."""
+        if not self.wait_for_observers:
+            return True
+        previous = self.barrier.tick - self.clock_model.planner_period_ticks
+        return previous < 0 or self.acked_ns >= self.clock_model.stamp_ns(previous)
+
+    def on_ack(self, msg: ClockMsg) -> None:
+        self.acked_ns = max(self.acked_ns, stamp_ns_of(msg.clock))
+        if self.plan_pending and self.observers_caught_up():
+            self.plan_pending = False
+            self.plan_tick()
 
     def plan_tick(self) -> None:
         tick = self.barrier.tick

@@ -22,14 +22,42 @@ CLOCK_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPo
 START_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 START_TOPIC = '/fleet/start'
+# observers (the run's monitor and recorder) acknowledge the last tick they hold in full
+ACK_TOPIC = '/fleet/ack'
 DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50)
 
 
-def lean_publisher(node: Node, msg_type, topic: str, qos: QoSProfile):
-    """A publisher without QoS-event handlers: each handler is one more entity the
-    executor rebuilds into its wait set on every wake-up (a measured hot spot)."""
-    return node.create_publisher(msg_type, topic, qos,
-                                 event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+PUBLISHED: dict[str, int] = {}  # messages this process published, per resolved topic
+
+
+class CountingPublisher:
+    """Wraps a publisher and counts what it sends (logged at shutdown, so a test can
+    check that a bag holds exactly what was published)."""
+
+    def __init__(self, publisher) -> None:
+        self.publisher = publisher
+        self.topic = publisher.topic_name
+        PUBLISHED.setdefault(self.topic, 0)
+
+    def publish(self, msg) -> None:
+        self.publisher.publish(msg)
+        PUBLISHED[self.topic] += 1
+
+    def get_subscription_count(self) -> int:
+        return self.publisher.get_subscription_count()
+
+
+def lean_publisher(node: Node, msg_type, topic: str, qos: QoSProfile) -> CountingPublisher:
+    """A counted publisher without QoS-event handlers: each handler is one more entity
+    the executor rebuilds into its wait set on every wake-up (a measured hot spot)."""
+    return CountingPublisher(node.create_publisher(
+        msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)))
+
+
+def log_published_counts() -> None:
+    import json
+    import sys
+    print('fleet-published ' + json.dumps(PUBLISHED, sort_keys=True), file=sys.stderr, flush=True)
 
 
 def lean_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):
@@ -106,6 +134,7 @@ def run_node(factory, args=None) -> None:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        log_published_counts()
         executor.shutdown(timeout_sec=1.0)
         if node is not None:
             node.destroy_node()

@@ -1,0 +1,206 @@
+"""``fleet bag info|play``, ``fleet record`` and ``fleet report``: rosbag2 bags via rosbags."""
+from __future__ import annotations
+
+import argparse
+import datetime
+import importlib
+import json
+import os
+import signal
+import sys
+import time
+from pathlib import Path
+
+import yaml
+from rosbags.rosbag2 import Reader
+
+from fsmc_dynamics.validation import ConfigError
+
+
+def _metadata(bag: Path) -> dict:
+    path = Path(bag) / 'metadata.yaml'
+    if not path.exists():
+        raise ConfigError(f'bag: {str(bag)!r} is not a rosbag2 directory (no metadata.yaml)')
+    return yaml.safe_load(path.read_text())['rosbag2_bagfile_information']
+
+
+def _time_text(ns: int) -> str:
+    moment = datetime.datetime.fromtimestamp(ns / 1e9, tz=datetime.timezone.utc)
+    return f'{moment:%b %d %Y %H:%M:%S}.{ns % 1_000_000_000:09d} ({ns / 1e9:.9f})'
+
+
+def bag_info(bag: Path) -> str:
+    """The summary ``ros2 bag info`` prints."""
+    meta = _metadata(bag)
+    size = sum(p.stat().st_size for p in Path(bag).iterdir() if p.is_file())
+    with Reader(bag) as reader:
+        lines = [f'Files:             {", ".join(meta["relative_file_paths"])}',
+                 f'Bag size:          {size / 2 ** 20:.1f} MiB',
+                 f'Storage id:        {meta["storage_identifier"]}',
+                 f'ROS Distro:        {meta.get("ros_distro", "")}',
+                 f'Duration:          {reader.duration / 1e9:.9f}s',
+                 f'Start:             {_time_text(reader.start_time)}',
+                 f'End:               {_time_text(reader.end_time)}',
+                 f'Messages:          {reader.message_count}',
+                 'Topic information: ']
+        for i, connection in enumerate(sorted(reader.connections, key=lambda c: c.topic)):
+            prefix = 'Topic information: ' if i == 0 else '                   '
+            line = (f'Topic: {connection.topic} | Type: {connection.msgtype} | Count: {connection.msgcount} | '
+                    f'Serialization Format: {connection.ext.serialization_format}')
+            if i == 0:
+                lines[-1] = prefix + line
+            else:
+                lines.append(prefix + line)
+    return '\n'.join(lines)
+
+
+def message_class(msgtype: str):
+    package, _, name = msgtype.split('/')
+    return getattr(importlib.import_module(f'{package}.msg'), name)
+
+
+def _qos_from_offered(connection):
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    offered = connection.ext.offered_qos_profiles
+    reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
+    if offered:
+        reliability = ReliabilityPolicy(offered[0].reliability.value)
+        durability = DurabilityPolicy(offered[0].durability.value)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=reliability, durability=durability)
+
+
+def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None) -> int:
+    """Republish the bag's serialized messages with their original spacing (``/clock`` too)."""
+    import rclpy
+    if rate <= 0:
+        raise ConfigError(f'--rate: must be > 0, got {rate!r}')
+    rclpy.init()
+    node = rclpy.create_node('fleet_bag_player')
+    published = 0
+    try:
+        with Reader(bag) as reader:
+            connections = [c for c in reader.connections if not topics or c.topic in topics]
+            publishers = {c.id: node.create_publisher(message_class(c.msgtype), c.topic, _qos_from_offered(c))
+                          for c in connections}
+            time.sleep(1.0)  # discovery
+            start_wall, start_bag = time.monotonic(), None
+            for connection, timestamp, raw in reader.messages(connections=connections):
+                start_bag = timestamp if start_bag is None else start_bag
+                delay = start_wall + (timestamp - start_bag) / 1e9 / rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                publishers[connection.id].publish(bytes(raw))
+                published += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    print(f'played {published} messages')
+    return 0
+
+
+def report_from_bag(bag: Path, out: Path) -> dict:
+    """metrics.json and figures from the bag alone (scenario from its custom data)."""
+    from .collect import RecordBuilder
+    from .recorder import TYPESTORE
+    from .report import write_report
+    from .scenario import parse_scenario
+    meta = _metadata(bag)
+    custom = meta.get('custom_data') or {}
+    if 'fleet.scenario' not in custom:
+        raise ConfigError(f'bag: {str(bag)!r} has no fleet.scenario custom data; it was not recorded by fleet run')
+    scenario = parse_scenario(yaml.safe_load(custom['fleet.scenario']))
+    builder = RecordBuilder(scenario, custom.get('fleet.mode', 'lockstep'))
+    wanted = {'odom', 'cmd_wrench', 'controller_state', 'reference_pose'}
+    with Reader(bag) as reader:
+        connections = [c for c in reader.connections if c.topic.rsplit('/', 1)[-1] in wanted]
+        for connection, _, raw in reader.messages(connections=connections):
+            builder.on_message(connection.topic, TYPESTORE.deserialize_cdr(raw, connection.msgtype))
+    wall = float(custom['fleet.wall_time_s']) if 'fleet.wall_time_s' in custom else None
+    record = builder.build_record(wall)
+    return write_report(record, scenario, out)
+
+
+def cmd_bag(args: argparse.Namespace) -> int:
+    if args.bag_command == 'info':
+        print(bag_info(Path(args.bag)))
+        return 0
+    return play(Path(args.bag), args.rate, args.topics.split(',') if args.topics else None)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    metrics = report_from_bag(Path(args.bag), Path(args.out))
+    print(json.dumps({k: metrics.get(k) for k in ('iae', 'max_final_leader_distance_error',
+                                                   'max_final_pair_distance_error')}))
+    print(f'report written to {args.out}/metrics.json')
+    return 0
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    """Record chosen (or all) topics of any running ROS 2 graph until Ctrl-C or --duration."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from .recorder import BagRecorder
+    if args.domain_id is not None:
+        os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, f: stop.append(s))
+    context = rclpy.Context()
+    rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    probe = rclpy.create_node('fleet_record_discovery', context=context)
+    deadline = time.monotonic() + args.discovery
+    types: dict[str, str] = {}
+    while time.monotonic() < deadline and not stop:
+        rclpy.spin_once(probe, timeout_sec=0.1)
+        types = {name: kinds[0] for name, kinds in probe.get_topic_names_and_types()}
+        if args.topics and all(t in types for t in args.topics):
+            break
+    probe.destroy_node()
+    missing = [t for t in args.topics if t not in types]
+    if missing:
+        print(f'fleet record: unknown topic(s) {missing}; seen: {sorted(types)}', file=sys.stderr)
+        rclpy.try_shutdown(context=context)
+        return 1
+    recorder = BagRecorder(Path(args.out), context=context, topics=args.topics or None, types=types)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(recorder.node)
+    started = time.monotonic()
+    try:
+        while not stop and (args.duration is None or time.monotonic() - started < args.duration):
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        recorder.close()
+        executor.shutdown(timeout_sec=1.0)
+        rclpy.try_shutdown(context=context)
+    print(f'recorded {sum(recorder.counts.values())} messages to {args.out}')
+    return 130 if stop and stop[0] == signal.SIGINT else 143 if stop else 0
+
+
+def add_parsers(sub) -> None:
+    bag = sub.add_parser('bag', help='inspect or replay a rosbag2 bag')
+    bag_sub = bag.add_subparsers(dest='bag_command', required=True)
+    info = bag_sub.add_parser('info', help='summary like `ros2 bag info`')
+    info.add_argument('bag')
+    info.set_defaults(func=cmd_bag)
+    replay = bag_sub.add_parser('play', help='republish with the original timing (/clock included)')
+    replay.add_argument('bag')
+    replay.add_argument('--rate', type=float, default=1.0)
+    replay.add_argument('--topics', help='comma-separated subset')
+    replay.set_defaults(func=cmd_bag)
+
+    record = sub.add_parser('record', help='record topics of a running ROS 2 graph into a bag')
+    record.add_argument('topics', nargs='*', help='topics (default: every topic seen)')
+    record.add_argument('--out', required=True, help='bag directory to create')
+    record.add_argument('--domain-id', type=int)
+    record.add_argument('--duration', type=float, help='stop after this many seconds')
+    record.add_argument('--discovery', type=float, default=3.0, help='seconds to discover topics')
+    record.set_defaults(func=cmd_record)
+
+    report = sub.add_parser('report', help='metrics.json and figures recomputed from a bag alone')
+    report.add_argument('bag')
+    report.add_argument('--out', required=True)
+    report.set_defaults(func=cmd_report)

@@ -1,0 +1,134 @@
+"""Builds a :class:`RunRecord` from fleet messages, live (the monitor) or from a bag.
+
+Pure: it reads messages by attribute, so rclpy messages and rosbags-deserialized
+messages both work; the run's report and ``fleet report BAG`` share this one path.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
+from fsmc_dynamics.messages import odometry_fields, pose_reference, stamp_ns_of, wrench_input
+from fsmc_dynamics.timing import SimClock
+
+from .record import CONTROLLER_STATE_FIELDS, RunRecord, VehicleRecord
+from .scenario import Scenario
+
+TOPICS = ('odom', 'cmd_wrench', 'controller_state', 'reference_pose')
+
+
+class RecordBuilder:
+    def __init__(self, scenario: Scenario, mode: str = 'lockstep', ticks: int | None = None) -> None:
+        self.scenario = scenario
+        self.mode = mode
+        self.clock_model: SimClock = scenario.clock
+        self.ticks = scenario.clock.ticks_for(scenario.duration) if ticks is None else ticks
+        self.records = {v.name: VehicleRecord.empty(v.name, v.role, self.ticks) for v in scenario.vehicles}
+        self.references: dict[str, dict[int, np.ndarray]] = {v.name: {} for v in scenario.vehicles}
+        self.progress = {v.name: {'odom': -1, 'cmd_wrench': -1, 'controller_state': -1} for v in scenario.vehicles}
+        self.counts: dict[str, int] = {}
+        self.answered_at = np.full((len(scenario.vehicles), self.ticks), np.nan)
+        self._row = {v.name: i for i, v in enumerate(scenario.vehicles)}
+        self.first_stamp_ns: int | None = None
+        self.last_progress_wall = time.monotonic()
+
+    def _tick(self, vehicle: str, topic: str, stamp) -> int | None:
+        self.counts[f'/{vehicle}/{topic}'] = self.counts.get(f'/{vehicle}/{topic}', 0) + 1
+        stamp_ns = stamp_ns_of(stamp)
+        if self.mode == 'lockstep':
+            tick = self.clock_model.tick_of(stamp_ns)
+        else:  # wall-clock stamps: bin them on the tick grid from the first one seen
+            if self.first_stamp_ns is None:
+                self.first_stamp_ns = stamp_ns
+            tick = (stamp_ns - self.first_stamp_ns) // self.clock_model.sample_time_ns
+        if tick is None or not 0 <= tick < self.ticks:
+            return None
+        progress = self.progress[vehicle]
+        if tick > progress[topic]:
+            progress[topic] = tick
+            self.last_progress_wall = time.monotonic()
+        return tick
+
+    def on_odom(self, vehicle: str, msg) -> None:
+        tick = self._tick(vehicle, 'odom', msg.header.stamp)
+        if tick is None:
+            return
+        try:
+            state = state_from_odometry(odometry_fields(msg))
+        except InvalidMeasurement:
+            return
+        record = self.records[vehicle]
+        record.state[tick] = state
+        record.time[tick] = self.clock_model.time(tick)
+
+    def on_cmd(self, vehicle: str, msg) -> None:
+        tick = self._tick(vehicle, 'cmd_wrench', msg.header.stamp)
+        if tick is not None:
+            self.records[vehicle].command[tick] = wrench_input(msg)
+
+    def on_state(self, vehicle: str, msg) -> bool:
+        tick = self._tick(vehicle, 'controller_state', msg.header.stamp)
+        if tick is not None and len(msg.position) == len(CONTROLLER_STATE_FIELDS):
+            self.records[vehicle].controller_state[tick] = msg.position
+            self.answered_at[self._row[vehicle], tick] = time.monotonic()
+            return True
+        return False
+
+    def on_reference(self, vehicle: str, msg) -> None:
+        self.counts[f'/{vehicle}/reference_pose'] = self.counts.get(f'/{vehicle}/reference_pose', 0) + 1
+        tick = self.clock_model.tick_of(stamp_ns_of(msg.header.stamp))
+        if tick is not None:
+            self.references[vehicle][tick] = pose_reference(msg)
+
+    def on_message(self, topic: str, msg) -> None:
+        """Dispatch by topic name ``/<vehicle>/<kind>``; other topics are ignored."""
+        parts = topic.strip('/').split('/')
+        if len(parts) != 2 or parts[0] not in self.records:
+            return
+        handler = {'odom': self.on_odom, 'cmd_wrench': self.on_cmd, 'controller_state': self.on_state,
+                   'reference_pose': self.on_reference}.get(parts[1])
+        if handler is not None:
+            handler(parts[0], msg)
+
+    def completed_ticks(self) -> int:
+        """Ticks for which every vehicle's controller has answered."""
+        return 1 + min(p['controller_state'] for p in self.progress.values())
+
+    def lagging(self) -> list[str]:
+        """Node names behind the others: where a stalled lockstep is stuck."""
+        done = self.completed_ticks()
+        names = []
+        for vehicle, progress in self.progress.items():
+            if progress['odom'] < done:
+                names.append(f'/{vehicle}/dynamics')
+            elif progress['controller_state'] < done:
+                names.append(f'/{vehicle}/controller')
+        return names or ['/planner']
+
+    def build_record(self, wall_time: float | None) -> RunRecord:
+        ticks = max(self.completed_ticks(), 0)
+        vehicles = {}
+        for name, record in self.records.items():
+            reference = record.reference[:ticks].copy()
+            known = sorted(self.references[name].items())
+            current = np.full(4, np.nan)
+            index = 0
+            for k in range(ticks):
+                while index < len(known) and known[index][0] <= k:
+                    current = known[index][1]
+                    index += 1
+                reference[k] = current
+            vehicles[name] = VehicleRecord(name, record.role, record.time[:ticks].copy(), record.state[:ticks].copy(),
+                                           record.command[:ticks].copy(), reference,
+                                           record.controller_state[:ticks].copy())
+        h = self.clock_model.sample_time
+        completed = np.max(self.answered_at[:, :ticks], axis=0) if ticks else np.array([])
+        tick_ms = np.diff(completed[np.isfinite(completed)]) * 1e3
+        latency = ({'tick_latency_ms_median': float(np.median(tick_ms)),
+                    'tick_latency_ms_p99': float(np.percentile(tick_ms, 99))} if tick_ms.size > 1 else {})
+        return RunRecord(self.scenario.name, h, vehicles,
+                         meta={'mode': self.mode, 'wall_time_s': wall_time, 'duration': ticks * h, **latency,
+                               'planner_period': self.clock_model.planner_period_ticks * h,
+                               'message_counts': dict(sorted(self.counts.items()))})

@@ -1,0 +1,124 @@
+"""rosbag2 recording with the rosbags library (MCAP storage, Jazzy message types).
+
+Subscriptions are raw (serialized CDR bytes straight from DDS, never deserialized), so
+the recorder costs little and stores exactly what was sent. Each topic's connection is
+added when its first message arrives, with the QoS its publishers offer. The log time
+of a message is its header stamp (all fleet messages are stamped; ``/clock`` carries
+its time at the same place), i.e. simulated time in lockstep. ``close()`` finalizes
+``metadata.yaml``; the orchestrator calls it on every exit path, Ctrl-C included.
+"""
+from __future__ import annotations
+
+import struct
+import threading
+from pathlib import Path
+from typing import Iterable
+
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from fsmc_dynamics.ros_common import CLOCK_QOS, DIAGNOSTICS_QOS, LOCKSTEP_QOS, REALTIME_QOS, lean_subscription
+
+VEHICLE_TOPICS = {'odom': 'nav_msgs/msg/Odometry', 'cmd_wrench': 'geometry_msgs/msg/WrenchStamped',
+                  'reference_pose': 'geometry_msgs/msg/PoseStamped', 'rotor_speeds': 'sensor_msgs/msg/JointState',
+                  'controller_state': 'sensor_msgs/msg/JointState'}
+GLOBAL_TOPICS = {'/clock': 'rosgraph_msgs/msg/Clock', '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+INFINITE = QosTime(2147483647, 4294967295)
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+
+
+def fleet_topics(vehicles: Iterable[str]) -> dict[str, str]:
+    topics = {f'/{v}/{name}': msgtype for v in vehicles for name, msgtype in VEHICLE_TOPICS.items()}
+    topics.update(GLOBAL_TOPICS)
+    return topics
+
+
+def stamp_of(raw: bytes) -> int:
+    """Header stamp (or Clock time) in ns from CDR bytes: 4-byte encapsulation, int32 sec, uint32 nanosec."""
+    sec, nanosec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def _duration(value) -> QosTime:
+    ns = value.nanoseconds
+    if ns <= 0 or ns >= 2 ** 62:
+        return INFINITE if ns >= 2 ** 62 else QosTime(0, 0)
+    return QosTime(ns // 1_000_000_000, ns % 1_000_000_000)
+
+
+def rosbags_qos(profile: QoSProfile) -> Qos:
+    return Qos(QosHistory(int(profile.history)), int(profile.depth), QosReliability(int(profile.reliability)),
+               QosDurability(int(profile.durability)), _duration(profile.deadline), _duration(profile.lifespan),
+               QosLiveliness(int(profile.liveliness)), _duration(profile.liveliness_lease_duration), False)
+
+
+class BagRecorder:
+    def __init__(self, path: Path, context=None, topics: list[str] | None = None, mode: str = 'lockstep',
+                 scenario=None, types: dict[str, str] | None = None) -> None:
+        available = dict(types or {})
+        if scenario is not None:
+            available.update(fleet_topics(v.name for v in scenario.vehicles))
+        chosen = topics or list(available)
+        unknown = [t for t in chosen if t not in available]
+        if unknown:
+            raise ValueError(f'record: unknown topic(s) {unknown}; known: {sorted(available)}')
+        self.types = {t: available[t] for t in chosen}
+        self.node = Node('fleet_recorder', context=context)
+        self.writer = Writer(path, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+        if scenario is not None:
+            import yaml
+            self.writer.set_custom_data('fleet.scenario', yaml.safe_dump(scenario.to_dict()))
+            self.writer.set_custom_data('fleet.mode', mode)
+        self.writer.open()
+        self.connections = {}
+        self.counts: dict[str, int] = {}
+        self.last_stamp: dict[str, int] = {}
+        self.lock = threading.Lock()
+        self.closed = False
+        data_qos = LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
+        for topic, msgtype in self.types.items():
+            qos = CLOCK_QOS if topic == '/clock' else DIAGNOSTICS_QOS if topic == '/diagnostics' else data_qos
+            message_class = self._message_class(msgtype)
+            lean_subscription(self.node, message_class, topic, lambda raw, t=topic: self.on_message(t, raw), qos,
+                              raw=True)
+
+    @staticmethod
+    def _message_class(msgtype: str):
+        import importlib
+        package, _, name = msgtype.split('/')
+        return getattr(importlib.import_module(f'{package}.msg'), name)
+
+    def on_message(self, topic: str, raw: bytes) -> None:
+        with self.lock:
+            if self.closed:
+                return
+            connection = self.connections.get(topic)
+            if connection is None:
+                offered = [rosbags_qos(info.qos_profile) for info in self.node.get_publishers_info_by_topic(topic)]
+                connection = self.writer.add_connection(topic, self.types[topic], typestore=TYPESTORE,
+                                                        offered_qos_profiles=offered)
+                self.connections[topic] = connection
+            stamp = stamp_of(raw)
+            self.writer.write(connection, stamp, raw)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+            if topic.endswith('/controller_state'):
+                self.last_stamp[topic] = max(self.last_stamp.get(topic, -1), stamp)
+
+    def progress_ns(self) -> int:
+        """Stamp up to which every vehicle's controller_state is in the bag (-1: none)."""
+        topics = [t for t in self.types if t.endswith('/controller_state')]
+        return min((self.last_stamp.get(t, -1) for t in topics), default=-1)
+
+    def close(self, wall_time_s: float | None = None) -> None:
+        with self.lock:
+            if self.closed:
+                return
+            self.closed = True
+            if wall_time_s is not None:
+                self.writer.set_custom_data('fleet.wall_time_s', repr(float(wall_time_s)))
+            self.writer.close()
+        self.node.destroy_node()
