@@ -69,7 +69,7 @@ def _qos_from_offered(connection):
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=reliability, durability=durability)
 
 
-def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None) -> int:
+def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for_subscribers: float = 0.0) -> int:
     """Republish the bag's serialized messages with their original spacing (``/clock`` too)."""
     import rclpy
     if rate <= 0:
@@ -83,6 +83,9 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None) -> int:
             publishers = {c.id: node.create_publisher(message_class(c.msgtype), c.topic, _qos_from_offered(c))
                           for c in connections}
             time.sleep(1.0)  # discovery
+            deadline = time.monotonic() + wait_for_subscribers
+            while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in publishers.values()):
+                time.sleep(0.05)
             start_wall, start_bag = time.monotonic(), None
             for connection, timestamp, raw in reader.messages(connections=connections):
                 start_bag = timestamp if start_bag is None else start_bag
@@ -126,7 +129,7 @@ def cmd_bag(args: argparse.Namespace) -> int:
     if args.bag_command == 'info':
         print(bag_info(Path(args.bag)))
         return 0
-    return play(Path(args.bag), args.rate, args.topics.split(',') if args.topics else None)
+    return play(Path(args.bag), args.rate, args.topics.split(',') if args.topics else None, args.wait_for_subscribers)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -155,7 +158,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     deadline = time.monotonic() + args.discovery
     types: dict[str, str] = {}
     while time.monotonic() < deadline and not stop:
-        rclpy.spin_once(probe, timeout_sec=0.1)
+        time.sleep(0.1)  # discovery runs in the background; the graph query needs no spinning
         types = {name: kinds[0] for name, kinds in probe.get_topic_names_and_types()}
         if args.topics and all(t in types for t in args.topics):
             break
@@ -190,6 +193,8 @@ def add_parsers(sub) -> None:
     replay.add_argument('bag')
     replay.add_argument('--rate', type=float, default=1.0)
     replay.add_argument('--topics', help='comma-separated subset')
+    replay.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
+                        help='wait up to S seconds until every topic has a subscriber')
     replay.set_defaults(func=cmd_bag)
 
     record = sub.add_parser('record', help='record topics of a running ROS 2 graph into a bag')
@@ -197,7 +202,8 @@ def add_parsers(sub) -> None:
     record.add_argument('--out', required=True, help='bag directory to create')
     record.add_argument('--domain-id', type=int)
     record.add_argument('--duration', type=float, help='stop after this many seconds')
-    record.add_argument('--discovery', type=float, default=3.0, help='seconds to discover topics')
+    record.add_argument('--discovery', type=float, default=10.0,
+                        help='seconds to wait for the topics to appear (default 10)')
     record.set_defaults(func=cmd_record)
 
     report = sub.add_parser('report', help='metrics.json and figures recomputed from a bag alone')

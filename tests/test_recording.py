@@ -1,0 +1,163 @@
+"""Recording a live fleet, bag tools, reports from bags, and an independent MCAP reader."""
+import json
+import re
+import signal
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+from mcap.reader import make_reader
+from nav_msgs.msg import Odometry
+from rosgraph_msgs.msg import Clock
+
+from fsmc_dynamics.ros_common import CLOCK_QOS
+from helpers import BIN, RosProbe, fleet, metrics
+
+WALL_KEYS = {'wall_time_s', 'realtime_factor', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'run'}
+
+
+def published_counts(log_dir: Path) -> dict[str, int]:
+    counts: dict[str, int] = {}
+    for log in log_dir.glob('*.log'):
+        for line in log.read_text().splitlines():
+            if line.startswith('fleet-published '):
+                counts.update(json.loads(line[len('fleet-published '):]))
+    return counts
+
+
+@pytest.fixture(scope='module')
+def recorded(tmp_path_factory, request):
+    """One recorded 2 s run of the paper formation, shared by the tests below."""
+    from conftest import Processes
+    from domain_coordinator import domain_id
+    import os
+    out = tmp_path_factory.mktemp('recorded')
+    group = Processes()
+    with domain_id() as domain:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
+        try:
+            code, output = fleet(['run', 'paper_formation', '--duration', '2', '--out', out, '--quiet', '--record'],
+                                 env, group)
+        finally:
+            group.reap()
+    assert code == 0, output
+    return out
+
+
+def bag_counts(bag: Path) -> dict[str, int]:
+    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    return {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+
+
+def test_bag_holds_exactly_what_was_published(recorded):
+    published = published_counts(recorded / 'logs')
+    in_bag = bag_counts(recorded / 'bag')
+    lockstep = [t for t in published if re.search(r'/(odom|cmd_wrench|controller_state|reference_pose|rotor_speeds)$', t)]
+    assert len(lockstep) == 4 * 5
+    for topic in lockstep + ['/clock']:
+        assert in_bag.get(topic) == published[topic], topic
+    assert in_bag['/uav1/odom'] >= 1000
+
+
+def test_bag_metadata_records_offered_qos(recorded):
+    meta = yaml.safe_load((recorded / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['storage_identifier'] == 'mcap'
+    odom = next(t for t in meta['topics_with_message_count'] if t['topic_metadata']['name'] == '/uav0/odom')
+    qos = odom['topic_metadata']['offered_qos_profiles'][0]
+    # what discovery tells of the publisher (history depth is not propagated, as in ros2 bag)
+    assert qos['reliability'] == 'reliable' and qos['durability'] == 'volatile'
+    assert odom['topic_metadata']['type'] == 'nav_msgs/msg/Odometry'
+
+
+def test_independent_mcap_reader_agrees(recorded):
+    with open(recorded / 'bag' / 'bag.mcap', 'rb') as handle:
+        reader = make_reader(handle)
+        summary = reader.get_summary()
+        schemas = {s.id: s for s in summary.schemas.values()}
+        channels = summary.channels.values()
+        counts = summary.statistics.channel_message_counts
+    topics = {c.topic: c for c in channels}
+    assert set(topics) == set(bag_counts(recorded / 'bag'))
+    for topic, channel in topics.items():
+        assert channel.message_encoding == 'cdr'
+        schema = schemas[channel.schema_id]
+        assert schema.encoding == 'ros2msg'
+        assert counts[channel.id] == bag_counts(recorded / 'bag')[topic]
+    assert schemas[topics['/uav0/odom'].schema_id].name == 'nav_msgs/msg/Odometry'
+    assert 'geometry_msgs/PoseWithCovariance pose' in schemas[topics['/uav0/odom'].schema_id].data.decode()
+
+
+def test_report_from_bag_equals_run_metrics(recorded, tmp_path, ros_env, processes):
+    code, out = fleet(['report', recorded / 'bag', '--out', tmp_path], ros_env, processes)
+    assert code == 0, out
+    live, replayed = metrics(recorded), metrics(tmp_path)
+    assert live['iae'] is not None
+    for key, value in live.items():
+        if key not in WALL_KEYS:
+            assert replayed[key] == value, key
+    assert (tmp_path / 'figures' / 'formation_paths.png').exists()
+
+
+def test_bag_info_like_ros2(recorded, ros_env, processes):
+    code, out = fleet(['bag', 'info', recorded / 'bag'], ros_env, processes)
+    assert code == 0, out
+    for field in ('Files:', 'Bag size:', 'Storage id:', 'Duration:', 'Messages:', 'Topic information:'):
+        assert field in out
+    assert 'Topic: /uav0/odom | Type: nav_msgs/msg/Odometry | Count:' in out
+
+
+def test_bag_play_republishes_with_clock(recorded, ros_env, processes):
+    probe = RosProbe(ros_env)
+    try:
+        odom = probe.listen(Odometry, '/uav0/odom')
+        clock = probe.listen(Clock, '/clock', CLOCK_QOS)
+        player = processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--rate', '4',
+                                  '--topics', '/uav0/odom,/clock', '--wait-for-subscribers', '10'], ros_env)
+        started = time.monotonic()
+        assert probe.spin_until(lambda: player.poll() is not None and len(odom) > 900, 60)
+        assert len(clock) == bag_counts(recorded / 'bag')['/clock']
+        # original timing: 2 s of bag at rate 4 take about 0.5 s after discovery
+        assert time.monotonic() - started > 1.4
+        stamps = [m.header.stamp.sec * 1e9 + m.header.stamp.nanosec for m in odom]
+        assert stamps == sorted(stamps)
+    finally:
+        probe.close()
+
+
+def test_record_from_a_running_graph(recorded, tmp_path, ros_env, processes):
+    recorder = processes.start([str(BIN / 'fleet'), 'record', '/uav0/odom', '/clock', '--out', str(tmp_path / 'bag'),
+                                '--duration', '20'], ros_env)
+    player = processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--rate', '2',
+                              '--topics', '/uav0/odom,/clock', '--wait-for-subscribers', '15'], ros_env)
+    player.wait(timeout=60)
+    output, _ = recorder.communicate(timeout=60)
+    assert recorder.returncode == 0, output
+    counts = bag_counts(tmp_path / 'bag')
+    assert counts['/uav0/odom'] == bag_counts(recorded / 'bag')['/uav0/odom']
+    assert '/clock' in counts
+
+
+def test_ctrl_c_finalizes_the_bag_and_reaps_every_node(tmp_path, ros_env, processes):
+    from conftest import pid_alive
+    out = tmp_path / 'run'
+    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
+                               '--record'], ros_env)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        time.sleep(0.5)
+        logs = list((out / 'logs').glob('*.log')) if (out / 'logs').exists() else []
+        if logs and all('published' not in p.read_text() for p in logs) and (out / 'bag').exists() \
+                and any(p.stat().st_size > 0 for p in (out / 'bag').glob('*.mcap')):
+            break
+    time.sleep(3.0)
+    process.send_signal(signal.SIGINT)
+    stopped = time.monotonic()
+    output, _ = process.communicate(timeout=30)
+    assert process.returncode == 130, output
+    assert time.monotonic() - stopped < 8.0
+    pids = json.loads((out / 'pids.json').read_text())
+    assert not [p for p in pids.values() if pid_alive(p)]
+    meta = yaml.safe_load((out / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['message_count'] > 0
+    assert (out / 'metrics.json').exists()
