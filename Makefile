@@ -24,6 +24,7 @@ test: setup
 	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider
 
 demo: setup
+	rm -rf runs/demo
 	$(BIN)/fleet run paper_formation --out runs/demo --record
 
 bench: setup

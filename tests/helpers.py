@@ -74,3 +74,22 @@ class RosProbe:
                 os.environ.pop(key, None)
             else:
                 os.environ[key] = value
+
+
+def recorded_run(tmp_path_factory, name: str, duration: float) -> Path:
+    """A `fleet run --record` of ``name`` on a domain of its own, all processes reaped."""
+    import os
+
+    from conftest import Processes
+    from domain_coordinator import domain_id
+    out = tmp_path_factory.mktemp(name)
+    group = Processes()
+    with domain_id() as domain:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
+        try:
+            code, output = fleet(['run', 'paper_formation', '--duration', str(duration), '--out', out, '--quiet',
+                                  '--record'], env, group)
+        finally:
+            group.reap()
+    assert code == 0, output
+    return out

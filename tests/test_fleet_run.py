@@ -139,3 +139,60 @@ def test_killed_node_is_detected_and_named(tmp_path, ros_env, processes):
     assert '/uav2/controller' in output and 'exited with code -9' in output
     assert time.monotonic() - killed_at < 10.0
     assert_all_reaped(out_dir)
+
+
+def wait_for_running(out_dir, node_log, timeout=60):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        log = out_dir / 'logs' / node_log
+        if (out_dir / 'pids.json').exists() and log.exists() and ' up: ' in log.read_text():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f'{node_log} never came up')
+
+
+def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, processes):
+    out_dir = tmp_path / 'run'
+    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
+                               str(out_dir), '--quiet'], ros_env)
+    wait_for_running(out_dir, 'uav1_dynamics.log')
+    time.sleep(3.0)
+    victim = run_pids(out_dir)['/uav1/dynamics']
+    os.kill(victim, signal.SIGSTOP)  # alive but silent
+    try:
+        output, _ = process.communicate(timeout=60)
+    finally:
+        os.kill(victim, signal.SIGCONT) if pid_alive(victim) else None
+    assert process.returncode == 1, output
+    assert 'lockstep stalled' in output and '/uav1/dynamics' in output
+    assert_all_reaped(out_dir)
+
+
+def test_realtime_mode_flies_on_wall_clock(tmp_path, ros_env, processes):
+    code, out = fleet(['run', 'paper_formation', '--mode', 'realtime', '--duration', '4', '--out', tmp_path, '--quiet'],
+                      ros_env, processes)
+    assert code == 0, out
+    record = RunRecord.load(tmp_path / 'trajectory.npz')
+    leader = record.vehicles['uav0'].state
+    valid = leader[np.isfinite(leader[:, 2])]
+    assert valid[-1, 2] > 0.5  # climbing towards z = 3 on wall-clock timers
+    assert 0.5 < metrics(tmp_path)['realtime_factor'] < 1.5
+    assert_all_reaped(tmp_path)
+
+
+def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
+    """--only: two `fleet run` share one domain, as two hosts would."""
+    domain = ros_env['ROS_DOMAIN_ID']
+    common = ['run', 'paper_formation', '--duration', '1', '--quiet', '--domain-id', domain]
+    first = processes.start([str(BIN / 'fleet'), *common, '--out', str(tmp_path / 'a'), '--only', 'planner,uav0'],
+                            ros_env)
+    second = processes.start([str(BIN / 'fleet'), *common, '--out', str(tmp_path / 'b'), '--only', 'uav1,uav2,uav3'],
+                             ros_env)
+    out_a, _ = first.communicate(timeout=300)
+    out_b, _ = second.communicate(timeout=300)
+    assert first.returncode == 0, out_a
+    assert second.returncode == 0, out_b
+    assert set(run_pids(tmp_path / 'a')) == {'/planner', '/uav0/dynamics', '/uav0/controller'}
+    assert len(run_pids(tmp_path / 'b')) == 6
+    assert_equals_offline(tmp_path / 'a', load_scenario('paper_formation', duration=1.0))
+    assert_equals_offline(tmp_path / 'b', load_scenario('paper_formation', duration=1.0))

@@ -133,8 +133,8 @@ def test_batch_members_match_single_controllers():
     h = 0.001
     gains = FsmcGains(alpha=np.array([0.3, 0.7]), lambda_z=np.array([7.0, 3.0]))
     batch = FsmcController(PARAMS, ControllerConfig(sample_time=h, fsmc=gains), batch=2)
-    singles = [FsmcController(PARAMS, ControllerConfig(sample_time=h, fsmc=FsmcGains(alpha=a, lambda_z=l)))
-               for a, l in ((0.3, 7.0), (0.7, 3.0))]
+    singles = [FsmcController(PARAMS, ControllerConfig(sample_time=h, fsmc=FsmcGains(alpha=a, lambda_z=lam)))
+               for a, lam in ((0.3, 7.0), (0.7, 3.0))]
     rng = np.random.default_rng(3)
     for _ in range(50):
         states = rng.normal(size=(2, 12)) * 0.1

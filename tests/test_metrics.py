@@ -16,7 +16,8 @@ def test_step_response_of_first_order_lag():
 
 def test_overshoot_in_percent():
     t = np.arange(0.0, 5.0, 0.001)
-    y = np.where(t >= 1.0, 1.0 + 0.2 * np.exp(-5 * (t - 1.0)) * np.sin(20 * (t - 1.0)) * 0 + 0.1 * np.exp(-(t - 2) ** 2 * 50), 0.0)
+    # a unit step with a 10 % bump peaking at t = 2 s
+    y = np.where(t >= 1.0, 1.0 + 0.1 * np.exp(-50.0 * (t - 2.0) ** 2), 0.0)
     assert step_response(t, y, 1.0, 0.0, 1.0)['overshoot'] == pytest.approx(10.0, abs=0.1)
 
 

@@ -11,8 +11,7 @@ from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 
-from fsmc_dynamics.ros_common import CLOCK_QOS
-from helpers import BIN, RosProbe, fleet, metrics
+from helpers import BIN, RosProbe, fleet, metrics, recorded_run
 
 WALL_KEYS = {'wall_time_s', 'realtime_factor', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'run'}
 
@@ -27,22 +26,9 @@ def published_counts(log_dir: Path) -> dict[str, int]:
 
 
 @pytest.fixture(scope='module')
-def recorded(tmp_path_factory, request):
+def recorded(tmp_path_factory):
     """One recorded 2 s run of the paper formation, shared by the tests below."""
-    from conftest import Processes
-    from domain_coordinator import domain_id
-    import os
-    out = tmp_path_factory.mktemp('recorded')
-    group = Processes()
-    with domain_id() as domain:
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
-        try:
-            code, output = fleet(['run', 'paper_formation', '--duration', '2', '--out', out, '--quiet', '--record'],
-                                 env, group)
-        finally:
-            group.reap()
-    assert code == 0, output
-    return out
+    return recorded_run(tmp_path_factory, 'recorded', 2.0)
 
 
 def bag_counts(bag: Path) -> dict[str, int]:
@@ -111,7 +97,7 @@ def test_bag_play_republishes_with_clock(recorded, ros_env, processes):
     probe = RosProbe(ros_env)
     try:
         odom = probe.listen(Odometry, '/uav0/odom')
-        clock = probe.listen(Clock, '/clock', CLOCK_QOS)
+        clock = probe.listen(Clock, '/clock')  # deep (lockstep) QoS: a slow test must not drop any
         player = processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--rate', '4',
                                   '--topics', '/uav0/odom,/clock', '--wait-for-subscribers', '10'], ros_env)
         started = time.monotonic()

@@ -78,7 +78,12 @@ class RecordBuilder:
 
     def on_reference(self, vehicle: str, msg) -> None:
         self.counts[f'/{vehicle}/reference_pose'] = self.counts.get(f'/{vehicle}/reference_pose', 0) + 1
-        tick = self.clock_model.tick_of(stamp_ns_of(msg.header.stamp))
+        stamp_ns = stamp_ns_of(msg.header.stamp)
+        if self.mode == 'lockstep':
+            tick = self.clock_model.tick_of(stamp_ns)
+        else:
+            tick = None if self.first_stamp_ns is None else \
+                max(0, (stamp_ns - self.first_stamp_ns) // self.clock_model.sample_time_ns)
         if tick is not None:
             self.references[vehicle][tick] = pose_reference(msg)
 

@@ -7,10 +7,10 @@ one-process-per-node layout.
 """
 from __future__ import annotations
 
+import functools
 import sys
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from fsmc_dynamics.ros_common import run_nodes
 
 
 def node_classes() -> dict:
@@ -39,25 +39,9 @@ def main(args=None) -> None:
     index = argv.index('--nodes')
     specs = parse_nodes(argv[index + 1])
     ros_args = argv[:index] + argv[index + 2:]
-    rclpy.init(args=['fleet_container', *ros_args])
     classes = node_classes()
-    nodes = []
-    executor = SingleThreadedExecutor()
-    try:
-        for namespace, kind in specs:
-            node = classes[kind](namespace=namespace)
-            nodes.append(node)
-            executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        from fsmc_dynamics.ros_common import log_published_counts
-        log_published_counts()
-        executor.shutdown(timeout_sec=1.0)
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    factories = [functools.partial(classes[kind], namespace=namespace) for namespace, kind in specs]
+    run_nodes(factories, ['fleet_container', *ros_args])
 
 
 if __name__ == '__main__':

@@ -27,7 +27,8 @@ SETTLING_BAND = 0.02
 def integral_absolute_error(record: VehicleRecord, axes=('x', 'y', 'z')) -> dict[str, float]:
     """IAE of Eq. 12, total and per axis."""
     h = _step(record)
-    result = {f'iae_{axis}': float(np.sum(np.abs(record.diag(f'e_{axis}'))) * h) for axis in axes}
+    # nansum: a realtime run may miss a sample on the tick grid; lockstep runs miss none
+    result = {f'iae_{axis}': float(np.nansum(np.abs(record.diag(f'e_{axis}'))) * h) for axis in axes}
     result['iae'] = sum(result[f'iae_{axis}'] for axis in axes)
     return result
 
@@ -61,7 +62,7 @@ def step_response(time: np.ndarray, signal: np.ndarray, t_step: float, initial: 
 def control_effort(record: VehicleRecord, hover_thrust: float) -> dict[str, float]:
     h = _step(record)
     offsets = np.array([hover_thrust, 0.0, 0.0, 0.0])
-    effort = np.sum(np.abs(record.command - offsets), axis=0) * h
+    effort = np.nansum(np.abs(record.command - offsets), axis=0) * h
     result = {f'u{i + 1}': float(effort[i]) for i in range(4)}
     result['total'] = float(effort.sum())
     return result
@@ -104,7 +105,7 @@ def vehicle_metrics(record: VehicleRecord, scenario: Scenario) -> dict[str, Any]
     if start is not None and np.any(record.time >= start):
         after = record.time >= start
         metrics['max_abs_error_after_perturbation'] = {
-            axis: float(np.max(np.abs(record.diag(f'e_{axis}')[after])))
+            axis: float(np.nanmax(np.abs(record.diag(f'e_{axis}')[after])))
             for axis in ('x', 'y', 'z', 'phi', 'theta', 'psi')}
     metrics['control_effort'] = control_effort(record, scenario.model.hover_thrust)
     metrics['saturation_fraction'] = {

@@ -115,8 +115,8 @@ def child_environment(domain: int) -> dict[str, str]:
     return env
 
 
-def start(node: NodeProcess, env: dict[str, str]) -> None:
-    node.log = open(node.log_path, 'a')
+def start(node: NodeProcess, env: dict[str, str], append: bool = False) -> None:
+    node.log = open(node.log_path, 'a' if append else 'w')
     node.process = subprocess.Popen(node.args, env=env, stdout=node.log, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, start_new_session=True)
 
@@ -310,7 +310,7 @@ def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[st
         if options.restart:
             node.restarts += 1
             print(f'fleet: {node.name} (pid {node.pid}) exited with {code}; restarting', file=sys.stderr, flush=True)
-            start(node, env)
+            start(node, env, append=True)
             continue
         raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
 
@@ -389,6 +389,8 @@ def add_run_parser(sub) -> None:
 
 def cmd_run(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, args.duration, args.params)
+    if args.record and (Path(args.out) / 'bag').exists():
+        raise ConfigError(f'--record: {Path(args.out) / "bag"} exists already; choose another --out or remove it')
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise ConfigError(f'--domain-id: must be in [0, 232], got {args.domain_id}')
     options = RunOptions(scenario=scenario, out=Path(args.out), mode=args.mode, domain_id=args.domain_id,

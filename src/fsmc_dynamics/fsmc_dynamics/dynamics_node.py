@@ -61,14 +61,15 @@ class DynamicsNode(Node):
         self.rotor_pub = lean_publisher(self, JointState, 'rotor_speeds', qos)
         lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.started = not wait_for_start
+        self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
+        if not self.started:
+            self.create_subscription(Empty, START_TOPIC, self.on_start, START_QOS)
         if self.mode == 'lockstep':
             self._progress_seen = -1
-            self.started = not wait_for_start
             self.create_timer(resend_period, self.resend_if_stalled, clock=steady)
             if self.started:
                 self.publish_state()
-            else:
-                self.create_subscription(Empty, START_TOPIC, self.on_start, START_QOS)
         else:
             self.create_timer(sample_time, self.realtime_step, clock=steady)
         self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
@@ -101,6 +102,7 @@ class DynamicsNode(Node):
         if self.mode == 'realtime':
             if u is not None:
                 self.command = u
+                self.commanded = True
             return
         verdict = self.lockstep.on_command(stamp_ns_of(msg.header.stamp))
         if verdict == 'unexpected':
@@ -119,7 +121,8 @@ class DynamicsNode(Node):
     def on_start(self, msg: Empty) -> None:
         if not self.started:
             self.started = True
-            self.publish_state()
+            if self.mode == 'lockstep':
+                self.publish_state()
 
     def resend_if_stalled(self) -> None:
         if self.lockstep.finished or not self.started:
@@ -129,8 +132,11 @@ class DynamicsNode(Node):
         self._progress_seen = self.lockstep.tick
 
     def realtime_step(self) -> None:
-        h = self.clock_model.sample_time
-        self.vehicle.advance(self.get_clock().now().nanoseconds * 1e-9, h, self.command)
+        if not self.started:
+            return
+        if self.commanded:
+            h = self.clock_model.sample_time
+            self.vehicle.advance(self.get_clock().now().nanoseconds * 1e-9, h, self.command)
         self.publish_state()
 
 

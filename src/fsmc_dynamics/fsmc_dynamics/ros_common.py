@@ -116,26 +116,37 @@ class DiagnosticsReporter:
 
 
 def run_node(factory, args=None) -> None:
-    """``main()`` body shared by the nodes: init, spin, clean shutdown on SIGINT/SIGTERM.
+    """``main()`` body shared by the nodes: init, spin, clean shutdown on SIGINT/SIGTERM."""
+    run_nodes([factory], args)
 
-    SingleThreadedExecutor: rclpy's experimental EventsExecutor is faster but was seen
-    here to ignore SIGTERM and spin at full CPU, so it is not used.
+
+def run_nodes(factories, args=None) -> None:
+    """Nodes built by ``factories`` share one SingleThreadedExecutor in this process.
+
+    rclpy's experimental EventsExecutor is faster but was seen here to ignore SIGTERM and
+    spin at full CPU, so it is not used. Publish counts are logged on the way out.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 
     rclpy.init(args=args)
-    node = None
+    nodes = []
     executor = SingleThreadedExecutor()
     try:
-        node = factory()
-        executor.add_node(node)
+        for factory in factories:
+            nodes.append(factory())
+            executor.add_node(nodes[-1])
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RuntimeError:
+        if rclpy.ok():
+            raise
+        # shutting down: rclpy may fail to take a message from a subscription that is
+        # being torn down ("Unable to convert call argument"); that is not an error
     finally:
         log_published_counts()
         executor.shutdown(timeout_sec=1.0)
-        if node is not None:
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
