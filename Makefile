@@ -21,7 +21,7 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xm
 	touch $(STAMP)
 
 test: setup
-	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider
+	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900
 
 demo: setup
 	rm -rf runs/demo

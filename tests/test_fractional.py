@@ -116,3 +116,18 @@ def test_alpha_outside_open_unit_interval_is_refused(alpha):
 def test_factory_refuses_unknown_method():
     with pytest.raises(ConfigError, match='fractional_method'):
         make_fractional_derivative('tustin', 0.5, 0.001)
+
+
+@pytest.mark.parametrize('alpha', [0.0124, 0.5, 0.8])
+def test_modal_realisation_equals_cascade_zoh(alpha):
+    from fsmc_controller.fractional import zoh_discretize
+    h = 0.001
+    a, b, c, d = oustaloup_state_space(alpha)
+    ad, bd = zoh_discretize(a, b, h)
+    operator = OustaloupDerivative(alpha, h)
+    x = np.zeros(a.shape[0])
+    u = np.cumsum(np.random.default_rng(0).normal(size=5000)) * 0.01
+    for value in u:
+        expected = c @ x + d * value
+        x = ad @ x + bd * value
+        assert operator.step(np.array([value]))[0] == pytest.approx(expected, rel=1e-9, abs=1e-11)

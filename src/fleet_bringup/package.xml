@@ -20,7 +20,12 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>domain_coordinator</exec_depend>
+  <!-- rosbags is a PyPI package (pinned in requirements.txt) -->
+  <exec_depend>python3-rosbags-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-mcap-pip</test_depend>
   <export>
     <build_type>ament_python</build_type>
   </export>

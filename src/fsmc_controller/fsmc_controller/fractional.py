@@ -77,6 +77,21 @@ def oustaloup_state_space(alpha: float, order: int = 5,
     return a_matrix, b_vector, c_vector, np.array(zpk.gain)
 
 
+def oustaloup_modal(alpha: float, order: int = 5,
+                    band: tuple[float, float] = (1e-3, 1e3)) -> tuple[np.ndarray, np.ndarray, float]:
+    """Poles p_i, residues r_i and feedthrough D of G(s) = D + sum_i r_i / (s + p_i).
+
+    The same filter as :func:`oustaloup_state_space` in modal (diagonal) form: with
+    distinct real poles its exact ZOH is one exponential per pole, O(n) per sample
+    instead of O(n^2). r_i = K prod_j (z_j - p_i) / prod_(j != i) (p_j - p_i), D = K.
+    """
+    zpk = oustaloup_zpk(alpha, order, band)
+    poles, zeros = zpk.poles, zpk.zeros
+    residues = np.array([zpk.gain * np.prod(zeros - pole) / np.prod(np.delete(poles, i) - pole)
+                         for i, pole in enumerate(poles)])
+    return poles, residues, zpk.gain
+
+
 def zoh_discretize(a_matrix: np.ndarray, b_vector: np.ndarray, h: float) -> tuple[np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation: x_{k+1} = Ad x_k + Bd u_k."""
     n = a_matrix.shape[0]
@@ -107,7 +122,13 @@ def _per_channel(alpha: float | np.ndarray, channels: int) -> np.ndarray:
 
 
 class OustaloupDerivative:
-    """D^alpha by the ZOH-discretised Oustaloup filter; one state vector per channel."""
+    """D^alpha by the ZOH-discretised Oustaloup filter; one state vector per channel.
+
+    Realised in modal form (:func:`oustaloup_modal`): x_i(k+1) = e^(-p_i h) x_i(k) +
+    (1 - e^(-p_i h)) / p_i u(k), y(k) = D u(k) + sum_i r_i x_i(k). This is the exact ZOH
+    of the filter (it equals the cascade realisation's to about 1e-13, tested) and costs
+    O(n) per sample, which matters for GA batches of thousands of channels.
+    """
 
     def __init__(self, alpha: float | np.ndarray, sample_time: float, channels: int = 1,
                  order: int = 5, band: tuple[float, float] = (1e-3, 1e3)) -> None:
@@ -117,18 +138,16 @@ class OustaloupDerivative:
         self.sample_time = sample_time
         self.alpha = _per_channel(alpha, channels)
         n = 2 * order + 1
-        self._ad = np.empty((channels, n, n))
-        self._bd = np.empty((channels, n))
-        self._c = np.empty((channels, n))
+        self._decay = np.empty((channels, n))
+        self._gain_in = np.empty((channels, n))
+        self._residues = np.empty((channels, n))
         self._d = np.empty(channels)
         for value in np.unique(self.alpha):
-            a_matrix, b_vector, c_vector, d_gain = oustaloup_state_space(value, order, band)
-            ad, bd = zoh_discretize(a_matrix, b_vector, sample_time)
+            poles, residues, feedthrough = oustaloup_modal(value, order, band)
+            decay = np.exp(-poles * sample_time)
             rows = self.alpha == value
-            self._ad[rows], self._bd[rows], self._c[rows], self._d[rows] = ad, bd, c_vector, d_gain
-        self._shared = np.unique(self.alpha).size == 1
-        if self._shared:
-            self._ad_t = self._ad[0].T.copy()
+            self._decay[rows], self._gain_in[rows] = decay, (1.0 - decay) / poles
+            self._residues[rows], self._d[rows] = residues, feedthrough
         self.state = np.zeros((channels, n))
 
     def reset(self) -> None:
@@ -136,11 +155,8 @@ class OustaloupDerivative:
 
     def step(self, u: np.ndarray) -> np.ndarray:
         u = np.asarray(u, dtype=float)
-        output = np.einsum('cn,cn->c', self._c, self.state) + self._d * u
-        if self._shared:
-            self.state = self.state @ self._ad_t + self._bd * u[:, None]
-        else:
-            self.state = np.einsum('cij,cj->ci', self._ad, self.state) + self._bd * u[:, None]
+        output = self._d * u + np.einsum('cn,cn->c', self._residues, self.state)
+        self.state = self._decay * self.state + self._gain_in * u[:, None]
         return output
 
 
