@@ -1,0 +1,22 @@
+"""`make bench` runs and writes every figure with its baseline (quick mode, small runs)."""
+import json
+import sys
+
+from helpers import BIN
+
+
+def test_bench_quick_writes_results(tmp_path, ros_env, processes):
+    process = processes.start([sys.executable, '-m', 'fleet_bringup.bench', '--quick', '--out', str(tmp_path)],
+                              ros_env)
+    output, _ = process.communicate(timeout=600)
+    assert process.returncode == 0, output
+    results = json.loads((tmp_path / 'results.json').read_text())
+    for key in ('offline_single_rtf', 'ga_candidates_per_s', 'ga_candidates_per_s_one_at_a_time', 'ga_batch_speedup',
+                'lockstep_formation_rtf', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'cpu_s_per_process',
+                'lockstep_rtf_by_followers'):
+        assert key in results, key
+    assert results['offline_single_rtf'] > 0.5
+    assert results['ga_batch_speedup'] > 2.0  # a batch of 20 beats 20 single runs
+    assert all(cpu and cpu > 0 for cpu in results['cpu_s_per_process'].values())
+    assert 'offline_single_rtf' in output
+    assert BIN.exists()
