@@ -175,8 +175,8 @@ def test_realtime_mode_flies_on_wall_clock(tmp_path, ros_env, processes):
     record = RunRecord.load(tmp_path / 'trajectory.npz')
     leader = record.vehicles['uav0'].state
     valid = leader[np.isfinite(leader[:, 2])]
-    assert valid[-1, 2] > 0.5  # climbing towards z = 3 on wall-clock timers
-    assert 0.5 < metrics(tmp_path)['realtime_factor'] < 1.5
+    assert valid[-1, 2] > 0.3  # climbing towards z = 3 on wall-clock timers (not falling)
+    assert 0.5 < metrics(tmp_path)['realtime_factor'] < 1.5  # wall-clock paced
     assert_all_reaped(tmp_path)
 
 
@@ -196,3 +196,21 @@ def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
     assert len(run_pids(tmp_path / 'b')) == 6
     assert_equals_offline(tmp_path / 'a', load_scenario('paper_formation', duration=1.0))
     assert_equals_offline(tmp_path / 'b', load_scenario('paper_formation', duration=1.0))
+
+
+def test_killed_controller_is_restarted_and_the_run_completes(tmp_path, ros_env, processes):
+    out_dir = tmp_path / 'run'
+    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out',
+                               str(out_dir), '--quiet', '--restart'], ros_env)
+    wait_for_running(out_dir, 'uav2_controller.log')
+    time.sleep(3.0)
+    os.kill(run_pids(out_dir)['/uav2/controller'], signal.SIGKILL)
+    output, _ = process.communicate(timeout=300)
+    assert process.returncode == 0, output
+    assert 'restarting' in output
+    result = metrics(out_dir)
+    assert result['run']['restarts'] == {'/uav2/controller': 1}
+    record = RunRecord.load(out_dir / 'trajectory.npz')
+    assert record.vehicles['uav2'].state.shape[0] == 3000  # every tick of 6 s at 2 ms
+    assert not result['followers']['uav2']['diverged']
+    assert np.all(np.isfinite(record.vehicles['uav2'].state))

@@ -98,13 +98,13 @@ def test_bag_play_republishes_with_clock(recorded, ros_env, processes):
     try:
         odom = probe.listen(Odometry, '/uav0/odom')
         clock = probe.listen(Clock, '/clock')  # deep (lockstep) QoS: a slow test must not drop any
-        player = processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--rate', '4',
+        player = processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--rate', '1',
                                   '--topics', '/uav0/odom,/clock', '--wait-for-subscribers', '10'], ros_env)
         started = time.monotonic()
         assert probe.spin_until(lambda: player.poll() is not None and len(odom) > 900, 60)
         assert len(clock) == bag_counts(recorded / 'bag')['/clock']
-        # original timing: 2 s of bag at rate 4 take about 0.5 s after discovery
-        assert time.monotonic() - started > 1.4
+        # original timing: 2 s of bag at rate 1 take 2 s after discovery (1 s)
+        assert time.monotonic() - started > 2.9
         stamps = [m.header.stamp.sec * 1e9 + m.header.stamp.nanosec for m in odom]
         assert stamps == sorted(stamps)
     finally:

@@ -27,11 +27,12 @@ def test_batch_costs_equal_single_runs():
 
 
 def test_diverging_candidate_gets_a_finite_penalty():
-    scenario = load_scenario('paper_single', duration=30.0)
-    costs = candidate_costs(scenario, ['k_z', 'k_psi'], np.array([[10.0, 10.0], [10.0, 10.0]]))
+    # alpha = 0.9 with Table 1 gains diverges after the t = 23 s perturbation (README)
+    scenario = load_scenario('paper_single', duration=35.0)
+    costs = candidate_costs(scenario, ['alpha'], np.array([[0.9], [0.1]]))
     assert np.all(np.isfinite(costs))
-    bad = load_scenario('paper_single', duration=30.0, overrides={'sample_time': 0.005, 'planner_period': 0.005})
-    assert candidate_costs(bad, ['alpha'], np.array([[0.5]]))[0] == DIVERGED_COST
+    assert costs[0] == DIVERGED_COST
+    assert costs[1] < 1.0
 
 
 def tune_args(out, extra=()):

@@ -101,6 +101,12 @@ class RecordBuilder:
         """Ticks for which every vehicle's controller has answered."""
         return 1 + min(p['controller_state'] for p in self.progress.values())
 
+    def answered_ticks(self) -> int:
+        """Ticks every vehicle has got past: its controller_state arrived, or its next
+        odometry did (which proves the command was answered). A crashed node's last
+        messages may never arrive; the odometry keeps the observers' barrier moving."""
+        return min(max(p['controller_state'] + 1, p['odom']) for p in self.progress.values())
+
     def lagging(self) -> list[str]:
         """Node names behind the others: where a stalled lockstep is stuck."""
         done = self.completed_ticks()

@@ -38,7 +38,7 @@ class FleetMonitor(Node):
         builder = self.builder
         for vehicle in scenario.vehicles:
             name = vehicle.name
-            lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: builder.on_odom(v, m), qos)
+            lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos)
             lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench', lambda m, v=name: builder.on_cmd(v, m), qos)
             lean_subscription(self, JointState, f'/{name}/controller_state', lambda m, v=name: self.on_state(v, m), qos)
             lean_subscription(self, PoseStamped, f'/{name}/reference_pose',
@@ -73,9 +73,13 @@ class FleetMonitor(Node):
         if self.builder.on_state(vehicle, msg):
             self.acknowledge()
 
+    def on_odom(self, vehicle: str, msg: Odometry) -> None:
+        self.builder.on_odom(vehicle, msg)
+        self.acknowledge()
+
     def acknowledge(self) -> None:
         """Tell the planner the last tick this process (monitor and recorder) holds."""
-        done = self.completed_ticks()
+        done = self.builder.answered_ticks()
         if self.observer_progress is not None:
             done = min(done, self.observer_progress())
         if done - 1 > self.acked:

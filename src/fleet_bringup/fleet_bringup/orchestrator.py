@@ -249,9 +249,12 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         exit_code, failure = error.exit_code, f'interrupted by {error}'
     finally:
         wall = time.monotonic() - started
-        _drain(monitor, recorder)
         cpu = {n.name: cpu_seconds(n.pid) for n in nodes if n.process is not None}
-        codes = stop_all(nodes)
+        if failure is None:  # the fleet is idle at its last tick: let in-flight messages land
+            _drain(monitor, recorder)
+        codes = stop_all(nodes)  # interrupted or failed: stop the children first
+        if failure is not None:
+            _drain(monitor, recorder, limit=1.0)
         if recorder is not None:
             recorder.close(wall)
         executor.shutdown(timeout_sec=1.0)
@@ -361,7 +364,9 @@ def _supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrup
             if options.mode == 'realtime' and elapsed >= scenario.duration:
                 return
             stalled = time.monotonic() - monitor.last_progress_wall
-            if options.mode == 'lockstep' and stalled > scenario.timeouts.step and not options.restart:
+            # a restarted node needs a few seconds to start and catch up
+            limit = scenario.timeouts.step * (3.0 if options.restart else 1.0)
+            if options.mode == 'lockstep' and stalled > limit:
                 raise RunFailed(f'lockstep stalled at t = {max(done, 0) * h:.3f} s: no answer for {stalled:.1f} s '
                                 f'from {monitor.lagging()}')
             time.sleep(0.1)

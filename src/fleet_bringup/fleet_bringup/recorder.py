@@ -105,13 +105,17 @@ class BagRecorder:
             stamp = stamp_of(raw)
             self.writer.write(connection, stamp, raw)
             self.counts[topic] = self.counts.get(topic, 0) + 1
-            if topic.endswith('/controller_state'):
+            if topic.endswith(('/controller_state', '/odom')):
                 self.last_stamp[topic] = max(self.last_stamp.get(topic, -1), stamp)
 
     def progress_ns(self) -> int:
-        """Stamp up to which every vehicle's controller_state is in the bag (-1: none)."""
-        topics = [t for t in self.types if t.endswith('/controller_state')]
-        return min((self.last_stamp.get(t, -1) for t in topics), default=-1)
+        """Stamp up to which every vehicle is in the bag (-1: none): its controller_state,
+        or its odometry one tick later (as :meth:`RecordBuilder.answered_ticks`)."""
+        vehicles = {t.rsplit('/', 1)[0] for t in self.types if t.endswith('/controller_state')}
+        if not vehicles:
+            return -1
+        return min(max(self.last_stamp.get(f'{v}/controller_state', -1), self.last_stamp.get(f'{v}/odom', -1) - 1)
+                   for v in vehicles)
 
     def close(self, wall_time_s: float | None = None) -> None:
         with self.lock:

@@ -64,7 +64,8 @@ class PlannerNode(Node):
         self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks)
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
-        self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
+        self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose',
+                                                 qos_for(self.mode, 'reference_pose'))
                                for v in self.vehicles}
         self.clock_pub = lean_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
