@@ -64,8 +64,7 @@ class PlannerNode(Node):
         self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks)
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
-        self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose',
-                                                 qos_for(self.mode, 'reference_pose'))
+        self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
                                for v in self.vehicles}
         self.clock_pub = lean_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
@@ -145,6 +144,11 @@ class PlannerNode(Node):
         if self.barrier.finished:
             return
         waited = time.monotonic() - self._waiting_since
+        if waited > 0.5 and self.barrier.done:
+            # a controller that (re)started after the last references went out has none:
+            # re-send them (stamp-keyed, so a repeat is harmless)
+            tick, references = next(iter(self.barrier.done.items()))
+            self.publish(self.clock_model.stamp_ns(tick), references, clock=False)
         if waited > self.step_timeout:
             missing = self.barrier.missing()
             self.diagnostics.report('lockstep_stalled', f'lockstep stalled at t = '

@@ -64,7 +64,7 @@ class ControllerNode(Node):
         self.cmd_pub = lean_publisher(self, WrenchStamped, 'cmd_wrench', qos)
         self.state_pub = lean_publisher(self, JointState, 'controller_state', qos)
         lean_subscription(self, Odometry, 'odom', self.on_odometry, qos)
-        lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos_for(self.mode, 'reference_pose'))
+        lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
 
     def measure(self, msg: Odometry) -> np.ndarray | None:

@@ -15,9 +15,6 @@ from .model import QuadrotorParams
 # of bursts. Realtime traffic would rather drop than queue.
 LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                           depth=200, durability=DurabilityPolicy.VOLATILE)
-# References are latched: a controller that (re)starts mid-run gets the current one
-REFERENCE_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
-                           depth=200, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
                           depth=5, durability=DurabilityPolicy.VOLATILE)
 CLOCK_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=10)
@@ -68,10 +65,8 @@ def lean_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfil
                                     event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
 
-def qos_for(mode: str, topic: str = '') -> QoSProfile:
-    if mode != 'lockstep':
-        return REALTIME_QOS
-    return REFERENCE_QOS if topic.endswith('reference_pose') else LOCKSTEP_QOS
+def qos_for(mode: str) -> QoSProfile:
+    return LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
 
 
 MODEL_PARAMETERS = {
