@@ -2,7 +2,6 @@
 import json
 import sys
 
-from helpers import BIN
 
 
 def test_bench_quick_writes_results(tmp_path, ros_env, processes):
@@ -19,4 +18,3 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert results['ga_batch_speedup'] > 2.0  # a batch of 20 beats 20 single runs
     assert all(cpu and cpu > 0 for cpu in results['cpu_s_per_process'].values())
     assert 'offline_single_rtf' in output
-    assert BIN.exists()

@@ -37,4 +37,7 @@ def test_negative_squared_speed_is_clipped_and_flagged():
     assert clipped
     assert np.all(speeds >= 0.0)
     assert speeds[3] == 0.0
-    assert wrench_from_rotor_speeds(PARAMS, speeds)[1] == pytest.approx(0.5 * 0.5 + 0.25 * 2.0 * 0.5, rel=0.6)
+    realised = wrench_from_rotor_speeds(PARAMS, speeds)
+    # dropping rotor 4's negative share adds thrust and removes part of the roll torque
+    assert realised[0] > 2.0 and realised[1] < 0.5
+    assert realised[2] == pytest.approx(0.0, abs=1e-12) and realised[3] != pytest.approx(0.0, abs=1e-9)

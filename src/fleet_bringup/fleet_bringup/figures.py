@@ -128,11 +128,3 @@ def formation_figures(record: RunRecord, radius: float, spacing: float, out: Pat
         paths.append(_save(fig, out / 'pair_distance.png'))
     return paths
 
-
-def sweep_table_figure(rows: list[dict], key: str, out: Path) -> Path:
-    fig, ax = plt.subplots(figsize=(6, 4))
-    values = [row[key] for row in rows]
-    ax.plot([row['alpha'] for row in rows], values, 'o-')
-    ax.set_xlabel('alpha')
-    ax.set_ylabel(key)
-    return _save(fig, out / f'sweep_{key}.png')

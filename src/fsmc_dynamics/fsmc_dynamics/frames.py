@@ -119,7 +119,3 @@ def measured_state(state: np.ndarray) -> np.ndarray:
     """What a controller sees of ``state`` after the odometry round trip."""
     return state_from_odometry(odometry_from_state(state))
 
-
-def wrap_angle(angle: float) -> float:
-    """Angle in [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
