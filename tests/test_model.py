@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from fsmc_dynamics.model import (Quadrotor, QuadrotorParams, initial_state, rk4_step,
+from fsmc_dynamics.model import (Quadrotor, QuadrotorParams, initial_state,
                                  saturate_input, state_derivative)
 from fsmc_dynamics.validation import ConfigError
 
@@ -95,10 +95,10 @@ def test_rk4_is_fourth_order():
     x0[9:12] = (0.3, -0.2, 0.1)
 
     def solve(h):
-        x = x0.copy()
+        vehicle = Quadrotor(PARAMS, x0)
         for k in range(int(round(1.0 / h))):
-            x = rk4_step(lambda t, s: state_derivative(PARAMS, s, u, ZERO_NU), k * h, x, h)
-        return x
+            vehicle.advance(k * h, h, u)
+        return vehicle.state
 
     fine = solve(1e-4)
     errors = [np.max(np.abs(solve(h) - fine)) for h in (0.04, 0.02, 0.01)]

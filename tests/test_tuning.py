@@ -14,16 +14,15 @@ from helpers import fleet
 def test_batch_costs_equal_single_runs():
     scenario = load_scenario('paper_single', duration=12.0)
     names = ['alpha', 'lambda_z', 'kp_x']
-    # well-conditioned candidates; an oscillating one (e.g. alpha 0.8, lambda_z 9, kp_x 20)
-    # amplifies the 1e-16 round-trip difference to a few % of its (large) IAE
-    population = np.array([[0.5, 7.0, 30.0], [0.2, 3.0, 50.0], [0.3, 5.0, 40.0]])
+    # includes an oscillating candidate (alpha 0.8, lambda_z 9, kp_x 20), which amplifies
+    # any difference in rounding: the batch must fly exactly what a single run flies
+    population = np.array([[0.5, 7.0, 30.0], [0.2, 3.0, 50.0], [0.3, 5.0, 40.0], [0.8, 9.0, 20.0]])
     batch = candidate_costs(scenario, names, population)
     for row, cost in zip(population, batch):
         single = load_scenario('paper_single', 12.0, overrides={
             'controller.fsmc.alpha': row[0], 'controller.fsmc.lambda_z': row[1], 'controller.pd.kp_x': row[2]})
-        # the single run passes each state through the odometry round trip (~1e-16), the
-        # batch does not; over 12 s of sliding mode that stays below 1e-7 relative
-        assert abs(cost - run_metrics(simulate(single), single)['iae']) <= 1e-7 * cost
+        # same trajectory; only the order of the IAE summation differs (metrics sums an array)
+        assert abs(cost - run_metrics(simulate(single), single)['iae']) <= 1e-12 * cost
 
 
 def test_diverging_candidate_gets_a_finite_penalty():

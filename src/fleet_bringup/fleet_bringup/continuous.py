@@ -2,7 +2,7 @@
 
 One ODE holds the plant (12 states), the Oustaloup filters of the eight D^alpha
 channels, the reference filters and the attitude-reference filter; the control law is
-the controller's own (``FsmcController._law``) evaluated on those states, so the sampled
+the controller's own (``FsmcController.law``) evaluated on those states, so the sampled
 and continuous runs differ only by sampling. Integrated with scipy's solve_ivp,
 piecewise between the reference's discontinuities.
 """
@@ -28,7 +28,6 @@ def simulate_continuous(scenario: Scenario, times: np.ndarray, rtol: float = 1e-
         raise ValueError('the continuous reference needs fractional_method: oustaloup')
     controller = FsmcController(scenario.model, config)
     fractional = ContinuousOustaloup(config.fsmc.alpha, 8, config.oustaloup_order, tuple(config.oustaloup_band))
-    controller.fractional = fractional
     ref_filter, att_filter = controller.reference_filter, controller.attitude_filter
     leader = scenario.leader
     n_frac = fractional.state.size
@@ -44,16 +43,15 @@ def simulate_continuous(scenario: Scenario, times: np.ndarray, rtol: float = 1e-
     def rhs(t: float, y: np.ndarray) -> np.ndarray:
         plant = unpack(y)
         reference = scenario.mission.reference(t)
-        u_raw, _, (flat_reference, attitude_raw) = controller._law(plant[None, :], reference[None, :])
-        u = np.clip(u_raw[0], controller._u_low, controller._u_high)
+        u_raw, attitude_raw = controller.law(plant, reference, fractional)
+        u = np.clip(u_raw, controller._u_low, controller._u_high)
         d_plant = state_derivative(scenario.model, plant, u, leader.perturbation(t))
         return np.concatenate([d_plant, fractional.derivative().reshape(-1),
-                               ref_filter.rate, ref_filter.acceleration(flat_reference),
+                               ref_filter.rate, ref_filter.acceleration(reference),
                                att_filter.rate, att_filter.acceleration(attitude_raw)])
 
     start = initial_state(leader.initial_position, leader.initial_yaw)
     y0 = np.concatenate([start, np.zeros(n_frac), start[[0, 1, 2, 5]], np.zeros(4), np.zeros(2), np.zeros(2)])
-    ref_filter.initialised = True
     breaks = sorted({0.0, float(times[-1]), *[t for t in scenario.mission.step_times() if t < times[-1]],
                      *[s.start for s in scenario.mission.sines if s.start < times[-1]],
                      *[term.start for terms in leader.perturbation.terms.values() for term in terms

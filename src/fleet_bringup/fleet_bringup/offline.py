@@ -1,10 +1,14 @@
-"""Offline simulator: the whole fleet in one process, no ROS, same pure code as the nodes.
+"""Offline simulator: the whole fleet in one process, no ROS, same compiled code as the nodes.
 
 Per tick k (t_k = k h), exactly what the lockstep nodes do:
 1. every vehicle's state goes through the odometry round trip (what ``<ns>/odom`` carries);
 2. on planner ticks the fleet planner turns the poses into references;
 3. each controller steps on its measured state and held reference;
 4. each vehicle integrates [t_k, t_k+1] with its command held (RK4).
+
+Steps 1, 3 and 4 run in :func:`simulate_ticks`, a compiled loop over the ticks between two
+planner ticks that calls the very kernels the dynamics and controller nodes call per
+message; step 2 is the planner's Python, once per planner period.
 """
 from __future__ import annotations
 
@@ -13,13 +17,18 @@ from typing import Callable
 
 import numpy as np
 
-from fsmc_controller.fsmc import FsmcController
-from fsmc_dynamics.frames import measured_state
-from fsmc_dynamics.model import Quadrotor, initial_state
+from fsmc_controller.fsmc import CONTROLLER_SCRATCH, CONTROLLER_STATE_FIELDS, FsmcController, controller_member_step
+from fsmc_dynamics.frames import measured_state_into
+from fsmc_dynamics.jit import kernel
+from fsmc_dynamics.model import RK4_SCRATCH_ROWS, Quadrotor, initial_state, model_constants, rk4_kernel
+from fsmc_dynamics.timing import SimClock
 from formation_planner.fleet_planner import FleetPlanner
 
-from .record import RunRecord, VehicleRecord, controller_state_vector
+from .record import RunRecord, VehicleRecord
 from .scenario import Scenario
+
+
+PROGRESS_TICKS = 1000  # progress is reported (and a leader-only run is split) every 1000 ticks
 
 
 def pose_of(state: np.ndarray) -> np.ndarray:
@@ -32,53 +41,133 @@ def build_planner(scenario: Scenario) -> FleetPlanner:
                         scenario.formation, scenario.clock.planner_period_ticks * scenario.sample_time)
 
 
-def build_vehicle(scenario: Scenario, name: str) -> Quadrotor:
-    spec = scenario.vehicle(name)
-    return Quadrotor(scenario.model, initial_state(spec.initial_position, spec.initial_yaw), spec.perturbation)
-
-
 def build_fleet(scenario: Scenario) -> Quadrotor:
     """All vehicles as one batched :class:`Quadrotor` (row i is ``scenario.vehicles[i]``)."""
     specs = scenario.vehicles
-    profiles = [spec.perturbation for spec in specs]
     states = np.stack([initial_state(spec.initial_position, spec.initial_yaw) for spec in specs])
-    if all(profile.is_zero() for profile in profiles):
-        zeros = np.zeros((len(specs), 6))
-        return Quadrotor(scenario.model, states, lambda t: zeros)
-    return Quadrotor(scenario.model, states, lambda t: np.stack([profile(t) for profile in profiles]))
+    return Quadrotor(scenario.model, states, [spec.perturbation for spec in specs])
+
+
+def tick_times(clock: SimClock, ticks: int) -> np.ndarray:
+    """t_k = k h for k < ticks, bit-equal to ``clock.time(k)`` (exact integer ns over 1e9)."""
+    return (np.arange(ticks, dtype=np.int64) * clock.sample_time_ns) / 1e9
+
+
+@kernel
+def simulate_ticks(times, first, stop, h, states, terms, substeps, constants, low, high, references, measure,
+                   park_limit, starts, diverged, iae, record_state, record_command, record_controller,
+                   initialised, ref_value, ref_rate, ref_ad, ref_bd, ref_bandwidth, ref_damping, att_value, att_rate,
+                   att_ad, att_bd, att_bandwidth, att_damping, lam, rho, k, kp, kd, eps, max_tilt, model, u_low,
+                   u_high, safe, method, frac_a, frac_b, frac_c, frac_d, frac_e, frac_f):
+    """Ticks [first, stop) of a batch of closed loops; member b at tick k flies
+    ``references[b % len(references), k]`` (one row serves a batch of GA candidates).
+
+    ``measure``: controllers see the odometry round trip of the state (as in the
+    distributed run). ``iae`` accumulates h (|e_x| + |e_y| + |e_z|) (Eq. 12). With
+    ``park_limit`` > 0 a member whose state leaves |x| <= park_limit (or goes non-finite)
+    is flagged in ``diverged`` and parked at its start state. Records are written when
+    ``record_state`` has room for the ticks (pass empty arrays to skip them).
+    """
+    batch = states.shape[0]
+    measured, numbers = np.empty((batch, 12)), np.empty(13)
+    commands, diag = np.empty((batch, 4)), np.empty((batch, record_controller.shape[2]))
+    applied, held = np.empty(4), np.empty((batch, 4))
+    scratch, work = np.empty((RK4_SCRATCH_ROWS, 12)), np.empty(CONTROLLER_SCRATCH)
+    record = record_state.shape[1] >= stop
+    for tick in range(first, stop):
+        t = times[tick]
+        for b in range(batch):
+            held[b] = references[b % references.shape[0], tick]
+            if measure:
+                measured_state_into(states[b], numbers, measured[b])
+            else:
+                measured[b, :] = states[b]
+            controller_member_step(b, measured, held, initialised, ref_value, ref_rate, ref_ad, ref_bd,
+                                   ref_bandwidth, ref_damping, att_value, att_rate, att_ad, att_bd, att_bandwidth,
+                                   att_damping, lam, rho, k, kp, kd, eps, max_tilt, model, u_low, u_high, safe,
+                                   method, frac_a, frac_b, frac_c, frac_d, frac_e, frac_f, commands, diag, work)
+            iae[b] += h * (abs(diag[b, 0]) + abs(diag[b, 1]) + abs(diag[b, 2]))
+            if record:
+                record_state[b, tick] = measured[b]
+                record_command[b, tick] = commands[b]
+                record_controller[b, tick] = diag[b]
+            for j in range(4):
+                applied[j] = min(max(commands[b, j], low[j]), high[j])
+            rk4_kernel(states[b], applied, terms[b], t, h, substeps, constants, scratch)
+            if park_limit > 0.0:
+                bad = False
+                for j in range(states.shape[1]):
+                    bad = bad or not (abs(states[b, j]) <= park_limit)
+                if bad:
+                    diverged[b] = True
+                    states[b, :] = starts[b]
+
+
+def run_ticks(fleet: Quadrotor, controller: FsmcController, times: np.ndarray, h: float, first: int, stop: int,
+              references: np.ndarray, iae: np.ndarray, records: tuple[np.ndarray, ...] | None = None,
+              measure: bool = True, park_limit: float = 0.0, starts: np.ndarray | None = None,
+              diverged: np.ndarray | None = None) -> None:
+    """:func:`simulate_ticks` on a fleet and its batched controller (their arrays move on);
+    ``references`` is (B or 1, ticks, 4)."""
+    batch = fleet.state.shape[0]
+    if records is None:
+        records = (np.empty((batch, 0, 12)), np.empty((batch, 0, 4)),
+                   np.empty((batch, 0, len(CONTROLLER_STATE_FIELDS))))
+    controller.reserve(stop - first)
+    low, high = fleet.params.input_limits
+    simulate_ticks(times, first, stop, h, fleet.state,
+                   fleet.terms, fleet.substeps, model_constants(fleet.params), low, high,
+                   references, measure, park_limit,
+                   fleet.state.copy() if starts is None else starts,
+                   np.zeros(batch, dtype=bool) if diverged is None else diverged, iae, *records,
+                   *controller.kernel_arguments())
 
 
 def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> RunRecord:
     """Run the scenario; all vehicles share one batched controller and one batched model,
-    which computes each vehicle exactly as its own node would (elementwise numpy)."""
+    which computes each vehicle exactly as its own node would."""
     clock = scenario.clock
-    h = clock.sample_time
     ticks = clock.ticks_for(scenario.duration)
     names = [v.name for v in scenario.vehicles]
+    batch = len(names)
     fleet = build_fleet(scenario)
-    controller = FsmcController(scenario.model, scenario.controller, batch=len(names))
+    controller = FsmcController(scenario.model, scenario.controller, batch=batch)
     planner = build_planner(scenario)
-    records = {v.name: VehicleRecord.empty(v.name, v.role, ticks) for v in scenario.vehicles}
-    references = np.zeros((len(names), 4))
+    times = tick_times(clock, ticks)
+    states = np.full((batch, ticks, 12), np.nan)
+    commands = np.full((batch, ticks, 4), np.nan)
+    controller_states = np.full((batch, ticks, len(CONTROLLER_STATE_FIELDS)), np.nan)
+    references = np.full((batch, ticks, 4), np.nan)
+    iae = np.zeros(batch)
+    period = clock.planner_period_ticks
     started = time.perf_counter()
-    for k in range(ticks):
-        t = clock.time(k)
-        measured = np.stack([measured_state(state) for state in fleet.state])
-        if clock.is_planner_tick(k):
-            planned = planner.update(t, {name: pose_of(measured[i]) for i, name in enumerate(names)})
-            references = np.stack([planned[name] for name in names])
-        u, diag = controller.step(measured, references, t)
-        for i, name in enumerate(names):
-            record = records[name]
-            record.time[k] = t
-            record.state[k] = measured[i]
-            record.command[k] = u[i]
-            record.reference[k] = references[i]
-            record.controller_state[k] = controller_state_vector({key: value[i] for key, value in diag.items()})
-        fleet.advance(t, h, u)
-        if progress is not None and k % 1000 == 0:
-            progress(k, ticks)
+    if not scenario.followers:
+        # the leader's references depend on time only: plan them all, then fly in long stretches
+        planner_ticks = np.arange(ticks) // period * period
+        references[0] = scenario.mission.references(times[planner_ticks])
+        for first in range(0, ticks, PROGRESS_TICKS):
+            stop = min(first + PROGRESS_TICKS, ticks)
+            run_ticks(fleet, controller, times, clock.sample_time, first, stop, references, iae,
+                      (states, commands, controller_states))
+            if progress is not None:
+                progress(stop, ticks)
+    else:
+        measured, numbers = np.empty(12), np.empty(13)
+        for first in range(0, ticks, period):
+            stop = min(first + period, ticks)
+            poses = {}
+            for i, name in enumerate(names):
+                measured_state_into(fleet.state[i], numbers, measured)
+                poses[name] = pose_of(measured)
+            planned = planner.update(clock.time(first), poses)
+            references[:, first:stop] = np.stack([planned[name] for name in names])[:, None, :]
+            run_ticks(fleet, controller, times, clock.sample_time, first, stop, references, iae,
+                      (states, commands, controller_states))
+            if progress is not None and (first // PROGRESS_TICKS) != (stop // PROGRESS_TICKS):
+                progress(stop, ticks)
     wall = time.perf_counter() - started
-    return RunRecord(scenario.name, h, records,
-                     meta={'mode': 'offline', 'wall_time_s': wall, 'duration': ticks * h,
-                           'planner_period': clock.planner_period_ticks * h})
+    records = {v.name: VehicleRecord(v.name, v.role, times[:ticks].copy(), states[i], commands[i], references[i],
+                                     controller_states[i]) for i, v in enumerate(scenario.vehicles)}
+    return RunRecord(scenario.name, clock.sample_time, records,
+                     meta={'mode': 'offline', 'wall_time_s': wall, 'duration': ticks * clock.sample_time,
+                           'planner_period': period * clock.sample_time})

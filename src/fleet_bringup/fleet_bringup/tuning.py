@@ -25,6 +25,7 @@ from fsmc_dynamics.model import Quadrotor, initial_state
 from fsmc_dynamics.validation import ConfigError
 
 from .metrics import DIVERGENCE_LIMIT
+from .offline import run_ticks, tick_times
 from .scenario import Scenario, load_scenario
 
 DIVERGED_COST = 1e6
@@ -35,10 +36,10 @@ def candidate_costs(scenario: Scenario, gene_names: list[str], population: np.nd
                     fixed: dict[str, float] | None = None) -> np.ndarray:
     """IAE of each row of ``population`` flying the scenario's leader mission.
 
-    The batch feeds each controller the true state (no odometry round trip); the test
-    suite shows this agrees with the single-run offline simulator to 1e-7 relative for
-    well-behaved candidates; a badly oscillating candidate amplifies that rounding
-    difference (its IAE is large either way, so its rank hardly changes).
+    One compiled loop (:func:`fleet_bringup.offline.simulate_ticks`, the offline
+    simulator's own) flies every candidate, odometry round trip included, so each cost
+    equals the IAE of a single offline run with those gains. A candidate whose state
+    leaves ``DIVERGENCE_LIMIT`` is parked at its start and costs ``DIVERGED_COST``.
     """
     population = np.atleast_2d(population)
     count = population.shape[0]
@@ -47,26 +48,16 @@ def candidate_costs(scenario: Scenario, gene_names: list[str], population: np.nd
     controller = FsmcController(scenario.model, config, batch=count)
     leader = scenario.leader
     start = initial_state(leader.initial_position, leader.initial_yaw)
-    profile = leader.perturbation
-    vehicles = Quadrotor(scenario.model, np.tile(start, (count, 1)),
-                         lambda t: np.broadcast_to(profile(t), (count, 6)))
+    vehicles = Quadrotor(scenario.model, np.tile(start, (count, 1)), [leader.perturbation] * count)
     clock = scenario.clock
-    h = clock.sample_time
+    ticks = clock.ticks_for(scenario.duration)
+    times = tick_times(clock, ticks)
+    planner_ticks = np.arange(ticks) // clock.planner_period_ticks * clock.planner_period_ticks
+    references = scenario.mission.references(times[planner_ticks])[None]
     iae = np.zeros(count)
     diverged = np.zeros(count, dtype=bool)
-    reference = None
-    for k in range(clock.ticks_for(scenario.duration)):
-        t = clock.time(k)
-        if clock.is_planner_tick(k):
-            reference = np.tile(scenario.mission.reference(t), (count, 1))
-        with np.errstate(all='ignore'):
-            u, diag = controller.step(vehicles.state, reference, t)
-            iae += h * (np.abs(diag['e_x']) + np.abs(diag['e_y']) + np.abs(diag['e_z']))
-            vehicles.advance(t, h, u)
-        bad = ~np.isfinite(vehicles.state).all(axis=1) | (np.abs(vehicles.state).max(axis=1) > DIVERGENCE_LIMIT)
-        if bad.any():
-            diverged |= bad
-            vehicles.state[bad] = start  # parked: keeps the batch finite; the cost is the penalty
+    run_ticks(vehicles, controller, times, clock.sample_time, 0, ticks, references, iae,
+              park_limit=DIVERGENCE_LIMIT, starts=vehicles.state.copy(), diverged=diverged)
     iae = np.where(diverged | ~np.isfinite(iae), DIVERGED_COST, iae)
     return np.minimum(iae, DIVERGED_COST)
 

@@ -11,6 +11,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from fsmc_dynamics.jit import kernel
 from fsmc_dynamics.validation import ConfigError, require_finite, require_non_negative, require_vector
 
 AXES = ('x', 'y', 'z', 'psi')
@@ -31,6 +32,22 @@ class SineTerm:
     start: float = 0.0
 
 
+@kernel
+def mission_references(waypoints: np.ndarray, sines: np.ndarray, times: np.ndarray, out: np.ndarray) -> None:
+    """``out[i]`` = the last waypoint (rows: time, x, y, z, yaw) with time <= times[i], plus
+    each started sine (rows: axis, amplitude, omega, start) amplitude sin(omega t)."""
+    for i in range(times.shape[0]):
+        t = times[i]
+        index = 0
+        while index + 1 < waypoints.shape[0] and waypoints[index + 1, 0] <= t:
+            index += 1
+        for j in range(4):
+            out[i, j] = waypoints[index, 1 + j]
+        for row in range(sines.shape[0]):
+            if t >= sines[row, 3]:
+                out[i, int(sines[row, 0])] += sines[row, 1] * math.sin(sines[row, 2] * t)
+
+
 class LeaderMission:
     def __init__(self, waypoints: Sequence[Waypoint], sines: Sequence[SineTerm] = ()) -> None:
         if not waypoints:
@@ -44,17 +61,19 @@ class LeaderMission:
                                   f'after {times[i - 1]!r}')
         self.waypoints = tuple(waypoints)
         self.sines = tuple(sines)
-        self._times = np.array(times)
+        self._waypoint_table = np.array([[w.time, *w.position, w.yaw] for w in self.waypoints], dtype=float)
+        self._sine_table = np.array([[AXES.index(s.axis), s.amplitude, s.omega, s.start] for s in self.sines],
+                                    dtype=float).reshape(-1, 4)
 
     def reference(self, t: float) -> np.ndarray:
         """(x_r, y_r, z_r, psi_r) at time t."""
-        index = int(np.searchsorted(self._times, t, side='right')) - 1
-        waypoint = self.waypoints[max(index, 0)]
-        reference = np.array([*waypoint.position, waypoint.yaw])
-        for sine in self.sines:
-            if t >= sine.start:
-                reference[AXES.index(sine.axis)] += sine.amplitude * math.sin(sine.omega * t)
-        return reference
+        return self.references(np.array([float(t)]))[0]
+
+    def references(self, times: np.ndarray) -> np.ndarray:
+        """(len(times), 4) references, one per time."""
+        out = np.empty((len(times), 4))
+        mission_references(self._waypoint_table, self._sine_table, np.ascontiguousarray(times, dtype=float), out)
+        return out
 
     def step_times(self) -> list[float]:
         return [w.time for w in self.waypoints[1:]]

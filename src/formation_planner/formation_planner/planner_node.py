@@ -19,7 +19,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
+from fsmc_dynamics.frames import InvalidMeasurement, odometry_from_state, state_from_odometry
 from fsmc_dynamics.lockstep import PlannerBarrier
 from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription,
@@ -60,6 +60,9 @@ class PlannerNode(Node):
             formation = FormationParams.from_counts(len(followers), spacing=spacing, **values)
         self.clock_model = SimClock.from_seconds(sample_time, planner_period)
         self.planner = FleetPlanner(mission, self.leader, followers, formation, planner_period)
+        # load the compiled kernels now, not on the first odometry
+        mission.reference(0.0)
+        state_from_odometry(odometry_from_state(np.zeros(12)))
         ticks = self.clock_model.ticks_for(duration) if duration else 2 ** 62
         self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks)
         self.diagnostics = DiagnosticsReporter(self)

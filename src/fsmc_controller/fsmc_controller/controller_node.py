@@ -52,6 +52,8 @@ class ControllerNode(Node):
         self.mode = self.declare_parameter('mode', 'lockstep').value
         config = declare_controller_config(self, sample_time)
         self.controller = FsmcController(model, config)
+        # load the compiled kernels now, not on the first odometry (it would arrive late)
+        FsmcController(model, config).step(np.zeros(12), np.zeros(4))
         self.clock_model = SimClock.from_seconds(sample_time, planner_period)
         self.lockstep = ControllerLockstep(self.clock_model)
         self.latest_reference: np.ndarray | None = None

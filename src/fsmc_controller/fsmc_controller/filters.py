@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from fsmc_dynamics.jit import kernel
 from fsmc_dynamics.validation import ConfigError, require_positive
 
 from .fractional import zoh_discretize
@@ -45,18 +46,36 @@ class SecondOrderFilter:
             self._ad[i], self._bd[i] = zoh_discretize(a_matrix, b_vector, sample_time)
         self.value = np.zeros(channels)
         self.rate = np.zeros(channels)
-        self.initialised = False
 
     def reset_to(self, value: np.ndarray) -> None:
         self.value = np.array(value, dtype=float)
         self.rate = np.zeros_like(self.value)
-        self.initialised = True
 
     def acceleration(self, r: np.ndarray) -> np.ndarray:
-        return self.bandwidth ** 2 * (r - self.value) - 2.0 * self.damping * self.bandwidth * self.rate
+        r = np.broadcast_to(np.asarray(r, dtype=float), self.value.shape)
+        return np.array([second_order_acceleration(wn, zeta, x, x_dot, ri) for wn, zeta, x, x_dot, ri in
+                         zip(self.bandwidth, self.damping, self.value, self.rate, r)])
 
     def update(self, r: np.ndarray) -> None:
-        ad, bd = self._ad, self._bd
-        value = ad[:, 0, 0] * self.value + ad[:, 0, 1] * self.rate + bd[:, 0] * r
-        self.rate = ad[:, 1, 0] * self.value + ad[:, 1, 1] * self.rate + bd[:, 1] * r
-        self.value = value
+        r = np.broadcast_to(np.asarray(r, dtype=float), self.value.shape)
+        value, rate = self.value.copy(), self.rate.copy()
+        for i in range(value.size):
+            value[i], rate[i] = second_order_update(self._ad[i], self._bd[i], self.value[i], self.rate[i], r[i])
+        self.value, self.rate = value, rate
+
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
+        """(value, rate, Ad, Bd, bandwidth, damping), the controller kernel's view."""
+        return self.value, self.rate, self._ad, self._bd, self.bandwidth, self.damping
+
+
+@kernel
+def second_order_acceleration(bandwidth: float, damping: float, value: float, rate: float, r: float) -> float:
+    """x'' = wn^2 (r - x) - 2 zeta wn x' at the current sample."""
+    return bandwidth ** 2 * (r - value) - 2.0 * damping * bandwidth * rate
+
+
+@kernel
+def second_order_update(ad: np.ndarray, bd: np.ndarray, value: float, rate: float, r: float) -> tuple[float, float]:
+    """(x, x') one sample later with r held (exact ZOH)."""
+    return (ad[0, 0] * value + ad[0, 1] * rate + bd[0] * r,
+            ad[1, 0] * value + ad[1, 1] * rate + bd[1] * r)

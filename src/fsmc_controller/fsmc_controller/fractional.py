@@ -21,7 +21,10 @@ from typing import Protocol
 import numpy as np
 from scipy.linalg import expm
 
+from fsmc_dynamics.jit import kernel
 from fsmc_dynamics.validation import ConfigError
+
+OUSTALOUP, GRUNWALD_LETNIKOV = 0, 1  # method ids of the compiled controller step
 
 
 def validate_alpha(alpha: float | np.ndarray, name: str = 'alpha') -> np.ndarray:
@@ -154,10 +157,32 @@ class OustaloupDerivative:
         self.state[:] = 0.0
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        u = np.asarray(u, dtype=float)
-        output = self._d * u + np.einsum('cn,cn->c', self._residues, self.state)
-        self.state = self._decay * self.state + self._gain_in * u[:, None]
+        u = np.ascontiguousarray(u, dtype=float)
+        output = np.empty(self.channels)
+        for c in range(self.channels):
+            output[c] = oustaloup_output(self.state[c], self._residues[c], self._d[c], u[c])
+            oustaloup_commit(self.state[c], self._decay[c], self._gain_in[c], u[c])
         return output
+
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
+        """(state, decay, input gain, residues, feedthrough), the controller kernel's view."""
+        return self.state, self._decay, self._gain_in, self._residues, self._d
+
+
+@kernel
+def oustaloup_output(state: np.ndarray, residues: np.ndarray, feedthrough: float, u: float) -> float:
+    """y(k) = D u(k) + sum_i r_i x_i(k), before the state moves on."""
+    y = feedthrough * u
+    for i in range(state.shape[0]):
+        y += residues[i] * state[i]
+    return y
+
+
+@kernel
+def oustaloup_commit(state: np.ndarray, decay: np.ndarray, gain_in: np.ndarray, u: float) -> None:
+    """x_i(k+1) = e^(-p_i h) x_i(k) + (1 - e^(-p_i h)) / p_i u(k) (exact ZOH, in place)."""
+    for i in range(state.shape[0]):
+        state[i] = decay[i] * state[i] + gain_in[i] * u
 
 
 def grunwald_letnikov_weights(alpha: float | np.ndarray, count: int) -> np.ndarray:
@@ -190,27 +215,55 @@ class GrunwaldLetnikovDerivative:
         self._capacity = memory if memory is not None else 1024
         self._weights = grunwald_letnikov_weights(self.alpha, self._capacity)
         self._history = np.zeros((channels, self._capacity))  # newest first
-        self._count = 0
+        self.count = np.zeros(channels, dtype=np.int64)  # samples held per channel
 
     def reset(self) -> None:
         self._history[:] = 0.0
-        self._count = 0
+        self.count[:] = 0
 
-    def _grow(self) -> None:
-        self._capacity *= 2
+    def reserve(self, samples: int) -> None:
+        """Full memory: make room for ``samples`` more samples (a no-op with short memory)."""
+        needed = int(self.count.max()) + samples
+        if self.memory is not None or needed <= self._capacity:
+            return
+        while self._capacity < needed:
+            self._capacity *= 2
         self._weights = grunwald_letnikov_weights(self.alpha, self._capacity)
         history = np.zeros((self.channels, self._capacity))
         history[:, :self._history.shape[1]] = self._history
         self._history = history
 
     def step(self, u: np.ndarray) -> np.ndarray:
-        if self.memory is None and self._count == self._capacity:
-            self._grow()
-        self._history[:, 1:] = self._history[:, :-1]
-        self._history[:, 0] = u
-        self._count = min(self._count + 1, self._capacity)
-        n = self._count
-        return self._scale * np.einsum('cj,cj->c', self._weights[:, :n], self._history[:, :n])
+        self.reserve(1)
+        u = np.ascontiguousarray(u, dtype=float)
+        output = np.empty(self.channels)
+        for c in range(self.channels):
+            output[c] = gl_output(self._history[c], self._weights[c], self.count[c], self._scale[c], u[c])
+            self.count[c] = gl_commit(self._history[c], self.count[c], u[c])
+        return output
+
+    def kernel_arrays(self) -> tuple[np.ndarray, ...]:
+        """(history, weights, scale h^-alpha, count), the controller kernel's view."""
+        return self._history, self._weights, self._scale, self.count
+
+
+@kernel
+def gl_output(history: np.ndarray, weights: np.ndarray, count: int, scale: float, u: float) -> float:
+    """h^-alpha (w_0 u(k) + sum_{j>=1} w_j u(k-j)) over the samples held (Eq. 2)."""
+    n = min(count + 1, history.shape[0])
+    y = weights[0] * u
+    for j in range(1, n):
+        y += weights[j] * history[j - 1]
+    return scale * y
+
+
+@kernel
+def gl_commit(history: np.ndarray, count: int, u: float) -> int:
+    """Push u(k) in front of the history (newest first); returns the new sample count."""
+    for j in range(history.shape[0] - 1, 0, -1):
+        history[j] = history[j - 1]
+    history[0] = u
+    return min(count + 1, history.shape[0])
 
 
 def make_fractional_derivative(method: str, alpha: float | np.ndarray, sample_time: float,

@@ -51,6 +51,9 @@ class DynamicsNode(Node):
 
         self.clock_model = SimClock.from_seconds(sample_time)
         self.vehicle = Quadrotor(model, initial_state(tuple(position), yaw), perturbation, substeps)
+        # load the compiled kernels now, not on the first command (it would be answered late)
+        Quadrotor(model, self.vehicle.state, perturbation, substeps).advance(0.0, sample_time, np.zeros(4))
+        odometry_from_state(self.vehicle.state)
         self.lockstep = DynamicsLockstep(self.clock_model, self.clock_model.ticks_for(duration) if duration else 0)
         self.command = np.zeros(4)  # motors off until the first command
         namespace = self.get_namespace().strip('/')

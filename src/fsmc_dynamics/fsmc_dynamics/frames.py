@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
+from .jit import kernel
 from .model import STATE_SIZE
 
 QUATERNION_NORM_TOLERANCE = 1e-3
@@ -30,19 +32,19 @@ class OdometryFields:
     angular_velocity_body: tuple[float, float, float]
 
 
-def rotation_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
+@kernel
+def rotation_into(phi: float, theta: float, psi: float, out: np.ndarray) -> None:
     """R = Rz(psi) Ry(theta) Rx(phi), body to world (the rotation behind Eqs. 6-8)."""
     c_phi, s_phi = math.cos(phi), math.sin(phi)
     c_th, s_th = math.cos(theta), math.sin(theta)
     c_psi, s_psi = math.cos(psi), math.sin(psi)
-    return np.array([
-        [c_psi * c_th, c_psi * s_th * s_phi - s_psi * c_phi, c_psi * s_th * c_phi + s_psi * s_phi],
-        [s_psi * c_th, s_psi * s_th * s_phi + c_psi * c_phi, s_psi * s_th * c_phi - c_psi * s_phi],
-        [-s_th, c_th * s_phi, c_th * c_phi],
-    ])
+    out[0, 0], out[0, 1], out[0, 2] = c_psi * c_th, c_psi * s_th * s_phi - s_psi * c_phi, c_psi * s_th * c_phi + s_psi * s_phi
+    out[1, 0], out[1, 1], out[1, 2] = s_psi * c_th, s_psi * s_th * s_phi + c_psi * c_phi, s_psi * s_th * c_phi - c_psi * s_phi
+    out[2, 0], out[2, 1], out[2, 2] = -s_th, c_th * s_phi, c_th * c_phi
 
 
-def quaternion_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+@kernel
+def quaternion_kernel(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
     """(x, y, z, w) of the ZYX rotation."""
     cr, sr = math.cos(phi / 2), math.sin(phi / 2)
     cp, sp = math.cos(theta / 2), math.sin(theta / 2)
@@ -53,69 +55,105 @@ def quaternion_from_euler(phi: float, theta: float, psi: float) -> tuple[float, 
             cr * cp * cy + sr * sp * sy)
 
 
-def euler_from_quaternion(q: tuple[float, float, float, float]) -> tuple[float, float, float]:
+@kernel
+def euler_kernel(x: float, y: float, z: float, w: float) -> tuple[float, float, float]:
     """(phi, theta, psi) of a unit quaternion (x, y, z, w); yaw in (-pi, pi]."""
-    x, y, z, w = q
     phi = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     theta = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
     psi = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     return phi, theta, psi
 
 
-def body_rates_from_euler_rates(phi: float, theta: float, rates: np.ndarray) -> np.ndarray:
-    phi_dot, theta_dot, psi_dot = rates
-    return np.array([
-        phi_dot - math.sin(theta) * psi_dot,
-        math.cos(phi) * theta_dot + math.sin(phi) * math.cos(theta) * psi_dot,
-        -math.sin(phi) * theta_dot + math.cos(phi) * math.cos(theta) * psi_dot,
-    ])
+@kernel
+def odometry_numbers(state: np.ndarray, out: np.ndarray) -> None:
+    """``out`` (13,): position, quaternion (x, y, z, w), body-frame velocity and body rates
+    (p, q, r) of a 12-state: the numbers an Odometry message carries."""
+    phi, theta, psi = state[3], state[4], state[5]
+    rotation = np.empty((3, 3))
+    rotation_into(phi, theta, psi, rotation)
+    out[0], out[1], out[2] = state[0], state[1], state[2]
+    out[3], out[4], out[5], out[6] = quaternion_kernel(phi, theta, psi)
+    for i in range(3):  # R^T v
+        out[7 + i] = rotation[0, i] * state[6] + rotation[1, i] * state[7] + rotation[2, i] * state[8]
+    phi_dot, theta_dot, psi_dot = state[9], state[10], state[11]
+    out[10] = phi_dot - math.sin(theta) * psi_dot
+    out[11] = math.cos(phi) * theta_dot + math.sin(phi) * math.cos(theta) * psi_dot
+    out[12] = -math.sin(phi) * theta_dot + math.cos(phi) * math.cos(theta) * psi_dot
 
 
-def euler_rates_from_body_rates(phi: float, theta: float, body: np.ndarray) -> np.ndarray:
-    p, q, r = body
-    c_th = math.cos(theta)
+@kernel
+def state_from_numbers(numbers: np.ndarray, out: np.ndarray) -> None:
+    """The inverse of :func:`odometry_numbers` (no checks: see :func:`state_from_odometry`)."""
+    phi, theta, psi = euler_kernel(numbers[3], numbers[4], numbers[5], numbers[6])
+    rotation = np.empty((3, 3))
+    rotation_into(phi, theta, psi, rotation)
+    out[0], out[1], out[2] = numbers[0], numbers[1], numbers[2]
+    out[3], out[4], out[5] = phi, theta, psi
+    for i in range(3):  # R v_body
+        out[6 + i] = rotation[i, 0] * numbers[7] + rotation[i, 1] * numbers[8] + rotation[i, 2] * numbers[9]
+    p, q, r = numbers[10], numbers[11], numbers[12]
     lateral = q * math.sin(phi) + r * math.cos(phi)
-    return np.array([p + lateral * math.tan(theta), q * math.cos(phi) - r * math.sin(phi), lateral / c_th])
+    out[9] = p + lateral * math.tan(theta)
+    out[10] = q * math.cos(phi) - r * math.sin(phi)
+    out[11] = lateral / math.cos(theta)
+
+
+@kernel
+def measured_state_into(state: np.ndarray, numbers: np.ndarray, out: np.ndarray) -> None:
+    """What a controller sees of ``state`` after the odometry round trip (no checks)."""
+    odometry_numbers(state, numbers)
+    state_from_numbers(numbers, out)
+
+
+def rotation_matrix(phi: float, theta: float, psi: float) -> np.ndarray:
+    """R = Rz(psi) Ry(theta) Rx(phi) as a new (3, 3) array."""
+    out = np.empty((3, 3))
+    rotation_into(float(phi), float(theta), float(psi), out)
+    return out
+
+
+def quaternion_from_euler(phi: float, theta: float, psi: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of the ZYX rotation."""
+    return quaternion_kernel(float(phi), float(theta), float(psi))
+
+
+def euler_from_quaternion(q: Sequence[float]) -> tuple[float, float, float]:
+    """(phi, theta, psi) of a unit quaternion (x, y, z, w); yaw in (-pi, pi]."""
+    x, y, z, w = q
+    return euler_kernel(float(x), float(y), float(z), float(w))
+
+
+ODOMETRY_FIELD_NAMES = ('pose.position.x', 'pose.position.y', 'pose.position.z', 'pose.orientation.x',
+                        'pose.orientation.y', 'pose.orientation.z', 'pose.orientation.w',
+                        'twist.linear.x', 'twist.linear.y', 'twist.linear.z',
+                        'twist.angular.x', 'twist.angular.y', 'twist.angular.z')
 
 
 def odometry_from_state(state: np.ndarray) -> OdometryFields:
-    phi, theta, psi = state[3], state[4], state[5]
-    rotation = rotation_matrix(phi, theta, psi)
-    return OdometryFields(
-        position=tuple(float(v) for v in state[0:3]),
-        orientation=quaternion_from_euler(phi, theta, psi),
-        linear_velocity_body=tuple(float(v) for v in rotation.T @ state[6:9]),
-        angular_velocity_body=tuple(float(v) for v in body_rates_from_euler_rates(phi, theta, state[9:12])),
-    )
+    numbers = np.empty(13)
+    odometry_numbers(np.ascontiguousarray(state, dtype=float), numbers)
+    values = numbers.tolist()
+    return OdometryFields(tuple(values[0:3]), tuple(values[3:7]), tuple(values[7:10]), tuple(values[10:13]))
 
 
 def state_from_odometry(fields: OdometryFields) -> np.ndarray:
     """The 12-state of the model from odometry; raises :class:`InvalidMeasurement`."""
     numbers = (*fields.position, *fields.orientation, *fields.linear_velocity_body,
                *fields.angular_velocity_body)
-    names = ('pose.position.x', 'pose.position.y', 'pose.position.z', 'pose.orientation.x',
-             'pose.orientation.y', 'pose.orientation.z', 'pose.orientation.w',
-             'twist.linear.x', 'twist.linear.y', 'twist.linear.z',
-             'twist.angular.x', 'twist.angular.y', 'twist.angular.z')
-    for name, value in zip(names, numbers):
+    for name, value in zip(ODOMETRY_FIELD_NAMES, numbers):
         if not math.isfinite(value) or abs(value) > 1e6:
             raise InvalidMeasurement(f'{name} = {value!r} is not a finite, physical value')
     norm = math.sqrt(sum(v * v for v in fields.orientation))
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise InvalidMeasurement(f'pose.orientation has norm {norm:.6g}, expected a unit quaternion')
-    phi, theta, psi = euler_from_quaternion(fields.orientation)
+    theta = euler_from_quaternion(fields.orientation)[1]
     if abs(math.cos(theta)) < 1e-6:
         raise InvalidMeasurement(f'pitch {theta!r} rad is at the Euler singularity')
-    rotation = rotation_matrix(phi, theta, psi)
     state = np.empty(STATE_SIZE)
-    state[0:3] = fields.position
-    state[3:6] = (phi, theta, psi)
-    state[6:9] = rotation @ np.asarray(fields.linear_velocity_body)
-    state[9:12] = euler_rates_from_body_rates(phi, theta, np.asarray(fields.angular_velocity_body))
+    state_from_numbers(np.array(numbers, dtype=float), state)
     return state
 
 
 def measured_state(state: np.ndarray) -> np.ndarray:
     """What a controller sees of ``state`` after the odometry round trip."""
     return state_from_odometry(odometry_from_state(state))
-

@@ -11,11 +11,14 @@ keep that exactly so results compare with the paper.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Sequence
 
 import numpy as np
 
+from .jit import kernel
+from .perturbation import Perturbation, perturbation_kernel, perturbation_tables
 from .validation import ConfigError, require_limits, require_positive
 
 STATE_SIZE = 12
@@ -83,6 +86,32 @@ def saturate_input(params: QuadrotorParams, u: np.ndarray) -> np.ndarray:
     return np.clip(u, low, high)
 
 
+def model_constants(params: QuadrotorParams) -> np.ndarray:
+    """[m, Ixx, Iyy, Izz, g]: what the compiled kernels need of the parameters."""
+    return np.array([params.mass, *params.inertia, params.gravity])
+
+
+@kernel
+def derivative_kernel(state: np.ndarray, u: np.ndarray, nu: np.ndarray, constants: np.ndarray,
+                      out: np.ndarray) -> None:
+    """Eqs. 6-11 for one vehicle: ``out`` = d state / dt (see :func:`state_derivative`)."""
+    mass, ixx, iyy, izz, gravity = constants[0], constants[1], constants[2], constants[3], constants[4]
+    phi, theta, psi = state[3], state[4], state[5]
+    phi_dot, theta_dot, psi_dot = state[9], state[10], state[11]
+    thrust_per_mass = u[0] / mass
+    c_phi, s_phi = math.cos(phi), math.sin(phi)
+    c_theta, s_theta = math.cos(theta), math.sin(theta)
+    c_psi, s_psi = math.cos(psi), math.sin(psi)
+    for i in range(6):
+        out[i] = state[6 + i]
+    out[6] = (c_phi * s_theta * c_psi + s_phi * s_psi) * thrust_per_mass + nu[0]  # Eq. 6
+    out[7] = (c_phi * s_theta * s_psi - s_phi * c_psi) * thrust_per_mass + nu[1]  # Eq. 7
+    out[8] = -gravity + c_phi * c_theta * thrust_per_mass + nu[2]  # Eq. 8
+    out[9] = theta_dot * psi_dot * (iyy - izz) / ixx + u[1] / ixx + nu[3]  # Eq. 9
+    out[10] = phi_dot * psi_dot * (izz - ixx) / iyy + u[2] / iyy + nu[4]  # Eq. 10
+    out[11] = phi_dot * theta_dot * (ixx - iyy) / izz + u[3] / izz + nu[5]  # Eq. 11
+
+
 def state_derivative(params: QuadrotorParams, state: np.ndarray, u: np.ndarray,
                      nu: np.ndarray) -> np.ndarray:
     """Time derivative of the state, Eqs. 6-11, with perturbation accelerations ``nu``.
@@ -90,38 +119,65 @@ def state_derivative(params: QuadrotorParams, state: np.ndarray, u: np.ndarray,
     ``nu = [nu_x, nu_y, nu_z, nu_phi, nu_theta, nu_psi]`` (m/s^2 and rad/s^2). Works on
     one state (12,) or a batch (B, 12) with inputs (B, 4) and perturbations (B, 6).
     """
-    phi, theta, psi = state[..., PHI], state[..., THETA], state[..., PSI]
-    phi_dot, theta_dot, psi_dot = state[..., 9], state[..., 10], state[..., 11]
-    ixx, iyy, izz = params.inertia
-    thrust_per_mass = u[..., 0] / params.mass
-    c_phi, s_phi = np.cos(phi), np.sin(phi)
-    c_theta, s_theta = np.cos(theta), np.sin(theta)
-    c_psi, s_psi = np.cos(psi), np.sin(psi)
-    derivative = np.empty_like(state)
-    derivative[..., 0:6] = state[..., 6:12]
-    derivative[..., 6] = (c_phi * s_theta * c_psi + s_phi * s_psi) * thrust_per_mass + nu[..., 0]  # Eq. 6
-    derivative[..., 7] = (c_phi * s_theta * s_psi - s_phi * c_psi) * thrust_per_mass + nu[..., 1]  # Eq. 7
-    derivative[..., 8] = -params.gravity + c_phi * c_theta * thrust_per_mass + nu[..., 2]  # Eq. 8
-    derivative[..., 9] = theta_dot * psi_dot * (iyy - izz) / ixx + u[..., 1] / ixx + nu[..., 3]  # Eq. 9
-    derivative[..., 10] = phi_dot * psi_dot * (izz - ixx) / iyy + u[..., 2] / iyy + nu[..., 4]  # Eq. 10
-    derivative[..., 11] = phi_dot * theta_dot * (ixx - iyy) / izz + u[..., 3] / izz + nu[..., 5]  # Eq. 11
-    return derivative
+    state, u, nu = (np.asarray(a, dtype=float) for a in (state, u, nu))
+    rows = state.reshape(-1, STATE_SIZE)
+    inputs = np.broadcast_to(u, rows.shape[:1] + (4,))
+    nus = np.broadcast_to(nu, rows.shape[:1] + (6,))
+    out = np.empty_like(rows)
+    constants = model_constants(params)
+    for i in range(rows.shape[0]):
+        derivative_kernel(rows[i], np.ascontiguousarray(inputs[i]), np.ascontiguousarray(nus[i]), constants, out[i])
+    return out.reshape(state.shape)
 
 
-def rk4_step(derivative: Callable[[float, np.ndarray], np.ndarray], t: float,
-             state: np.ndarray, h: float) -> np.ndarray:
-    """One classical fourth-order Runge-Kutta step of size ``h``."""
-    k1 = derivative(t, state)
-    k2 = derivative(t + 0.5 * h, state + 0.5 * h * k1)
-    k3 = derivative(t + 0.5 * h, state + 0.5 * h * k2)
-    k4 = derivative(t + h, state + h * k3)
-    return state + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+RK4_SCRATCH_ROWS = 6
+
+
+@kernel
+def rk4_kernel(state: np.ndarray, u: np.ndarray, terms: np.ndarray, t: float, h: float, substeps: int,
+               constants: np.ndarray, scratch: np.ndarray) -> None:
+    """Classical fourth-order Runge-Kutta from ``t`` to ``t + h`` in ``substeps`` steps, in
+    place, holding ``u``; nu(t) from the perturbation ``terms`` (Eq. 46 per term).
+    ``scratch`` is (RK4_SCRATCH_ROWS, 12) working memory."""
+    n = state.shape[0]
+    step = h / substeps
+    k1, k2, k3, k4, stage = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4]
+    nu = scratch[5, :6]
+    for i in range(substeps):
+        t0 = t + i * step
+        perturbation_kernel(terms, t0, nu)
+        derivative_kernel(state, u, nu, constants, k1)
+        perturbation_kernel(terms, t0 + 0.5 * step, nu)
+        for j in range(n):
+            stage[j] = state[j] + 0.5 * step * k1[j]
+        derivative_kernel(stage, u, nu, constants, k2)
+        for j in range(n):
+            stage[j] = state[j] + 0.5 * step * k2[j]
+        derivative_kernel(stage, u, nu, constants, k3)
+        perturbation_kernel(terms, t0 + step, nu)
+        for j in range(n):
+            stage[j] = state[j] + step * k3[j]
+        derivative_kernel(stage, u, nu, constants, k4)
+        for j in range(n):
+            state[j] = state[j] + (step / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+
+
+@kernel
+def advance_kernel(states: np.ndarray, inputs: np.ndarray, low: np.ndarray, high: np.ndarray,
+                   terms: np.ndarray, t: float, h: float, substeps: int, constants: np.ndarray,
+                   applied: np.ndarray) -> None:
+    """Every row of ``states`` over [t, t + h] with its input saturated and held (ZOH)."""
+    scratch = np.empty((RK4_SCRATCH_ROWS, states.shape[1]))
+    for b in range(states.shape[0]):
+        for j in range(4):
+            applied[b, j] = min(max(inputs[b, j], low[j]), high[j])
+        rk4_kernel(states[b], applied[b], terms[b], t, h, substeps, constants, scratch)
 
 
 @dataclass
 class Quadrotor:
-    """One simulated vehicle (or a batch: state (B, 12), perturbation giving (B, 6)):
-    state, held (saturated) input and perturbation profile.
+    """One simulated vehicle, or a batch (state (B, 12), one perturbation per row or one
+    for all): state, held (saturated) input and perturbation profile.
 
     ``advance`` integrates with the input held constant (zero-order hold), which is what
     a sampled controller applies to the physical vehicle.
@@ -129,29 +185,34 @@ class Quadrotor:
 
     params: QuadrotorParams
     state: np.ndarray
-    perturbation: Callable[[float], np.ndarray] = field(default=lambda t: np.zeros(6))
+    perturbation: Perturbation | Sequence[Perturbation] = field(default_factory=Perturbation)
     substeps: int = 1
 
     def __post_init__(self) -> None:
-        self.state = np.asarray(self.state, dtype=float).copy()
-        if self.state.shape[-1:] != (STATE_SIZE,):
+        self.state = np.array(self.state, dtype=float)
+        if self.state.shape[-1:] != (STATE_SIZE,) or self.state.ndim > 2:
             raise ConfigError(f'state: expected {STATE_SIZE} values (or a batch of them), '
                               f'got shape {self.state.shape}')
-        if self.substeps < 1:
-            raise ConfigError(f'substeps: must be >= 1, got {self.substeps!r}')
+        if not isinstance(self.substeps, int) or self.substeps < 1:
+            raise ConfigError(f'substeps: must be an integer >= 1, got {self.substeps!r}')
+        rows = 1 if self.state.ndim == 1 else self.state.shape[0]
+        profiles = ([self.perturbation] * rows if isinstance(self.perturbation, Perturbation)
+                    else list(self.perturbation))
+        if len(profiles) != rows:
+            raise ConfigError(f'perturbation: expected 1 or {rows} profiles, got {len(profiles)}')
+        self.terms = perturbation_tables(profiles)
         self.applied_input = np.zeros(self.state.shape[:-1] + (4,))
+        self._constants = model_constants(self.params)
+        self._low, self._high = self.params.input_limits
 
     def advance(self, t: float, h: float, u: np.ndarray) -> np.ndarray:
         """Integrate from ``t`` to ``t + h`` holding the saturated input ``u``."""
-        self.applied_input = saturate_input(self.params, np.asarray(u, dtype=float))
-        applied = self.applied_input
-
-        def rhs(time: float, x: np.ndarray) -> np.ndarray:
-            return state_derivative(self.params, x, applied, self.perturbation(time))
-
-        step = h / self.substeps
-        for i in range(self.substeps):
-            self.state = rk4_step(rhs, t + i * step, self.state, step)
+        states = self.state.reshape(-1, STATE_SIZE)
+        inputs = np.ascontiguousarray(np.broadcast_to(np.asarray(u, dtype=float), states.shape[:1] + (4,)))
+        applied = np.empty_like(inputs)
+        advance_kernel(states, inputs, self._low, self._high, self.terms, float(t), float(h), self.substeps,
+                       self._constants, applied)
+        self.applied_input = applied.reshape(self.state.shape[:-1] + (4,))
         return self.state
 
 

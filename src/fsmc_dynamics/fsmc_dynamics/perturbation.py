@@ -7,13 +7,34 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .jit import kernel
 from .validation import ConfigError, require_finite, require_non_negative, require_positive
 
 AXES = ('x', 'y', 'z', 'phi', 'theta', 'psi')
+TERM_COLUMNS = ('axis', 'offset', 'amplitude', 'period', 'start')  # a row of a term table
+
+
+@kernel
+def perturbation_term_value(t: float, offset: float, amplitude: float, period: float, start: float) -> float:
+    """nu(t) = offset + amplitude sin(2 pi t / period) for t >= start, else 0 (Eq. 46)."""
+    if t < start:
+        return 0.0
+    return offset + amplitude * math.sin(2.0 * math.pi * t / period)
+
+
+@kernel
+def perturbation_kernel(terms: np.ndarray, t: float, out: np.ndarray) -> None:
+    """``out`` (6,) = the sum of a term table's terms at ``t``; rows with axis < 0 are padding."""
+    for i in range(6):
+        out[i] = 0.0
+    for row in range(terms.shape[0]):
+        axis = int(terms[row, 0])
+        if axis >= 0:
+            out[axis] += perturbation_term_value(t, terms[row, 1], terms[row, 2], terms[row, 3], terms[row, 4])
 
 
 @dataclass(frozen=True)
@@ -32,9 +53,7 @@ class PerturbationTerm:
         require_non_negative('start', self.start)
 
     def __call__(self, t: float) -> float:
-        if t < self.start:
-            return 0.0
-        return self.offset + self.amplitude * math.sin(2.0 * math.pi * t / self.period)
+        return perturbation_term_value(float(t), self.offset, self.amplitude, self.period, self.start)
 
     @property
     def bound(self) -> float:
@@ -54,10 +73,15 @@ class Perturbation:
                 raise ConfigError(f'perturbation: unknown axis {axis!r}, expected one of {AXES}')
 
     def __call__(self, t: float) -> np.ndarray:
-        nu = np.zeros(6)
-        for axis, terms in self.terms.items():
-            nu[AXES.index(axis)] = sum(term(t) for term in terms)
+        nu = np.empty(6)
+        perturbation_kernel(self.table(), float(t), nu)
         return nu
+
+    def table(self) -> np.ndarray:
+        """The terms as rows of ``TERM_COLUMNS``, for the compiled kernels."""
+        rows = [(AXES.index(axis), term.offset, term.amplitude, term.period, term.start)
+                for axis, terms in self.terms.items() for term in terms]
+        return np.array(rows, dtype=float).reshape(-1, len(TERM_COLUMNS))
 
     def bounds(self) -> np.ndarray:
         return np.array([sum(term.bound for term in self.terms.get(axis, ())) for axis in AXES])
@@ -95,3 +119,14 @@ class Perturbation:
 
     def to_dict(self) -> dict[str, list[dict[str, float]]]:
         return {axis: [term.__dict__.copy() for term in terms] for axis, terms in self.terms.items()}
+
+
+def perturbation_tables(profiles: Sequence[Perturbation]) -> np.ndarray:
+    """(B, T, 5) term tables of several profiles, padded with axis -1 rows."""
+    tables = [profile.table() for profile in profiles]
+    size = max([1] + [table.shape[0] for table in tables])
+    out = np.zeros((len(tables), size, len(TERM_COLUMNS)))
+    out[:, :, 0] = -1.0
+    for i, table in enumerate(tables):
+        out[i, :table.shape[0]] = table
+    return out
