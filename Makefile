@@ -7,6 +7,7 @@ PACKAGES := src/fsmc_dynamics src/fsmc_controller src/formation_planner src/flee
 # Hard network rule: loopback discovery only, on a domain id chosen per process tree.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
+export OPENBLAS_NUM_THREADS := 1
 
 .PHONY: setup test demo bench clean
 

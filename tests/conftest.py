@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import os
+
+os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')  # before numpy loads (see fsmc_dynamics)
 import signal
 import subprocess
 import sys

@@ -24,35 +24,47 @@ import yaml
 
 
 def offline_single(duration: float) -> dict:
+    """The first, short run loads (or, after a change, compiles) the kernels: timed apart."""
     from .offline import simulate
     from .scenario import load_scenario
+    started = time.perf_counter()
+    simulate(load_scenario('paper_single', 0.01))
+    load = time.perf_counter() - started
     scenario = load_scenario('paper_single', duration)
     started = time.perf_counter()
     simulate(scenario)
     wall = time.perf_counter() - started
-    return {'offline_single_wall_s': wall, 'offline_single_sim_s': duration, 'offline_single_rtf': duration / wall}
+    return {'offline_single_wall_s': wall, 'offline_single_sim_s': duration, 'offline_single_rtf': duration / wall,
+            'kernel_load_s': load}
 
 
 def ga_throughput(duration: float, population: int) -> dict:
+    """The tuner's evaluator (the population split over both cores, each half one compiled
+    batch) against one candidate at a time in one process."""
     from fsmc_controller import ga as ga_module
+    from .tuning import Evaluator, candidate_costs
     from .scenario import load_scenario
-    from .tuning import candidate_costs
     scenario = load_scenario('paper_single', duration)
     names = list(ga_module.PAPER_GENES)
     rng = np.random.default_rng(0)
     lower = np.array([b[0] for b in ga_module.PAPER_GENES.values()])
     upper = np.array([b[1] for b in ga_module.PAPER_GENES.values()])
     candidates = rng.uniform(lower, upper, size=(population, len(names)))
-    started = time.perf_counter()
-    candidate_costs(scenario, names, candidates, ga_module.PAPER_FIXED)
-    batch = population / (time.perf_counter() - started)
-    singles = 4
+    evaluator = Evaluator('paper_single', duration, None, names, dict(ga_module.PAPER_FIXED), workers=2)
+    try:
+        evaluator(candidates[:2])  # workers up, kernels loaded
+        started = time.perf_counter()
+        evaluator(candidates)
+        batch = population / (time.perf_counter() - started)
+    finally:
+        evaluator.close()
+    singles = max(4, population // 10)
     started = time.perf_counter()
     for row in candidates[:singles]:
         candidate_costs(scenario, names, row[None, :], ga_module.PAPER_FIXED)
     one = singles / (time.perf_counter() - started)
-    # the paper's run: 200 x 50 candidates of the 50 s scenario, on both cores
-    paper_s = 200 * 50 / (batch * duration / 50.0) / 2
+    # the paper's run: 200 x 50 candidates of the 50 s scenario
+    paper_s = 200 * 50 / (batch * duration / 50.0)
     return {'ga_candidates_per_s': batch, 'ga_candidates_per_s_one_at_a_time': one,
             'ga_batch_speedup': batch / one, 'ga_sim_seconds_per_candidate': duration,
             'ga_paper_config_projected_wall_s': paper_s}

@@ -97,6 +97,14 @@ class RecordBuilder:
         if handler is not None:
             handler(parts[0], msg)
 
+    def last_odometry(self, vehicle: str) -> tuple[int, np.ndarray] | None:
+        """(tick, measured state) of the newest odometry seen from ``vehicle``, if any."""
+        tick = self.progress[vehicle]['odom']
+        if tick < 0:
+            return None
+        state = self.records[vehicle].state[tick]
+        return (tick, state.copy()) if np.all(np.isfinite(state)) else None
+
     def completed_ticks(self) -> int:
         """Ticks for which every vehicle's controller has answered."""
         return 1 + min(p['controller_state'] for p in self.progress.values())

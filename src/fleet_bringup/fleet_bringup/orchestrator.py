@@ -115,9 +115,9 @@ def child_environment(domain: int) -> dict[str, str]:
     return env
 
 
-def start(node: NodeProcess, env: dict[str, str], append: bool = False) -> None:
+def start(node: NodeProcess, env: dict[str, str], append: bool = False, extra_args: list[str] = ()) -> None:
     node.log = open(node.log_path, 'a' if append else 'w')
-    node.process = subprocess.Popen(node.args, env=env, stdout=node.log, stderr=subprocess.STDOUT,
+    node.process = subprocess.Popen([*node.args, *extra_args], env=env, stdout=node.log, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, start_new_session=True)
 
 
@@ -305,15 +305,35 @@ def _spin(executor, context) -> None:
             executor.spin_once(timeout_sec=0.1)
 
 
-def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str, str]) -> None:
+def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
+    """Lockstep: a restarted dynamics node carries on from the last odometry the fleet saw
+    (its tick and state), so the clock resumes where it stopped instead of at t = 0."""
+    extra: list[str] = []
+    for name in node.name.split(','):
+        parts = name.strip('/').split('/')
+        if len(parts) != 2 or parts[1] != 'dynamics':
+            continue
+        last = monitor.builder.last_odometry(parts[0])
+        if last is None or last[0] == 0:
+            continue
+        path = params_dir / f'{parts[0]}_dynamics_resume.yaml'
+        path.write_text(params_file_text(name, {'resume_tick': int(last[0]),
+                                                'resume_state': [float(v) for v in last[1]]}))
+        extra += ['--params-file', str(path)]
+    return extra
+
+
+def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str, str], monitor,
+                     params_dir: Path) -> None:
     for node in nodes:
         code = node.process.poll()
         if code is None:
             continue
         if options.restart:
             node.restarts += 1
+            extra = resume_arguments(node, monitor, params_dir) if options.mode == 'lockstep' else []
             print(f'fleet: {node.name} (pid {node.pid}) exited with {code}; restarting', file=sys.stderr, flush=True)
-            start(node, env, append=True)
+            start(node, env, append=True, extra_args=extra)
             continue
         raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
 
@@ -354,7 +374,7 @@ def _supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrup
         while True:
             if interrupted:
                 raise Interrupted(interrupted[0])
-            _check_processes(nodes, options, env)
+            _check_processes(nodes, options, env, monitor, options.out / 'params')
             done = monitor.completed_ticks()
             elapsed = time.monotonic() - started
             bar.n = round(max(done, 0) * h, 3)

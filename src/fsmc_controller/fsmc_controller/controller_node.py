@@ -8,6 +8,8 @@ lockstep which ticks carry a new reference.
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
@@ -15,7 +17,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
-from fsmc_dynamics.lockstep import ControllerLockstep
+from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, realtime_stamp_verdict
 from fsmc_dynamics.messages import (named_values_message, odometry_fields, pose_reference, stamp_ns_of,
                                     wrench_message)
 from fsmc_dynamics.ros_common import (DiagnosticsReporter, declare_model, lean_publisher, lean_subscription,
@@ -50,12 +52,16 @@ class ControllerNode(Node):
         sample_time = self.declare_parameter('sample_time', 0.001).value
         planner_period = self.declare_parameter('planner_period', 0.02).value
         self.mode = self.declare_parameter('mode', 'lockstep').value
+        # realtime: odometry stamped further than this from our clock is not trusted (s)
+        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
         config = declare_controller_config(self, sample_time)
         self.controller = FsmcController(model, config)
         # load the compiled kernels now, not on the first odometry (it would arrive late)
         FsmcController(model, config).step(np.zeros(12), np.zeros(4))
         self.clock_model = SimClock.from_seconds(sample_time, planner_period)
         self.lockstep = ControllerLockstep(self.clock_model)
+        self.repeats = BurstMeter(limit=20)  # the dynamics re-sends at 4 Hz; more is a flood
+        self.last_stamp_ns: int | None = None
         self.latest_reference: np.ndarray | None = None
         self.names = list(CONTROLLER_STATE_FIELDS)
         self.safe_command = np.array([model.hover_thrust, 0.0, 0.0, 0.0])
@@ -95,22 +101,44 @@ class ControllerNode(Node):
             self.step(*self.lockstep.take())
 
     def on_odometry(self, msg: Odometry) -> None:
-        state = self.measure(msg)
         stamp = stamp_ns_of(msg.header.stamp)
         if self.mode == 'realtime':
-            if state is not None and self.latest_reference is not None:
-                self.publish(stamp, *self.controller.step(state, self.latest_reference))
-            elif self.latest_reference is not None:
-                self.publish(stamp, self.safe_command, None)
+            self.on_realtime_odometry(msg, stamp)
             return
+        state = self.measure(msg)
         verdict = self.lockstep.on_odometry(stamp, state)
         if verdict == 'step':
             self.step(*self.lockstep.take())
         elif verdict == 'repeat' and self.lockstep.last_answer is not None:
-            self.cmd_pub.publish(self.lockstep.last_answer)
+            if self.repeats.hit(time.monotonic()):
+                self.diagnostics.report('flood', f'odometry stamped {stamp} ns repeated more than '
+                                        f'{self.repeats.limit} times in {self.repeats.window:.0f} s; not answered')
+            else:
+                self.cmd_pub.publish(self.lockstep.last_answer)
         elif verdict == 'unexpected':
             self.diagnostics.report('unexpected_stamp', f'ignored odometry stamped {stamp} ns '
                                     f'(last answered tick {self.lockstep.last_tick})')
+
+    def on_realtime_odometry(self, msg: Odometry, stamp: int) -> None:
+        verdict = realtime_stamp_verdict(stamp, self.last_stamp_ns, self.get_clock().now().nanoseconds,
+                                         self.max_stamp_age_ns)
+        if verdict == 'ok' and self.last_stamp_ns is not None and \
+                stamp - self.last_stamp_ns < self.clock_model.sample_time_ns // 2:
+            verdict = 'flood'  # faster than twice the control rate
+        if verdict != 'ok':
+            self.diagnostics.report(f'{verdict}_stamp', f'ignored odometry stamped {stamp} ns ({verdict}; '
+                                    f'last accepted {self.last_stamp_ns} ns)')
+            if verdict in ('stale', 'future') and self.latest_reference is not None:
+                self.publish(stamp, self.safe_command, None)  # no trustworthy measurement
+            return
+        self.last_stamp_ns = stamp
+        if self.latest_reference is None:
+            return
+        state = self.measure(msg)
+        if state is not None:
+            self.publish(stamp, *self.controller.step(state, self.latest_reference))
+        else:
+            self.publish(stamp, self.safe_command, None)
 
     def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> None:
         stamp = self.clock_model.stamp_ns(tick)

@@ -4,11 +4,14 @@ Subscribes ``cmd_wrench``; publishes ``odom`` and ``rotor_speeds`` in its namesp
 Parameters: ``model.*``, ``initial_position``, ``initial_yaw``, ``perturbation`` (YAML
 text in the scenario's format), ``sample_time``, ``duration`` (0 = unbounded),
 ``mode`` (lockstep | realtime), ``resend_period`` (wall s, lockstep recovery),
-``wait_for_start`` (lockstep: hold the first odometry until ``/fleet/start``).
+``wait_for_start`` (lockstep: hold the first odometry until ``/fleet/start``),
+``resume_tick`` and ``resume_state`` (lockstep: a restarted node carries on from the
+last odometry the fleet saw, 12 model states), ``max_stamp_age`` (realtime, s).
 """
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import yaml
@@ -20,7 +23,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty
 
 from .frames import odometry_from_state
-from .lockstep import DynamicsLockstep
+from .lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
 from .messages import odometry_message, rotor_speeds_message, stamp_ns_of, wrench_input
 from .mixer import rotor_speeds_from_wrench
 from .model import Quadrotor, initial_state
@@ -42,6 +45,8 @@ class DynamicsNode(Node):
         sample_time = self.declare_parameter('sample_time', 0.001).value
         duration = self.declare_parameter('duration', 0.0).value
         self.mode = self.declare_parameter('mode', 'lockstep').value
+        # realtime: commands stamped further than this from our clock are not applied (s)
+        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
         resend_period = self.declare_parameter('resend_period', 0.25).value
         substeps = self.declare_parameter('substeps', 1).value
         # under `fleet run` the first odometry waits until every subscriber is matched
@@ -49,13 +54,23 @@ class DynamicsNode(Node):
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
 
+        resume_tick = self.declare_parameter('resume_tick', 0).value
+        resume_state = list(self.declare_parameter('resume_state', [0.0]).value)
         self.clock_model = SimClock.from_seconds(sample_time)
-        self.vehicle = Quadrotor(model, initial_state(tuple(position), yaw), perturbation, substeps)
+        start = initial_state(tuple(position), yaw)
+        if resume_tick:
+            if len(resume_state) != 12 or not all(math.isfinite(v) for v in resume_state):
+                raise ValueError(f'resume_state: expected 12 finite values, got {resume_state!r}')
+            start = np.array(resume_state, dtype=float)
+        self.vehicle = Quadrotor(model, start, perturbation, substeps)
         # load the compiled kernels now, not on the first command (it would be answered late)
         Quadrotor(model, self.vehicle.state, perturbation, substeps).advance(0.0, sample_time, np.zeros(4))
         odometry_from_state(self.vehicle.state)
-        self.lockstep = DynamicsLockstep(self.clock_model, self.clock_model.ticks_for(duration) if duration else 0)
+        self.lockstep = DynamicsLockstep(self.clock_model, self.clock_model.ticks_for(duration) if duration else 0,
+                                         tick=resume_tick)
         self.command = np.zeros(4)  # motors off until the first command
+        self.last_command_ns: int | None = None
+        self.repeats = BurstMeter(limit=50)  # controllers repeat at most once per resend
         namespace = self.get_namespace().strip('/')
         self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
@@ -101,19 +116,31 @@ class DynamicsNode(Node):
         return u
 
     def on_command(self, msg: WrenchStamped) -> None:
-        u = self.valid_command(msg)
+        stamp = stamp_ns_of(msg.header.stamp)
         if self.mode == 'realtime':
+            verdict = realtime_stamp_verdict(stamp, self.last_command_ns, self.get_clock().now().nanoseconds,
+                                             self.max_stamp_age_ns)
+            if verdict != 'ok':
+                self.diagnostics.report(f'{verdict}_stamp', f'ignored cmd_wrench stamped {stamp} ns ({verdict}); '
+                                        'holding the last good command')
+                return
+            u = self.valid_command(msg)
             if u is not None:
+                self.last_command_ns = stamp
                 self.command = u
                 self.commanded = True
             return
-        verdict = self.lockstep.on_command(stamp_ns_of(msg.header.stamp))
+        verdict = self.lockstep.on_command(stamp)
         if verdict == 'unexpected':
-            self.diagnostics.report('unexpected_stamp', f'ignored cmd_wrench stamped {stamp_ns_of(msg.header.stamp)} ns '
+            self.diagnostics.report('unexpected_stamp', f'ignored cmd_wrench stamped {stamp} ns '
                                     f'while at tick {self.lockstep.tick}')
             return
         if verdict == 'old':
+            if self.repeats.hit(time.monotonic()):
+                self.diagnostics.report('flood', f'more than {self.repeats.limit} repeated cmd_wrench in '
+                                        f'{self.repeats.window:.0f} s; ignored')
             return  # a repeat of an answer already applied
+        u = self.valid_command(msg)
         if u is not None:
             self.command = u
         self.vehicle.advance(self.clock_model.time(self.lockstep.tick), self.clock_model.sample_time, self.command)

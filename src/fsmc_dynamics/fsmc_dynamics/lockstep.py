@@ -14,6 +14,7 @@ by the periodic resend), never by stepping twice.
 """
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -55,6 +56,8 @@ class ControllerLockstep:
             return 'unexpected'
         if tick == self.last_tick:
             return 'repeat'
+        if self.last_tick >= 0 and tick > self.last_tick + 1:
+            return 'unexpected'  # the dynamics cannot be past a tick this controller has not answered
         self.pending = (tick, measurement)
         return 'step' if self.reference_for(tick) is not None else 'wait'
 
@@ -92,16 +95,18 @@ class PlannerBarrier:
     done: dict[int, Any] = field(default_factory=dict)  # last published outputs
 
     def on_odometry(self, vehicle: str, stamp_ns: int, pose: Any) -> str:
-        """'ready' (all poses for this planner tick), 'collecting', 'repeat', 'ignore'."""
+        """'ready' (all poses for this planner tick), 'collecting', 'repeat', 'ignore'
+        (between planner ticks, or long past) or 'unexpected' (off the tick grid, an unknown
+        vehicle, or a planner tick this barrier has not reached)."""
         tick = self.clock.tick_of(stamp_ns)
         if tick is None or vehicle not in self.vehicles:
-            return 'ignore'
+            return 'unexpected'
         if not self.clock.is_planner_tick(tick):
             return 'ignore'
         if tick < self.tick:
             return 'repeat' if tick in self.done else 'ignore'
         if tick > self.tick:
-            return 'ignore'
+            return 'unexpected'
         self.poses[vehicle] = pose
         return 'ready' if len(self.poses) == len(self.vehicles) else 'collecting'
 
@@ -116,3 +121,33 @@ class PlannerBarrier:
     @property
     def finished(self) -> bool:
         return self.tick >= self.ticks
+
+
+def realtime_stamp_verdict(stamp_ns: int, last_ns: int | None, now_ns: int, max_age_ns: int) -> str:
+    """Realtime mode: 'ok', 'duplicate', 'out_of_order' (against the last accepted stamp),
+    'future' or 'stale' (more than ``max_age_ns`` from this node's clock)."""
+    if last_ns is not None and stamp_ns == last_ns:
+        return 'duplicate'
+    if last_ns is not None and stamp_ns < last_ns:
+        return 'out_of_order'
+    if stamp_ns > now_ns + max_age_ns:
+        return 'future'
+    if stamp_ns < now_ns - max_age_ns:
+        return 'stale'
+    return 'ok'
+
+
+@dataclass
+class BurstMeter:
+    """Counts events in a sliding window of wall time: ``hit(now)`` is True while more
+    than ``limit`` happened within ``window`` seconds (a flood of repeats, say)."""
+
+    limit: int
+    window: float = 1.0
+    _times: deque = field(default_factory=deque)
+
+    def hit(self, now: float) -> bool:
+        self._times.append(now)
+        while self._times and self._times[0] < now - self.window:
+            self._times.popleft()
+        return len(self._times) > self.limit
