@@ -9,7 +9,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: setup test demo bench clean
+.PHONY: setup test demo bench soak clean
 
 setup: $(STAMP)
 
@@ -30,6 +30,10 @@ demo: setup
 
 bench: setup
 	$(BIN)/python -m fleet_bringup.bench --out runs/bench
+
+# the soak test of the suite, for 600 simulated seconds instead of 30 (about 45 min here)
+soak: setup
+	FLEET_SOAK_SECONDS=600 $(BIN)/python -m pytest tests/test_soak.py -q -s -p no:cacheprovider --timeout=7200
 
 clean:
 	rm -rf $(VENV) runs

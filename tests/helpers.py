@@ -93,3 +93,19 @@ def recorded_run(tmp_path_factory, name: str, duration: float) -> Path:
             group.reap()
     assert code == 0, output
     return out
+
+
+def published_counts(log_dir: Path) -> dict[str, int]:
+    """What the nodes say they published (their ``fleet-published`` log line at shutdown)."""
+    counts: dict[str, int] = {}
+    for log in Path(log_dir).glob('*.log'):
+        for line in log.read_text().splitlines():
+            if line.startswith('fleet-published '):
+                counts.update(json.loads(line[len('fleet-published '):]))
+    return counts
+
+
+def bag_counts(bag: Path) -> dict[str, int]:
+    import yaml
+    meta = yaml.safe_load((Path(bag) / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    return {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}

@@ -200,19 +200,28 @@ def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
     assert_equals_offline(tmp_path / 'b', load_scenario('paper_formation', duration=1.0))
 
 
-def test_killed_controller_is_restarted_and_the_run_completes(tmp_path, ros_env, processes):
+@pytest.mark.parametrize('victim', ['/uav2/controller', '/uav2/dynamics'])
+def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out',
                                str(out_dir), '--quiet', '--restart'], ros_env)
-    wait_for_running(out_dir, 'uav2_controller.log')
+    wait_for_running(out_dir, victim.strip('/').replace('/', '_') + '.log')
     time.sleep(3.0)
-    os.kill(run_pids(out_dir)['/uav2/controller'], signal.SIGKILL)
+    os.kill(run_pids(out_dir)[victim], signal.SIGKILL)
     output, _ = process.communicate(timeout=300)
     assert process.returncode == 0, output
     assert 'restarting' in output
     result = metrics(out_dir)
-    assert result['run']['restarts'] == {'/uav2/controller': 1}
+    assert result['run']['restarts'] == {victim: 1}
     record = RunRecord.load(out_dir / 'trajectory.npz')
-    assert record.vehicles['uav2'].state.shape[0] == 3000  # every tick of 6 s at 2 ms
+    state = record.vehicles['uav2'].state
+    assert state.shape[0] == 3000  # every tick of 6 s at 2 ms
     assert not result['followers']['uav2']['diverged']
-    assert np.all(np.isfinite(record.vehicles['uav2'].state))
+    assert np.all(np.isfinite(state))
+    assert_all_reaped(out_dir)
+    if victim.endswith('dynamics'):
+        # it carried on from the last odometry the fleet saw: no jump back to the start,
+        # and the run is the offline one up to the rounding of that odometry
+        assert (out_dir / 'params' / 'uav2_dynamics_resume.yaml').exists()
+        assert np.max(np.abs(np.diff(state[:, :3], axis=0))) < 0.01
+        assert_equals_offline(out_dir, load_scenario('paper_formation', duration=6.0), tolerance=1e-6)

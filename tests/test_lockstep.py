@@ -1,4 +1,5 @@
-from fsmc_dynamics.lockstep import ControllerLockstep, DynamicsLockstep, PlannerBarrier
+from fsmc_dynamics.lockstep import (BurstMeter, ControllerLockstep, DynamicsLockstep, PlannerBarrier,
+                                    realtime_stamp_verdict)
 from fsmc_dynamics.timing import SimClock
 
 CLOCK = SimClock(1_000_000, planner_period_ticks=10)
@@ -37,6 +38,10 @@ def test_controller_waits_for_reference_on_planner_ticks_only():
     assert lockstep.on_odometry(CLOCK.stamp_ns(1), 'odom1') == 'step'  # held reference
     assert lockstep.take()[2] == 'ref0'
     lockstep.answered(1, 'cmd1')
+    assert lockstep.on_odometry(CLOCK.stamp_ns(3), 'odom3') == 'unexpected'  # tick 2 is not answered yet
+    for tick in range(2, 10):
+        assert lockstep.on_odometry(CLOCK.stamp_ns(tick), f'odom{tick}') == 'step'
+        lockstep.answered(*lockstep.take()[:2])
     assert lockstep.on_odometry(CLOCK.stamp_ns(10), 'odom10') == 'wait'
     assert lockstep.on_reference(CLOCK.stamp_ns(3), 'bad') == 'unexpected'  # not a planner tick
     assert lockstep.on_reference(CLOCK.stamp_ns(10), 'ref10') == 'step'
@@ -53,8 +58,27 @@ def test_planner_barrier_needs_every_vehicle():
     barrier.published('refs0')
     assert barrier.tick == 10
     assert barrier.on_odometry('a', CLOCK.stamp_ns(0), 1) == 'repeat'
-    assert barrier.on_odometry('z', CLOCK.stamp_ns(10), 1) == 'ignore'
+    assert barrier.on_odometry('z', CLOCK.stamp_ns(10), 1) == 'unexpected'  # not a vehicle of the fleet
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(20), 1) == 'unexpected'  # a planner tick not reached
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(10) + 1, 1) == 'unexpected'  # off the tick grid
     barrier.on_odometry('a', CLOCK.stamp_ns(10), 1)
     barrier.on_odometry('b', CLOCK.stamp_ns(10), 1)
     barrier.published('refs10')
     assert barrier.finished
+
+
+def test_realtime_stamp_verdicts():
+    second = 1_000_000_000
+    now = 100 * second
+    assert realtime_stamp_verdict(now, None, now, second // 2) == 'ok'
+    assert realtime_stamp_verdict(now + second, None, now, second // 2) == 'future'
+    assert realtime_stamp_verdict(now - second, now - 2 * second, now, second // 2) == 'stale'
+    assert realtime_stamp_verdict(now, now, now, second // 2) == 'duplicate'
+    assert realtime_stamp_verdict(now - 10, now, now, second // 2) == 'out_of_order'
+
+
+def test_burst_meter_counts_a_sliding_window():
+    meter = BurstMeter(limit=3, window=1.0)
+    assert not any(meter.hit(t) for t in (0.0, 0.1, 0.2))
+    assert meter.hit(0.3)  # a fourth within one second
+    assert not meter.hit(1.35)  # 0.0-0.3 have left the window

@@ -11,29 +11,15 @@ from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 
-from helpers import BIN, RosProbe, fleet, metrics, recorded_run
+from helpers import BIN, RosProbe, bag_counts, fleet, metrics, published_counts, recorded_run
 
 WALL_KEYS = {'wall_time_s', 'realtime_factor', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'run'}
-
-
-def published_counts(log_dir: Path) -> dict[str, int]:
-    counts: dict[str, int] = {}
-    for log in log_dir.glob('*.log'):
-        for line in log.read_text().splitlines():
-            if line.startswith('fleet-published '):
-                counts.update(json.loads(line[len('fleet-published '):]))
-    return counts
 
 
 @pytest.fixture(scope='module')
 def recorded(tmp_path_factory):
     """One recorded 2 s run of the paper formation, shared by the tests below."""
     return recorded_run(tmp_path_factory, 'recorded', 2.0)
-
-
-def bag_counts(bag: Path) -> dict[str, int]:
-    meta = yaml.safe_load((bag / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-    return {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
 
 
 def test_bag_holds_exactly_what_was_published(recorded):

@@ -234,7 +234,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
                                                  if recorder.progress_ns() >= 0 else 0)
         for node in nodes:
             start(node, env)
-        (out / 'pids.json').write_text(json.dumps({n.name: n.pid for n in nodes}, indent=2))
+        write_pids(nodes, out)
         print(f'fleet: started {len(nodes)} node processes: ' + ', '.join(f'{n.name} (pid {n.pid})' for n in nodes),
               flush=True)
         _wait_for_graph(monitor, nodes, scenario, interrupted,
@@ -323,17 +323,22 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
     return extra
 
 
-def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str, str], monitor,
-                     params_dir: Path) -> None:
+def write_pids(nodes: list[NodeProcess], out: Path) -> None:
+    """pids.json: every node process of the run by name (restarts update it)."""
+    (out / 'pids.json').write_text(json.dumps({n.name: n.pid for n in nodes}, indent=2))
+
+
+def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str, str], monitor) -> None:
     for node in nodes:
         code = node.process.poll()
         if code is None:
             continue
         if options.restart:
             node.restarts += 1
-            extra = resume_arguments(node, monitor, params_dir) if options.mode == 'lockstep' else []
+            extra = resume_arguments(node, monitor, options.out / 'params') if options.mode == 'lockstep' else []
             print(f'fleet: {node.name} (pid {node.pid}) exited with {code}; restarting', file=sys.stderr, flush=True)
             start(node, env, append=True, extra_args=extra)
+            write_pids(nodes, options.out)
             continue
         raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
 
@@ -374,7 +379,7 @@ def _supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrup
         while True:
             if interrupted:
                 raise Interrupted(interrupted[0])
-            _check_processes(nodes, options, env, monitor, options.out / 'params')
+            _check_processes(nodes, options, env, monitor)
             done = monitor.completed_ticks()
             elapsed = time.monotonic() - started
             bar.n = round(max(done, 0) * h, 3)

@@ -4,7 +4,10 @@ Subscribes ``<vehicle>/odom`` for every vehicle; publishes ``<vehicle>/reference
 and, in lockstep, ``/clock`` (it owns the fleet-wide barrier, see
 :mod:`fsmc_dynamics.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
 text in the scenario's format), ``formation.*``, ``sample_time``, ``planner_period``,
-``duration``, ``mode``, ``step_timeout`` and ``stale_odometry`` (wall seconds).
+``duration``, ``mode``, ``step_timeout``, ``stale_odometry`` and ``max_stamp_age`` (wall
+seconds). Bad odometry (non-finite, unnormalised quaternion, wrong frame, stamp off the
+protocol) is rejected and reported on /diagnostics; the vehicle is then not counted
+and, if it is a follower, holds its last reference (all followers do if it is the leader).
 """
 from __future__ import annotations
 
@@ -20,7 +23,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_from_state, state_from_odometry
-from fsmc_dynamics.lockstep import PlannerBarrier
+from fsmc_dynamics.lockstep import PlannerBarrier, realtime_stamp_verdict
 from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription,
                                      qos_for, run_node)
@@ -48,6 +51,9 @@ class PlannerNode(Node):
         self.mode = self.declare_parameter('mode', 'lockstep').value
         self.step_timeout = self.declare_parameter('step_timeout', 5.0).value
         self.stale_odometry = self.declare_parameter('stale_odometry', 1.0).value
+        # realtime: odometry stamped further than this from our clock is not trusted (s)
+        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
+        self.last_stamp_ns: dict[str, int] = {}
         # lockstep under `fleet run`: do not run ahead of the observers (monitor, recorder)
         wait_for_observers = self.declare_parameter('wait_for_observers', False).value
         values = {k: self.declare_parameter(f'formation.{k}', v).value for k, v in FORMATION_DEFAULTS.items()}
@@ -88,6 +94,11 @@ class PlannerNode(Node):
         self.get_logger().info(f'planner up: {self.mode}, leader {self.leader}, followers {followers}')
 
     def pose_of(self, vehicle: str, msg: Odometry) -> np.ndarray | None:
+        if msg.header.frame_id != 'world' or msg.child_frame_id != f'{vehicle}/base_link':
+            self.diagnostics.report(f'bad_frame_{vehicle}', f'{vehicle}: rejected odometry in frames '
+                                    f'{msg.header.frame_id!r} -> {msg.child_frame_id!r}, expected world -> '
+                                    f'{vehicle}/base_link')
+            return None
         try:
             state = state_from_odometry(odometry_fields(msg))
         except InvalidMeasurement as error:
@@ -98,19 +109,27 @@ class PlannerNode(Node):
     def on_odometry(self, vehicle: str, msg: Odometry) -> None:
         stamp = stamp_ns_of(msg.header.stamp)
         if self.mode == 'realtime':
+            verdict = realtime_stamp_verdict(stamp, self.last_stamp_ns.get(vehicle), self.get_clock().now().nanoseconds,
+                                             self.max_stamp_age_ns)
+            if verdict != 'ok':
+                self.diagnostics.report(f'{verdict}_stamp_{vehicle}', f'{vehicle}: ignored odometry stamped {stamp} '
+                                        f'ns ({verdict})')
+                return
+            self.last_stamp_ns[vehicle] = stamp
             self.latest[vehicle] = (time.monotonic(), self.pose_of(vehicle, msg))
             return
-        tick = self.clock_model.tick_of(stamp)
-        if tick is None or not self.clock_model.is_planner_tick(tick):
-            return  # between planner ticks odometry is not needed here
         verdict = self.barrier.on_odometry(vehicle, stamp, msg)
+        if verdict == 'unexpected':
+            self.diagnostics.report(f'unexpected_stamp_{vehicle}', f'{vehicle}: ignored odometry stamped {stamp} ns '
+                                    f'(collecting t = {self.clock_model.time(self.barrier.tick):.3f} s)')
+            return
         if verdict == 'ready':
             if self.observers_caught_up():
                 self.plan_tick()
             else:
                 self.plan_pending = True
-        elif verdict == 'repeat':
-            self.publish(self.clock_model.stamp_ns(tick), self.barrier.done[tick], clock=False)
+        elif verdict == 'repeat':  # a resent odometry: the references it missed, again
+            self.publish(stamp, self.barrier.done[self.clock_model.tick_of(stamp)], clock=False)
 
     def observers_caught_up(self) -> bool:
         """Observers must hold every message up to the previous planner tick."""

@@ -62,6 +62,7 @@ class ControllerNode(Node):
         self.lockstep = ControllerLockstep(self.clock_model)
         self.repeats = BurstMeter(limit=20)  # the dynamics re-sends at 4 Hz; more is a flood
         self.last_stamp_ns: int | None = None
+        self.last_accepted = -1e9  # monotonic time of the last odometry accepted (realtime)
         self.latest_reference: np.ndarray | None = None
         self.names = list(CONTROLLER_STATE_FIELDS)
         self.safe_command = np.array([model.hover_thrust, 0.0, 0.0, 0.0])
@@ -128,10 +129,12 @@ class ControllerNode(Node):
         if verdict != 'ok':
             self.diagnostics.report(f'{verdict}_stamp', f'ignored odometry stamped {stamp} ns ({verdict}; '
                                     f'last accepted {self.last_stamp_ns} ns)')
-            if verdict in ('stale', 'future') and self.latest_reference is not None:
-                self.publish(stamp, self.safe_command, None)  # no trustworthy measurement
+            untrusted = time.monotonic() - self.last_accepted > self.max_stamp_age_ns * 1e-9
+            if verdict in ('stale', 'future') and untrusted and self.latest_reference is not None:
+                self.publish(stamp, self.safe_command, None)  # nothing trustworthy to control on
             return
         self.last_stamp_ns = stamp
+        self.last_accepted = time.monotonic()
         if self.latest_reference is None:
             return
         state = self.measure(msg)

@@ -124,16 +124,16 @@ class PlannerBarrier:
 
 
 def realtime_stamp_verdict(stamp_ns: int, last_ns: int | None, now_ns: int, max_age_ns: int) -> str:
-    """Realtime mode: 'ok', 'duplicate', 'out_of_order' (against the last accepted stamp),
-    'future' or 'stale' (more than ``max_age_ns`` from this node's clock)."""
-    if last_ns is not None and stamp_ns == last_ns:
-        return 'duplicate'
-    if last_ns is not None and stamp_ns < last_ns:
-        return 'out_of_order'
+    """Realtime mode: 'ok', 'future' or 'stale' (more than ``max_age_ns`` from this node's
+    clock), 'duplicate' or 'out_of_order' (against the last accepted stamp)."""
     if stamp_ns > now_ns + max_age_ns:
         return 'future'
     if stamp_ns < now_ns - max_age_ns:
         return 'stale'
+    if last_ns is not None and stamp_ns == last_ns:
+        return 'duplicate'
+    if last_ns is not None and stamp_ns < last_ns:
+        return 'out_of_order'
     return 'ok'
 
 

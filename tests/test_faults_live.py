@@ -1,0 +1,255 @@
+"""Fault injection against live nodes, node by node (issue: reliability, section 1 and 3).
+
+Each test starts the real node process on its own domain and plays the rest of the
+fleet from a probe node: bad stamps (duplicated, out of order, far in the future or
+past), floods, bad values and frames, loss of the leader or of a follower.
+"""
+import math
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseStamped, WrenchStamped
+from nav_msgs.msg import Odometry
+
+from fsmc_dynamics.frames import odometry_from_state
+from fsmc_dynamics.messages import odometry_message, pose_message, pose_reference, stamp_ns_of, wrench_message
+from fsmc_dynamics.model import QuadrotorParams, initial_state
+from fsmc_dynamics.ros_common import DIAGNOSTICS_QOS, REALTIME_QOS
+from helpers import BIN, RosProbe
+
+HOVER = QuadrotorParams().hover_thrust
+MS = 1_000_000  # one tick of 1 ms, in ns
+
+
+@pytest.fixture
+def probe(ros_env):
+    probe = RosProbe(ros_env)
+    yield probe
+    probe.close()
+
+
+def odometry(vehicle: str, stamp: int, position=(0.0, 0.0, 1.0)) -> Odometry:
+    return odometry_message(odometry_from_state(initial_state(position)), stamp, f'{vehicle}/base_link')
+
+
+def reported(diagnostics: list, fragment: str) -> bool:
+    return any(fragment in status.name for array in diagnostics for status in array.status)
+
+
+def stamps(messages: list) -> list[int]:
+    return [stamp_ns_of(m.header.stamp) for m in messages]
+
+
+def test_controller_stamps_floods_and_bad_references(ros_env, processes, probe):
+    commands = probe.listen(WrenchStamped, '/uav5/cmd_wrench')
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    node = processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav5',
+                            '-p', 'planner_period:=0.001'], ros_env)
+    odom = probe.publisher(Odometry, '/uav5/odom')
+    reference = probe.publisher(PoseStamped, '/uav5/reference_pose')
+
+    def answered(tick: int, count: int = 1):
+        return lambda: stamps(commands).count(tick * MS) >= count
+
+    def step(tick: int) -> None:
+        def again():
+            reference.publish(pose_message([0.0, 0.0, 1.0, 0.0], tick * MS))
+            odom.publish(odometry('uav5', tick * MS))
+            return answered(tick)()
+        assert probe.spin_until(again, 40), f'no answer to tick {tick}'
+
+    step(0)
+    step(1)
+    # duplicate: answered again with the same command (this is how a lost message recovers)
+    odom.publish(odometry('uav5', 1 * MS))
+    assert probe.spin_until(answered(1, 2), 10)
+    assert commands[-1].wrench == commands[-2].wrench
+    # out of order and far in the future: ignored, reported, nothing answered
+    answers_at_zero = stamps(commands).count(0)
+    odom.publish(odometry('uav5', 0))
+    odom.publish(odometry('uav5', 10 ** 9 * MS))
+    assert probe.spin_until(lambda: reported(diagnostics, 'unexpected_stamp'), 10)
+    probe.spin_until(lambda: False, 0.5)
+    assert stamps(commands).count(0) == answers_at_zero and 10 ** 9 * MS not in stamps(commands)
+    # a flood of duplicates far faster than any lockstep rate: answered at most ~20/s
+    before = len(commands)
+    for _ in range(400):
+        odom.publish(odometry('uav5', 1 * MS))
+    assert probe.spin_until(lambda: reported(diagnostics, 'flood'), 10)
+    probe.spin_until(lambda: False, 1.0)
+    assert len(commands) - before <= 45
+    # bad references: rejected and reported; the next tick flies on the last good one
+    for bad in ([math.nan, 0.0, 1.0, 0.0], [0.0, math.inf, 1.0, 0.0], [0.0, 0.0, 1e308, 0.0]):
+        reference.publish(pose_message(bad, 2 * MS))
+    zero_quaternion = pose_message([0.0, 0.0, 1.0, 0.0], 2 * MS)
+    zero_quaternion.pose.orientation.w = 0.0
+    reference.publish(zero_quaternion)
+    assert probe.spin_until(lambda: reported(diagnostics, 'bad_reference'), 10)
+    odom.publish(odometry('uav5', 2 * MS))
+    assert probe.spin_until(answered(2), 10)
+    force = commands[-1].wrench.force.z
+    assert math.isfinite(force) and 0.0 < force < 30.0
+    assert node.poll() is None
+
+
+def test_controller_realtime_refuses_stale_and_future_odometry(ros_env, processes, probe):
+    commands = probe.listen(WrenchStamped, '/uav5/cmd_wrench', REALTIME_QOS)
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    node = processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav5', '-p', 'mode:=realtime',
+                            '-p', 'sample_time:=0.002'], ros_env)
+    odom = probe.publisher(Odometry, '/uav5/odom', REALTIME_QOS)
+    reference = probe.publisher(PoseStamped, '/uav5/reference_pose', REALTIME_QOS)
+    now = lambda: probe.node.get_clock().now().nanoseconds  # noqa: E731
+
+    def fresh():
+        reference.publish(pose_message([0.0, 0.0, 1.0, 0.0], now()))
+        odom.publish(odometry('uav5', now()))
+        return len(commands) > 0
+    assert probe.spin_until(fresh, 40)
+    odom.publish(odometry('uav5', now() - 10 ** 9))  # one stale message among fresh ones: ignored
+    assert probe.spin_until(lambda: reported(diagnostics, 'stale_stamp'), 10)
+    probe.spin_until(lambda: False, 2.2)  # nothing fresh for > max_stamp_age; past the 2 s report limit
+    diagnostics.clear()
+    for kind, stamp in (('stale', now() - 5 * 10 ** 9), ('future', now() + 5 * 10 ** 9)):
+        odom.publish(odometry('uav5', stamp))
+        assert probe.spin_until(lambda: reported(diagnostics, f'{kind}_stamp'), 10), kind
+        # no trustworthy measurement: the documented safe command
+        assert probe.spin_until(lambda: stamp in stamps(commands), 10)
+        answer = next(c for c in commands if stamp_ns_of(c.header.stamp) == stamp).wrench
+        assert (answer.force.z, answer.torque.x, answer.torque.y, answer.torque.z) == \
+            (pytest.approx(HOVER), 0.0, 0.0, 0.0)
+    # a flood: ten odometries per control period, each newer than the last
+    first = now()
+    for i in range(50):
+        odom.publish(odometry('uav5', first + i * 200_000))
+    assert probe.spin_until(lambda: reported(diagnostics, 'flood_stamp'), 10)
+    assert node.poll() is None
+
+
+@pytest.mark.parametrize('kind', ['nan', 'inf', 'huge', 'wrong_frame'])
+def test_dynamics_rejects_bad_commands_and_holds_the_last_good_one(kind, ros_env, processes, probe):
+    odom = probe.listen(Odometry, '/uav6/odom')
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    node = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav6',
+                            '-p', 'initial_position:=[0.0, 0.0, 5.0]'], ros_env)
+    assert probe.spin_until(lambda: odom, 40)
+    command = probe.publisher(WrenchStamped, '/uav6/cmd_wrench')
+    command.publish(wrench_message([HOVER, 0, 0, 0], 0, 'uav6/base_link'))
+    assert probe.spin_until(lambda: 1 * MS in stamps(odom), 20)
+    value = {'nan': math.nan, 'inf': math.inf, 'huge': 1e308, 'wrong_frame': 0.0}[kind]
+    bad = wrench_message([HOVER, value, 0, 0], 1 * MS, 'map' if kind == 'wrong_frame' else 'uav6/base_link')
+    command.publish(bad)
+    assert probe.spin_until(lambda: 2 * MS in stamps(odom), 20)
+    latest = odom[-1]
+    assert latest.pose.pose.position.z == pytest.approx(5.0, abs=1e-9)  # hover held: nothing fell
+    assert latest.pose.pose.orientation.w == pytest.approx(1.0, abs=1e-12)  # no torque applied
+    fragment = 'bad_frame' if kind == 'wrong_frame' else 'bad_command'
+    assert probe.spin_until(lambda: reported(diagnostics, fragment), 10)
+    assert node.poll() is None
+
+
+def test_dynamics_ignores_future_stamps_and_floods(ros_env, processes, probe):
+    odom = probe.listen(Odometry, '/uav6/odom')
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    node = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav6',
+                            '-p', 'initial_position:=[0.0, 0.0, 5.0]'], ros_env)
+    assert probe.spin_until(lambda: odom, 40)
+    command = probe.publisher(WrenchStamped, '/uav6/cmd_wrench')
+    command.publish(wrench_message([HOVER, 0, 0, 0], 0, 'uav6/base_link'))
+    assert probe.spin_until(lambda: 1 * MS in stamps(odom), 20)
+    command.publish(wrench_message([30.0, 0, 0, 0], 10 ** 6 * MS, 'uav6/base_link'))  # far future
+    assert probe.spin_until(lambda: reported(diagnostics, 'unexpected_stamp'), 10)
+    for _ in range(300):  # a flood of an answer already applied
+        command.publish(wrench_message([0.0, 0, 0, 0], 0, 'uav6/base_link'))
+    assert probe.spin_until(lambda: reported(diagnostics, 'flood'), 10)
+    assert max(stamps(odom)) == 1 * MS  # neither advanced the vehicle
+    command.publish(wrench_message([HOVER, 0, 0, 0], 1 * MS, 'uav6/base_link'))
+    assert probe.spin_until(lambda: 2 * MS in stamps(odom), 20)
+    assert odom[-1].pose.pose.position.z == pytest.approx(5.0, abs=1e-9)
+    assert node.poll() is None
+
+
+def planner_args(mode: str, vehicles: str = '[uav0, uav1]') -> list[str]:
+    return [str(BIN / 'planner_node'), '--ros-args', '-p', f'vehicles:={vehicles}', '-p', 'leader:=uav0',
+            '-p', 'sample_time:=0.001', '-p', 'planner_period:=0.01', '-p', f'mode:={mode}',
+            '-p', 'stale_odometry:=0.3', '-p', 'formation.radius:=1.0', '-p', 'formation.plane:=horizontal']
+
+
+def test_planner_rejects_bad_odometry_and_holds_the_follower(ros_env, processes, probe):
+    references = probe.listen(PoseStamped, '/uav1/reference_pose')
+    leader_references = probe.listen(PoseStamped, '/uav0/reference_pose')
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    node = processes.start(planner_args('lockstep'), ros_env)
+    odom = {v: probe.publisher(Odometry, f'/{v}/odom') for v in ('uav0', 'uav1')}
+
+    def planner_tick(tick: int, follower: Odometry, leader: Odometry | None = None) -> PoseStamped:
+        def again():
+            odom['uav0'].publish(leader or odometry('uav0', tick * MS, (0.0, 0.0, 1.0)))
+            odom['uav1'].publish(follower)
+            return tick * MS in stamps(references)
+        assert probe.spin_until(again, 40), f'no references for tick {tick}'
+        return next(r for r in references if stamp_ns_of(r.header.stamp) == tick * MS)
+
+    first = pose_reference(planner_tick(0, odometry('uav1', 0, (2.0, 0.0, 1.0))))
+    second = pose_reference(planner_tick(10, odometry('uav1', 10 * MS, (1.5, 0.5, 1.0))))
+    assert not (second == first).all()  # a good pose moves the follower's reference
+    bad_values = odometry('uav1', 20 * MS, (0.5, 0.5, 1.0))
+    bad_values.pose.pose.position.y = math.nan
+    held = pose_reference(planner_tick(20, bad_values))
+    assert (held == second).all()
+    assert probe.spin_until(lambda: reported(diagnostics, 'bad_odometry_uav1'), 10)
+    wrong_frame = odometry('uav1', 30 * MS, (0.5, 0.5, 1.0))
+    wrong_frame.header.frame_id = 'map'
+    assert (pose_reference(planner_tick(30, wrong_frame)) == second).all()
+    assert probe.spin_until(lambda: reported(diagnostics, 'bad_frame_uav1'), 10)
+    # a bad leader: every follower holds its last reference
+    bad_leader = odometry('uav0', 40 * MS, (0.0, 0.0, 1.0))
+    bad_leader.pose.pose.orientation.w = 3.0  # unnormalised quaternion
+    assert (pose_reference(planner_tick(40, odometry('uav1', 40 * MS, (3.0, 3.0, 1.0)), bad_leader)) == second).all()
+    assert probe.spin_until(lambda: reported(diagnostics, 'bad_odometry_uav0'), 10)
+    assert 40 * MS in stamps(leader_references)  # the leader's mission goes on
+    # a stamp from a planner tick not reached yet
+    odom['uav1'].publish(odometry('uav1', 10 ** 6 * MS))
+    assert probe.spin_until(lambda: reported(diagnostics, 'unexpected_stamp_uav1'), 10)
+    assert node.poll() is None
+
+
+def test_planner_realtime_leader_and_follower_loss(ros_env, processes, probe):
+    """Leader lost: followers hold their references. Follower lost: not counted after
+    ``stale_odometry`` (reported), its reference held, the others planned on."""
+    vehicles = ('uav0', 'uav1', 'uav2')
+    references = {v: probe.listen(PoseStamped, f'/{v}/reference_pose', REALTIME_QOS) for v in vehicles}
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    node = processes.start(planner_args('realtime', '[uav0, uav1, uav2]'), ros_env)
+    odom = {v: probe.publisher(Odometry, f'/{v}/odom', REALTIME_QOS) for v in vehicles}
+    positions = {'uav0': (0.0, 0.0, 1.0), 'uav1': (1.5, 0.0, 1.0), 'uav2': (-1.5, 0.5, 1.0)}
+
+    def fly(seconds: float, sending: tuple[str, ...], drift: float = 0.0) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            stamp = probe.node.get_clock().now().nanoseconds
+            for v in sending:
+                x, y, z = positions[v]
+                positions[v] = (x + drift, y, z)
+                odom[v].publish(odometry(v, stamp, positions[v]))
+            probe.spin_until(lambda: False, 0.01)
+
+    def latest(v: str):
+        return pose_reference(references[v][-1])
+
+    fly(2.0, vehicles, drift=0.002)
+    assert all(references[v] for v in vehicles)
+    fly(0.8, ('uav1', 'uav2'), drift=0.002)  # the leader goes silent
+    assert reported(diagnostics, 'stale_uav0')
+    held = {v: latest(v) for v in ('uav1', 'uav2')}
+    fly(0.5, ('uav1', 'uav2'), drift=0.002)
+    assert all((latest(v) == held[v]).all() for v in ('uav1', 'uav2'))
+    fly(1.0, ('uav0', 'uav1'), drift=0.002)  # the leader is back; uav2 goes silent
+    assert reported(diagnostics, 'stale_uav2')
+    held_uav2 = latest('uav2')
+    before_uav1 = latest('uav1')
+    fly(0.5, ('uav0', 'uav1'), drift=0.002)
+    assert (latest('uav2') == held_uav2).all()
+    assert not (latest('uav1') == before_uav1).all()  # uav1 is still planned
+    assert node.poll() is None
