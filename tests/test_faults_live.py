@@ -170,6 +170,22 @@ def test_dynamics_ignores_future_stamps_and_floods(ros_env, processes, probe):
     assert node.poll() is None
 
 
+def test_dynamics_realtime_ignores_stale_and_future_commands(ros_env, processes, probe):
+    odom = probe.listen(Odometry, '/uav6/odom', REALTIME_QOS)
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    node = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav6', '-p', 'mode:=realtime',
+                            '-p', 'sample_time:=0.002', '-p', 'initial_position:=[0.0, 0.0, 0.0]'], ros_env)
+    assert probe.spin_until(lambda: odom, 40)
+    command = probe.publisher(WrenchStamped, '/uav6/cmd_wrench', REALTIME_QOS)
+    now = probe.node.get_clock().now().nanoseconds
+    for kind, stamp in (('stale', now - 5 * 10 ** 9), ('future', now + 5 * 10 ** 9)):
+        command.publish(wrench_message([30.0, 0, 0, 0], stamp, 'uav6/base_link'))  # full thrust, if applied
+        assert probe.spin_until(lambda: reported(diagnostics, f'{kind}_stamp'), 10), kind
+    probe.spin_until(lambda: False, 0.5)
+    assert odom[-1].pose.pose.position.z == 0.0  # never commanded: still on the ground
+    assert node.poll() is None
+
+
 def planner_args(mode: str, vehicles: str = '[uav0, uav1]') -> list[str]:
     return [str(BIN / 'planner_node'), '--ros-args', '-p', f'vehicles:={vehicles}', '-p', 'leader:=uav0',
             '-p', 'sample_time:=0.001', '-p', 'planner_period:=0.01', '-p', f'mode:={mode}',

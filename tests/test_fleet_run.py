@@ -200,7 +200,7 @@ def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
     assert_equals_offline(tmp_path / 'b', load_scenario('paper_formation', duration=1.0))
 
 
-@pytest.mark.parametrize('victim', ['/uav2/controller', '/uav2/dynamics'])
+@pytest.mark.parametrize('victim', ['/uav2/controller', '/uav2/dynamics', '/planner'])
 def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out',

@@ -70,3 +70,17 @@ def test_differential_evolution_with_the_same_budget(tmp_path, ros_env, processe
     rows = list(csv.DictReader(open(tmp_path / 'history.csv')))
     assert int(rows[-1]['evaluations']) <= 8 * 3 + 13
     assert yaml.safe_load((tmp_path / 'best_params.yaml').read_text())['meta']['optimizer'] == 'de'
+
+
+def test_shipped_paper_ga_result_reproduces_its_cost():
+    """The paper's GA configuration (200 x 50) was run once; its gains fly to the IAE it found."""
+    import fleet_bringup
+    from pathlib import Path
+    params = Path(fleet_bringup.__file__).parent / 'params' / 'paper_single_ga_200x50.yaml'
+    meta = yaml.safe_load(params.read_text())['meta']
+    assert meta['population'] == 200 and meta['generations'] == 50 and meta['evaluations'] == 10_000
+    scenario = load_scenario('paper_single', params_file=params)
+    iae = run_metrics(simulate(scenario), scenario)['iae']
+    assert abs(iae - meta['best_iae']) <= 1e-12 * iae
+    table1 = load_scenario('paper_single', overrides={'controller.fsmc.alpha': 0.1})
+    assert iae < run_metrics(simulate(table1), table1)['iae'] / 10  # far better than Table 1's best

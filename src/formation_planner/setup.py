@@ -14,7 +14,7 @@ setup(
         (os.path.join('share', PACKAGE), ['package.xml']),
     ],
     install_requires=['fsmc_dynamics'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='FSMC fleet maintainers',
     maintainer_email='fleet@example.org',
     description='Leader-follower potential fields (Eqs. 47-67), the planner node and the leader mission.',

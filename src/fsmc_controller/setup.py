@@ -14,7 +14,7 @@ setup(
         (os.path.join('share', PACKAGE), ['package.xml']),
     ],
     install_requires=['fsmc_dynamics'],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='FSMC fleet maintainers',
     maintainer_email='fleet@example.org',
     description='Fractional operators (Oustaloup, Grunwald-Letnikov), the FSMC + PD control law, GA tuning and the controller node.',

@@ -14,7 +14,7 @@ setup(
         (os.path.join('share', PACKAGE), ['package.xml']),
     ],
     install_requires=[],
-    zip_safe=True,
+    zip_safe=False,
     maintainer='FSMC fleet maintainers',
     maintainer_email='fleet@example.org',
     description='Quadrotor rigid-body model (Eqs. 6-11), rotor mixer, perturbations and the dynamics node.',

@@ -105,6 +105,11 @@ class RecordBuilder:
         state = self.records[vehicle].state[tick]
         return (tick, state.copy()) if np.all(np.isfinite(state)) else None
 
+    def last_reference_tick(self) -> int | None:
+        """The newest planner tick any vehicle has a reference for, if any."""
+        ticks = [tick for references in self.references.values() for tick in references]
+        return max(ticks) if ticks else None
+
     def completed_ticks(self) -> int:
         """Ticks for which every vehicle's controller has answered."""
         return 1 + min(p['controller_state'] for p in self.progress.values())

@@ -15,7 +15,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from fsmc_dynamics.messages import stamp_msg
-from fsmc_dynamics.ros_common import ACK_TOPIC, CLOCK_QOS, lean_subscription, qos_for
+from fsmc_dynamics.ros_common import ACK_QOS, ACK_TOPIC, lean_subscription, qos_for
 
 from .collect import RecordBuilder
 from .scenario import Scenario
@@ -31,7 +31,7 @@ class FleetMonitor(Node):
         self.scenario = scenario
         self.mode = mode
         self.builder = RecordBuilder(scenario, mode)
-        self.ack_pub = self.create_publisher(Clock, ACK_TOPIC, CLOCK_QOS)
+        self.ack_pub = self.create_publisher(Clock, ACK_TOPIC, ACK_QOS)
         self.acked = -1
         self.observer_progress = None  # e.g. a recorder's: () -> ticks it holds in full
         qos = qos_for(mode)

@@ -307,10 +307,19 @@ def _spin(executor, context) -> None:
 
 def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
     """Lockstep: a restarted dynamics node carries on from the last odometry the fleet saw
-    (its tick and state), so the clock resumes where it stopped instead of at t = 0."""
+    (its tick and state), a restarted planner from the planner tick after the last
+    references seen, so the clock resumes where it stopped instead of at t = 0."""
     extra: list[str] = []
     for name in node.name.split(','):
         parts = name.strip('/').split('/')
+        if parts == ['planner']:
+            last = monitor.builder.last_reference_tick()
+            if last is not None:
+                path = params_dir / 'planner_resume.yaml'
+                resume = last + monitor.builder.clock_model.planner_period_ticks
+                path.write_text(params_file_text(name, {'resume_tick': int(resume)}))
+                extra += ['--params-file', str(path)]
+            continue
         if len(parts) != 2 or parts[1] != 'dynamics':
             continue
         last = monitor.builder.last_odometry(parts[0])

@@ -5,7 +5,7 @@ and, in lockstep, ``/clock`` (it owns the fleet-wide barrier, see
 :mod:`fsmc_dynamics.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
 text in the scenario's format), ``formation.*``, ``sample_time``, ``planner_period``,
 ``duration``, ``mode``, ``step_timeout``, ``stale_odometry`` and ``max_stamp_age`` (wall
-seconds). Bad odometry (non-finite, unnormalised quaternion, wrong frame, stamp off the
+seconds), ``resume_tick`` (lockstep restart). Bad odometry (non-finite, unnormalised quaternion, wrong frame, stamp off the
 protocol) is rejected and reported on /diagnostics; the vehicle is then not counted
 and, if it is a follower, holds its last reference (all followers do if it is the leader).
 """
@@ -25,7 +25,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_from_state, state_from_odometry
 from fsmc_dynamics.lockstep import PlannerBarrier, realtime_stamp_verdict
 from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
-from fsmc_dynamics.ros_common import (ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription,
+from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription,
                                      qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 
@@ -70,7 +70,12 @@ class PlannerNode(Node):
         mission.reference(0.0)
         state_from_odometry(odometry_from_state(np.zeros(12)))
         ticks = self.clock_model.ticks_for(duration) if duration else 2 ** 62
-        self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks)
+        # a restarted planner collects the planner tick the fleet is waiting at; its
+        # reference points restart at the followers' measured poses
+        resume_tick = self.declare_parameter('resume_tick', 0).value
+        if resume_tick % self.clock_model.planner_period_ticks:
+            raise ValueError(f'resume_tick: must be a planner tick, got {resume_tick!r}')
+        self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks, tick=resume_tick)
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
         self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
@@ -84,7 +89,7 @@ class PlannerNode(Node):
         self.plan_pending = False
         self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'
         if self.wait_for_observers:
-            self.create_subscription(ClockMsg, ACK_TOPIC, self.on_ack, CLOCK_QOS)
+            self.create_subscription(ClockMsg, ACK_TOPIC, self.on_ack, ACK_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._waiting_since = self._started = time.monotonic()
         if self.mode == 'lockstep':

@@ -22,8 +22,10 @@ CLOCK_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPo
 START_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 START_TOPIC = '/fleet/start'
-# observers (the run's monitor and recorder) acknowledge the last tick they hold in full
+# observers (the run's monitor and recorder) acknowledge the last tick they hold in full;
+# latched, so a restarted planner learns at once how far they are
 ACK_TOPIC = '/fleet/ack'
+ACK_QOS = START_QOS
 DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50)
 
 
