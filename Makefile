@@ -19,6 +19,7 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xm
 	$(BIN)/python -m pip install --quiet --upgrade 'pip==25.3'
 	$(BIN)/python -m pip install --quiet -r requirements.txt
 	$(BIN)/python -m pip install --quiet --no-build-isolation $(foreach p,$(PACKAGES),-e $(p))
+	$(BIN)/python -m fleet_bringup.warmup
 	touch $(STAMP)
 
 test: setup

@@ -1,0 +1,35 @@
+"""Compile every kernel once (``make setup`` runs this): numba caches the machine code
+beside the sources, so the first node processes of a fresh clone load it in about 0.3 s
+instead of each compiling it at once (about 10-20 s apiece on two shared cores)."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def main() -> None:
+    started = time.perf_counter()
+    from fsmc_controller.fsmc import ControllerConfig, FsmcController
+    from fsmc_dynamics.frames import odometry_from_state, state_from_odometry
+    from fsmc_dynamics.model import Quadrotor, QuadrotorParams, initial_state, state_derivative
+
+    from .offline import simulate
+    from .scenario import load_scenario
+    from .tuning import candidate_costs
+
+    params = QuadrotorParams()
+    hover = initial_state((0.0, 0.0, 1.0))
+    for method in ('oustaloup', 'grunwald_letnikov'):
+        FsmcController(params, ControllerConfig(fractional_method=method)).step(hover, np.array([0.0, 0.0, 1.0, 0.0]))
+    Quadrotor(params, hover).advance(0.0, 0.001, np.zeros(4))
+    state_derivative(params, hover, np.zeros(4), np.zeros(6))
+    state_from_odometry(odometry_from_state(hover))
+    for name in ('paper_single', 'paper_formation'):
+        simulate(load_scenario(name, duration=0.1))
+    candidate_costs(load_scenario('paper_single', duration=0.01), ['alpha'], np.array([[0.5]]))
+    print(f'kernels compiled and cached in {time.perf_counter() - started:.1f} s')
+
+
+if __name__ == '__main__':
+    main()
