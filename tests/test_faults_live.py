@@ -85,7 +85,11 @@ def test_controller_stamps_floods_and_bad_references(ros_env, processes, probe):
     zero_quaternion = pose_message([0.0, 0.0, 1.0, 0.0], 2 * MS)
     zero_quaternion.pose.orientation.w = 0.0
     reference.publish(zero_quaternion)
+    wrong_frame = pose_message([5.0, 5.0, 5.0, 0.0], 2 * MS)
+    wrong_frame.header.frame_id = 'map'
+    reference.publish(wrong_frame)
     assert probe.spin_until(lambda: reported(diagnostics, 'bad_reference'), 10)
+    assert probe.spin_until(lambda: reported(diagnostics, 'bad_frame_reference'), 10)
     odom.publish(odometry('uav5', 2 * MS))
     assert probe.spin_until(answered(2), 10)
     force = commands[-1].wrench.force.z
@@ -224,10 +228,17 @@ def test_planner_rejects_bad_odometry_and_holds_the_follower(ros_env, processes,
     bad_leader.pose.pose.orientation.w = 3.0  # unnormalised quaternion
     assert (pose_reference(planner_tick(40, odometry('uav1', 40 * MS, (3.0, 3.0, 1.0)), bad_leader)) == second).all()
     assert probe.spin_until(lambda: reported(diagnostics, 'bad_odometry_uav0'), 10)
-    assert 40 * MS in stamps(leader_references)  # the leader's mission goes on
+    assert probe.spin_until(lambda: 40 * MS in stamps(leader_references), 10)  # the mission goes on
     # a stamp from a planner tick not reached yet
     odom['uav1'].publish(odometry('uav1', 10 ** 6 * MS))
     assert probe.spin_until(lambda: reported(diagnostics, 'unexpected_stamp_uav1'), 10)
+    # a flood of a planner tick's odometry: its references are re-sent at most ~40 times a second
+    before = len(references)
+    for _ in range(400):
+        odom['uav1'].publish(odometry('uav1', 40 * MS, (3.0, 3.0, 1.0)))
+    assert probe.spin_until(lambda: reported(diagnostics, 'flood_uav1'), 10)
+    probe.spin_until(lambda: False, 1.0)
+    assert len(references) - before <= 85
     assert node.poll() is None
 
 

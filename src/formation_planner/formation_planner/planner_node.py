@@ -23,7 +23,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_from_state, state_from_odometry
-from fsmc_dynamics.lockstep import PlannerBarrier, realtime_stamp_verdict
+from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, realtime_stamp_verdict
 from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription,
                                      qos_for, run_node)
@@ -54,6 +54,7 @@ class PlannerNode(Node):
         # realtime: odometry stamped further than this from our clock is not trusted (s)
         self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
         self.last_stamp_ns: dict[str, int] = {}
+        self.repeats = BurstMeter(limit=40)  # each dynamics node re-sends at most at 4 Hz
         # lockstep under `fleet run`: do not run ahead of the observers (monitor, recorder)
         wait_for_observers = self.declare_parameter('wait_for_observers', False).value
         values = {k: self.declare_parameter(f'formation.{k}', v).value for k, v in FORMATION_DEFAULTS.items()}
@@ -134,7 +135,11 @@ class PlannerNode(Node):
             else:
                 self.plan_pending = True
         elif verdict == 'repeat':  # a resent odometry: the references it missed, again
-            self.publish(stamp, self.barrier.done[self.clock_model.tick_of(stamp)], clock=False)
+            if self.repeats.hit(time.monotonic()):
+                self.diagnostics.report(f'flood_{vehicle}', f'{vehicle}: odometry stamped {stamp} ns repeated more '
+                                        f'than {self.repeats.limit} times in {self.repeats.window:.0f} s; not answered')
+            else:
+                self.publish(stamp, self.barrier.done[self.clock_model.tick_of(stamp)], clock=False)
 
     def observers_caught_up(self) -> bool:
         """Observers must hold every message up to the previous planner tick."""

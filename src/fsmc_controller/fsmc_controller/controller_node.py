@@ -89,9 +89,14 @@ class ControllerNode(Node):
 
     def on_reference(self, msg: PoseStamped) -> None:
         reference = pose_reference(msg)
-        if not np.all(np.isfinite(reference)) or np.any(np.abs(reference) > 1e6):
-            self.diagnostics.report('bad_reference', f'rejected reference_pose {reference.tolist()}; '
-                                    'holding the last good reference')
+        if msg.header.frame_id != 'world':
+            kind, problem = 'bad_frame_reference', f'in frame {msg.header.frame_id!r}, expected world'
+        elif not np.all(np.isfinite(reference)) or np.any(np.abs(reference) > 1e6):
+            kind, problem = 'bad_reference', f'with values {reference.tolist()}'
+        else:
+            kind = None
+        if kind is not None:
+            self.diagnostics.report(kind, f'rejected reference_pose {problem}; holding the last good reference')
             if self.latest_reference is None:
                 return
             reference = self.latest_reference

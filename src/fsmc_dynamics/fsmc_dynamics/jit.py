@@ -17,4 +17,4 @@ F = TypeVar('F', bound=Callable)
 
 def kernel(function: F) -> F:
     """``numba.njit`` with an on-disk cache and strict IEEE arithmetic (no fastmath)."""
-    return numba.njit(cache=True, nogil=True, inline="always")(function)
+    return numba.njit(cache=True, nogil=True)(function)
