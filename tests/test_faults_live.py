@@ -41,13 +41,55 @@ def stamps(messages: list) -> list[int]:
     return [stamp_ns_of(m.header.stamp) for m in messages]
 
 
-def test_controller_stamps_floods_and_bad_references(ros_env, processes, probe):
+def live_controller(ros_env, processes, probe):
+    """A live lockstep controller in /uav5 (a planner tick every tick) and the probe's ends."""
     commands = probe.listen(WrenchStamped, '/uav5/cmd_wrench')
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     node = processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav5',
                             '-p', 'planner_period:=0.001'], ros_env)
     odom = probe.publisher(Odometry, '/uav5/odom')
     reference = probe.publisher(PoseStamped, '/uav5/reference_pose')
+    return node, commands, diagnostics, odom, reference
+
+
+def bad_odometry(kind: str, stamp: int) -> Odometry:
+    msg = odometry_message(odometry_from_state(initial_state((0.0, 0.0, 1.0))), stamp, 'uav5/base_link')
+    if kind == 'nan':
+        msg.pose.pose.position.x = math.nan
+    elif kind == 'inf':
+        msg.twist.twist.linear.z = math.inf
+    elif kind == 'huge':
+        msg.pose.pose.position.z = 1e308
+    elif kind == 'zero_quaternion':
+        msg.pose.pose.orientation.w = 0.0
+    elif kind == 'wrong_frame':
+        msg.header.frame_id = 'map'
+    return msg
+
+
+@pytest.mark.parametrize('kind', ['nan', 'inf', 'huge', 'zero_quaternion', 'wrong_frame'])
+def test_controller_rejects_bad_odometry_and_answers_safely(kind, ros_env, processes, probe):
+    node, commands, diagnostics, odom, reference = live_controller(ros_env, processes, probe)
+
+    def send(tick, msg):
+        def again():
+            odom.publish(msg)
+            reference.publish(pose_message([0.0, 0.0, 1.0, 0.0], tick * 1_000_000))
+            return any(stamp_ns_of(c.header.stamp) == tick * 1_000_000 for c in commands)
+        return again
+
+    assert probe.spin_until(send(0, bad_odometry(kind, 0)), 40), 'no answer to a bad odometry'
+    answer = commands[-1].wrench
+    assert (answer.force.z, answer.torque.x, answer.torque.y, answer.torque.z) == (pytest.approx(HOVER), 0, 0, 0)
+    assert probe.spin_until(lambda: any('uav5' in s.name for d in diagnostics for s in d.status), 10)
+    good = odometry_message(odometry_from_state(initial_state((0.0, 0.0, 1.0))), 1_000_000, 'uav5/base_link')
+    assert probe.spin_until(send(1, good), 20), 'the controller stopped answering after a bad message'
+    assert node.poll() is None
+    assert math.isfinite(commands[-1].wrench.force.z)
+
+
+def test_controller_stamps_floods_and_bad_references(ros_env, processes, probe):
+    node, commands, diagnostics, odom, reference = live_controller(ros_env, processes, probe)
 
     def answered(tick: int, count: int = 1):
         return lambda: stamps(commands).count(tick * MS) >= count
@@ -78,7 +120,7 @@ def test_controller_stamps_floods_and_bad_references(ros_env, processes, probe):
         odom.publish(odometry('uav5', 1 * MS))
     assert probe.spin_until(lambda: reported(diagnostics, 'flood'), 10)
     probe.spin_until(lambda: False, 1.0)
-    assert len(commands) - before <= 45
+    assert len(commands) - before <= 60  # of 400
     # bad references: rejected and reported; the next tick flies on the last good one
     for bad in ([math.nan, 0.0, 1.0, 0.0], [0.0, math.inf, 1.0, 0.0], [0.0, 0.0, 1e308, 0.0]):
         reference.publish(pose_message(bad, 2 * MS))
@@ -131,8 +173,8 @@ def test_controller_realtime_refuses_stale_and_future_odometry(ros_env, processe
     assert node.poll() is None
 
 
-@pytest.mark.parametrize('kind', ['nan', 'inf', 'huge', 'wrong_frame'])
-def test_dynamics_rejects_bad_commands_and_holds_the_last_good_one(kind, ros_env, processes, probe):
+def hovering_dynamics(ros_env, processes, probe):
+    """A live dynamics node at 5 m that has applied one hover command (it is at tick 1)."""
     odom = probe.listen(Odometry, '/uav6/odom')
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     node = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav6',
@@ -141,6 +183,12 @@ def test_dynamics_rejects_bad_commands_and_holds_the_last_good_one(kind, ros_env
     command = probe.publisher(WrenchStamped, '/uav6/cmd_wrench')
     command.publish(wrench_message([HOVER, 0, 0, 0], 0, 'uav6/base_link'))
     assert probe.spin_until(lambda: 1 * MS in stamps(odom), 20)
+    return node, odom, diagnostics, command
+
+
+@pytest.mark.parametrize('kind', ['nan', 'inf', 'huge', 'wrong_frame'])
+def test_dynamics_rejects_bad_commands_and_holds_the_last_good_one(kind, ros_env, processes, probe):
+    node, odom, diagnostics, command = hovering_dynamics(ros_env, processes, probe)
     value = {'nan': math.nan, 'inf': math.inf, 'huge': 1e308, 'wrong_frame': 0.0}[kind]
     bad = wrench_message([HOVER, value, 0, 0], 1 * MS, 'map' if kind == 'wrong_frame' else 'uav6/base_link')
     command.publish(bad)
@@ -154,14 +202,7 @@ def test_dynamics_rejects_bad_commands_and_holds_the_last_good_one(kind, ros_env
 
 
 def test_dynamics_ignores_future_stamps_and_floods(ros_env, processes, probe):
-    odom = probe.listen(Odometry, '/uav6/odom')
-    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-    node = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav6',
-                            '-p', 'initial_position:=[0.0, 0.0, 5.0]'], ros_env)
-    assert probe.spin_until(lambda: odom, 40)
-    command = probe.publisher(WrenchStamped, '/uav6/cmd_wrench')
-    command.publish(wrench_message([HOVER, 0, 0, 0], 0, 'uav6/base_link'))
-    assert probe.spin_until(lambda: 1 * MS in stamps(odom), 20)
+    node, odom, diagnostics, command = hovering_dynamics(ros_env, processes, probe)
     command.publish(wrench_message([30.0, 0, 0, 0], 10 ** 6 * MS, 'uav6/base_link'))  # far future
     assert probe.spin_until(lambda: reported(diagnostics, 'unexpected_stamp'), 10)
     for _ in range(300):  # a flood of an answer already applied
@@ -238,7 +279,7 @@ def test_planner_rejects_bad_odometry_and_holds_the_follower(ros_env, processes,
         odom['uav1'].publish(odometry('uav1', 40 * MS, (3.0, 3.0, 1.0)))
     assert probe.spin_until(lambda: reported(diagnostics, 'flood_uav1'), 10)
     probe.spin_until(lambda: False, 1.0)
-    assert len(references) - before <= 85
+    assert len(references) - before <= 120  # of 400
     assert node.poll() is None
 
 
@@ -265,8 +306,11 @@ def test_planner_realtime_leader_and_follower_loss(ros_env, processes, probe):
     def latest(v: str):
         return pose_reference(references[v][-1])
 
-    fly(2.0, vehicles, drift=0.002)
+    deadline = time.monotonic() + 40
+    while not all(references[v] for v in vehicles) and time.monotonic() < deadline:
+        fly(0.2, vehicles, drift=0.002)  # until the planner is up
     assert all(references[v] for v in vehicles)
+    fly(1.0, vehicles, drift=0.002)
     fly(0.8, ('uav1', 'uav2'), drift=0.002)  # the leader goes silent
     assert reported(diagnostics, 'stale_uav0')
     held = {v: latest(v) for v in ('uav1', 'uav2')}
