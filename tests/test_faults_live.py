@@ -165,10 +165,10 @@ def test_controller_realtime_refuses_stale_and_future_odometry(ros_env, processe
         answer = next(c for c in commands if stamp_ns_of(c.header.stamp) == stamp).wrench
         assert (answer.force.z, answer.torque.x, answer.torque.y, answer.torque.z) == \
             (pytest.approx(HOVER), 0.0, 0.0, 0.0)
-    # a flood: ten odometries per control period, each newer than the last
-    first = now()
-    for i in range(50):
-        odom.publish(odometry('uav5', first + i * 200_000))
+    # a flood: odometry as fast as the probe can send it (a few per control period of 2 ms)
+    for _ in range(300):
+        odom.publish(odometry('uav5', now()))
+        time.sleep(0.0002)
     assert probe.spin_until(lambda: reported(diagnostics, 'flood_stamp'), 10)
     assert node.poll() is None
 

@@ -169,17 +169,24 @@ def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, pr
 
 
 def test_realtime_mode_flies_on_wall_clock(tmp_path, ros_env, processes):
-    code, out = fleet(['run', 'paper_formation', '--mode', 'realtime', '--duration', '4', '--out', tmp_path, '--quiet'],
+    """Realtime, with the leader alone: 500 Hz loops for four vehicles need more CPU than
+    two cores give rclpy (the lockstep runs at 0.2x here), and a loop that cannot keep
+    its rate loses the vehicle; three processes keep up (see README, Time)."""
+    spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
+    spec.update(name='leader_realtime', vehicles=spec['vehicles'][:1])
+    del spec['formation']
+    path = tmp_path / 'leader_realtime.yaml'
+    path.write_text(yaml.safe_dump(spec))
+    code, out = fleet(['run', path, '--mode', 'realtime', '--duration', '4', '--out', tmp_path / 'run', '--quiet'],
                       ros_env, processes)
     assert code == 0, out
-    record = RunRecord.load(tmp_path / 'trajectory.npz')
+    record = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
     leader = record.vehicles['uav0'].state
     valid = leader[np.isfinite(leader[:, 2])]
-    # it flies on wall-clock timers; under heavy CPU load the delayed loop can lose the
-    # vehicle later in the run (known limitation of realtime mode, see the closing note)
-    assert np.max(valid[:, 2]) > 0.3
-    assert 0.5 < metrics(tmp_path)['realtime_factor'] < 1.5  # wall-clock paced
-    assert_all_reaped(tmp_path)
+    assert valid.shape[0] > 500
+    assert np.max(valid[:, 2]) > 1.0 and valid[-1, 2] > 0.5  # climbs towards the first waypoint, stays up
+    assert 0.5 < metrics(tmp_path / 'run')['realtime_factor'] < 1.5  # wall-clock paced
+    assert_all_reaped(tmp_path / 'run')
 
 
 def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):

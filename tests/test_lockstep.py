@@ -1,5 +1,5 @@
 from fsmc_dynamics.lockstep import (BurstMeter, ControllerLockstep, DynamicsLockstep, PlannerBarrier,
-                                    realtime_stamp_verdict)
+                                    StampSpacing, realtime_stamp_verdict)
 from fsmc_dynamics.timing import SimClock
 
 CLOCK = SimClock(1_000_000, planner_period_ticks=10)
@@ -82,3 +82,10 @@ def test_burst_meter_counts_a_sliding_window():
     assert not any(meter.hit(t) for t in (0.0, 0.1, 0.2))
     assert meter.hit(0.3)  # a fourth within one second
     assert not meter.hit(1.35)  # 0.0-0.3 have left the window
+
+
+def test_stamp_spacing_is_the_mean_over_its_window():
+    spacing = StampSpacing(window=4)
+    assert [spacing.add(t) for t in (0, 10, 20)] == [None, None, None]
+    assert spacing.add(30) == 10.0
+    assert spacing.add(100) == (100 - 10) / 3

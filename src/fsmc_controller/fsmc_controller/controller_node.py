@@ -17,7 +17,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
-from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, realtime_stamp_verdict
+from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
 from fsmc_dynamics.messages import (named_values_message, odometry_fields, pose_reference, stamp_ns_of,
                                     wrench_message)
 from fsmc_dynamics.ros_common import (DiagnosticsReporter, declare_model, lean_publisher, lean_subscription,
@@ -63,6 +63,7 @@ class ControllerNode(Node):
         self.repeats = BurstMeter(limit=20)  # the dynamics re-sends at 4 Hz; more is a flood
         self.last_stamp_ns: int | None = None
         self.last_accepted = -1e9  # monotonic time of the last odometry accepted (realtime)
+        self.odometry_spacing = StampSpacing()
         self.latest_reference: np.ndarray | None = None
         self.names = list(CONTROLLER_STATE_FIELDS)
         self.safe_command = np.array([model.hover_thrust, 0.0, 0.0, 0.0])
@@ -128,9 +129,10 @@ class ControllerNode(Node):
     def on_realtime_odometry(self, msg: Odometry, stamp: int) -> None:
         verdict = realtime_stamp_verdict(stamp, self.last_stamp_ns, self.get_clock().now().nanoseconds,
                                          self.max_stamp_age_ns)
-        if verdict == 'ok' and self.last_stamp_ns is not None and \
-                stamp - self.last_stamp_ns < self.clock_model.sample_time_ns // 2:
-            verdict = 'flood'  # faster than twice the control rate
+        if verdict == 'ok':
+            spacing = self.odometry_spacing.add(stamp)
+            if spacing is not None and spacing < self.clock_model.sample_time_ns / 2:
+                verdict = 'flood'  # the last 50 came at more than twice the control rate
         if verdict != 'ok':
             self.diagnostics.report(f'{verdict}_stamp', f'ignored odometry stamped {stamp} ns ({verdict}; '
                                     f'last accepted {self.last_stamp_ns} ns)')

@@ -151,3 +151,21 @@ class BurstMeter:
         while self._times and self._times[0] < now - self.window:
             self._times.popleft()
         return len(self._times) > self.limit
+
+
+@dataclass
+class StampSpacing:
+    """Mean spacing of the last ``window`` stamps (ns), None until that many arrived: a
+    sustained flood shows as a spacing far below the sample time, where a short burst
+    of late timer callbacks does not."""
+
+    window: int = 50
+    _stamps: deque = field(default_factory=deque)
+
+    def add(self, stamp_ns: int) -> float | None:
+        self._stamps.append(stamp_ns)
+        if len(self._stamps) > self.window:
+            self._stamps.popleft()
+        if len(self._stamps) < self.window:
+            return None
+        return (self._stamps[-1] - self._stamps[0]) / (self.window - 1)
