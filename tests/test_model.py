@@ -5,6 +5,7 @@ import pytest
 
 from fsmc_dynamics.model import (Quadrotor, QuadrotorParams, initial_state,
                                  saturate_input, state_derivative)
+from fsmc_dynamics.perturbation import Perturbation
 from fsmc_dynamics.validation import ConfigError
 
 PARAMS = QuadrotorParams()
@@ -120,3 +121,17 @@ def test_batched_derivative_equals_single():
     batch = state_derivative(PARAMS, states, inputs, nus)
     for i in range(5):
         assert np.array_equal(batch[i], state_derivative(PARAMS, states[i], inputs[i], nus[i]))
+
+
+def test_substeps_equal_smaller_steps_and_the_perturbation_is_sampled_per_stage():
+    nu = Perturbation.from_dict({'x': {'offset': 0.3, 'amplitude': 0.5, 'period': 0.7, 'start': 0.002}})
+    x0 = initial_state((0.0, 0.0, 1.0))
+    u = np.array([PARAMS.hover_thrust, 0.01, 0.0, 0.0])
+    two_substeps = Quadrotor(PARAMS, x0, nu, substeps=2)
+    halves = Quadrotor(PARAMS, x0, nu)
+    for k in range(10):
+        two_substeps.advance(k * 0.004, 0.004, u)
+        halves.advance(k * 0.004, 0.002, u)
+        halves.advance(k * 0.004 + 0.002, 0.002, u)
+    assert np.allclose(two_substeps.state, halves.state, rtol=0, atol=1e-15)
+    assert two_substeps.state[6] > 0.0  # the x perturbation acted

@@ -1,8 +1,9 @@
 """The fractional sliding mode controller (z and attitude) and the PD position loop.
 
-Equations of Section III-A, one function each; the :class:`FsmcController` strings them
-together with its own sample time. Every function works on scalars or on numpy arrays
-with a leading batch axis (vehicles of a fleet, or GA candidates).
+Equations of Section III-A, one compiled function each (they take scalars or arrays);
+:func:`controller_member_step` strings them together for one member of a batch
+(vehicles of a fleet, or GA candidates) and :class:`FsmcController` holds the batch's
+gains, filters and fractional memory with its own sample time.
 
 Order of one step (sample time h, input held until the next sample):
 1. reference filters give (x_d, x_d', x_d'') for x, y, z, psi;
