@@ -239,7 +239,9 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
               flush=True)
         _wait_for_graph(monitor, nodes, scenario, interrupted,
                         {topic: 1 for topic in recorder.types} if recorder is not None else {})
-        time.sleep(0.5)  # let every writer finish matching what the graph already shows
+        # let every writer finish matching what the graph already shows (with --only, the
+        # other orchestrators' monitors too: the first to start the fleet starts all of it)
+        time.sleep(1.5)
         _publish_start(monitor)
         started = time.monotonic()
         _supervise(monitor, nodes, scenario, options, interrupted, env, started)
