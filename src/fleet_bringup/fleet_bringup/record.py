@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS, diagnostics_vector
+from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS
 
 
 @dataclass
@@ -33,10 +33,6 @@ class VehicleRecord:
         return cls(name, role, np.full(samples, np.nan), np.full((samples, 12), np.nan),
                    np.full((samples, 4), np.nan), np.full((samples, 4), np.nan),
                    np.full((samples, len(CONTROLLER_STATE_FIELDS)), np.nan))
-
-
-def controller_state_vector(diag: dict[str, Any]) -> np.ndarray:
-    return np.array(diagnostics_vector(diag))
 
 
 @dataclass

@@ -24,7 +24,7 @@ from fsmc_dynamics.ros_common import (DiagnosticsReporter, declare_model, lean_p
                                      qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 
-from .fsmc import CONTROLLER_STATE_FIELDS, ControllerConfig, FsmcController, diagnostics_vector
+from .fsmc import CONTROLLER_STATE_FIELDS, ControllerConfig, FsmcController
 
 
 
@@ -167,7 +167,7 @@ class ControllerNode(Node):
         if diag is None:
             values = [float('nan')] * (len(self.names) - 1) + [1.0]
         else:
-            values = diagnostics_vector(diag)
+            values = self.controller.last_diagnostics[0].tolist()  # CONTROLLER_STATE_FIELDS order
         self.state_pub.publish(named_values_message(self.names, values, stamp, self.frame))
         return msg
 

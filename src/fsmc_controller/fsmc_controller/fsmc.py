@@ -250,12 +250,6 @@ DIAGNOSTIC_FLAGS = ('saturated_u1', 'saturated_u2', 'saturated_u3', 'saturated_u
 CONTROLLER_STATE_FIELDS = DIAGNOSTIC_FIELDS + DIAGNOSTIC_FLAGS
 
 
-def diagnostics_vector(diag: Mapping[str, Any]) -> list[float]:
-    """One member's diagnostics in ``CONTROLLER_STATE_FIELDS`` order (flags as 0/1)."""
-    return ([float(diag[name]) for name in DIAGNOSTIC_FIELDS] + [float(v) for v in diag['saturated']]
-            + [float(diag['safe_mode'])])
-
-
 SATURATED_START = len(DIAGNOSTIC_FIELDS)  # columns of the four saturation flags
 SAFE_MODE_COLUMN = len(CONTROLLER_STATE_FIELDS) - 1
 WORK_SIZE = 10  # law_inputs -> law_outputs: e_pos (3), e_vel (3), reference accelerations (4)
