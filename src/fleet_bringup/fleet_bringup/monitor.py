@@ -15,7 +15,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from fsmc_dynamics.messages import stamp_msg
-from fsmc_dynamics.ros_common import ACK_QOS, ACK_TOPIC, lean_subscription, qos_for
+from std_msgs.msg import String
+
+from fsmc_dynamics.ros_common import ACK_QOS, ACK_TOPIC, READY_QOS, READY_TOPIC, lean_subscription, qos_for
 
 from .collect import RecordBuilder
 from .scenario import Scenario
@@ -34,6 +36,8 @@ class FleetMonitor(Node):
         self.ack_pub = self.create_publisher(Clock, ACK_TOPIC, ACK_QOS)
         self.acked = -1
         self.observer_progress = None  # e.g. a recorder's: () -> ticks it holds in full
+        self.ready: set[str] = set()  # nodes whose start gate has opened (/fleet/ready)
+        self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
         qos = qos_for(mode)
         builder = self.builder
         for vehicle in scenario.vehicles:

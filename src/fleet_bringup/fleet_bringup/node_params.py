@@ -52,14 +52,14 @@ def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
         }
         nodes[f'/{vehicle.name}/controller'] = {
             **common, **model_parameters(scenario.model), **controller_parameters(scenario),
-            'planner_period': planner_period,
+            'planner_period': planner_period, 'wait_for_start': True,
         }
     mission = scenario.source['mission']
     planner = {**common, 'planner_period': planner_period, 'duration': scenario.duration,
                'vehicles': [v.name for v in scenario.vehicles], 'leader': scenario.leader.name,
                'mission': yaml.safe_dump(mission, default_flow_style=True).strip(),
                'step_timeout': scenario.timeouts.step, 'stale_odometry': scenario.timeouts.stale_odometry,
-               'wait_for_observers': True}
+               'wait_for_observers': True, 'wait_for_start': True}
     if scenario.formation is not None:
         planner.update({f'formation.{item.name}': getattr(scenario.formation, item.name)
                         if isinstance(getattr(scenario.formation, item.name), str)

@@ -199,7 +199,7 @@ def run_fleet(options: RunOptions) -> int:
 
 def _run_on_domain(options: RunOptions, domain: int) -> int:
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
+    from fsmc_dynamics.executor import LeanExecutor
 
     from .monitor import FleetMonitor
     from .report import write_report
@@ -216,7 +216,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     monitor = FleetMonitor(scenario, options.mode, context=context)
-    executor = SingleThreadedExecutor(context=context)
+    executor = LeanExecutor(context=context)
     executor.add_node(monitor)
     spinner = threading.Thread(target=_spin, args=(executor, context), daemon=True)
     spinner.start()
@@ -237,12 +237,14 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         write_pids(nodes, out)
         print(f'fleet: started {len(nodes)} node processes: ' + ', '.join(f'{n.name} (pid {n.pid})' for n in nodes),
               flush=True)
-        _wait_for_graph(monitor, nodes, scenario, interrupted,
-                        {topic: 1 for topic in recorder.types} if recorder is not None else {})
-        # let every writer finish matching what the graph already shows (with --only, the
-        # other orchestrators' monitors too: the first to start the fleet starts all of it)
-        time.sleep(1.5)
-        _publish_start(monitor)
+        extra = {topic: 1 for topic in recorder.types} if recorder is not None else {}
+        observers = [monitor] + ([recorder.node] if recorder is not None else [])
+        _wait_for_graph(monitor, nodes, scenario, interrupted, extra, observers)
+        _publish_start(monitor, extra)
+        # each node opens its start gate once its endpoints are matched: wait for all of
+        # them, the other orchestrators' too with --only, so nobody sends to an observer
+        # that cannot hear it yet
+        _wait_for_ready(monitor, nodes, scenario, options.mode, interrupted)
         started = time.monotonic()
         _supervise(monitor, nodes, scenario, options, interrupted, env, started)
     except RunFailed as error:
@@ -354,29 +356,55 @@ def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[st
         raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
 
 
-def _publish_start(monitor) -> None:
-    from std_msgs.msg import Empty
+def _publish_start(monitor, extra: dict[str, int]) -> None:
+    """Latched /fleet/start; it carries the subscriber count of each fleet topic as this
+    orchestrator sees it, the least each node's start gate waits to be matched to."""
+    from std_msgs.msg import String
 
     from fsmc_dynamics.ros_common import START_QOS, START_TOPIC
-    publisher = monitor.create_publisher(Empty, START_TOPIC, START_QOS)
-    publisher.publish(Empty())
+    counts = {topic: monitor.count_subscribers(topic) for topic in monitor.expected_subscribers(extra)}
+    publisher = monitor.create_publisher(String, START_TOPIC, START_QOS)
+    publisher.publish(String(data=json.dumps({'subscribers': counts})))
 
 
-def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscribers: dict) -> None:
+def _check_alive(nodes) -> None:
+    for node in nodes:
+        if node.process.poll() is not None:
+            raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {node.process.returncode} '
+                            f'during start-up; log tail:\n{log_tail(node)}')
+
+
+def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscribers: dict, observers) -> None:
+    """Every fleet topic has its publisher and subscribers, and this process's observers
+    (monitor, recorder) have matched every publisher they see."""
+    from fsmc_dynamics.ros_common import unmatched_endpoints
     deadline = time.monotonic() + scenario.timeouts.startup
     while True:
         if interrupted:
             raise Interrupted(interrupted[0])
-        for node in nodes:
-            if node.process.poll() is not None:
-                raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {node.process.returncode} '
-                                f'during start-up; log tail:\n{log_tail(node)}')
+        _check_alive(nodes)
         complete, missing = monitor.graph_complete(extra_subscribers)
         if complete:
-            return
+            missing = [f'{o.get_name()}: {m}' for o in observers for m in unmatched_endpoints(o)]
+            if not missing:
+                return
         if time.monotonic() > deadline:
-            raise RunFailed(f'graph incomplete after {scenario.timeouts.startup} s; no publisher on {missing}')
-        time.sleep(0.1)
+            raise RunFailed(f'graph incomplete after {scenario.timeouts.startup} s: {missing}')
+        time.sleep(0.05)
+
+
+def _wait_for_ready(monitor, nodes, scenario: Scenario, mode: str, interrupted) -> None:
+    """Every node of the fleet (started here or elsewhere) has announced /fleet/ready."""
+    expected = set(node_parameters(scenario, mode))
+    deadline = time.monotonic() + scenario.timeouts.startup
+    while not expected <= monitor.ready:
+        if interrupted:
+            raise Interrupted(interrupted[0])
+        _check_alive(nodes)
+        if time.monotonic() > deadline:
+            raise RunFailed(f'nodes not ready after {scenario.timeouts.startup} s (endpoints unmatched): '
+                            f'{sorted(expected - monitor.ready)}')
+        time.sleep(0.02)
 
 
 def _supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupted, env, started) -> None:

@@ -25,7 +25,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_from_state, state_from_odometry
 from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, realtime_stamp_verdict
 from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
-from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, lean_publisher, lean_subscription,
+from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, StartGate, lean_publisher,
+                                     lean_subscription,
                                      qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 
@@ -57,6 +58,8 @@ class PlannerNode(Node):
         self.repeats = BurstMeter(limit=40)  # each dynamics node re-sends at most at 4 Hz
         # lockstep under `fleet run`: do not run ahead of the observers (monitor, recorder)
         wait_for_observers = self.declare_parameter('wait_for_observers', False).value
+        # under `fleet run`: publish nothing before /fleet/start and every endpoint matched
+        wait_for_start = self.declare_parameter('wait_for_start', False).value
         values = {k: self.declare_parameter(f'formation.{k}', v).value for k, v in FORMATION_DEFAULTS.items()}
         if self.leader not in self.vehicles:
             raise ValueError(f'leader: {self.leader!r} is not in vehicles {self.vehicles}')
@@ -78,6 +81,7 @@ class PlannerNode(Node):
             raise ValueError(f'resume_tick: must be a planner tick, got {resume_tick!r}')
         self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks, tick=resume_tick)
         self.diagnostics = DiagnosticsReporter(self)
+        self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
         self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
                                for v in self.vehicles}
@@ -113,6 +117,8 @@ class PlannerNode(Node):
         return np.array([state[0], state[1], state[2], state[5]])
 
     def on_odometry(self, vehicle: str, msg: Odometry) -> None:
+        if self.gate.hold(self.on_odometry, vehicle, msg):
+            return
         stamp = stamp_ns_of(msg.header.stamp)
         if self.mode == 'realtime':
             verdict = realtime_stamp_verdict(stamp, self.last_stamp_ns.get(vehicle), self.get_clock().now().nanoseconds,
@@ -173,7 +179,7 @@ class PlannerNode(Node):
             self.clock_pub.publish(ClockMsg(clock=stamp_msg(stamp)))
 
     def watchdog(self) -> None:
-        if self.barrier.finished:
+        if self.barrier.finished or not self.gate.open:
             return
         waited = time.monotonic() - self._waiting_since
         if waited > 0.5 and self.barrier.done:
@@ -189,6 +195,8 @@ class PlannerNode(Node):
                                     values={'missing': ','.join(missing)})
 
     def realtime_step(self) -> None:
+        if not self.gate.open:
+            return
         now = time.monotonic()
         poses, valid = {}, {}
         for vehicle in self.vehicles:

@@ -20,8 +20,8 @@ from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
 from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
 from fsmc_dynamics.messages import (named_values_message, odometry_fields, pose_reference, stamp_ns_of,
                                     wrench_message)
-from fsmc_dynamics.ros_common import (DiagnosticsReporter, declare_model, lean_publisher, lean_subscription,
-                                     qos_for, run_node)
+from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
+                                     lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 
 from .fsmc import CONTROLLER_STATE_FIELDS, ControllerConfig, FsmcController
@@ -54,6 +54,8 @@ class ControllerNode(Node):
         self.mode = self.declare_parameter('mode', 'lockstep').value
         # realtime: odometry stamped further than this from our clock is not trusted (s)
         self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
+        # under `fleet run`: publish nothing before /fleet/start and every endpoint matched
+        wait_for_start = self.declare_parameter('wait_for_start', False).value
         config = declare_controller_config(self, sample_time)
         self.controller = FsmcController(model, config)
         # load the compiled kernels now, not on the first odometry (it would arrive late)
@@ -70,6 +72,7 @@ class ControllerNode(Node):
         namespace = self.get_namespace().strip('/')
         self.frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
+        self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
         self.cmd_pub = lean_publisher(self, WrenchStamped, 'cmd_wrench', qos)
         self.state_pub = lean_publisher(self, JointState, 'controller_state', qos)
@@ -89,6 +92,8 @@ class ControllerNode(Node):
             return None
 
     def on_reference(self, msg: PoseStamped) -> None:
+        if self.gate.hold(self.on_reference, msg):
+            return
         reference = pose_reference(msg)
         if msg.header.frame_id != 'world':
             kind, problem = 'bad_frame_reference', f'in frame {msg.header.frame_id!r}, expected world'
@@ -108,6 +113,8 @@ class ControllerNode(Node):
             self.step(*self.lockstep.take())
 
     def on_odometry(self, msg: Odometry) -> None:
+        if self.gate.hold(self.on_odometry, msg):
+            return
         stamp = stamp_ns_of(msg.header.stamp)
         if self.mode == 'realtime':
             self.on_realtime_odometry(msg, stamp)

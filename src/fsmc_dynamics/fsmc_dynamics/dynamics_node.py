@@ -4,7 +4,7 @@ Subscribes ``cmd_wrench``; publishes ``odom`` and ``rotor_speeds`` in its namesp
 Parameters: ``model.*``, ``initial_position``, ``initial_yaw``, ``perturbation`` (YAML
 text in the scenario's format), ``sample_time``, ``duration`` (0 = unbounded),
 ``mode`` (lockstep | realtime), ``resend_period`` (wall s, lockstep recovery),
-``wait_for_start`` (lockstep: hold the first odometry until ``/fleet/start``),
+``wait_for_start`` (hold the first odometry until ``/fleet/start`` and matched endpoints),
 ``resume_tick`` and ``resume_state`` (lockstep: a restarted node carries on from the
 last odometry the fleet saw, 12 model states), ``max_stamp_age`` (realtime, s).
 """
@@ -20,7 +20,6 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
-from std_msgs.msg import Empty
 
 from .frames import odometry_from_state
 from .lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
@@ -28,7 +27,7 @@ from .messages import odometry_message, rotor_speeds_message, stamp_ns_of, wrenc
 from .mixer import rotor_speeds_from_wrench
 from .model import Quadrotor, initial_state
 from .perturbation import Perturbation
-from .ros_common import (START_QOS, START_TOPIC, DiagnosticsReporter, declare_model, lean_publisher,
+from .ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                          lean_subscription, qos_for, run_node)
 from .timing import SimClock
 
@@ -79,14 +78,12 @@ class DynamicsNode(Node):
         self.rotor_pub = lean_publisher(self, JointState, 'rotor_speeds', qos)
         lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.started = not wait_for_start
         self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
-        if not self.started:
-            self.create_subscription(Empty, START_TOPIC, self.on_start, START_QOS)
+        self.gate = StartGate(self, wait_for_start, on_open=self.on_start)
         if self.mode == 'lockstep':
             self._progress_seen = -1
             self.create_timer(resend_period, self.resend_if_stalled, clock=steady)
-            if self.started:
+            if self.gate.open:
                 self.publish_state()
         else:
             self.create_timer(sample_time, self.realtime_step, clock=steady)
@@ -116,6 +113,8 @@ class DynamicsNode(Node):
         return u
 
     def on_command(self, msg: WrenchStamped) -> None:
+        if self.gate.hold(self.on_command, msg):
+            return
         stamp = stamp_ns_of(msg.header.stamp)
         if self.mode == 'realtime':
             verdict = realtime_stamp_verdict(stamp, self.last_command_ns, self.get_clock().now().nanoseconds,
@@ -148,21 +147,19 @@ class DynamicsNode(Node):
         if not self.lockstep.finished:
             self.publish_state()
 
-    def on_start(self, msg: Empty) -> None:
-        if not self.started:
-            self.started = True
-            if self.mode == 'lockstep':
-                self.publish_state()
+    def on_start(self) -> None:
+        if self.mode == 'lockstep':
+            self.publish_state()
 
     def resend_if_stalled(self) -> None:
-        if self.lockstep.finished or not self.started:
+        if self.lockstep.finished or not self.gate.open:
             return
         if self.lockstep.tick == self._progress_seen:
             self.publish_state()
         self._progress_seen = self.lockstep.tick
 
     def realtime_step(self) -> None:
-        if not self.started:
+        if not self.gate.open:
             return
         if self.commanded:
             h = self.clock_model.sample_time

@@ -22,6 +22,13 @@ CLOCK_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPo
 START_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1,
                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
 START_TOPIC = '/fleet/start'
+# each node of a `fleet run` announces (latched) that its endpoints are all matched
+READY_TOPIC = '/fleet/ready'
+# a reader's KEEP_LAST depth counts samples of all writers together: room for every node
+READY_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# topics a start gate leaves out: ROS 2's own, and the gate's
+_UNGATED_TOPICS = ('/rosout', '/parameter_events', '/diagnostics', START_TOPIC, READY_TOPIC)
 # observers (the run's monitor and recorder) acknowledge the last tick they hold in full;
 # latched, so a restarted planner learns at once how far they are
 ACK_TOPIC = '/fleet/ack'
@@ -117,23 +124,132 @@ class DiagnosticsReporter:
         self._pub.publish(array)
 
 
+def unmatched_endpoints(node: Node, required: dict[str, int] | None = None) -> list[str]:
+    """Endpoints of ``node`` not yet matched to all their peers: a publisher to every
+    subscriber its graph shows (and to at least ``required[topic]``), a subscription to
+    every publisher. ROS 2's own topics and the start gate's are left out."""
+    missing = []
+    for publisher in node.publishers:
+        topic = publisher.topic_name
+        if topic in _UNGATED_TOPICS:
+            continue
+        need = max(node.count_subscribers(topic), (required or {}).get(topic, 0))
+        if publisher.get_subscription_count() < need:
+            missing.append(f'{topic} ({publisher.get_subscription_count()} of {need} subscribers)')
+    for subscription in node.subscriptions:
+        topic = subscription.topic_name
+        if topic in _UNGATED_TOPICS:
+            continue
+        need = node.count_publishers(topic)
+        if subscription.get_publisher_count() < need:
+            missing.append(f'{topic} ({subscription.get_publisher_count()} of {need} publishers)')
+    return missing
+
+
+class StartGate:
+    """Holds a node's output until ``/fleet/start`` and until all its endpoints are matched.
+
+    A reliable, volatile writer delivers only to readers it has matched, and a reader
+    only takes samples from writers it has matched; DDS matches endpoints pair by pair
+    in each process, some time after a graph shows them. So under ``fleet run`` no node
+    sends its first sample before each of its publishers is matched to every subscriber
+    its graph shows (and to at least as many as the start message asks for: the
+    orchestrator's own count, which includes other orchestrators' observers) and each of
+    its subscriptions to every publisher. Then it publishes its name on ``/fleet/ready``
+    (latched), which the orchestrators wait for. Callbacks that arrive while the gate is
+    shut are kept and replayed in order when it opens. An endpoint that never matches
+    (e.g. an observer asking for an incompatible QoS) delays the start by at most
+    ``give_up`` seconds, with a warning naming it.
+    """
+
+    def __init__(self, node: Node, enabled: bool, on_open=None, poll_period: float = 0.02,
+                 give_up: float = 10.0) -> None:
+        from rclpy.clock import Clock, ClockType
+        from std_msgs.msg import String
+
+        self._node = node
+        self._on_open = on_open
+        self._held: list[tuple] = []
+        self._required: dict[str, int] = {}
+        self._timer = None
+        self._poll_period = poll_period
+        self._give_up = give_up
+        self._started_at = 0.0
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.started = not enabled
+        self.open = not enabled
+        if enabled:
+            self._ready_pub = node.create_publisher(String, READY_TOPIC, READY_QOS)
+            node.create_subscription(String, START_TOPIC, self._on_start, START_QOS)
+
+    def hold(self, callback, *args) -> bool:
+        """True (and the call is kept for later) while the gate is shut."""
+        if self.open:
+            return False
+        self._held.append((callback, args))
+        return True
+
+    def _on_start(self, msg) -> None:
+        import json
+        try:
+            required = json.loads(msg.data or '{}').get('subscribers', {})
+        except (ValueError, AttributeError):
+            required = {}
+        for topic, count in required.items():
+            if isinstance(count, int):
+                self._required[topic] = max(self._required.get(topic, 0), count)
+        if self.started:
+            return
+        self.started = True
+        self._started_at = time.monotonic()
+        self._timer = self._node.create_timer(self._poll_period, self._check, clock=self._steady)
+        self._check()
+
+    def unmatched(self) -> list[str]:
+        return unmatched_endpoints(self._node, self._required)
+
+    def _check(self) -> None:
+        from std_msgs.msg import String
+
+        if self.open:
+            return
+        missing = self.unmatched()
+        if missing:
+            if time.monotonic() - self._started_at < self._give_up:
+                return
+            self._node.get_logger().warning(f'starting after {self._give_up:.0f} s with unmatched endpoints: '
+                                            f'{missing}')
+        self.open = True
+        if self._timer is not None:
+            self._timer.cancel()
+            self._node.destroy_timer(self._timer)
+            self._timer = None
+        self._ready_pub.publish(String(data=self._node.get_fully_qualified_name()))
+        if self._on_open is not None:
+            self._on_open()
+        held, self._held = self._held, []
+        for callback, args in held:
+            callback(*args)
+
+
 def run_node(factory, args=None) -> None:
     """``main()`` body shared by the nodes: init, spin, clean shutdown on SIGINT/SIGTERM."""
     run_nodes([factory], args)
 
 
 def run_nodes(factories, args=None) -> None:
-    """Nodes built by ``factories`` share one SingleThreadedExecutor in this process.
+    """Nodes built by ``factories`` share one :class:`LeanExecutor` in this process.
 
-    rclpy's experimental EventsExecutor is faster but was seen here to ignore SIGTERM and
-    spin at full CPU, so it is not used. Publish counts are logged on the way out.
+    Publish counts are logged on the way out.
     """
     import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.executors import ExternalShutdownException
+
+    from .executor import LeanExecutor
 
     rclpy.init(args=args)
     nodes = []
-    executor = SingleThreadedExecutor()
+    executor = LeanExecutor()
     try:
         for factory in factories:
             nodes.append(factory())

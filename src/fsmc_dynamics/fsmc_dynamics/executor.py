@@ -1,0 +1,174 @@
+"""A single-threaded executor for plain (non-async) callbacks, with less work per wake-up.
+
+rclpy's SingleThreadedExecutor wraps every callback in a Task and a coroutine and
+triggers its guard condition twice per callback, so each message costs one more pass
+through the wait set. This executor builds one wait set per wake-up over all of its
+nodes' entities and runs every ready callback from it directly, with rclpy's own take
+functions. Shutdown is rclpy's: SIGINT/SIGTERM trigger the signal guard condition and
+shut the context down, which ends ``spin``.
+
+rclpy's experimental EventsExecutor would be faster still, but was seen here to
+ignore SIGTERM and spin at full CPU.
+"""
+from __future__ import annotations
+
+import threading
+from contextlib import ExitStack
+from typing import Callable, Optional
+
+from rclpy.exceptions import InvalidHandle
+from rclpy.executors import Executor, ExternalShutdownException, ShutdownException, TimeoutException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.utilities import timeout_sec_to_nsec
+
+
+class AsyncCallbackError(RuntimeError):
+    """A callback awaited something: this executor runs plain callbacks only."""
+
+
+def _run(coroutine_function: Optional[Callable]) -> None:
+    if coroutine_function is None:
+        return
+    coroutine = coroutine_function()
+    try:
+        coroutine.send(None)
+    except StopIteration:
+        return
+    coroutine.close()
+    raise AsyncCallbackError('LeanExecutor runs plain callbacks only; use rclpy.executors.SingleThreadedExecutor '
+                             'for coroutine callbacks')
+
+
+class LeanExecutor(Executor):
+    """Runs the callbacks of its nodes in the thread that calls :meth:`spin`.
+
+    The entities and their handles are gathered once and kept until the nodes' entities
+    change (rclpy wakes the executor on every create/destroy), not on every wake-up.
+    """
+
+    def __init__(self, *, context=None) -> None:
+        super().__init__(context=context)
+        self._entities_key: tuple = ()
+        self._entities_stack: ExitStack | None = None
+        self._entities: tuple = ()
+        # held while the entities are in use (gathered, waited on); shutdown() from another
+        # thread takes it before letting the handles go
+        self._entities_lock = threading.Lock()
+
+    def spin_once(self, timeout_sec: Optional[float] = None) -> None:
+        """Wait for work and run it; raises ShutdownException once shut down, so a loop
+        around it in another thread ends instead of spinning."""
+        try:
+            self._wait_and_run(timeout_sec)
+        except TimeoutException:
+            pass
+
+    def spin(self) -> None:
+        try:
+            while self._context.ok() and not self._is_shutdown:
+                self.spin_once()
+        except ShutdownException:
+            pass
+
+    def spin_once_until_future_complete(self, future, timeout_sec: Optional[float] = None) -> None:
+        self.spin_once(timeout_sec)
+
+    def spin_until_future_complete(self, future, timeout_sec: Optional[float] = None) -> None:
+        raise NotImplementedError('LeanExecutor runs plain callbacks only; futures need SingleThreadedExecutor')
+
+    def shutdown(self, timeout_sec: Optional[float] = None) -> bool:
+        done = super().shutdown(timeout_sec)  # wakes a thread blocked in wait()
+        with self._entities_lock:
+            self._release_entities()
+        return done
+
+    def _release_entities(self) -> None:
+        if self._entities_stack is not None:
+            self._entities_stack.close()  # lets destroyed entities go
+        self._entities_stack, self._entities, self._entities_key = None, (), ()
+
+    def _gather_entities(self) -> tuple:
+        nodes = self.get_nodes()
+        key = tuple(id(entity) for node in nodes for group in (node.subscriptions, node.timers, node.services,
+                                                                 node.clients, node.guards, node.waitables)
+                    for entity in group)
+        if key == self._entities_key and self._entities_stack is not None:
+            return self._entities
+        self._release_entities()
+        stack = ExitStack()
+        groups: list[list] = [[], [], [], [], [self._guard, self._sigint_gc], []]
+        for guard in groups[4]:  # in use while waited on, like every other entity
+            stack.enter_context(guard.handle)
+        for node in nodes:
+            for index, entities in enumerate((node.subscriptions, node.timers, node.services, node.clients,
+                                              node.guards, node.waitables)):
+                for entity in entities:
+                    try:
+                        stack.enter_context(entity if index == 5 else entity.handle)
+                    except InvalidHandle:  # destroyed meanwhile
+                        continue
+                    groups[index].append(entity)
+        subscriptions, timers, services, clients, guards, waitables = groups
+        counts = [len(subscriptions), len(guards), len(timers), len(clients), len(services), 0]
+        for waitable in waitables:
+            extra = waitable.get_num_entities()
+            for index, value in enumerate((extra.num_subscriptions, extra.num_guard_conditions, extra.num_timers,
+                                           extra.num_clients, extra.num_services, extra.num_events)):
+                counts[index] += value
+        self._entities_stack, self._entities_key = stack, key
+        self._entities = (subscriptions, timers, services, clients, guards, waitables, counts)
+        return self._entities
+
+    def _wait_and_run(self, timeout_sec: Optional[float]) -> None:
+        with self._entities_lock:
+            if self._is_shutdown:
+                raise ShutdownException()
+            entities = self._gather_entities()
+            ready = self._wait(entities, timeout_sec)
+        subscriptions, timers, services, clients, guards, waitables, _ = entities
+        ready_timers, ready_subscriptions, ready_services, ready_clients, ready_guards, ready_waitables = ready
+        for timer in timers:
+            if timer.handle.pointer in ready_timers and timer.handle.is_timer_ready():
+                _run(self._take_timer(timer))
+        for subscription in subscriptions:
+            if subscription.handle.pointer in ready_subscriptions:
+                _run(self._take_subscription(subscription))
+        for service in services:
+            if service.handle.pointer in ready_services:
+                _run(self._take_service(service))
+        for client in clients:
+            if client.handle.pointer in ready_clients:
+                _run(self._take_client(client))
+        for guard in guards[2:]:
+            if guard.handle.pointer in ready_guards and guard.callback is not None:
+                _run(self._take_guard_condition(guard))
+        for waitable in ready_waitables:
+            _run(self._take_waitable(waitable))
+
+    def _wait(self, entities: tuple, timeout_sec: Optional[float]) -> tuple:
+        subscriptions, timers, services, clients, guards, waitables, counts = entities
+        if not self._context.ok():
+            raise ExternalShutdownException()
+        with self._context.handle:
+            wait_set = _rclpy.WaitSet(*counts, self._context.handle)
+            for entity in subscriptions:
+                wait_set.add_subscription(entity.handle)
+            for entity in guards:
+                wait_set.add_guard_condition(entity.handle)
+            for entity in timers:
+                wait_set.add_timer(entity.handle)
+            for entity in clients:
+                wait_set.add_client(entity.handle)
+            for entity in services:
+                wait_set.add_service(entity.handle)
+            for waitable in waitables:
+                waitable.add_to_wait_set(wait_set)
+            wait_set.wait(timeout_sec_to_nsec(timeout_sec))
+            if self._is_shutdown:
+                raise ShutdownException()
+            if not self._context.ok():
+                raise ExternalShutdownException()
+            return (set(wait_set.get_ready_entities('timer')), set(wait_set.get_ready_entities('subscription')),
+                    set(wait_set.get_ready_entities('service')), set(wait_set.get_ready_entities('client')),
+                    set(wait_set.get_ready_entities('guard_condition')),
+                    [w for w in waitables if w.is_ready(wait_set)])

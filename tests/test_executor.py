@@ -1,0 +1,120 @@
+"""LeanExecutor: runs callbacks, timers and services like rclpy's, and shuts down cleanly."""
+import os
+import signal
+import threading
+import time
+
+import pytest
+import rclpy
+from domain_coordinator import domain_id
+from rcl_interfaces.srv import GetParameters
+from rclpy.executors import SingleThreadedExecutor
+from std_msgs.msg import Int32
+
+from conftest import pid_alive
+from helpers import BIN
+from fsmc_dynamics.executor import LeanExecutor
+
+
+@pytest.fixture
+def context():
+    with domain_id() as domain:
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        yield ctx
+        rclpy.try_shutdown(context=ctx)
+
+
+def test_callbacks_timers_and_parameter_services_run(context):
+    received, ticks = [], []
+    node = rclpy.create_node('lean_a', context=context)
+    other = rclpy.create_node('lean_b', context=context)
+    node.declare_parameter('gain', 2.5)
+    other.create_subscription(Int32, 'numbers', lambda m: received.append(m.data), 10)
+    node.create_timer(0.01, lambda: ticks.append(1))
+    publisher = node.create_publisher(Int32, 'numbers', 10)
+    executor = LeanExecutor(context=context)
+    executor.add_node(node)
+    executor.add_node(other)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    # a client on rclpy's own executor talks to the lean one's parameter service
+    client_node = rclpy.create_node('lean_client', context=context)
+    client = client_node.create_client(GetParameters, '/lean_a/get_parameters')
+    client_executor = SingleThreadedExecutor(context=context)
+    client_executor.add_node(client_node)
+    try:
+        deadline = time.monotonic() + 10
+        while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        for value in range(5):
+            publisher.publish(Int32(data=value))
+        assert client.wait_for_service(timeout_sec=10)
+        future = client.call_async(GetParameters.Request(names=['gain']))
+        client_executor.spin_until_future_complete(future, timeout_sec=10)
+        assert future.result().values[0].double_value == 2.5
+        while (len(received) < 5 or len(ticks) < 4) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert received == [0, 1, 2, 3, 4]
+        assert len(ticks) > 3
+    finally:
+        executor.shutdown(timeout_sec=1.0)  # from another thread, while it waits
+        spinner.join(timeout=5)
+        client_executor.shutdown()
+    assert not spinner.is_alive()
+    for n in (node, other, client_node):
+        n.destroy_node()
+
+
+def test_shutdown_from_another_thread_ends_a_spin_once_loop(context):
+    node = rclpy.create_node('lean_loop', context=context)
+    executor = LeanExecutor(context=context)
+    executor.add_node(node)
+    calls = []
+
+    def loop():
+        try:
+            while context.ok():
+                executor.spin_once(timeout_sec=0.1)
+                calls.append(1)
+        except Exception as error:  # ShutdownException ends the loop
+            calls.append(type(error).__name__)
+
+    spinner = threading.Thread(target=loop, daemon=True)
+    spinner.start()
+    time.sleep(0.5)
+    executor.shutdown(timeout_sec=1.0)
+    spinner.join(timeout=5)
+    assert not spinner.is_alive()
+    assert calls[-1] == 'ShutdownException'
+    assert len(calls) < 20  # it waited (0.1 s timeouts), it did not spin
+    node.destroy_node()
+
+
+def cpu_seconds(pid: int) -> float:
+    with open(f'/proc/{pid}/stat') as handle:
+        fields = handle.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
+def test_a_node_process_idles_and_stops_on_a_signal(sig, ros_env, processes):
+    """The EventsExecutor was seen to ignore SIGTERM and spin at full CPU: this one does neither."""
+    process = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-p', 'wait_for_start:=true'], ros_env)
+    deadline = time.monotonic() + 60
+    lines = []
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        lines.append(line)
+        if 'dynamics up' in line or not line:
+            break
+    assert 'dynamics up' in lines[-1], ''.join(lines)
+    before = cpu_seconds(process.pid)
+    time.sleep(2.0)
+    assert cpu_seconds(process.pid) - before < 0.5  # waiting for /fleet/start costs nothing
+    process.send_signal(sig)
+    stopped = time.monotonic()
+    process.wait(timeout=10)
+    assert time.monotonic() - stopped < 5.0
+    assert process.returncode == 0
+    assert not pid_alive(process.pid)
