@@ -118,3 +118,14 @@ def test_a_node_process_idles_and_stops_on_a_signal(sig, ros_env, processes):
     assert time.monotonic() - stopped < 5.0
     assert process.returncode == 0
     assert not pid_alive(process.pid)
+
+
+def test_fleet_executor_chooses_the_executor(monkeypatch, context):
+    from fsmc_dynamics.executor import make_executor
+    monkeypatch.setenv('FLEET_EXECUTOR', 'rclpy')
+    assert isinstance(make_executor(context), SingleThreadedExecutor)
+    monkeypatch.setenv('FLEET_EXECUTOR', 'fast')
+    with pytest.raises(ValueError, match="FLEET_EXECUTOR: expected one of \\['lean', 'rclpy'\\], got 'fast'"):
+        make_executor(context)
+    monkeypatch.delenv('FLEET_EXECUTOR')
+    assert isinstance(make_executor(context), LeanExecutor)

@@ -5,7 +5,8 @@ Writes ``OUT/results.json`` and prints a table. Figures:
 * ``ga_candidates_per_s``: batch evaluation of a population against one candidate at a
   time (ratio = batch speed-up), and the projected wall time of the paper's GA;
 * ``lockstep_formation_rtf`` with tick latencies and CPU per process for the distributed
-  paper formation, in the per-node, per-vehicle and single-process layouts;
+  paper formation, in the per-node, per-vehicle and single-process layouts, and per-node
+  on rclpy's SingleThreadedExecutor (ratio = the LeanExecutor's speed-up);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
 """
 from __future__ import annotations
@@ -70,8 +71,9 @@ def ga_throughput(duration: float, population: int) -> dict:
             'ga_paper_config_projected_wall_s': paper_s}
 
 
-def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node') -> dict:
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node',
+              executor: str = 'lean') -> dict:
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', FLEET_EXECUTOR=executor)
     fleet = str(Path(sys.executable).parent / 'fleet')
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
                     '--processes', layout], env=env, check=True, stdout=subprocess.DEVNULL)
@@ -111,6 +113,10 @@ def main(argv=None) -> int:
     results['tick_latency_ms_p99'] = layouts['per-node']['tick_latency_ms_p99']
     results['cpu_s_per_process'] = layouts['per-node']['cpu_s']
     results['lockstep_layouts'] = layouts
+    # the same run on rclpy's SingleThreadedExecutor, side by side
+    baseline = fleet_run('paper_formation', duration, out / 'formation_rclpy_executor', 'per-node', 'rclpy')
+    results['lockstep_formation_rtf_rclpy_executor'] = baseline['realtime_factor']
+    results['lean_executor_speedup'] = results['lockstep_formation_rtf'] / baseline['realtime_factor']
     by_followers = {}
     with tempfile.TemporaryDirectory() as tmp:
         for count in (3,) if args.quick else (3, 6, 12):
@@ -129,6 +135,8 @@ def main(argv=None) -> int:
             ('lockstep_formation_rtf', results['lockstep_formation_rtf'], 'x real time (goal >= 1)'),
             ('tick_latency_ms_median', results['tick_latency_ms_median'], f"p99 {results['tick_latency_ms_p99']:.2f} ms")]
     rows += [(f'layout {k} rtf', v['rtf'], '') for k, v in layouts.items()]
+    rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
+              f"LeanExecutor {results['lean_executor_speedup']:.2f}x faster")]
     rows += [(f'followers {n} rtf', v, f"cost/vehicle x{results['lockstep_cost_per_vehicle_ratio'][n]:.2f}")
              for n, v in by_followers.items()]
     for name, value, note in rows:

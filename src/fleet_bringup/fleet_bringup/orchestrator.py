@@ -199,7 +199,7 @@ def run_fleet(options: RunOptions) -> int:
 
 def _run_on_domain(options: RunOptions, domain: int) -> int:
     import rclpy
-    from fsmc_dynamics.executor import LeanExecutor
+    from fsmc_dynamics.executor import make_executor
 
     from .monitor import FleetMonitor
     from .report import write_report
@@ -216,7 +216,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     monitor = FleetMonitor(scenario, options.mode, context=context)
-    executor = LeanExecutor(context=context)
+    executor = make_executor(context)
     executor.add_node(monitor)
     spinner = threading.Thread(target=_spin, args=(executor, context), daemon=True)
     spinner.start()

@@ -8,11 +8,13 @@ functions. Shutdown is rclpy's: SIGINT/SIGTERM trigger the signal guard conditio
 shut the context down, which ends ``spin``.
 
 rclpy's experimental EventsExecutor would be faster still, but was seen here to
-ignore SIGTERM and spin at full CPU.
+ignore SIGTERM and spin at full CPU. ``FLEET_EXECUTOR=rclpy`` selects rclpy's
+SingleThreadedExecutor instead (the baseline of ``make bench``).
 """
 from __future__ import annotations
 
 import threading
+import os
 from contextlib import ExitStack
 from typing import Callable, Optional
 
@@ -20,6 +22,20 @@ from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, ShutdownException, TimeoutException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.utilities import timeout_sec_to_nsec
+
+
+EXECUTORS = ('lean', 'rclpy')
+
+
+def make_executor(context=None) -> Executor:
+    """The executor ``FLEET_EXECUTOR`` names: ``lean`` (default) or ``rclpy``."""
+    choice = os.environ.get('FLEET_EXECUTOR', 'lean')
+    if choice not in EXECUTORS:
+        raise ValueError(f'FLEET_EXECUTOR: expected one of {list(EXECUTORS)}, got {choice!r}')
+    if choice == 'rclpy':
+        from rclpy.executors import SingleThreadedExecutor
+        return SingleThreadedExecutor(context=context)
+    return LeanExecutor(context=context)
 
 
 class AsyncCallbackError(RuntimeError):

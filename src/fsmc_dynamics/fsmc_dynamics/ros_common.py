@@ -238,18 +238,18 @@ def run_node(factory, args=None) -> None:
 
 
 def run_nodes(factories, args=None) -> None:
-    """Nodes built by ``factories`` share one :class:`LeanExecutor` in this process.
+    """Nodes built by ``factories`` share one executor (``executor.make_executor``).
 
     Publish counts are logged on the way out.
     """
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
-    from .executor import LeanExecutor
+    from .executor import make_executor
 
     rclpy.init(args=args)
     nodes = []
-    executor = LeanExecutor()
+    executor = make_executor()
     try:
         for factory in factories:
             nodes.append(factory())
