@@ -32,7 +32,7 @@ demo: setup
 bench: setup
 	$(BIN)/python -m fleet_bringup.bench --out runs/bench
 
-# the soak test of the suite, for 600 simulated seconds instead of 30 (about 45 min here)
+# the soak test of the suite, for 600 simulated seconds instead of 30 (44 min here)
 soak: setup
 	FLEET_SOAK_SECONDS=600 $(BIN)/python -m pytest tests/test_soak.py -q -s -p no:cacheprovider --timeout=7200
 
