@@ -13,10 +13,9 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
-
-from fsmc_dynamics.messages import stamp_msg
 from std_msgs.msg import String
 
+from fsmc_dynamics.messages import stamp_msg
 from fsmc_dynamics.ros_common import ACK_QOS, ACK_TOPIC, READY_QOS, READY_TOPIC, lean_subscription, qos_for
 
 from .collect import RecordBuilder

@@ -5,7 +5,8 @@ and, in lockstep, ``/clock`` (it owns the fleet-wide barrier, see
 :mod:`fsmc_dynamics.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
 text in the scenario's format), ``formation.*``, ``sample_time``, ``planner_period``,
 ``duration``, ``mode``, ``step_timeout``, ``stale_odometry`` and ``max_stamp_age`` (wall
-seconds), ``resume_tick`` (lockstep restart). Bad odometry (non-finite, unnormalised quaternion, wrong frame, stamp off the
+seconds), ``resume_tick`` (lockstep restart), ``wait_for_observers`` and
+``wait_for_start`` (under ``fleet run``). Bad odometry (non-finite, unnormalised quaternion, wrong frame, stamp off the
 protocol) is rejected and reported on /diagnostics; the vehicle is then not counted
 and, if it is a follower, holds its last reference (all followers do if it is the leader).
 """
@@ -26,8 +27,7 @@ from fsmc_dynamics.frames import InvalidMeasurement, odometry_from_state, state_
 from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, realtime_stamp_verdict
 from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, StartGate, lean_publisher,
-                                     lean_subscription,
-                                     qos_for, run_node)
+                                     lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 
 from .fleet_planner import FleetPlanner

@@ -4,7 +4,8 @@ Subscribes ``odom`` and ``reference_pose``; publishes ``cmd_wrench`` and
 ``controller_state`` (sensor_msgs/JointState: ``name[i]`` = a diagnostic, ``position[i]``
 its value; see README). Gains come from ``fsmc.*`` and ``pd.*`` parameters (a params
 YAML), the rest of :class:`ControllerConfig` likewise; ``planner_period`` tells the
-lockstep which ticks carry a new reference.
+lockstep which ticks carry a new reference; ``wait_for_start`` holds every answer until
+``/fleet/start`` and matched endpoints (:class:`fsmc_dynamics.ros_common.StartGate`).
 """
 from __future__ import annotations
 

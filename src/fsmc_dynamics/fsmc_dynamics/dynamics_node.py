@@ -79,7 +79,7 @@ class DynamicsNode(Node):
         lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
-        self.gate = StartGate(self, wait_for_start, on_open=self.on_start)
+        self.gate = StartGate(self, wait_for_start, on_open=self.on_gate_open)
         if self.mode == 'lockstep':
             self._progress_seen = -1
             self.create_timer(resend_period, self.resend_if_stalled, clock=steady)
@@ -147,7 +147,7 @@ class DynamicsNode(Node):
         if not self.lockstep.finished:
             self.publish_state()
 
-    def on_start(self) -> None:
+    def on_gate_open(self) -> None:
         if self.mode == 'lockstep':
             self.publish_state()
 
