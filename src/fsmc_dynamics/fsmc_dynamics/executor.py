@@ -13,8 +13,8 @@ SingleThreadedExecutor instead (the baseline of ``make bench``).
 """
 from __future__ import annotations
 
-import threading
 import os
+import threading
 from contextlib import ExitStack
 from typing import Callable, Optional
 
@@ -103,11 +103,14 @@ class LeanExecutor(Executor):
             self._entities_stack.close()  # lets destroyed entities go
         self._entities_stack, self._entities, self._entities_key = None, (), ()
 
+    @staticmethod
+    def _node_entities(node) -> tuple:
+        """A node's entities by kind, in the order the groups below are kept."""
+        return (node.subscriptions, node.timers, node.services, node.clients, node.guards, node.waitables)
+
     def _gather_entities(self) -> tuple:
         nodes = self.get_nodes()
-        key = tuple(id(entity) for node in nodes for group in (node.subscriptions, node.timers, node.services,
-                                                                 node.clients, node.guards, node.waitables)
-                    for entity in group)
+        key = tuple(id(entity) for node in nodes for group in self._node_entities(node) for entity in group)
         if key == self._entities_key and self._entities_stack is not None:
             return self._entities
         self._release_entities()
@@ -116,8 +119,7 @@ class LeanExecutor(Executor):
         for guard in groups[4]:  # in use while waited on, like every other entity
             stack.enter_context(guard.handle)
         for node in nodes:
-            for index, entities in enumerate((node.subscriptions, node.timers, node.services, node.clients,
-                                              node.guards, node.waitables)):
+            for index, entities in enumerate(self._node_entities(node)):
                 for entity in entities:
                     try:
                         stack.enter_context(entity if index == 5 else entity.handle)

@@ -1,6 +1,7 @@
 """rclpy helpers shared by the nodes: QoS profiles, parameter loading, diagnostics."""
 from __future__ import annotations
 
+import json
 import time
 from typing import Any
 
@@ -8,6 +9,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import String
 
 from .model import QuadrotorParams
 
@@ -64,7 +66,6 @@ def lean_publisher(node: Node, msg_type, topic: str, qos: QoSProfile) -> Countin
 
 
 def log_published_counts() -> None:
-    import json
     import sys
     print('fleet-published ' + json.dumps(PUBLISHED, sort_keys=True), file=sys.stderr, flush=True)
 
@@ -165,7 +166,6 @@ class StartGate:
     def __init__(self, node: Node, enabled: bool, on_open=None, poll_period: float = 0.02,
                  give_up: float = 10.0) -> None:
         from rclpy.clock import Clock, ClockType
-        from std_msgs.msg import String
 
         self._node = node
         self._on_open = on_open
@@ -190,7 +190,6 @@ class StartGate:
         return True
 
     def _on_start(self, msg) -> None:
-        import json
         try:
             required = json.loads(msg.data or '{}').get('subscribers', {})
         except (ValueError, AttributeError):
@@ -209,8 +208,6 @@ class StartGate:
         return unmatched_endpoints(self._node, self._required)
 
     def _check(self) -> None:
-        from std_msgs.msg import String
-
         if self.open:
             return
         missing = self.unmatched()
