@@ -11,6 +11,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
+from sensor_msgs.msg import JointState
 
 from fsmc_dynamics.frames import odometry_from_state
 from fsmc_dynamics.messages import odometry_message, pose_message, pose_reference, stamp_ns_of, wrench_message
@@ -228,6 +229,32 @@ def test_dynamics_realtime_ignores_stale_and_future_commands(ros_env, processes,
         assert probe.spin_until(lambda: reported(diagnostics, f'{kind}_stamp'), 10), kind
     probe.spin_until(lambda: False, 0.5)
     assert odom[-1].pose.pose.position.z == 0.0  # never commanded: still on the ground
+    assert node.poll() is None
+
+
+def test_dynamics_realtime_command_timeout_applies_the_safe_input(ros_env, processes, probe):
+    """A controller that falls silent must not leave its last torque applied: after
+    ``command_timeout`` the rotors get hover thrust and no torque."""
+    odom = probe.listen(Odometry, '/uav6/odom', REALTIME_QOS)
+    rotors = probe.listen(JointState, '/uav6/rotor_speeds', REALTIME_QOS)
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    node = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav6', '-p', 'mode:=realtime',
+                            '-p', 'sample_time:=0.002', '-p', 'command_timeout:=0.05',
+                            '-p', 'initial_position:=[0.0, 0.0, 5.0]'], ros_env)
+    assert probe.spin_until(lambda: odom, 40)
+    command = probe.publisher(WrenchStamped, '/uav6/cmd_wrench', REALTIME_QOS)
+    probe.spin_until(lambda: command.get_subscription_count() > 0, 10)
+    sent_at = time.monotonic()
+    command.publish(wrench_message([HOVER, 0.2, 0, 0], probe.node.get_clock().now().nanoseconds, 'uav6/base_link'))
+    assert probe.spin_until(lambda: reported(diagnostics, 'command_timeout'), 10)
+    assert time.monotonic() - sent_at > 0.05
+    count = len(rotors)
+    probe.spin_until(lambda: False, 0.5)
+    speeds = rotors[-1].velocity
+    assert len(rotors) > count and max(speeds) - min(speeds) < 1e-9, speeds  # no torque any more
+    roll_rate = odom[-1].twist.twist.angular.x
+    # 0.2 N m on Ixx = 0.02 kg m^2 is 10 rad/s^2: held for the 0.5 s waited, 5 rad/s
+    assert 0.0 < roll_rate < 2.0, roll_rate
     assert node.poll() is None
 
 

@@ -7,12 +7,14 @@ import time
 import numpy as np
 import pytest
 import yaml
+from nav_msgs.msg import Odometry
 
 from conftest import pid_alive
 from fleet_bringup.offline import simulate
 from fleet_bringup.record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
-from helpers import BIN, fleet, metrics
+from fsmc_dynamics.ros_common import REALTIME_QOS
+from helpers import BIN, RosProbe, fleet, metrics
 
 
 def run_pids(out):
@@ -168,25 +170,43 @@ def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, pr
     assert_all_reaped(out_dir)
 
 
-def test_realtime_mode_flies_on_wall_clock(tmp_path, ros_env, processes):
-    """Realtime, with the leader alone: 500 Hz loops for four vehicles need more CPU than
-    two cores give rclpy (the lockstep runs at 0.2x here), and a loop that cannot keep
-    its rate loses the vehicle; three processes keep up (see README, Time)."""
+def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, ros_env, processes):
+    """Realtime, the leader alone on a 1.5 m vertical step, its controller stopped for 0.2 s
+    in the climb: the dynamics applies the safe input after ``timeouts.command`` and the
+    vehicle flies on. Four vehicles' 500 Hz loops need more CPU than two cores give rclpy,
+    and the paper's first waypoint saturates the torques, where a stall of 0.1 s flips the
+    vehicle (see README, Time)."""
     spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
-    spec.update(name='leader_realtime', vehicles=spec['vehicles'][:1])
+    spec.update(name='leader_realtime', vehicles=spec['vehicles'][:1],
+                mission={'waypoints': [{'time': 0.0, 'position': [-1.0, 0.0, 1.5]}]})
     del spec['formation']
     path = tmp_path / 'leader_realtime.yaml'
     path.write_text(yaml.safe_dump(spec))
-    code, out = fleet(['run', path, '--mode', 'realtime', '--duration', '4', '--out', tmp_path / 'run', '--quiet'],
-                      ros_env, processes)
-    assert code == 0, out
-    record = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
+    out = tmp_path / 'run'
+    process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', '--duration', '5',
+                               '--out', str(out), '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+    probe = RosProbe(ros_env)
+    try:
+        odom = probe.listen(Odometry, '/uav0/odom', REALTIME_QOS)
+        climbing = probe.spin_until(lambda: odom and odom[-1].pose.pose.position.z > 1.0, 120)
+        controller = run_pids(out)['/uav0/controller']
+        if climbing:
+            os.kill(controller, signal.SIGSTOP)
+            time.sleep(0.2)
+            os.kill(controller, signal.SIGCONT)
+    finally:
+        probe.close()
+    output, _ = process.communicate(timeout=120)
+    assert climbing, f'the leader never climbed above 1 m; output:\n{output}'
+    assert process.returncode == 0, output
+    assert 'command_timeout' in (out / 'logs' / 'uav0_dynamics.log').read_text()
+    record = RunRecord.load(out / 'trajectory.npz')
     leader = record.vehicles['uav0'].state
     valid = leader[np.isfinite(leader[:, 2])]
     assert valid.shape[0] > 500
-    assert np.max(valid[:, 2]) > 1.0 and valid[-1, 2] > 0.5  # climbs towards the first waypoint, stays up
-    assert 0.5 < metrics(tmp_path / 'run')['realtime_factor'] < 1.5  # wall-clock paced
-    assert_all_reaped(tmp_path / 'run')
+    assert np.min(valid[-100:, 2]) > 1.3 and np.max(valid[:, 2]) < 2.0, valid[-1]  # flies on at its waypoint
+    assert 0.5 < metrics(out)['realtime_factor'] < 1.5  # wall-clock paced
+    assert_all_reaped(out)
 
 
 def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):

@@ -30,7 +30,7 @@ TOP_LEVEL_KEYS = {'name', 'description', 'duration', 'sample_time', 'planner_per
 VEHICLE_KEYS = {'name', 'role', 'initial_position', 'initial_yaw', 'perturbation'}
 FORMATION_KEYS = {'radius', 'spacing', 'sensing_range', 'k_a', 'k_r', 'damping', 'max_speed',
                   'max_acceleration', 'heading_weight', 'plane'}
-TIMEOUT_KEYS = {'step', 'startup', 'stale_odometry'}
+TIMEOUT_KEYS = {'step', 'startup', 'stale_odometry', 'command'}
 
 
 @dataclass(frozen=True)
@@ -46,11 +46,13 @@ class VehicleSpec:
 class Timeouts:
     """Wall-clock limits [s]: ``step`` for one lockstep exchange before a node is named as
     unresponsive, ``startup`` for the graph to come up, ``stale_odometry`` after which
-    the planner stops counting a silent vehicle (realtime mode)."""
+    the planner stops counting a silent vehicle (realtime mode), ``command`` after which a
+    dynamics node with no fresh command applies the safe input (realtime mode)."""
 
     step: float = 5.0
     startup: float = 60.0
     stale_odometry: float = 1.0
+    command: float = 0.05
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,9 @@ text in the scenario's format), ``sample_time``, ``duration`` (0 = unbounded),
 ``mode`` (lockstep | realtime), ``resend_period`` (wall s, lockstep recovery),
 ``wait_for_start`` (hold the first odometry until ``/fleet/start`` and matched endpoints),
 ``resume_tick`` and ``resume_state`` (lockstep: a restarted node carries on from the
-last odometry the fleet saw, 12 model states), ``max_stamp_age`` (realtime, s).
+last odometry the fleet saw, 12 model states), ``max_stamp_age`` (realtime, s),
+``command_timeout`` (realtime, wall s: with no fresh command for that long the vehicle gets
+the safe input, hover thrust and no torque, instead of its last command).
 """
 from __future__ import annotations
 
@@ -46,6 +48,9 @@ class DynamicsNode(Node):
         self.mode = self.declare_parameter('mode', 'lockstep').value
         # realtime: commands stamped further than this from our clock are not applied (s)
         self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
+        # realtime: a command held longer than this is replaced by the safe input (wall s);
+        # holding a saturated torque through a controller stall flips the vehicle
+        self.command_timeout = self.declare_parameter('command_timeout', 0.05).value
         resend_period = self.declare_parameter('resend_period', 0.25).value
         substeps = self.declare_parameter('substeps', 1).value
         # under `fleet run` the first odometry waits until every subscriber is matched
@@ -69,6 +74,8 @@ class DynamicsNode(Node):
                                          tick=resume_tick)
         self.command = np.zeros(4)  # motors off until the first command
         self.last_command_ns: int | None = None
+        self.last_command_wall = 0.0  # time.monotonic() of the last good realtime command
+        self.safe_input = np.array([model.hover_thrust, 0.0, 0.0, 0.0])
         self.repeats = BurstMeter(limit=50)  # controllers repeat at most once per resend
         namespace = self.get_namespace().strip('/')
         self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
@@ -126,6 +133,7 @@ class DynamicsNode(Node):
             u = self.valid_command(msg)
             if u is not None:
                 self.last_command_ns = stamp
+                self.last_command_wall = time.monotonic()
                 self.command = u
                 self.commanded = True
             return
@@ -162,8 +170,15 @@ class DynamicsNode(Node):
         if not self.gate.open:
             return
         if self.commanded:
+            command = self.command
+            silent = time.monotonic() - self.last_command_wall
+            if silent > self.command_timeout:
+                command = self.safe_input
+                self.diagnostics.report('command_timeout', f'no fresh cmd_wrench for {silent:.3f} s '
+                                        f'(command_timeout {self.command_timeout} s); applying the safe input '
+                                        '(hover thrust, no torque)')
             h = self.clock_model.sample_time
-            self.vehicle.advance(self.get_clock().now().nanoseconds * 1e-9, h, self.command)
+            self.vehicle.advance(self.get_clock().now().nanoseconds * 1e-9, h, command)
         self.publish_state()
 
 
