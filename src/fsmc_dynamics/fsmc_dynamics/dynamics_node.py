@@ -104,8 +104,9 @@ class DynamicsNode(Node):
     def publish_state(self) -> None:
         stamp = self.stamp_ns()
         self.odom_pub.publish(odometry_message(odometry_from_state(self.vehicle.state), stamp, self.child_frame))
-        speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
-        self.rotor_pub.publish(rotor_speeds_message(speeds, stamp, self.child_frame))
+        if self.rotor_pub.get_subscription_count():  # unread, it cost a fifth of a tick
+            speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
+            self.rotor_pub.publish(rotor_speeds_message(speeds, stamp, self.child_frame))
 
     def valid_command(self, msg: WrenchStamped) -> np.ndarray | None:
         u = wrench_input(msg)
