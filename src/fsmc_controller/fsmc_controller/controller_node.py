@@ -19,11 +19,11 @@ from sensor_msgs.msg import JointState
 
 from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
 from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
-from fsmc_dynamics.messages import (named_values_message, odometry_fields, pose_reference, stamp_ns_of,
-                                    wrench_message)
+from fsmc_dynamics.messages import odometry_fields, pose_reference, stamp_ns_of
 from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                                      lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
+from fsmc_dynamics.wire import named_values_layout, wrench_layout
 
 from .fsmc import CONTROLLER_STATE_FIELDS, ControllerConfig, FsmcController
 
@@ -77,6 +77,10 @@ class ControllerNode(Node):
         qos = qos_for(self.mode)
         self.cmd_pub = lean_publisher(self, WrenchStamped, 'cmd_wrench', qos)
         self.state_pub = lean_publisher(self, JointState, 'controller_state', qos)
+        # both sent pre-serialized (see fsmc_dynamics.wire)
+        self.cmd_wire = wrench_layout(self.frame)
+        self.state_wire = named_values_layout(self.names, self.frame)
+        self.safe_state_values = [float('nan')] * (len(self.names) - 1) + [1.0]
         lean_subscription(self, Odometry, 'odom', self.on_odometry, qos)
         lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
@@ -169,14 +173,15 @@ class ControllerNode(Node):
         msg = self.publish(stamp, u, diag)
         self.lockstep.answered(tick, msg)
 
-    def publish(self, stamp: int, u: np.ndarray, diag: dict | None) -> WrenchStamped:
-        msg = wrench_message(u, stamp, self.frame)
+    def publish(self, stamp: int, u: np.ndarray, diag: dict | None) -> bytes:
+        """Send the command and the controller state; returns the command as sent."""
+        msg = self.cmd_wire.encode(stamp, u)
         self.cmd_pub.publish(msg)
         if diag is None:
-            values = [float('nan')] * (len(self.names) - 1) + [1.0]
+            values = self.safe_state_values
         else:
-            values = self.controller.last_diagnostics[0].tolist()  # CONTROLLER_STATE_FIELDS order
-        self.state_pub.publish(named_values_message(self.names, values, stamp, self.frame))
+            values = self.controller.last_diagnostics[0]  # CONTROLLER_STATE_FIELDS order
+        self.state_pub.publish(self.state_wire.encode(stamp, values))
         return msg
 
 

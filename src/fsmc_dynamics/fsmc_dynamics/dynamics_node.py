@@ -25,13 +25,14 @@ from sensor_msgs.msg import JointState
 
 from .frames import odometry_from_state
 from .lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
-from .messages import odometry_message, rotor_speeds_message, stamp_ns_of, wrench_input
+from .messages import rotor_speeds_message, stamp_ns_of, wrench_input
 from .mixer import rotor_speeds_from_wrench
 from .model import Quadrotor, initial_state
 from .perturbation import Perturbation
 from .ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                          lean_subscription, qos_for, run_node)
 from .timing import SimClock
+from .wire import odometry_layout, odometry_values
 
 MAX_ABS_INPUT = 1e4  # anything beyond is not a command but a corrupted message
 
@@ -82,6 +83,7 @@ class DynamicsNode(Node):
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
         self.odom_pub = lean_publisher(self, Odometry, 'odom', qos)
+        self.odom_wire = odometry_layout(self.child_frame)  # sent pre-serialized: see wire.py
         self.rotor_pub = lean_publisher(self, JointState, 'rotor_speeds', qos)
         lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -103,7 +105,7 @@ class DynamicsNode(Node):
 
     def publish_state(self) -> None:
         stamp = self.stamp_ns()
-        self.odom_pub.publish(odometry_message(odometry_from_state(self.vehicle.state), stamp, self.child_frame))
+        self.odom_pub.publish(self.odom_wire.encode(stamp, odometry_values(odometry_from_state(self.vehicle.state))))
         if self.rotor_pub.get_subscription_count():  # unread, it cost a fifth of a tick
             speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
             self.rotor_pub.publish(rotor_speeds_message(speeds, stamp, self.child_frame))

@@ -1,0 +1,116 @@
+"""Pre-serialized messages: the CDR bytes of a message whose strings never change, with
+only its stamp and numbers rewritten for each send.
+
+Profiling the lockstep fleet (README, Performance) showed that building a message in
+Python and converting it for the serializer cost more CPU than sending it. A
+:class:`WireLayout` is calibrated once with rclpy's own serializer: the template message
+is serialized with a distinct sentinel in every numeric field that changes, and the
+sentinels' byte offsets are where later values go. Nothing about CDR is assumed beyond
+what that calibration finds (the bytes equal rclpy's serialization of the same message,
+up to alignment padding, whose content CDR leaves undefined; tested).
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from rclpy.serialization import serialize_message
+
+from .frames import OdometryFields
+from .messages import named_values_message, odometry_message, wrench_message
+from .timing import split_stamp
+
+_SEC_SENTINEL = 0x5A3C1E27
+_NANOSEC_SENTINEL = 0x2B4D6F18
+
+
+def _sentinels(count: int) -> np.ndarray:
+    # distinct doubles whose bytes cannot occur in short strings, lengths or zeros
+    return -1.234567890123e-123 * (1.0 + np.arange(count) * 1.000000001e-3)
+
+
+def _resolve(msg, path: str):
+    *parents, name = path.split('.')
+    for part in parents:
+        msg = getattr(msg, part)
+    return msg, name
+
+
+class WireLayout:
+    """Byte offsets of ``header.stamp`` and of the float64 ``fields`` (attribute paths;
+    a sequence field keeps the template's length) in the serialized ``template``."""
+
+    def __init__(self, template, fields: Sequence[str]) -> None:
+        self.msg_type = type(template)
+        sizes = []
+        for path in fields:
+            owner, name = _resolve(template, path)
+            value = getattr(owner, name)
+            sizes.append(1 if isinstance(value, float) else len(value))
+        sentinels = _sentinels(sum(sizes))
+        start = 0
+        for path, size in zip(fields, sizes):
+            owner, name = _resolve(template, path)
+            chunk = sentinels[start:start + size]
+            setattr(owner, name, float(chunk[0]) if size == 1 and isinstance(getattr(owner, name), float)
+                    else chunk.tolist())
+            start += size
+        template.header.stamp.sec = _SEC_SENTINEL
+        template.header.stamp.nanosec = _NANOSEC_SENTINEL
+        data = serialize_message(template)
+        self.size = len(data)
+        value_offsets = [self._find(data, np.float64(value).tobytes(), f'{self.msg_type.__name__} value {i}')
+                         for i, value in enumerate(sentinels)]
+        stamp_offsets = [self._find(data, np.int32(_SEC_SENTINEL).tobytes(), 'header.stamp.sec'),
+                         self._find(data, np.uint32(_NANOSEC_SENTINEL).tobytes(), 'header.stamp.nanosec')]
+        self.count = len(value_offsets)
+        self._values = (np.array(value_offsets, dtype=np.intp).reshape(-1, 1) + np.arange(8)).ravel()
+        self._stamp = (np.array(stamp_offsets)[:, None] + np.arange(4)).ravel()
+        self._template = np.frombuffer(data, dtype=np.uint8).copy()
+        self._template[self._values] = 0
+        self._template[self._stamp] = 0
+
+    @staticmethod
+    def _find(data: bytes, pattern: bytes, what: str) -> int:
+        offset = data.find(pattern)
+        if offset < 0 or data.find(pattern, offset + 1) >= 0:
+            raise ValueError(f'{what}: not found exactly once in the serialized template')
+        return offset
+
+    def encode(self, stamp_ns: int, values) -> bytes:
+        """The serialized message with this stamp and these values (in ``fields`` order)."""
+        buffer = self._template.copy()
+        sec, nanosec = split_stamp(stamp_ns)
+        buffer[self._stamp] = np.array([sec & 0xFFFFFFFF, nanosec], dtype=np.uint32).view(np.uint8)
+        values = np.asarray(values, dtype=np.float64)
+        if values.shape != (self.count,):
+            raise ValueError(f'{self.msg_type.__name__}: expected {self.count} values, got shape {values.shape}')
+        buffer[self._values] = values.view(np.uint8)
+        return buffer.tobytes()
+
+
+ODOMETRY_FIELDS = tuple(f'pose.pose.position.{a}' for a in 'xyz') + tuple(
+    f'pose.pose.orientation.{a}' for a in 'xyzw') + tuple(f'twist.twist.linear.{a}' for a in 'xyz') + tuple(
+    f'twist.twist.angular.{a}' for a in 'xyz')
+WRENCH_FIELDS = ('wrench.force.z', 'wrench.torque.x', 'wrench.torque.y', 'wrench.torque.z')
+
+
+def odometry_layout(child_frame: str) -> WireLayout:
+    """``<ns>/odom`` of one vehicle: the 13 numbers of :class:`OdometryFields`, in order."""
+    zero = OdometryFields((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    return WireLayout(odometry_message(zero, 0, child_frame), ODOMETRY_FIELDS)
+
+
+def odometry_values(fields: OdometryFields) -> list[float]:
+    return [*fields.position, *fields.orientation, *fields.linear_velocity_body, *fields.angular_velocity_body]
+
+
+def wrench_layout(frame: str) -> WireLayout:
+    """``<ns>/cmd_wrench``: (u1, u2, u3, u4), force.x and force.y zero."""
+    return WireLayout(wrench_message([0.0] * 4, 0, frame), WRENCH_FIELDS)
+
+
+def named_values_layout(names: Sequence[str], frame: str) -> WireLayout:
+    """A JointState of named values in ``position`` (``<ns>/controller_state``)."""
+    return WireLayout(named_values_message(names, [0.0] * len(names), 0, frame), ('position',))
+
