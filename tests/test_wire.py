@@ -22,7 +22,7 @@ def test_odometry_bytes_decode_to_the_message_rclpy_would_send():
     layout = odometry_layout('uav3/base_link')
     data = layout.encode(STAMP, odometry_values(fields))
     expected = odometry_message(fields, STAMP, 'uav3/base_link')
-    assert len(data) == len(serialize_message(expected))
+    assert len(data) <= len(serialize_message(expected))  # rclpy may add slack
     assert deserialize_message(data, Odometry) == expected
     assert deserialize_message(layout.encode(0, odometry_values(fields)), Odometry).header.stamp.sec == 0
 
@@ -49,3 +49,22 @@ def test_controller_state_with_nan_and_flags():
 def test_wrong_number_of_values_is_refused_by_name():
     with pytest.raises(ValueError, match='WrenchStamped: expected 4 values'):
         wrench_layout('uav1/base_link').encode(0, [1.0, 2.0])
+
+
+def test_bytes_are_exact_cdr_that_rosbags_reads_from_a_bag():
+    """rclpy's serialize_message pads a JointState with empty sequences by 8 bytes past its
+    CDR end; rosbags (fleet report BAG) refuses that, so the templates must be exact."""
+    from rosbags.typesys import Stores, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    names = list(CONTROLLER_STATE_FIELDS)
+    values = np.arange(len(names), dtype=float)
+    state = store.deserialize_cdr(named_values_layout(names, 'uav0/base_link').encode(STAMP, values),
+                                  'sensor_msgs/msg/JointState')
+    assert list(state.name) == names and np.array_equal(state.position, values)
+    assert state.header.stamp.sec * 10 ** 9 + state.header.stamp.nanosec == STAMP
+    odom = store.deserialize_cdr(odometry_layout('uav2/base_link').encode(STAMP, np.arange(13.0)),
+                                 'nav_msgs/msg/Odometry')
+    assert odom.child_frame_id == 'uav2/base_link' and odom.twist.twist.angular.z == 12.0
+    command = store.deserialize_cdr(wrench_layout('uav2/base_link').encode(STAMP, [1.0, 2.0, 3.0, 4.0]),
+                                    'geometry_msgs/msg/WrenchStamped')
+    assert (command.wrench.force.z, command.wrench.torque.z) == (1.0, 4.0)

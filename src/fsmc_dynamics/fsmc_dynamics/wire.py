@@ -6,8 +6,10 @@ Python and converting it for the serializer cost more CPU than sending it. A
 :class:`WireLayout` is calibrated once with rclpy's own serializer: the template message
 is serialized with a distinct sentinel in every numeric field that changes, and the
 sentinels' byte offsets are where later values go. Nothing about CDR is assumed beyond
-what that calibration finds (the bytes equal rclpy's serialization of the same message,
-up to alignment padding, whose content CDR leaves undefined; tested).
+what that calibration finds. rclpy's ``serialize_message`` returns its size estimate,
+which for some types runs past the end of the CDR (JointState with empty sequences: by 8
+bytes, which rosbags then refuses to read from a bag), so the template is re-serialized
+exactly with rosbags, the bag library, and checked against rclpy's reading (tests).
 """
 from __future__ import annotations
 
@@ -15,6 +17,8 @@ from typing import Sequence
 
 import numpy as np
 from rclpy.serialization import serialize_message
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_typestore
 
 from .frames import OdometryFields
 from .messages import named_values_message, odometry_message, wrench_message
@@ -27,6 +31,29 @@ _NANOSEC_SENTINEL = 0x2B4D6F18
 def _sentinels(count: int) -> np.ndarray:
     # distinct doubles whose bytes cannot occur in short strings, lengths or zeros
     return -1.234567890123e-123 * (1.0 + np.arange(count) * 1.000000001e-3)
+
+
+def _exact_cdr(data: bytes, msg_type) -> bytes:
+    """``data`` without the slack past its CDR end, padding zeroed."""
+    package = msg_type.__module__.split('.')[0]
+    typename = f'{package}/msg/{msg_type.__name__}'
+    store = _typestore()
+    for end in range(len(data), max(len(data) - 16, 4), -1):
+        try:
+            message = store.deserialize_cdr(data[:end], typename)
+        except SerdeError:
+            continue
+        return bytes(store.serialize_cdr(message, typename))
+    raise ValueError(f'{typename}: rclpy\'s serialization could not be read back')
+
+
+_STORE = []
+
+
+def _typestore():
+    if not _STORE:
+        _STORE.append(get_typestore(Stores.ROS2_JAZZY))
+    return _STORE[0]
 
 
 def _resolve(msg, path: str):
@@ -57,7 +84,7 @@ class WireLayout:
             start += size
         template.header.stamp.sec = _SEC_SENTINEL
         template.header.stamp.nanosec = _NANOSEC_SENTINEL
-        data = serialize_message(template)
+        data = _exact_cdr(serialize_message(template), self.msg_type)
         self.size = len(data)
         value_offsets = [self._find(data, np.float64(value).tobytes(), f'{self.msg_type.__name__} value {i}')
                          for i, value in enumerate(sentinels)]
