@@ -270,6 +270,25 @@ def planner_args(mode: str, vehicles: str = '[uav0, uav1]') -> list[str]:
             '-p', 'stale_odometry:=0.3', '-p', 'formation.radius:=1.0', '-p', 'formation.plane:=horizontal']
 
 
+def test_restarted_planner_plans_a_half_published_tick_from_the_recorded_states(ros_env, processes, probe):
+    """Its predecessor died between the publishes of tick 20: the leader got its reference
+    and moved on (its odometry of tick 20 will not come again), the follower waits. Given
+    the leader's recorded state, one odometry from the follower completes the tick."""
+    references = probe.listen(PoseStamped, '/uav1/reference_pose')
+    leader_references = probe.listen(PoseStamped, '/uav0/reference_pose')
+    state = [0.0, 0.0, 1.0] + [0.0] * 9
+    node = processes.start(planner_args('lockstep') + ['-p', 'resume_tick:=20',
+                                                       '-p', f"resume_states:='{{uav0: {state}}}'"], ros_env)
+    follower = probe.publisher(Odometry, '/uav1/odom')
+
+    def answered() -> bool:
+        follower.publish(odometry('uav1', 20 * MS, (2.0, 0.0, 1.0)))
+        return 20 * MS in stamps(references)
+    assert probe.spin_until(answered, 40), 'tick 20 was not planned'
+    assert probe.spin_until(lambda: 20 * MS in stamps(leader_references), 10)
+    assert node.poll() is None
+
+
 def test_planner_rejects_bad_odometry_and_holds_the_follower(ros_env, processes, probe):
     references = probe.listen(PoseStamped, '/uav1/reference_pose')
     leader_references = probe.listen(PoseStamped, '/uav0/reference_pose')

@@ -105,10 +105,21 @@ class RecordBuilder:
         state = self.records[vehicle].state[tick]
         return (tick, state.copy()) if np.all(np.isfinite(state)) else None
 
-    def last_reference_tick(self) -> int | None:
-        """The newest planner tick any vehicle has a reference for, if any."""
-        ticks = [tick for references in self.references.values() for tick in references]
-        return max(ticks) if ticks else None
+    def planner_resume(self) -> tuple[int, dict[str, np.ndarray]] | None:
+        """Where a restarted planner takes up (None: at the start): the first planner tick
+        some vehicle has no reference for. If others have one for it already (the planner
+        died between its publishes of that tick), also every vehicle's recorded state at
+        that tick: those ahead have moved on and will not send that odometry again."""
+        if not any(self.references.values()):
+            return None
+        period = self.clock_model.planner_period_ticks
+        newest = [max(references, default=-period) for references in self.references.values()]
+        resume = min(newest) + period
+        if max(newest) < resume:
+            return resume, {}
+        states = {name: record.state[resume].copy() for name, record in self.records.items()
+                  if resume < self.ticks and np.all(np.isfinite(record.state[resume]))}
+        return resume, states
 
     def completed_ticks(self) -> int:
         """Ticks for which every vehicle's controller has answered."""

@@ -21,6 +21,8 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import yaml
+
 from fsmc_dynamics.validation import ConfigError
 
 from .node_params import node_parameters, params_file_text
@@ -311,17 +313,22 @@ def _spin(executor, context) -> None:
 
 def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
     """Lockstep: a restarted dynamics node carries on from the last odometry the fleet saw
-    (its tick and state), a restarted planner from the planner tick after the last
-    references seen, so the clock resumes where it stopped instead of at t = 0."""
+    (its tick and state), a restarted planner from the first planner tick a vehicle has
+    no reference for (:meth:`RecordBuilder.planner_resume`), so the clock resumes where it
+    stopped instead of at t = 0."""
     extra: list[str] = []
     for name in node.name.split(','):
         parts = name.strip('/').split('/')
         if parts == ['planner']:
-            last = monitor.builder.last_reference_tick()
-            if last is not None:
+            resume = monitor.builder.planner_resume()
+            if resume is not None:
+                tick, states = resume
+                values: dict = {'resume_tick': int(tick)}
+                if states:
+                    values['resume_states'] = yaml.safe_dump(
+                        {v: [float(x) for x in s] for v, s in states.items()}, default_flow_style=True).strip()
                 path = params_dir / 'planner_resume.yaml'
-                resume = last + monitor.builder.clock_model.planner_period_ticks
-                path.write_text(params_file_text(name, {'resume_tick': int(resume)}))
+                path.write_text(params_file_text(name, values))
                 extra += ['--params-file', str(path)]
             continue
         if len(parts) != 2 or parts[1] != 'dynamics':

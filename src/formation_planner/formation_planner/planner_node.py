@@ -5,13 +5,14 @@ and, in lockstep, ``/clock`` (it owns the fleet-wide barrier, see
 :mod:`fsmc_dynamics.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
 text in the scenario's format), ``formation.*``, ``sample_time``, ``planner_period``,
 ``duration``, ``mode``, ``step_timeout``, ``stale_odometry`` and ``max_stamp_age`` (wall
-seconds), ``resume_tick`` (lockstep restart), ``wait_for_observers`` and
+seconds), ``resume_tick`` and ``resume_states`` (lockstep restart), ``wait_for_observers`` and
 ``wait_for_start`` (under ``fleet run``). Bad odometry (non-finite, unnormalised quaternion, wrong frame, stamp off the
 protocol) is rejected and reported on /diagnostics; the vehicle is then not counted
 and, if it is a follower, holds its last reference (all followers do if it is the leader).
 """
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -25,7 +26,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_from_state, state_from_odometry
 from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, realtime_stamp_verdict
-from fsmc_dynamics.messages import odometry_fields, pose_message, stamp_msg, stamp_ns_of
+from fsmc_dynamics.messages import odometry_fields, odometry_message, pose_message, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, StartGate, lean_publisher,
                                      lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
@@ -80,6 +81,16 @@ class PlannerNode(Node):
         if resume_tick % self.clock_model.planner_period_ticks:
             raise ValueError(f'resume_tick: must be a planner tick, got {resume_tick!r}')
         self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks, tick=resume_tick)
+        # the fleet's recorded states at resume_tick, when the planner died between its
+        # publishes of that tick: the vehicles that got theirs have moved on
+        resume_states = yaml.safe_load(self.declare_parameter('resume_states', '{}').value) or {}
+        for vehicle, state in resume_states.items():
+            if vehicle not in self.vehicles or len(state) != 12 or not all(math.isfinite(v) for v in state):
+                raise ValueError(f'resume_states: expected 12 finite values for a vehicle of {self.vehicles}, '
+                                 f'got {vehicle!r}: {state!r}')
+            stamp = self.clock_model.stamp_ns(resume_tick)
+            self.barrier.on_odometry(vehicle, stamp, odometry_message(
+                odometry_from_state(np.array(state, dtype=float)), stamp, f'{vehicle}/base_link'))
         self.diagnostics = DiagnosticsReporter(self)
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)

@@ -13,6 +13,7 @@ exactly with rosbags, the bag library, and checked against rclpy's reading (test
 """
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Sequence
 
 import numpy as np
@@ -47,13 +48,9 @@ def _exact_cdr(data: bytes, msg_type) -> bytes:
     raise ValueError(f'{typename}: rclpy\'s serialization could not be read back')
 
 
-_STORE = []
-
-
+@lru_cache(maxsize=1)
 def _typestore():
-    if not _STORE:
-        _STORE.append(get_typestore(Stores.ROS2_JAZZY))
-    return _STORE[0]
+    return get_typestore(Stores.ROS2_JAZZY)
 
 
 def _resolve(msg, path: str):
@@ -65,7 +62,8 @@ def _resolve(msg, path: str):
 
 class WireLayout:
     """Byte offsets of ``header.stamp`` and of the float64 ``fields`` (attribute paths;
-    a sequence field keeps the template's length) in the serialized ``template``."""
+    a sequence field keeps the template's length) in the serialized ``template``, a
+    message built for the purpose: calibration overwrites those fields."""
 
     def __init__(self, template, fields: Sequence[str]) -> None:
         self.msg_type = type(template)
@@ -140,4 +138,3 @@ def wrench_layout(frame: str) -> WireLayout:
 def named_values_layout(names: Sequence[str], frame: str) -> WireLayout:
     """A JointState of named values in ``position`` (``<ns>/controller_state``)."""
     return WireLayout(named_values_message(names, [0.0] * len(names), 0, frame), ('position',))
-
