@@ -9,9 +9,9 @@ from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
 from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS
-from fsmc_dynamics.frames import odometry_from_state
+from fsmc_dynamics.frames import odometry_from_state, odometry_values
 from fsmc_dynamics.messages import named_values_message, odometry_message, wrench_message
-from fsmc_dynamics.wire import named_values_layout, odometry_layout, odometry_values, wrench_layout
+from fsmc_dynamics.wire import named_values_layout, odometry_layout, wrench_layout
 
 STAMP = 1_797_126_210_999_022_762  # a wall-clock stamp: sec and nanosec both large
 

@@ -115,10 +115,10 @@ class RecordBuilder:
         period = self.clock_model.planner_period_ticks
         newest = [max(references, default=-period) for references in self.references.values()]
         resume = min(newest) + period
-        if max(newest) < resume:
+        if max(newest) < resume or resume >= self.ticks:
             return resume, {}
         states = {name: record.state[resume].copy() for name, record in self.records.items()
-                  if resume < self.ticks and np.all(np.isfinite(record.state[resume]))}
+                  if np.all(np.isfinite(record.state[resume]))}
         return resume, states
 
     def completed_ticks(self) -> int:

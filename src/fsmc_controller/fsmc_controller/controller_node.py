@@ -69,7 +69,7 @@ class ControllerNode(Node):
         self.odometry_spacing = StampSpacing()
         self.latest_reference: np.ndarray | None = None
         self.names = list(CONTROLLER_STATE_FIELDS)
-        self.safe_command = np.array([model.hover_thrust, 0.0, 0.0, 0.0])
+        self.safe_command = model.safe_input
         namespace = self.get_namespace().strip('/')
         self.frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)

@@ -444,7 +444,7 @@ class FsmcController:
         self.initialised = np.zeros(batch, dtype=bool)
         self._constants = model_constants(params)
         self._u_low, self._u_high = params.input_limits
-        self._safe = np.array([params.hover_thrust, 0.0, 0.0, 0.0])
+        self._safe = params.safe_input
         self.last_diagnostics = np.zeros((batch, len(CONTROLLER_STATE_FIELDS)))
 
     def kernel_arguments(self) -> tuple:

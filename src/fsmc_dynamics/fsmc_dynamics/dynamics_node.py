@@ -23,7 +23,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from .frames import odometry_from_state
+from .frames import odometry_array, odometry_from_state
 from .lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
 from .messages import rotor_speeds_message, stamp_ns_of, wrench_input
 from .mixer import rotor_speeds_from_wrench
@@ -32,7 +32,7 @@ from .perturbation import Perturbation
 from .ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                          lean_subscription, qos_for, run_node)
 from .timing import SimClock
-from .wire import odometry_layout, odometry_values
+from .wire import odometry_layout
 
 MAX_ABS_INPUT = 1e4  # anything beyond is not a command but a corrupted message
 
@@ -76,7 +76,7 @@ class DynamicsNode(Node):
         self.command = np.zeros(4)  # motors off until the first command
         self.last_command_ns: int | None = None
         self.last_command_wall = 0.0  # time.monotonic() of the last good realtime command
-        self.safe_input = np.array([model.hover_thrust, 0.0, 0.0, 0.0])
+        self.safe_input = model.safe_input
         self.repeats = BurstMeter(limit=50)  # controllers repeat at most once per resend
         namespace = self.get_namespace().strip('/')
         self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
@@ -105,7 +105,7 @@ class DynamicsNode(Node):
 
     def publish_state(self) -> None:
         stamp = self.stamp_ns()
-        self.odom_pub.publish(self.odom_wire.encode(stamp, odometry_values(odometry_from_state(self.vehicle.state))))
+        self.odom_pub.publish(self.odom_wire.encode(stamp, odometry_array(self.vehicle.state)))
         if self.rotor_pub.get_subscription_count():  # unread, it cost a fifth of a tick
             speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
             self.rotor_pub.publish(rotor_speeds_message(speeds, stamp, self.child_frame))

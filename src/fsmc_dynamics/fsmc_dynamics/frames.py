@@ -129,17 +129,26 @@ ODOMETRY_FIELD_NAMES = ('pose.position.x', 'pose.position.y', 'pose.position.z',
                         'twist.angular.x', 'twist.angular.y', 'twist.angular.z')
 
 
-def odometry_from_state(state: np.ndarray) -> OdometryFields:
+def odometry_array(state: np.ndarray) -> np.ndarray:
+    """The 13 odometry numbers of ``state`` in ``ODOMETRY_FIELD_NAMES`` order."""
     numbers = np.empty(13)
     odometry_numbers(np.ascontiguousarray(state, dtype=float), numbers)
-    values = numbers.tolist()
+    return numbers
+
+
+def odometry_from_state(state: np.ndarray) -> OdometryFields:
+    values = odometry_array(state).tolist()
     return OdometryFields(tuple(values[0:3]), tuple(values[3:7]), tuple(values[7:10]), tuple(values[10:13]))
+
+
+def odometry_values(fields: OdometryFields) -> tuple[float, ...]:
+    """The 13 numbers of ``fields`` in ``ODOMETRY_FIELD_NAMES`` order."""
+    return (*fields.position, *fields.orientation, *fields.linear_velocity_body, *fields.angular_velocity_body)
 
 
 def state_from_odometry(fields: OdometryFields) -> np.ndarray:
     """The 12-state of the model from odometry; raises :class:`InvalidMeasurement`."""
-    numbers = (*fields.position, *fields.orientation, *fields.linear_velocity_body,
-               *fields.angular_velocity_body)
+    numbers = odometry_values(fields)
     for name, value in zip(ODOMETRY_FIELD_NAMES, numbers):
         if not math.isfinite(value) or abs(value) > 1e6:
             raise InvalidMeasurement(f'{name} = {value!r} is not a finite, physical value')

@@ -79,6 +79,11 @@ class QuadrotorParams:
     def hover_thrust(self) -> float:
         return self.mass * self.gravity
 
+    @property
+    def safe_input(self) -> np.ndarray:
+        """The documented safe command: hover thrust, no torque."""
+        return np.array([self.hover_thrust, 0.0, 0.0, 0.0])
+
 
 def saturate_input(params: QuadrotorParams, u: np.ndarray) -> np.ndarray:
     """Clip ``u`` to the actuator limits of Section III-B (u1 in [0, 30] N, ...)."""

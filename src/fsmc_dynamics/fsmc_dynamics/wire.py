@@ -126,10 +126,6 @@ def odometry_layout(child_frame: str) -> WireLayout:
     return WireLayout(odometry_message(zero, 0, child_frame), ODOMETRY_FIELDS)
 
 
-def odometry_values(fields: OdometryFields) -> list[float]:
-    return [*fields.position, *fields.orientation, *fields.linear_velocity_body, *fields.angular_velocity_body]
-
-
 def wrench_layout(frame: str) -> WireLayout:
     """``<ns>/cmd_wrench``: (u1, u2, u3, u4), force.x and force.y zero."""
     return WireLayout(wrench_message([0.0] * 4, 0, frame), WRENCH_FIELDS)
