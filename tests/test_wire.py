@@ -11,7 +11,8 @@ from sensor_msgs.msg import JointState
 from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS
 from fsmc_dynamics.frames import odometry_from_state, odometry_values
 from fsmc_dynamics.messages import named_values_message, odometry_message, wrench_message
-from fsmc_dynamics.wire import named_values_layout, odometry_layout, wrench_layout
+from fsmc_dynamics.wire import (named_values_layout, named_values_reader, odometry_layout, odometry_reader,
+                                wrench_layout, wrench_reader)
 
 STAMP = 1_797_126_210_999_022_762  # a wall-clock stamp: sec and nanosec both large
 
@@ -68,3 +69,47 @@ def test_bytes_are_exact_cdr_that_rosbags_reads_from_a_bag():
     command = store.deserialize_cdr(wrench_layout('uav2/base_link').encode(STAMP, [1.0, 2.0, 3.0, 4.0]),
                                     'geometry_msgs/msg/WrenchStamped')
     assert (command.wrench.force.z, command.wrench.torque.z) == (1.0, 4.0)
+
+
+def test_the_fleets_own_bytes_are_read_at_their_offsets():
+    state = np.array([1.5, -2.0, 3.25, 0.1, -0.2, 2.9, 0.4, -0.5, 0.6, 1.7, -1.8, 1.9])
+    numbers = odometry_values(odometry_from_state(state))
+    received = odometry_reader('uav3/base_link').read(odometry_layout('uav3/base_link').encode(STAMP, numbers))
+    assert received.stamp_ns == STAMP and received.message is None
+    assert received.values.tolist() == list(numbers)
+    negative = odometry_reader('uav3/base_link').read(odometry_layout('uav3/base_link').encode(-3_500_000_000, numbers))
+    assert negative.stamp_ns == -3_500_000_000
+    command = wrench_reader('uav1/base_link').read(wrench_layout('uav1/base_link').encode(42, [9.0, 0.1, -0.2, 0.3]))
+    assert (command.stamp_ns, command.values.tolist(), command.message) == (42, [9.0, 0.1, -0.2, 0.3], None)
+    names = list(CONTROLLER_STATE_FIELDS)
+    values = np.linspace(-1.0, 1.0, len(names))
+    row = named_values_reader(names, 'uav0/base_link').read(named_values_layout(names, 'uav0/base_link')
+                                                           .encode(STAMP, values))
+    assert row.message is None and np.array_equal(row.values, values)
+
+
+@pytest.mark.parametrize('change', ['child_frame', 'frame', 'covariance', 'rclpy'])
+def test_any_other_message_is_deserialized_in_full(change):
+    """Other frames or a covariance: read by rclpy, so the node sees the frames it must
+    refuse; the numbers are the same either way (rclpy's own bytes of an unchanged
+    message may take either path)."""
+    fields = odometry_from_state(np.array([0.5, 0.25, 1.0, 0.0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0]))
+    msg = odometry_message(fields, STAMP, 'uav3/base_link')
+    if change == 'child_frame':
+        msg.child_frame_id = 'uav4/base_link'
+    elif change == 'frame':
+        msg.header.frame_id = 'map'
+    elif change == 'covariance':
+        msg.pose.covariance[0] = 0.01
+    received = odometry_reader('uav3/base_link').read(serialize_message(msg))
+    if change != 'rclpy':
+        assert received.message == msg
+    assert received.stamp_ns == STAMP and received.values.tolist() == list(odometry_values(fields))
+    if change in ('child_frame', 'frame', 'covariance'):  # the same change in the pre-serialized bytes
+        data = bytearray(odometry_layout('uav3/base_link').encode(STAMP, odometry_values(fields)))
+        if change == 'covariance':
+            data[len(data) - 8] ^= 0x01  # the last twist covariance
+        else:
+            index = data.find(b'world' if change == 'frame' else b'uav3')
+            data[index] = ord('W' if change == 'frame' else 'x')
+        assert odometry_reader('uav3/base_link').read(bytes(data)).message is not None

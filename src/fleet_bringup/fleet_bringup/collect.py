@@ -1,7 +1,9 @@
 """Builds a :class:`RunRecord` from fleet messages, live (the monitor) or from a bag.
 
 Pure: it reads messages by attribute, so rclpy messages and rosbags-deserialized
-messages both work; the run's report and ``fleet report BAG`` share this one path.
+messages both work, or takes their stamps and numbers (``add_*``, the live monitor reads
+them from the serialized bytes); the run's report and ``fleet report BAG`` share this one
+path.
 """
 from __future__ import annotations
 
@@ -9,7 +11,7 @@ import time
 
 import numpy as np
 
-from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
+from fsmc_dynamics.frames import InvalidMeasurement, odometry_values, state_from_odometry_numbers
 from fsmc_dynamics.messages import odometry_fields, pose_reference, stamp_ns_of, wrench_input
 from fsmc_dynamics.timing import SimClock
 
@@ -34,9 +36,8 @@ class RecordBuilder:
         self.first_stamp_ns: int | None = None
         self.last_progress_wall = time.monotonic()
 
-    def _tick(self, vehicle: str, topic: str, stamp) -> int | None:
+    def _tick(self, vehicle: str, topic: str, stamp_ns: int) -> int | None:
         self.counts[f'/{vehicle}/{topic}'] = self.counts.get(f'/{vehicle}/{topic}', 0) + 1
-        stamp_ns = stamp_ns_of(stamp)
         if self.mode == 'lockstep':
             tick = self.clock_model.tick_of(stamp_ns)
         else:  # wall-clock stamps: bin them on the tick grid from the first one seen
@@ -52,11 +53,15 @@ class RecordBuilder:
         return tick
 
     def on_odom(self, vehicle: str, msg) -> None:
-        tick = self._tick(vehicle, 'odom', msg.header.stamp)
+        self.add_odometry(vehicle, stamp_ns_of(msg.header.stamp), odometry_values(odometry_fields(msg)))
+
+    def add_odometry(self, vehicle: str, stamp_ns: int, numbers) -> None:
+        """Odometry as its 13 numbers (``frames.ODOMETRY_FIELD_NAMES`` order)."""
+        tick = self._tick(vehicle, 'odom', stamp_ns)
         if tick is None:
             return
         try:
-            state = state_from_odometry(odometry_fields(msg))
+            state = state_from_odometry_numbers(numbers)
         except InvalidMeasurement:
             return
         record = self.records[vehicle]
@@ -64,14 +69,21 @@ class RecordBuilder:
         record.time[tick] = self.clock_model.time(tick)
 
     def on_cmd(self, vehicle: str, msg) -> None:
-        tick = self._tick(vehicle, 'cmd_wrench', msg.header.stamp)
+        self.add_command(vehicle, stamp_ns_of(msg.header.stamp), wrench_input(msg))
+
+    def add_command(self, vehicle: str, stamp_ns: int, u) -> None:
+        tick = self._tick(vehicle, 'cmd_wrench', stamp_ns)
         if tick is not None:
-            self.records[vehicle].command[tick] = wrench_input(msg)
+            self.records[vehicle].command[tick] = u
 
     def on_state(self, vehicle: str, msg) -> bool:
-        tick = self._tick(vehicle, 'controller_state', msg.header.stamp)
-        if tick is not None and len(msg.position) == len(CONTROLLER_STATE_FIELDS):
-            self.records[vehicle].controller_state[tick] = msg.position
+        return self.add_state(vehicle, stamp_ns_of(msg.header.stamp), msg.position)
+
+    def add_state(self, vehicle: str, stamp_ns: int, values) -> bool:
+        """A controller_state row; True if it was recorded."""
+        tick = self._tick(vehicle, 'controller_state', stamp_ns)
+        if tick is not None and len(values) == len(CONTROLLER_STATE_FIELDS):
+            self.records[vehicle].controller_state[tick] = values
             self.answered_at[self._row[vehicle], tick] = time.monotonic()
             return True
         return False

@@ -17,8 +17,10 @@ from std_msgs.msg import String
 
 from fsmc_dynamics.messages import stamp_msg
 from fsmc_dynamics.ros_common import ACK_QOS, ACK_TOPIC, READY_QOS, READY_TOPIC, lean_subscription, qos_for
+from fsmc_dynamics.wire import named_values_reader, odometry_reader, wrench_reader
 
 from .collect import RecordBuilder
+from .record import CONTROLLER_STATE_FIELDS
 from .scenario import Scenario
 
 
@@ -39,11 +41,19 @@ class FleetMonitor(Node):
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
         qos = qos_for(mode)
         builder = self.builder
+        # odometry, command and state are taken raw and read at the offsets of the fleet's
+        # own messages (fsmc_dynamics.wire), others in full
+        self.readers = {}
         for vehicle in scenario.vehicles:
             name = vehicle.name
-            lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos)
-            lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench', lambda m, v=name: builder.on_cmd(v, m), qos)
-            lean_subscription(self, JointState, f'/{name}/controller_state', lambda m, v=name: self.on_state(v, m), qos)
+            frame = f'{name}/base_link'
+            self.readers[name] = (odometry_reader(frame), wrench_reader(frame),
+                                  named_values_reader(CONTROLLER_STATE_FIELDS, frame))
+            lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos, raw=True)
+            lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench', lambda m, v=name: self.on_cmd(v, m), qos,
+                              raw=True)
+            lean_subscription(self, JointState, f'/{name}/controller_state', lambda m, v=name: self.on_state(v, m),
+                              qos, raw=True)
             lean_subscription(self, PoseStamped, f'/{name}/reference_pose',
                               lambda m, v=name: builder.on_reference(v, m), qos)
 
@@ -72,12 +82,18 @@ class FleetMonitor(Node):
     def build_record(self, wall_time: float):
         return self.builder.build_record(wall_time)
 
-    def on_state(self, vehicle: str, msg: JointState) -> None:
-        if self.builder.on_state(vehicle, msg):
+    def on_state(self, vehicle: str, data: bytes) -> None:
+        state = self.readers[vehicle][2].read(data)
+        if self.builder.add_state(vehicle, state.stamp_ns, state.values):
             self.acknowledge()
 
-    def on_odom(self, vehicle: str, msg: Odometry) -> None:
-        self.builder.on_odom(vehicle, msg)
+    def on_cmd(self, vehicle: str, data: bytes) -> None:
+        command = self.readers[vehicle][1].read(data)
+        self.builder.add_command(vehicle, command.stamp_ns, command.values)
+
+    def on_odom(self, vehicle: str, data: bytes) -> None:
+        odometry = self.readers[vehicle][0].read(data)
+        self.builder.add_odometry(vehicle, odometry.stamp_ns, odometry.values)
         self.acknowledge()
 
     def acknowledge(self) -> None:

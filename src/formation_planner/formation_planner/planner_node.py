@@ -24,12 +24,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from fsmc_dynamics.frames import InvalidMeasurement, odometry_from_state, state_from_odometry
+from fsmc_dynamics.frames import InvalidMeasurement, odometry_array, state_from_odometry_numbers
 from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, realtime_stamp_verdict
-from fsmc_dynamics.messages import odometry_fields, odometry_message, pose_message, stamp_msg, stamp_ns_of
+from fsmc_dynamics.messages import pose_message, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, StartGate, lean_publisher,
                                      lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
+from fsmc_dynamics.wire import Received, odometry_reader
 
 from .fleet_planner import FleetPlanner
 from .mission import LeaderMission
@@ -73,7 +74,7 @@ class PlannerNode(Node):
         self.planner = FleetPlanner(mission, self.leader, followers, formation, planner_period)
         # load the compiled kernels now, not on the first odometry
         mission.reference(0.0)
-        state_from_odometry(odometry_from_state(np.zeros(12)))
+        state_from_odometry_numbers(odometry_array(np.zeros(12)))
         ticks = self.clock_model.ticks_for(duration) if duration else 2 ** 62
         # a restarted planner collects the planner tick the fleet is waiting at; its
         # reference points restart at the followers' measured poses
@@ -89,8 +90,8 @@ class PlannerNode(Node):
                 raise ValueError(f'resume_states: expected 12 finite values for a vehicle of {self.vehicles}, '
                                  f'got {vehicle!r}: {state!r}')
             stamp = self.clock_model.stamp_ns(resume_tick)
-            self.barrier.on_odometry(vehicle, stamp, odometry_message(
-                odometry_from_state(np.array(state, dtype=float)), stamp, f'{vehicle}/base_link'))
+            self.barrier.on_odometry(vehicle, stamp, Received(stamp, odometry_array(np.array(state, dtype=float)),
+                                                              None))
         self.diagnostics = DiagnosticsReporter(self)
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
@@ -98,9 +99,12 @@ class PlannerNode(Node):
                                for v in self.vehicles}
         self.clock_pub = lean_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
+        # taken raw and read at the template's offsets (see fsmc_dynamics.wire): the planner
+        # takes every tick's odometry and uses one in ten
+        self.odom_readers = {v: odometry_reader(f'{v}/base_link') for v in self.vehicles}
         for vehicle in self.vehicles:
             lean_subscription(self, Odometry, f'/{vehicle}/odom',
-                                     lambda msg, v=vehicle: self.on_odometry(v, msg), qos)
+                              lambda data, v=vehicle: self.on_odometry(v, data), qos, raw=True)
         self.acked_ns = -1
         self.plan_pending = False
         self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'
@@ -114,23 +118,25 @@ class PlannerNode(Node):
             self.create_timer(planner_period, self.realtime_step, clock=steady)
         self.get_logger().info(f'planner up: {self.mode}, leader {self.leader}, followers {followers}')
 
-    def pose_of(self, vehicle: str, msg: Odometry) -> np.ndarray | None:
-        if msg.header.frame_id != 'world' or msg.child_frame_id != f'{vehicle}/base_link':
+    def pose_of(self, vehicle: str, odometry: Received) -> np.ndarray | None:
+        msg = odometry.message
+        if msg is not None and (msg.header.frame_id != 'world' or msg.child_frame_id != f'{vehicle}/base_link'):
             self.diagnostics.report(f'bad_frame_{vehicle}', f'{vehicle}: rejected odometry in frames '
                                     f'{msg.header.frame_id!r} -> {msg.child_frame_id!r}, expected world -> '
                                     f'{vehicle}/base_link')
             return None
         try:
-            state = state_from_odometry(odometry_fields(msg))
+            state = state_from_odometry_numbers(odometry.values)
         except InvalidMeasurement as error:
             self.diagnostics.report(f'bad_odometry_{vehicle}', f'{vehicle}: rejected odometry: {error}')
             return None
         return np.array([state[0], state[1], state[2], state[5]])
 
-    def on_odometry(self, vehicle: str, msg: Odometry) -> None:
-        if self.gate.hold(self.on_odometry, vehicle, msg):
+    def on_odometry(self, vehicle: str, data: bytes) -> None:
+        if self.gate.hold(self.on_odometry, vehicle, data):
             return
-        stamp = stamp_ns_of(msg.header.stamp)
+        odometry = self.odom_readers[vehicle].read(data)
+        stamp = odometry.stamp_ns
         if self.mode == 'realtime':
             verdict = realtime_stamp_verdict(stamp, self.last_stamp_ns.get(vehicle), self.get_clock().now().nanoseconds,
                                              self.max_stamp_age_ns)
@@ -139,9 +145,9 @@ class PlannerNode(Node):
                                         f'ns ({verdict})')
                 return
             self.last_stamp_ns[vehicle] = stamp
-            self.latest[vehicle] = (time.monotonic(), self.pose_of(vehicle, msg))
+            self.latest[vehicle] = (time.monotonic(), self.pose_of(vehicle, odometry))
             return
-        verdict = self.barrier.on_odometry(vehicle, stamp, msg)
+        verdict = self.barrier.on_odometry(vehicle, stamp, odometry)
         if verdict == 'unexpected':
             self.diagnostics.report(f'unexpected_stamp_{vehicle}', f'{vehicle}: ignored odometry stamped {stamp} ns '
                                     f'(collecting t = {self.clock_model.time(self.barrier.tick):.3f} s)')
@@ -174,8 +180,8 @@ class PlannerNode(Node):
     def plan_tick(self) -> None:
         tick = self.barrier.tick
         poses, valid = {}, {}
-        for vehicle, msg in self.barrier.poses.items():
-            pose = self.pose_of(vehicle, msg)
+        for vehicle, odometry in self.barrier.poses.items():
+            pose = self.pose_of(vehicle, odometry)
             valid[vehicle] = pose is not None
             poses[vehicle] = pose if pose is not None else np.zeros(4)
         references = self.planner.update(self.clock_model.time(tick), poses, valid)

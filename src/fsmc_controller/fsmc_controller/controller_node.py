@@ -17,13 +17,13 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry
+from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry_numbers
 from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
-from fsmc_dynamics.messages import odometry_fields, pose_reference, stamp_ns_of
+from fsmc_dynamics.messages import pose_reference, stamp_ns_of
 from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                                      lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
-from fsmc_dynamics.wire import named_values_layout, wrench_layout
+from fsmc_dynamics.wire import Received, named_values_layout, odometry_reader, wrench_layout
 
 from .fsmc import CONTROLLER_STATE_FIELDS, ControllerConfig, FsmcController
 
@@ -81,17 +81,21 @@ class ControllerNode(Node):
         self.cmd_wire = wrench_layout(self.frame)
         self.state_wire = named_values_layout(self.names, self.frame)
         self.safe_state_values = [float('nan')] * (len(self.names) - 1) + [1.0]
-        lean_subscription(self, Odometry, 'odom', self.on_odometry, qos)
+        # taken raw and read at the template's offsets (see fsmc_dynamics.wire): an
+        # Odometry built in Python cost a third of this node's CPU
+        self.odom_reader = odometry_reader(self.frame)
+        lean_subscription(self, Odometry, 'odom', self.on_odometry, qos, raw=True)
         lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
 
-    def measure(self, msg: Odometry) -> np.ndarray | None:
-        if msg.header.frame_id != 'world' or msg.child_frame_id != self.frame:
+    def measure(self, odometry: Received) -> np.ndarray | None:
+        msg = odometry.message
+        if msg is not None and (msg.header.frame_id != 'world' or msg.child_frame_id != self.frame):
             self.diagnostics.report('bad_frame', f'odometry in frames {msg.header.frame_id!r} -> '
                                     f'{msg.child_frame_id!r}, expected world -> {self.frame!r}')
             return None
         try:
-            return state_from_odometry(odometry_fields(msg))
+            return state_from_odometry_numbers(odometry.values)
         except InvalidMeasurement as error:
             self.diagnostics.report('bad_odometry', f'rejected odometry: {error}')
             return None
@@ -117,14 +121,15 @@ class ControllerNode(Node):
         if self.lockstep.on_reference(stamp_ns_of(msg.header.stamp), reference) == 'step':
             self.step(*self.lockstep.take())
 
-    def on_odometry(self, msg: Odometry) -> None:
-        if self.gate.hold(self.on_odometry, msg):
+    def on_odometry(self, data: bytes) -> None:
+        if self.gate.hold(self.on_odometry, data):
             return
-        stamp = stamp_ns_of(msg.header.stamp)
+        odometry = self.odom_reader.read(data)
+        stamp = odometry.stamp_ns
         if self.mode == 'realtime':
-            self.on_realtime_odometry(msg, stamp)
+            self.on_realtime_odometry(odometry, stamp)
             return
-        state = self.measure(msg)
+        state = self.measure(odometry)
         verdict = self.lockstep.on_odometry(stamp, state)
         if verdict == 'step':
             self.step(*self.lockstep.take())
@@ -138,7 +143,7 @@ class ControllerNode(Node):
             self.diagnostics.report('unexpected_stamp', f'ignored odometry stamped {stamp} ns '
                                     f'(last answered tick {self.lockstep.last_tick})')
 
-    def on_realtime_odometry(self, msg: Odometry, stamp: int) -> None:
+    def on_realtime_odometry(self, odometry: Received, stamp: int) -> None:
         verdict = realtime_stamp_verdict(stamp, self.last_stamp_ns, self.get_clock().now().nanoseconds,
                                          self.max_stamp_age_ns)
         if verdict == 'ok':
@@ -156,7 +161,7 @@ class ControllerNode(Node):
         self.last_accepted = time.monotonic()
         if self.latest_reference is None:
             return
-        state = self.measure(msg)
+        state = self.measure(odometry)
         if state is not None:
             self.publish(stamp, *self.controller.step(state, self.latest_reference))
         else:

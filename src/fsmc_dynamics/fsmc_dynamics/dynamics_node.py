@@ -25,14 +25,14 @@ from sensor_msgs.msg import JointState
 
 from .frames import odometry_array, odometry_from_state
 from .lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
-from .messages import rotor_speeds_message, stamp_ns_of, wrench_input
+from .messages import rotor_speeds_message
 from .mixer import rotor_speeds_from_wrench
 from .model import Quadrotor, initial_state
 from .perturbation import Perturbation
 from .ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                          lean_subscription, qos_for, run_node)
 from .timing import SimClock
-from .wire import odometry_layout
+from .wire import Received, odometry_layout, wrench_reader
 
 MAX_ABS_INPUT = 1e4  # anything beyond is not a command but a corrupted message
 
@@ -85,7 +85,8 @@ class DynamicsNode(Node):
         self.odom_pub = lean_publisher(self, Odometry, 'odom', qos)
         self.odom_wire = odometry_layout(self.child_frame)  # sent pre-serialized: see wire.py
         self.rotor_pub = lean_publisher(self, JointState, 'rotor_speeds', qos)
-        lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos)
+        self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
+        lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos, raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
         self.gate = StartGate(self, wait_for_start, on_open=self.on_gate_open)
@@ -110,22 +111,23 @@ class DynamicsNode(Node):
             speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
             self.rotor_pub.publish(rotor_speeds_message(speeds, stamp, self.child_frame))
 
-    def valid_command(self, msg: WrenchStamped) -> np.ndarray | None:
-        u = wrench_input(msg)
+    def valid_command(self, command: Received) -> np.ndarray | None:
+        u, msg = command.values, command.message
         if not all(math.isfinite(v) and abs(v) < MAX_ABS_INPUT for v in u):
             self.diagnostics.report('bad_command', f'rejected cmd_wrench with non-physical values {u.tolist()}; '
                                     'holding the last good command')
             return None
-        if msg.header.frame_id not in (self.child_frame, ''):
+        if msg is not None and msg.header.frame_id not in (self.child_frame, ''):
             self.diagnostics.report('bad_frame', f'rejected cmd_wrench in frame {msg.header.frame_id!r}, '
                                     f'expected {self.child_frame!r}; holding the last good command')
             return None
         return u
 
-    def on_command(self, msg: WrenchStamped) -> None:
-        if self.gate.hold(self.on_command, msg):
+    def on_command(self, data: bytes) -> None:
+        if self.gate.hold(self.on_command, data):
             return
-        stamp = stamp_ns_of(msg.header.stamp)
+        command = self.cmd_reader.read(data)
+        stamp = command.stamp_ns
         if self.mode == 'realtime':
             verdict = realtime_stamp_verdict(stamp, self.last_command_ns, self.get_clock().now().nanoseconds,
                                              self.max_stamp_age_ns)
@@ -133,7 +135,7 @@ class DynamicsNode(Node):
                 self.diagnostics.report(f'{verdict}_stamp', f'ignored cmd_wrench stamped {stamp} ns ({verdict}); '
                                         'holding the last good command')
                 return
-            u = self.valid_command(msg)
+            u = self.valid_command(command)
             if u is not None:
                 self.last_command_ns = stamp
                 self.last_command_wall = time.monotonic()
@@ -150,7 +152,7 @@ class DynamicsNode(Node):
                 self.diagnostics.report('flood', f'more than {self.repeats.limit} repeated cmd_wrench in '
                                         f'{self.repeats.window:.0f} s; ignored')
             return  # a repeat of an answer already applied
-        u = self.valid_command(msg)
+        u = self.valid_command(command)
         if u is not None:
             self.command = u
         self.vehicle.advance(self.clock_model.time(self.lockstep.tick), self.clock_model.sample_time, self.command)

@@ -148,14 +148,20 @@ def odometry_values(fields: OdometryFields) -> tuple[float, ...]:
 
 def state_from_odometry(fields: OdometryFields) -> np.ndarray:
     """The 12-state of the model from odometry; raises :class:`InvalidMeasurement`."""
-    numbers = odometry_values(fields)
+    return state_from_odometry_numbers(odometry_values(fields))
+
+
+def state_from_odometry_numbers(numbers: Sequence[float]) -> np.ndarray:
+    """:func:`state_from_odometry` of the 13 numbers in ``ODOMETRY_FIELD_NAMES`` order."""
+    numbers = numbers.tolist() if isinstance(numbers, np.ndarray) else list(numbers)
     for name, value in zip(ODOMETRY_FIELD_NAMES, numbers):
         if not math.isfinite(value) or abs(value) > 1e6:
             raise InvalidMeasurement(f'{name} = {value!r} is not a finite, physical value')
-    norm = math.sqrt(sum(v * v for v in fields.orientation))
+    orientation = tuple(numbers[3:7])
+    norm = math.sqrt(sum(v * v for v in orientation))
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise InvalidMeasurement(f'pose.orientation has norm {norm:.6g}, expected a unit quaternion')
-    theta = euler_from_quaternion(fields.orientation)[1]
+    theta = euler_from_quaternion(orientation)[1]
     if abs(math.cos(theta)) < 1e-6:
         raise InvalidMeasurement(f'pitch {theta!r} rad is at the Euler singularity')
     state = np.empty(STATE_SIZE)

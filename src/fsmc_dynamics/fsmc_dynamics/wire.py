@@ -1,5 +1,5 @@
 """Pre-serialized messages: the CDR bytes of a message whose strings never change, with
-only its stamp and numbers rewritten for each send.
+only its stamp and numbers rewritten for each send, and read back the same way.
 
 Profiling the lockstep fleet (README, Performance) showed that building a message in
 Python and converting it for the serializer cost more CPU than sending it. A
@@ -10,19 +10,25 @@ what that calibration finds. rclpy's ``serialize_message`` returns its size esti
 which for some types runs past the end of the CDR (JointState with empty sequences: by 8
 bytes, which rosbags then refuses to read from a bag), so the template is re-serialized
 exactly with rosbags, the bag library, and checked against rclpy's reading (tests).
+
+Receiving is the mirror image: :meth:`WireLayout.decode` reads the stamp and numbers of
+a message whose every other byte (strings, sizes, zero covariances) equals the
+template's, which is what the fleet's own nodes send; anything else is left to rclpy's
+deserializer, so a message from another source is still read and checked in full.
 """
 from __future__ import annotations
 
 from functools import lru_cache
-from typing import Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
-from rclpy.serialization import serialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
-from .frames import OdometryFields
-from .messages import named_values_message, odometry_message, wrench_message
+from .frames import OdometryFields, odometry_values
+from .messages import (named_values_message, odometry_fields, odometry_message, stamp_ns_of, wrench_input,
+                       wrench_message)
 from .timing import split_stamp
 
 _SEC_SENTINEL = 0x5A3C1E27
@@ -94,6 +100,14 @@ class WireLayout:
         self._template = np.frombuffer(data, dtype=np.uint8).copy()
         self._template[self._values] = 0
         self._template[self._stamp] = 0
+        self._sec_offset, self._nanosec_offset = stamp_offsets
+        # the bytes a decoded message must share with the template, as contiguous runs
+        fixed = np.ones(self.size, dtype=bool)
+        fixed[self._values] = False
+        fixed[self._stamp] = False
+        edges = np.flatnonzero(np.diff(np.concatenate(([0], fixed.astype(np.int8), [0]))))
+        self._fixed_runs = tuple(zip(edges[0::2].tolist(), edges[1::2].tolist()))
+        self._template_bytes = self._template.tobytes()
 
     @staticmethod
     def _find(data: bytes, pattern: bytes, what: str) -> int:
@@ -112,6 +126,20 @@ class WireLayout:
             raise ValueError(f'{self.msg_type.__name__}: expected {self.count} values, got shape {values.shape}')
         buffer[self._values] = values.view(np.uint8)
         return buffer.tobytes()
+
+    def decode(self, data: bytes) -> tuple[int, np.ndarray] | None:
+        """(stamp_ns, values in ``fields`` order) of ``data``, or None unless every byte
+        outside the stamp and values equals the template's (then deserialize it in full)."""
+        if len(data) != self.size:
+            return None
+        template = self._template_bytes
+        for start, end in self._fixed_runs:
+            if data[start:end] != template[start:end]:
+                return None
+        buffer = np.frombuffer(data, dtype=np.uint8)
+        sec = int(buffer[self._sec_offset:self._sec_offset + 4].view(np.int32)[0])
+        nanosec = int(buffer[self._nanosec_offset:self._nanosec_offset + 4].view(np.uint32)[0])
+        return sec * 1_000_000_000 + nanosec, buffer[self._values].view(np.float64)
 
 
 ODOMETRY_FIELDS = tuple(f'pose.pose.position.{a}' for a in 'xyz') + tuple(
@@ -134,3 +162,41 @@ def wrench_layout(frame: str) -> WireLayout:
 def named_values_layout(names: Sequence[str], frame: str) -> WireLayout:
     """A JointState of named values in ``position`` (``<ns>/controller_state``)."""
     return WireLayout(named_values_message(names, [0.0] * len(names), 0, frame), ('position',))
+
+
+class Received(NamedTuple):
+    stamp_ns: int
+    values: np.ndarray  # in the layout's ``fields`` order
+    message: Any  # the deserialized message when it did not match the layout, else None
+
+
+class WireReader:
+    """Reads the raw bytes of one topic: the fleet's own messages (laid out as ``layout``)
+    at their offsets, any other through rclpy's deserializer and ``values_of``; the caller
+    checks strings (frames, names) only when ``Received.message`` is not None."""
+
+    def __init__(self, layout: WireLayout, values_of: Callable[[Any], Sequence[float]]) -> None:
+        self.layout = layout
+        self.values_of = values_of
+
+    def read(self, data: bytes) -> Received:
+        decoded = self.layout.decode(data)
+        if decoded is not None:
+            return Received(decoded[0], decoded[1], None)
+        msg = deserialize_message(data, self.layout.msg_type)
+        return Received(stamp_ns_of(msg.header.stamp), np.asarray(self.values_of(msg), dtype=float), msg)
+
+
+def odometry_reader(child_frame: str) -> WireReader:
+    """Raw ``<ns>/odom``: values are the 13 numbers of ``frames.ODOMETRY_FIELD_NAMES``."""
+    return WireReader(odometry_layout(child_frame), lambda msg: odometry_values(odometry_fields(msg)))
+
+
+def wrench_reader(frame: str) -> WireReader:
+    """Raw ``<ns>/cmd_wrench``: values are (u1, u2, u3, u4)."""
+    return WireReader(wrench_layout(frame), wrench_input)
+
+
+def named_values_reader(names: Sequence[str], frame: str) -> WireReader:
+    """Raw named values (``<ns>/controller_state``): values are ``position``."""
+    return WireReader(named_values_layout(names, frame), lambda msg: msg.position)
