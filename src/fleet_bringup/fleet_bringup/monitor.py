@@ -3,8 +3,9 @@
 It subscribes to every vehicle's odometry, command, controller state and reference and
 hands them to a :class:`RecordBuilder` (one row per tick, the input of the metrics). It
 knows how far each vehicle has got, which is how a stalled node is named, and it
-acknowledges on ``/fleet/ack`` the last tick it (and the recorder) holds in full: the
-planner does not run ahead of that, so observers never lose a message.
+acknowledges on ``/fleet/ack`` the last planner tick up to which it (and the recorder)
+holds everything: the planner does not run ahead of that, so observers never lose a
+message.
 """
 from __future__ import annotations
 
@@ -15,8 +16,10 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from fsmc_dynamics.executor import BatchedSubscriptions
 from fsmc_dynamics.messages import stamp_msg
-from fsmc_dynamics.ros_common import ACK_QOS, ACK_TOPIC, READY_QOS, READY_TOPIC, lean_subscription, qos_for
+from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, OBSERVER_BATCH_PERIOD, READY_QOS, READY_TOPIC,
+                                     lean_subscription, qos_for)
 from fsmc_dynamics.wire import named_values_reader, odometry_reader, wrench_reader
 
 from .collect import RecordBuilder
@@ -41,21 +44,24 @@ class FleetMonitor(Node):
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
         qos = qos_for(mode)
         builder = self.builder
-        # odometry, command and state are taken raw and read at the offsets of the fleet's
-        # own messages (fsmc_dynamics.wire), others in full
+        # every message, but in batches (the planner lets observers lag, see
+        # OBSERVER_LAG_TICKS); odometry, command and state are taken raw and read at the
+        # offsets of the fleet's own messages (fsmc_dynamics.wire), others in full
+        batch = BatchedSubscriptions(self, OBSERVER_BATCH_PERIOD, after=self.acknowledge)
         self.readers = {}
         for vehicle in scenario.vehicles:
             name = vehicle.name
             frame = f'{name}/base_link'
             self.readers[name] = (odometry_reader(frame), wrench_reader(frame),
                                   named_values_reader(CONTROLLER_STATE_FIELDS, frame))
-            lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos, raw=True)
-            lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench', lambda m, v=name: self.on_cmd(v, m), qos,
-                              raw=True)
-            lean_subscription(self, JointState, f'/{name}/controller_state', lambda m, v=name: self.on_state(v, m),
-                              qos, raw=True)
-            lean_subscription(self, PoseStamped, f'/{name}/reference_pose',
-                              lambda m, v=name: builder.on_reference(v, m), qos)
+            batch.add(lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos,
+                                        raw=True))
+            batch.add(lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench',
+                                        lambda m, v=name: self.on_cmd(v, m), qos, raw=True))
+            batch.add(lean_subscription(self, JointState, f'/{name}/controller_state',
+                                        lambda m, v=name: self.on_state(v, m), qos, raw=True))
+            batch.add(lean_subscription(self, PoseStamped, f'/{name}/reference_pose',
+                                        lambda m, v=name: builder.on_reference(v, m), qos))
 
     @property
     def ticks(self) -> int:
@@ -84,8 +90,7 @@ class FleetMonitor(Node):
 
     def on_state(self, vehicle: str, data: bytes) -> None:
         state = self.readers[vehicle][2].read(data)
-        if self.builder.add_state(vehicle, state.stamp_ns, state.values):
-            self.acknowledge()
+        self.builder.add_state(vehicle, state.stamp_ns, state.values)
 
     def on_cmd(self, vehicle: str, data: bytes) -> None:
         command = self.readers[vehicle][1].read(data)
@@ -94,16 +99,18 @@ class FleetMonitor(Node):
     def on_odom(self, vehicle: str, data: bytes) -> None:
         odometry = self.readers[vehicle][0].read(data)
         self.builder.add_odometry(vehicle, odometry.stamp_ns, odometry.values)
-        self.acknowledge()
 
     def acknowledge(self) -> None:
-        """Tell the planner the last tick this process (monitor and recorder) holds."""
+        """Tell the planner the last planner tick up to which this process (monitor and
+        recorder) holds everything: it waits on nothing finer, and each ack wakes it."""
         done = self.builder.answered_ticks()
         if self.observer_progress is not None:
             done = min(done, self.observer_progress())
-        if done - 1 > self.acked:
-            self.acked = done - 1
-            self.ack_pub.publish(Clock(clock=stamp_msg(self.scenario.clock.stamp_ns(self.acked))))
+        period = self.scenario.clock.planner_period_ticks
+        held = (done - 1) // period * period
+        if held > self.acked:
+            self.acked = held
+            self.ack_pub.publish(Clock(clock=stamp_msg(self.scenario.clock.stamp_ns(held))))
 
     def expected_subscribers(self, extra: dict[str, int] | None = None) -> dict[str, int]:
         """{topic: subscriptions required}; ``extra`` adds e.g. a recorder's."""

@@ -132,6 +132,16 @@ def cpu_seconds(pid: int) -> float | None:
         return None
 
 
+ORCHESTRATOR = 'fleet (orchestrator: monitor, recorder)'
+
+
+def _cpu_by_process(nodes: list[NodeProcess]) -> dict[str, float | None]:
+    """CPU seconds so far of each node process and of this one."""
+    cpu = {n.name: cpu_seconds(n.pid) for n in nodes if n.process is not None}
+    cpu[ORCHESTRATOR] = cpu_seconds(os.getpid())
+    return cpu
+
+
 def stop_all(nodes: list[NodeProcess]) -> dict[str, int | None]:
     """SIGINT, then SIGTERM, then SIGKILL, to each child by PID; returns exit codes."""
     running = [n for n in nodes if n.process is not None and n.process.poll() is None]
@@ -225,6 +235,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     recorder = None
     exit_code, failure = 0, None
     started = time.monotonic()
+    cpu_at_start: dict[str, float | None] = {}
     try:
         if options.record:
             from .recorder import BagRecorder
@@ -248,6 +259,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         # that cannot hear it yet
         _wait_for_ready(monitor, nodes, scenario, options.mode, interrupted)
         started = time.monotonic()
+        cpu_at_start = _cpu_by_process(nodes)
         _supervise(monitor, nodes, scenario, options, interrupted, env, started)
     except RunFailed as error:
         exit_code, failure = 1, str(error)
@@ -255,7 +267,10 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         exit_code, failure = error.exit_code, f'interrupted by {error}'
     finally:
         wall = time.monotonic() - started
-        cpu = {n.name: cpu_seconds(n.pid) for n in nodes if n.process is not None}
+        cpu_at_end = _cpu_by_process(nodes)
+        cpu = {name: value for name, value in cpu_at_end.items() if name != ORCHESTRATOR}
+        cpu_run = {name: round(value - cpu_at_start[name], 3) for name, value in cpu_at_end.items()
+                   if value is not None and cpu_at_start.get(name) is not None}
         if failure is None:  # the fleet is idle at its last tick: let in-flight messages land
             _drain(monitor, recorder)
         codes = stop_all(nodes)  # interrupted or failed: stop the children first
@@ -271,7 +286,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
             signal.signal(sig, handler)
     record = monitor.build_record(wall)
     summary = {'exit_codes': codes, 'domain_id': domain, 'failure': failure, 'mode': options.mode,
-               'cpu_s': cpu, 'layout': options.layout,
+               'cpu_s': cpu, 'cpu_s_run': cpu_run, 'layout': options.layout,
                'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts}}
     if record.leader.time.size > 1:
         metrics = write_report(record, scenario, out, extra={'run': summary, **options.extra})

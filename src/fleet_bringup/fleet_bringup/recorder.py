@@ -21,7 +21,9 @@ from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, Qo
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from fsmc_dynamics.ros_common import CLOCK_QOS, DIAGNOSTICS_QOS, LOCKSTEP_QOS, REALTIME_QOS, lean_subscription
+from fsmc_dynamics.executor import BatchedSubscriptions
+from fsmc_dynamics.ros_common import (CLOCK_QOS, DIAGNOSTICS_QOS, LOCKSTEP_QOS, OBSERVER_BATCH_PERIOD, REALTIME_QOS,
+                                     lean_subscription)
 
 VEHICLE_TOPICS = {'odom': 'nav_msgs/msg/Odometry', 'cmd_wrench': 'geometry_msgs/msg/WrenchStamped',
                   'reference_pose': 'geometry_msgs/msg/PoseStamped', 'rotor_speeds': 'sensor_msgs/msg/JointState',
@@ -80,11 +82,12 @@ class BagRecorder:
         self.lock = threading.Lock()
         self.closed = False
         data_qos = LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
+        batch = BatchedSubscriptions(self.node, OBSERVER_BATCH_PERIOD)  # as the monitor: every message, in batches
         for topic, msgtype in self.types.items():
             qos = CLOCK_QOS if topic == '/clock' else DIAGNOSTICS_QOS if topic == '/diagnostics' else data_qos
             message_class = self._message_class(msgtype)
-            lean_subscription(self.node, message_class, topic, lambda raw, t=topic: self.on_message(t, raw), qos,
-                              raw=True)
+            batch.add(lean_subscription(self.node, message_class, topic, lambda raw, t=topic: self.on_message(t, raw),
+                                        qos, raw=True))
 
     @staticmethod
     def _message_class(msgtype: str):

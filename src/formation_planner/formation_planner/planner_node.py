@@ -22,13 +22,14 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_array, state_from_odometry_numbers
 from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, realtime_stamp_verdict
 from fsmc_dynamics.messages import pose_message, stamp_msg, stamp_ns_of
-from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, DiagnosticsReporter, StartGate, lean_publisher,
-                                     lean_subscription, qos_for, run_node)
+from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, OBSERVER_LAG_TICKS, DiagnosticsReporter,
+                                     StartGate, lean_publisher, lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 from fsmc_dynamics.wire import Received, odometry_reader
 
@@ -99,15 +100,19 @@ class PlannerNode(Node):
                                for v in self.vehicles}
         self.clock_pub = lean_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
-        # taken raw and read at the template's offsets (see fsmc_dynamics.wire): the planner
-        # takes every tick's odometry and uses one in ten
+        # taken raw and read at the template's offsets (see fsmc_dynamics.wire); in lockstep
+        # only the newest is kept: a vehicle blocked at a planner tick sent that one last
         self.odom_readers = {v: odometry_reader(f'{v}/base_link') for v in self.vehicles}
+        odom_qos = QoSProfile(depth=1, reliability=qos.reliability, durability=qos.durability,
+                              history=qos.history) if self.mode == 'lockstep' else qos
         for vehicle in self.vehicles:
-            lean_subscription(self, Odometry, f'/{vehicle}/odom',
-                              lambda data, v=vehicle: self.on_odometry(v, data), qos, raw=True)
+            lean_subscription(self, Odometry, f'/{vehicle}/odom', lambda data, v=vehicle: self.on_odometry(v, data),
+                              odom_qos, raw=True)
         self.acked_ns = -1
         self.plan_pending = False
         self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'
+        period = self.clock_model.planner_period_ticks
+        self.observer_lag = max(period, OBSERVER_LAG_TICKS // period * period)  # a planner tick
         if self.wait_for_observers:
             self.create_subscription(ClockMsg, ACK_TOPIC, self.on_ack, ACK_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -165,10 +170,12 @@ class PlannerNode(Node):
                 self.publish(stamp, self.barrier.done[self.clock_model.tick_of(stamp)], clock=False)
 
     def observers_caught_up(self) -> bool:
-        """Observers must hold every message up to the previous planner tick."""
+        """Observers must hold every message up to ``observer_lag`` ticks back: their
+        readers keep twice that (the lockstep QoS depth), so nothing is lost, and a
+        monitor that falls behind for a moment does not stop the fleet."""
         if not self.wait_for_observers:
             return True
-        previous = self.barrier.tick - self.clock_model.planner_period_ticks
+        previous = self.barrier.tick - self.observer_lag
         return previous < 0 or self.acked_ns >= self.clock_model.stamp_ns(previous)
 
     def on_ack(self, msg: ClockMsg) -> None:

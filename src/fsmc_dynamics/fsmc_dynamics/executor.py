@@ -13,6 +13,7 @@ SingleThreadedExecutor instead (the baseline of ``make bench``).
 """
 from __future__ import annotations
 
+import inspect
 import os
 import threading
 from contextlib import ExitStack
@@ -21,6 +22,7 @@ from typing import Callable, Optional
 from rclpy.exceptions import InvalidHandle
 from rclpy.executors import Executor, ExternalShutdownException, ShutdownException, TimeoutException
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.subscription import Subscription
 from rclpy.utilities import timeout_sec_to_nsec
 
 
@@ -36,6 +38,59 @@ def make_executor(context=None) -> Executor:
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor(context=context)
     return LeanExecutor(context=context)
+
+
+def take_and_run(subscription) -> bool:
+    """Take one message of ``subscription`` and run its (plain) callback; False if none
+    was waiting. rclpy's executors wrap each callback in a coroutine; this does not."""
+    try:
+        with subscription.handle:
+            taken = subscription.handle.take_message(subscription.msg_type, subscription.raw)
+    except InvalidHandle:  # destroyed meanwhile
+        return False
+    if taken is None:
+        return False
+    if subscription._callback_type is Subscription.CallbackType.MessageOnly:
+        result = subscription.callback(taken[0])
+    else:
+        result = subscription.callback(*taken)
+    if inspect.iscoroutine(result):
+        result.close()
+        raise AsyncCallbackError('LeanExecutor runs plain callbacks only; use rclpy.executors.SingleThreadedExecutor '
+                                 'for coroutine callbacks')
+    return True
+
+
+class BatchedSubscriptions:
+    """Subscriptions read in batches: :class:`LeanExecutor` does not wake for them, and a
+    timer of ``period`` wall seconds takes every queued message and runs its callback.
+    For an observer that must see every message but not at once (the run's monitor): a
+    wake-up costs more than taking and reading a message. Under another executor the
+    subscriptions are also served one by one as usual; each message is taken once."""
+
+    def __init__(self, node, period: float, after: Callable[[], None] | None = None) -> None:
+        from rclpy.clock import Clock, ClockType
+        self.subscriptions: list = []
+        self.after = after  # run after each batch
+        self.timer = node.create_timer(period, self._on_timer, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _on_timer(self) -> None:
+        self.drain()
+        if self.after is not None:
+            self.after()
+
+    def add(self, subscription):
+        subscription.fleet_batched = os.environ.get('FLEET_BATCH') != '0' 
+        self.subscriptions.append(subscription)
+        return subscription
+
+    def drain(self) -> int:
+        """Run every queued message; returns how many."""
+        count = 0
+        for subscription in self.subscriptions:
+            while take_and_run(subscription):
+                count += 1
+        return count
 
 
 class AsyncCallbackError(RuntimeError):
@@ -150,7 +205,7 @@ class LeanExecutor(Executor):
                 _run(self._take_timer(timer))
         for subscription in subscriptions:
             if subscription.handle.pointer in ready_subscriptions:
-                _run(self._take_subscription(subscription))
+                take_and_run(subscription)
         for service in services:
             if service.handle.pointer in ready_services:
                 _run(self._take_service(service))
@@ -170,7 +225,8 @@ class LeanExecutor(Executor):
         with self._context.handle:
             wait_set = _rclpy.WaitSet(*counts, self._context.handle)
             for entity in subscriptions:
-                wait_set.add_subscription(entity.handle)
+                if not getattr(entity, 'fleet_batched', False):
+                    wait_set.add_subscription(entity.handle)
             for entity in guards:
                 wait_set.add_guard_condition(entity.handle)
             for entity in timers:
