@@ -12,9 +12,12 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     results = json.loads((tmp_path / 'results.json').read_text())
     for key in ('offline_single_rtf', 'ga_candidates_per_s', 'ga_candidates_per_s_one_at_a_time', 'ga_batch_speedup',
                 'lockstep_formation_rtf', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'cpu_s_per_process',
-                'lockstep_rtf_by_followers', 'lockstep_formation_rtf_rclpy_executor', 'lean_executor_speedup'):
+                'lockstep_rtf_by_followers', 'lockstep_formation_rtf_rclpy_executor', 'lean_executor_speedup',
+                'cpu_s_per_sim_s'):
         assert key in results, key
     assert results['offline_single_rtf'] > 0.5
     assert results["ga_candidates_per_s"] > 0 and results["ga_batch_speedup"] > 0
     assert all(cpu and cpu > 0 for cpu in results['cpu_s_per_process'].values())
+    assert any(name.startswith('fleet (orchestrator') for name in results['cpu_s_per_process'])
+    assert results['cpu_s_per_sim_s'] > 0
     assert 'offline_single_rtf' in output

@@ -13,7 +13,7 @@ from std_msgs.msg import Int32
 
 from conftest import pid_alive
 from helpers import BIN
-from fsmc_dynamics.executor import LeanExecutor
+from fsmc_dynamics.executor import BatchedSubscriptions, LeanExecutor
 
 
 @pytest.fixture
@@ -129,3 +129,55 @@ def test_fleet_executor_chooses_the_executor(monkeypatch, context):
         make_executor(context)
     monkeypatch.delenv('FLEET_EXECUTOR')
     assert isinstance(make_executor(context), LeanExecutor)
+
+
+@pytest.mark.parametrize('executor_class', [LeanExecutor, SingleThreadedExecutor])
+def test_batched_subscriptions_see_every_message_once_and_in_order(executor_class, context):
+    """The LeanExecutor serves them only from the batch timer; rclpy's executor may also
+    serve them one by one: either way each message arrives once, in order."""
+    received, from_batch, batches = [], [], []
+    observer = rclpy.create_node('batched_observer', context=context)
+    batch = BatchedSubscriptions(observer, 0.05, after=lambda: batches.append(len(received)))
+    draining = [False]
+    drain = batch.drain
+
+    def watched_drain():
+        draining[0] = True
+        try:
+            return drain()
+        finally:
+            draining[0] = False
+
+    batch.drain = watched_drain
+
+    def on_message(msg):
+        received.append(msg.data)
+        from_batch.append(draining[0])
+
+    batch.add(observer.create_subscription(Int32, 'burst', on_message, 200))
+    sender = rclpy.create_node('burst_sender', context=context)
+    publisher = sender.create_publisher(Int32, 'burst', 200)
+    executor = executor_class(context=context)
+    executor.add_node(observer)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
+    try:
+        deadline = time.monotonic() + 10
+        while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        for value in range(100):
+            publisher.publish(Int32(data=value))
+            if value % 10 == 0:
+                time.sleep(0.01)
+        while len(received) < 100 and time.monotonic() < deadline:
+            time.sleep(0.02)
+        time.sleep(0.2)
+        assert received == list(range(100))
+        assert batches, 'the batch timer never ran'
+        if executor_class is LeanExecutor:
+            assert all(from_batch), 'the LeanExecutor woke for a batched subscription'
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=5)
+        observer.destroy_node()
+        sender.destroy_node()

@@ -1,5 +1,7 @@
-from fsmc_dynamics.lockstep import (BurstMeter, ControllerLockstep, DynamicsLockstep, PlannerBarrier,
-                                    StampSpacing, realtime_stamp_verdict)
+import pytest
+
+from fsmc_dynamics.lockstep import (BurstMeter, ControllerLockstep, DynamicsLockstep, PlannerBarrier, StampSpacing,
+                                    acknowledged_planner_tick, observer_lag_ticks, realtime_stamp_verdict)
 from fsmc_dynamics.timing import SimClock
 
 CLOCK = SimClock(1_000_000, planner_period_ticks=10)
@@ -89,3 +91,17 @@ def test_stamp_spacing_is_the_mean_over_its_window():
     assert [spacing.add(t) for t in (0, 10, 20)] == [None, None, None]
     assert spacing.add(30) == 10.0
     assert spacing.add(100) == (100 - 10) / 3
+
+
+def test_observers_may_lag_whole_planner_periods_within_half_their_history():
+    assert observer_lag_ticks(10, 200) == 100  # the paper formation: 2 ms ticks, 20 ms planner period
+    assert observer_lag_ticks(20, 200) == 100
+    assert observer_lag_ticks(30, 200) == 90  # whole periods only
+    assert observer_lag_ticks(150, 200) == 150  # never less than one period
+    with pytest.raises(ValueError, match='planner_period_ticks'):
+        observer_lag_ticks(0, 200)
+
+
+def test_acknowledged_tick_is_the_newest_planner_tick_held_in_full():
+    # holding ticks 0..held-1, planner period 10
+    assert [acknowledged_planner_tick(held, 10) for held in (0, 1, 10, 11, 20, 25)] == [-1, 0, 0, 10, 10, 20]

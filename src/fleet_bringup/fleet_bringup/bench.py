@@ -4,8 +4,8 @@ Writes ``OUT/results.json`` and prints a table. Figures:
 * ``offline_single_rtf``: the 50 s paper_single scenario offline, simulated s per wall s;
 * ``ga_candidates_per_s``: batch evaluation of a population against one candidate at a
   time (ratio = batch speed-up), and the projected wall time of the paper's GA;
-* ``lockstep_formation_rtf`` with tick latencies and CPU per process for the distributed
-  paper formation, in the per-node, per-vehicle and single-process layouts, and per-node
+* ``lockstep_formation_rtf`` with tick latencies and CPU per process (during the run, the
+  orchestrator's monitor included) for the distributed paper formation, in the per-node, per-vehicle and single-process layouts, and per-node
   on rclpy's SingleThreadedExecutor (ratio = the LeanExecutor's speed-up);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
 """
@@ -106,12 +106,15 @@ def main(argv=None) -> int:
     layouts = {}
     for layout in ('per-node',) if args.quick else ('per-node', 'per-vehicle', 'single'):
         metrics = fleet_run('paper_formation', duration, out / f'formation_{layout}', layout)
+        cpu = metrics['run']['cpu_s_run']  # during the timed run, start-up excluded
         layouts[layout] = {'rtf': metrics['realtime_factor'], 'tick_latency_ms_median': metrics.get('tick_latency_ms_median'),
-                           'tick_latency_ms_p99': metrics.get('tick_latency_ms_p99'), 'cpu_s': metrics['run']['cpu_s']}
+                           'tick_latency_ms_p99': metrics.get('tick_latency_ms_p99'), 'cpu_s': cpu,
+                           'cpu_s_per_sim_s': sum(cpu.values()) / metrics['duration']}
     results['lockstep_formation_rtf'] = layouts['per-node']['rtf']
     results['tick_latency_ms_median'] = layouts['per-node']['tick_latency_ms_median']
     results['tick_latency_ms_p99'] = layouts['per-node']['tick_latency_ms_p99']
     results['cpu_s_per_process'] = layouts['per-node']['cpu_s']
+    results['cpu_s_per_sim_s'] = layouts['per-node']['cpu_s_per_sim_s']
     results['lockstep_layouts'] = layouts
     # the same run on rclpy's SingleThreadedExecutor, side by side
     baseline = fleet_run('paper_formation', duration, out / 'formation_rclpy_executor', 'per-node', 'rclpy')
@@ -134,7 +137,8 @@ def main(argv=None) -> int:
             ('ga paper config projected [s]', results['ga_paper_config_projected_wall_s'], 'goal <= 900 s'),
             ('lockstep_formation_rtf', results['lockstep_formation_rtf'], 'x real time (goal >= 1)'),
             ('tick_latency_ms_median', results['tick_latency_ms_median'], f"p99 {results['tick_latency_ms_p99']:.2f} ms")]
-    rows += [(f'layout {k} rtf', v['rtf'], '') for k, v in layouts.items()]
+    rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'], '2 cores: 1.0x needs <= 2')]
+    rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}") for k, v in layouts.items()]
     rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
               f"LeanExecutor {results['lean_executor_speedup']:.2f}x faster")]
     rows += [(f'followers {n} rtf', v, f"cost/vehicle x{results['lockstep_cost_per_vehicle_ratio'][n]:.2f}")

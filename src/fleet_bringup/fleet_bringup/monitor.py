@@ -17,6 +17,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from fsmc_dynamics.executor import BatchedSubscriptions
+from fsmc_dynamics.lockstep import acknowledged_planner_tick
 from fsmc_dynamics.messages import stamp_msg
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, OBSERVER_BATCH_PERIOD, READY_QOS, READY_TOPIC,
                                      lean_subscription, qos_for)
@@ -45,7 +46,7 @@ class FleetMonitor(Node):
         qos = qos_for(mode)
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
-        # OBSERVER_LAG_TICKS); odometry, command and state are taken raw and read at the
+        # lockstep.observer_lag_ticks); odometry, command and state are taken raw and read at the
         # offsets of the fleet's own messages (fsmc_dynamics.wire), others in full
         batch = BatchedSubscriptions(self, OBSERVER_BATCH_PERIOD, after=self.acknowledge)
         self.readers = {}
@@ -106,8 +107,7 @@ class FleetMonitor(Node):
         done = self.builder.answered_ticks()
         if self.observer_progress is not None:
             done = min(done, self.observer_progress())
-        period = self.scenario.clock.planner_period_ticks
-        held = (done - 1) // period * period
+        held = acknowledged_planner_tick(done, self.scenario.clock.planner_period_ticks)
         if held > self.acked:
             self.acked = held
             self.ack_pub.publish(Clock(clock=stamp_msg(self.scenario.clock.stamp_ns(held))))

@@ -26,9 +26,9 @@ from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_array, state_from_odometry_numbers
-from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, realtime_stamp_verdict
+from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
 from fsmc_dynamics.messages import pose_message, stamp_msg, stamp_ns_of
-from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, OBSERVER_LAG_TICKS, DiagnosticsReporter,
+from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, LOCKSTEP_QOS, DiagnosticsReporter,
                                      StartGate, lean_publisher, lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 from fsmc_dynamics.wire import Received, odometry_reader
@@ -111,8 +111,7 @@ class PlannerNode(Node):
         self.acked_ns = -1
         self.plan_pending = False
         self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'
-        period = self.clock_model.planner_period_ticks
-        self.observer_lag = max(period, OBSERVER_LAG_TICKS // period * period)  # a planner tick
+        self.observer_lag = observer_lag_ticks(self.clock_model.planner_period_ticks, LOCKSTEP_QOS.depth)
         if self.wait_for_observers:
             self.create_subscription(ClockMsg, ACK_TOPIC, self.on_ack, ACK_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -170,8 +169,8 @@ class PlannerNode(Node):
                 self.publish(stamp, self.barrier.done[self.clock_model.tick_of(stamp)], clock=False)
 
     def observers_caught_up(self) -> bool:
-        """Observers must hold every message up to ``observer_lag`` ticks back: their
-        readers keep twice that (the lockstep QoS depth), so nothing is lost, and a
+        """Observers must hold every message up to ``observer_lag`` ticks back
+        (:func:`~fsmc_dynamics.lockstep.observer_lag_ticks`): nothing is lost, and a
         monitor that falls behind for a moment does not stop the fleet."""
         if not self.wait_for_observers:
             return True

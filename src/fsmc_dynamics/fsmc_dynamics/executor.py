@@ -80,7 +80,7 @@ class BatchedSubscriptions:
             self.after()
 
     def add(self, subscription):
-        subscription.fleet_batched = os.environ.get('FLEET_BATCH') != '0' 
+        subscription.fleet_batched = True
         self.subscriptions.append(subscription)
         return subscription
 

@@ -123,6 +123,24 @@ class PlannerBarrier:
         return self.tick >= self.ticks
 
 
+def observer_lag_ticks(planner_period_ticks: int, history_depth: int) -> int:
+    """How far behind the planner the run's observers may be (ticks): a whole number of
+    planner periods within half their readers' history (so none of their messages is
+    overwritten before it is read), and at least one period."""
+    if planner_period_ticks < 1 or history_depth < 1:
+        raise ValueError(f'planner_period_ticks and history_depth must be >= 1, got '
+                         f'{planner_period_ticks!r}, {history_depth!r}')
+    return max(planner_period_ticks, history_depth // 2 // planner_period_ticks * planner_period_ticks)
+
+
+def acknowledged_planner_tick(held_ticks: int, planner_period_ticks: int) -> int:
+    """The newest planner tick up to which an observer holding ticks ``0 .. held_ticks-1``
+    holds everything (-1: not even tick 0): what it acknowledges on ``/fleet/ack``."""
+    if held_ticks <= 0:
+        return -1
+    return (held_ticks - 1) // planner_period_ticks * planner_period_ticks
+
+
 def realtime_stamp_verdict(stamp_ns: int, last_ns: int | None, now_ns: int, max_age_ns: int) -> str:
     """Realtime mode: 'ok', 'future' or 'stale' (more than ``max_age_ns`` from this node's
     clock), 'duplicate' or 'out_of_order' (against the last accepted stamp)."""

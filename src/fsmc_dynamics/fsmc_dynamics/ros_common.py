@@ -17,8 +17,6 @@ from .model import QuadrotorParams
 # of bursts. Realtime traffic would rather drop than queue.
 LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                           depth=200, durability=DurabilityPolicy.VOLATILE)
-# how far (ticks) the run's observers may lag behind the planner: half their history
-OBSERVER_LAG_TICKS = LOCKSTEP_QOS.depth // 2
 # wall seconds between an observer's batches (executor.BatchedSubscriptions)
 OBSERVER_BATCH_PERIOD = 0.002
 REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
