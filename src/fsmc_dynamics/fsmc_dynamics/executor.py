@@ -122,6 +122,9 @@ class LeanExecutor(Executor):
         self._entities_key: tuple = ()
         self._entities_stack: ExitStack | None = None
         self._entities: tuple = ()
+        self._entities_dirty = True
+        self._wait_set = None
+        self._guard_pointer = self._guard.handle.pointer
         # held while the entities are in use (gathered, waited on); shutdown() from another
         # thread takes it before letting the handles go
         self._entities_lock = threading.Lock()
@@ -157,6 +160,8 @@ class LeanExecutor(Executor):
         if self._entities_stack is not None:
             self._entities_stack.close()  # lets destroyed entities go
         self._entities_stack, self._entities, self._entities_key = None, (), ()
+        self._entities_dirty = True
+        self._wait_set = None
 
     @staticmethod
     def _node_entities(node) -> tuple:
@@ -164,6 +169,11 @@ class LeanExecutor(Executor):
         return (node.subscriptions, node.timers, node.services, node.clients, node.guards, node.waitables)
 
     def _gather_entities(self) -> tuple:
+        """The entities to wait on, gathered again only after the executor's guard
+        condition fired (rclpy triggers it whenever a node gains or loses an entity)."""
+        if not self._entities_dirty and self._entities_stack is not None:
+            return self._entities
+        self._entities_dirty = False
         nodes = self.get_nodes()
         key = tuple(id(entity) for node in nodes for group in self._node_entities(node) for entity in group)
         if key == self._entities_key and self._entities_stack is not None:
@@ -189,7 +199,11 @@ class LeanExecutor(Executor):
                                            extra.num_clients, extra.num_services, extra.num_events)):
                 counts[index] += value
         self._entities_stack, self._entities_key = stack, key
-        self._entities = (subscriptions, timers, services, clients, guards, waitables, counts)
+        with self._context.handle:  # reused: cleared and refilled on every wake-up
+            self._wait_set = _rclpy.WaitSet(*counts, self._context.handle)
+        # (handle, its pointer, entity) once, not through properties on every wake-up
+        self._entities = tuple([(e.handle, e.handle.pointer, e) for e in group]
+                               for group in (subscriptions, timers, services, clients, guards)) + (waitables,)
         return self._entities
 
     def _wait_and_run(self, timeout_sec: Optional[float]) -> None:
@@ -198,43 +212,46 @@ class LeanExecutor(Executor):
                 raise ShutdownException()
             entities = self._gather_entities()
             ready = self._wait(entities, timeout_sec)
-        subscriptions, timers, services, clients, guards, waitables, _ = entities
+        subscriptions, timers, services, clients, guards, waitables = entities
         ready_timers, ready_subscriptions, ready_services, ready_clients, ready_guards, ready_waitables = ready
-        for timer in timers:
-            if timer.handle.pointer in ready_timers and timer.handle.is_timer_ready():
+        if self._guard_pointer in ready_guards:
+            self._entities_dirty = True
+        for handle, pointer, timer in timers:
+            if pointer in ready_timers and handle.is_timer_ready():
                 _run(self._take_timer(timer))
-        for subscription in subscriptions:
-            if subscription.handle.pointer in ready_subscriptions:
+        for _, pointer, subscription in subscriptions:
+            if pointer in ready_subscriptions:
                 take_and_run(subscription)
-        for service in services:
-            if service.handle.pointer in ready_services:
+        for _, pointer, service in services:
+            if pointer in ready_services:
                 _run(self._take_service(service))
-        for client in clients:
-            if client.handle.pointer in ready_clients:
+        for _, pointer, client in clients:
+            if pointer in ready_clients:
                 _run(self._take_client(client))
-        for guard in guards[2:]:
-            if guard.handle.pointer in ready_guards and guard.callback is not None:
+        for _, pointer, guard in guards[2:]:
+            if pointer in ready_guards and guard.callback is not None:
                 _run(self._take_guard_condition(guard))
         for waitable in ready_waitables:
             _run(self._take_waitable(waitable))
 
     def _wait(self, entities: tuple, timeout_sec: Optional[float]) -> tuple:
-        subscriptions, timers, services, clients, guards, waitables, counts = entities
+        subscriptions, timers, services, clients, guards, waitables = entities
         if not self._context.ok():
             raise ExternalShutdownException()
         with self._context.handle:
-            wait_set = _rclpy.WaitSet(*counts, self._context.handle)
-            for entity in subscriptions:
+            wait_set = self._wait_set
+            wait_set.clear_entities()
+            for handle, _, entity in subscriptions:
                 if not getattr(entity, 'fleet_batched', False):
-                    wait_set.add_subscription(entity.handle)
-            for entity in guards:
-                wait_set.add_guard_condition(entity.handle)
-            for entity in timers:
-                wait_set.add_timer(entity.handle)
-            for entity in clients:
-                wait_set.add_client(entity.handle)
-            for entity in services:
-                wait_set.add_service(entity.handle)
+                    wait_set.add_subscription(handle)
+            for handle, _, _ in guards:
+                wait_set.add_guard_condition(handle)
+            for handle, _, _ in timers:
+                wait_set.add_timer(handle)
+            for handle, _, _ in clients:
+                wait_set.add_client(handle)
+            for handle, _, _ in services:
+                wait_set.add_service(handle)
             for waitable in waitables:
                 waitable.add_to_wait_set(wait_set)
             wait_set.wait(timeout_sec_to_nsec(timeout_sec))
@@ -243,6 +260,7 @@ class LeanExecutor(Executor):
             if not self._context.ok():
                 raise ExternalShutdownException()
             return (set(wait_set.get_ready_entities('timer')), set(wait_set.get_ready_entities('subscription')),
-                    set(wait_set.get_ready_entities('service')), set(wait_set.get_ready_entities('client')),
+                    set(wait_set.get_ready_entities('service')) if services else (),
+                    set(wait_set.get_ready_entities('client')) if clients else (),
                     set(wait_set.get_ready_entities('guard_condition')),
-                    [w for w in waitables if w.is_ready(wait_set)])
+                    [w for w in waitables if w.is_ready(wait_set)] if waitables else ())

@@ -77,6 +77,18 @@ def lean_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfil
                                     event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
 
+def drop_qos_event_handlers(node: Node) -> None:
+    """Remove the QoS-event handlers rclpy gives endpoints by default (a node's own
+    /parameter_events publisher, say): each is a waitable an executor checks on every
+    wake-up, four per node. The fleet's endpoints have none (see ``lean_subscription``);
+    a mismatched QoS shows as an endpoint its start gate never sees matched."""
+    for endpoint in (*node.publishers, *node.subscriptions):
+        for handler in endpoint.event_handlers:
+            node.remove_waitable(handler)
+            handler.destroy()
+        endpoint.event_handlers = []
+
+
 def qos_for(mode: str) -> QoSProfile:
     return LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
 
@@ -252,6 +264,7 @@ def run_nodes(factories, args=None) -> None:
     try:
         for factory in factories:
             nodes.append(factory())
+            drop_qos_event_handlers(nodes[-1])
             executor.add_node(nodes[-1])
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
