@@ -25,7 +25,7 @@ from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_mo
 from fsmc_dynamics.timing import SimClock
 from fsmc_dynamics.wire import Received, named_values_layout, odometry_reader, wrench_layout
 
-from .fsmc import CONTROLLER_STATE_FIELDS, ControllerConfig, FsmcController
+from .fsmc import CONTROLLER_STATE_FIELDS, SAFE_MODE_COLUMN, ControllerConfig, FsmcController
 
 
 
@@ -163,30 +163,27 @@ class ControllerNode(Node):
             return
         state = self.measure(odometry)
         if state is not None:
-            self.publish(stamp, *self.controller.step(state, self.latest_reference))
+            self.publish(stamp, *self.controller.step_row(state, self.latest_reference))
         else:
             self.publish(stamp, self.safe_command, None)
 
     def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> None:
         stamp = self.clock_model.stamp_ns(tick)
         if state is None:  # bad measurement: answer with the documented safe command
-            u, diag = self.safe_command, None
+            u, row = self.safe_command, None
         else:
-            u, diag = self.controller.step(state, reference, self.clock_model.time(tick))
-            if diag['safe_mode']:
+            u, row = self.controller.step_row(state, reference)
+            if row[SAFE_MODE_COLUMN]:
                 self.diagnostics.report('safe_mode', 'controller output not finite; safe command sent')
-        msg = self.publish(stamp, u, diag)
+        msg = self.publish(stamp, u, row)
         self.lockstep.answered(tick, msg)
 
-    def publish(self, stamp: int, u: np.ndarray, diag: dict | None) -> bytes:
-        """Send the command and the controller state; returns the command as sent."""
+    def publish(self, stamp: int, u: np.ndarray, row: np.ndarray | None) -> bytes:
+        """Send the command and the controller state (``row`` in CONTROLLER_STATE_FIELDS
+        order; None: no valid step); returns the command as sent."""
         msg = self.cmd_wire.encode(stamp, u)
         self.cmd_pub.publish(msg)
-        if diag is None:
-            values = self.safe_state_values
-        else:
-            values = self.controller.last_diagnostics[0]  # CONTROLLER_STATE_FIELDS order
-        self.state_pub.publish(self.state_wire.encode(stamp, values))
+        self.state_pub.publish(self.state_wire.encode(stamp, self.safe_state_values if row is None else row))
         return msg
 
 

@@ -442,16 +442,27 @@ class FsmcController:
         self.attitude_filter = SecondOrderFilter(config.attitude_filter_bandwidth,
                                                  config.attitude_filter_damping, h, batch * 2)
         self.initialised = np.zeros(batch, dtype=bool)
+        self._kernel_key: tuple = ()
+        self._kernel_args: tuple = ()
         self._constants = model_constants(params)
         self._u_low, self._u_high = params.input_limits
         self._safe = params.safe_input
         self.last_diagnostics = np.zeros((batch, len(CONTROLLER_STATE_FIELDS)))
 
     def kernel_arguments(self) -> tuple:
-        """Everything :func:`controller_member_step` needs after (b, states, references)."""
-        batch = self.batch
+        """Everything :func:`controller_member_step` needs after (b, states, references);
+        built again only when one of the state arrays was replaced (it costs as much as
+        the control law)."""
         ref = self.reference_filter.kernel_arrays()
         att = self.attitude_filter.kernel_arrays()
+        fractional = self.fractional.kernel_arrays()
+        key = tuple(map(id, (*ref, *att, *fractional, self.initialised)))
+        if key != self._kernel_key:
+            self._kernel_key, self._kernel_args = key, self._build_kernel_arguments(ref, att)
+        return self._kernel_args
+
+    def _build_kernel_arguments(self, ref: tuple, att: tuple) -> tuple:
+        batch = self.batch
         by_member = [(batch, 4), (batch, 4), (batch, 4, 2, 2), (batch, 4, 2), (batch, 4), (batch, 4)]
         ref = [array.reshape(shape) for array, shape in zip(ref, by_member)]
         att = [array.reshape((batch, 2) + shape[2:]) for array, shape in zip(att, by_member)]
@@ -489,6 +500,18 @@ class FsmcController:
         if single:
             return commands[0], {key: value[0] for key, value in diag.items()}
         return commands, diag
+
+    def step_row(self, state: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One vehicle's step without the diagnostics dict (the controller node's path):
+        (command (4,), its ``CONTROLLER_STATE_FIELDS`` row, a view of ``last_diagnostics``)."""
+        if self.batch != 1:
+            raise ValueError(f'step_row: a controller of one vehicle, this one has {self.batch}')
+        states = np.asarray(state, dtype=float).reshape(1, 12)
+        references = np.asarray(reference, dtype=float).reshape(1, 4)
+        self.reserve(1)
+        commands = np.empty((1, 4))
+        controller_step_kernel(states, references, *self.kernel_arguments(), commands, self.last_diagnostics)
+        return commands[0], self.last_diagnostics[0]
 
     def law(self, state: np.ndarray, reference: np.ndarray, fractional) -> tuple[np.ndarray, np.ndarray]:
         """The raw command and raw attitude reference of a single member with D^alpha from
