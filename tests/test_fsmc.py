@@ -160,3 +160,21 @@ def test_bad_controller_config_names_the_key(spec, fragment):
 def test_pd_gains_reject_negative():
     with pytest.raises(ConfigError, match='kd_y'):
         PdGains(kd_y=-1.0)
+
+
+@pytest.mark.parametrize('method, memory', [('oustaloup', 2000), ('grunwald_letnikov', None)])
+def test_step_row_equals_step(method, memory):
+    """The node's fast path gives step's numbers; with full-memory Grunwald-Letnikov the
+    history is reallocated past 1024 samples, and the cached kernel arguments follow."""
+    h = 0.001
+    config = ControllerConfig(sample_time=h, fractional_method=method, gl_memory=memory)
+    by_step, by_row = FsmcController(PARAMS, config), FsmcController(PARAMS, config)
+    vehicle = Quadrotor(PARAMS, initial_state((0.0, 0.0, 0.0)))
+    reference = np.array([0.5, -0.5, 1.0, 0.2])
+    for k in range(1300):
+        state = measured_state(vehicle.state)
+        u, diag = by_step.step(state, reference)
+        u_row, row = by_row.step_row(state, reference)
+        assert np.array_equal(u, u_row) and np.array_equal(by_step.last_diagnostics[0], row, equal_nan=True)
+        vehicle.advance(k * h, h, u)
+    assert np.all(np.isfinite(vehicle.state)) and vehicle.state[2] > 0.3  # it flew

@@ -503,7 +503,8 @@ class FsmcController:
 
     def step_row(self, state: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One vehicle's step without the diagnostics dict (the controller node's path):
-        (command (4,), its ``CONTROLLER_STATE_FIELDS`` row, a view of ``last_diagnostics``)."""
+        the command (4,) and its ``CONTROLLER_STATE_FIELDS`` row (a view of
+        ``last_diagnostics``). Same numbers as :meth:`step` (test)."""
         if self.batch != 1:
             raise ValueError(f'step_row: a controller of one vehicle, this one has {self.batch}')
         states = np.asarray(state, dtype=float).reshape(1, 12)
