@@ -2,11 +2,13 @@
 import json
 import sys
 
+from fleet_bringup.bench import median_run
+
 
 
 def test_bench_quick_writes_results(tmp_path, ros_env, processes):
-    process = processes.start([sys.executable, '-m', 'fleet_bringup.bench', '--quick', '--out', str(tmp_path)],
-                              ros_env)
+    process = processes.start([sys.executable, '-m', 'fleet_bringup.bench', '--quick', '--repeats', '2', '--out',
+                               str(tmp_path)], ros_env)
     output, _ = process.communicate(timeout=600)
     assert process.returncode == 0, output
     results = json.loads((tmp_path / 'results.json').read_text())
@@ -20,4 +22,16 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert all(cpu and cpu > 0 for cpu in results['cpu_s_per_process'].values())
     assert any(name.startswith('fleet (orchestrator') for name in results['cpu_s_per_process'])
     assert results['cpu_s_per_sim_s'] > 0
+    # two interleaved runs of each lockstep configuration, the median (lower) one reported
+    runs = results['lockstep_rtf_runs']
+    assert set(runs) == {'formation_per-node', 'formation_rclpy_executor', 'followers_3'}
+    assert all(len(values) == 2 for values in runs.values())
+    assert results['lockstep_formation_rtf'] == min(runs['formation_per-node'])
+    assert results['lockstep_rtf_by_followers']['3'] == min(runs['followers_3'])
     assert 'offline_single_rtf' in output
+
+
+def test_median_run_is_the_middle_real_time_factor():
+    runs = [{'realtime_factor': value, 'index': i} for i, value in enumerate([0.5, 0.3, 0.9, 0.4])]
+    assert median_run(runs)['index'] == 3  # 0.3 0.4 | 0.5 0.9: the lower middle
+    assert median_run(runs[:3])['index'] == 0

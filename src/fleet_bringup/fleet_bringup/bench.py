@@ -8,6 +8,8 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   orchestrator's monitor included) for the distributed paper formation, in the per-node, per-vehicle and single-process layouts, and per-node
   on rclpy's SingleThreadedExecutor (ratio = the LeanExecutor's speed-up);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
+Each lockstep configuration runs ``--repeats`` times, interleaved with the others; the
+median run is reported and every run's real-time factor is kept (``lockstep_rtf_runs``).
 """
 from __future__ import annotations
 
@@ -80,6 +82,12 @@ def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'p
     return json.loads((out / 'metrics.json').read_text())
 
 
+def median_run(runs: list[dict]) -> dict:
+    """The run whose real-time factor is the median (the lower one of an even count)."""
+    ordered = sorted(runs, key=lambda metrics: metrics['realtime_factor'])
+    return ordered[(len(ordered) - 1) // 2]
+
+
 def followers_scenario(count: int, path: Path) -> Path:
     from .scenario import resolve_scenario_path
     spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
@@ -96,20 +104,42 @@ def main(argv=None) -> int:
     parser.add_argument('--out', default='runs/bench')
     parser.add_argument('--lockstep-duration', type=float, default=4.0)
     parser.add_argument('--quick', action='store_true', help='shorter runs (for the test suite)')
+    parser.add_argument('--repeats', type=int, default=3,
+                        help='runs of each lockstep configuration; the median is reported (default 3)')
     args = parser.parse_args(argv)
+    if args.repeats < 1:
+        parser.error(f'--repeats: must be >= 1, got {args.repeats}')
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results: dict = {}
     results.update(offline_single(10.0 if args.quick else 50.0))
     results.update(ga_throughput(2.0 if args.quick else 5.0, 20 if args.quick else 100))
     duration = 1.0 if args.quick else args.lockstep_duration
+    layout_names = ('per-node',) if args.quick else ('per-node', 'per-vehicle', 'single')
+    counts = (3,) if args.quick else (3, 6, 12)
+    with tempfile.TemporaryDirectory() as tmp:
+        # every configuration once per round, rounds interleaved: this machine's speed
+        # drifts, and the median of runs spread over the whole bench is what is reported
+        configs = {f'formation_{layout}': ('paper_formation', layout, 'lean') for layout in layout_names}
+        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy')
+        for count in counts:
+            configs[f'followers_{count}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), 'per-vehicle',
+                                             'lean')
+        runs: dict[str, list[dict]] = {name: [] for name in configs}
+        for round_index in range(args.repeats):
+            for name, (scenario, layout, executor) in configs.items():
+                runs[name].append(fleet_run(scenario, duration, out / name / f'run{round_index}', layout, executor))
+    median = {name: median_run(found) for name, found in runs.items()}
+    rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
     layouts = {}
-    for layout in ('per-node',) if args.quick else ('per-node', 'per-vehicle', 'single'):
-        metrics = fleet_run('paper_formation', duration, out / f'formation_{layout}', layout)
+    for layout in layout_names:
+        metrics = median[f'formation_{layout}']
         cpu = metrics['run']['cpu_s_run']  # during the timed run, start-up excluded
-        layouts[layout] = {'rtf': metrics['realtime_factor'], 'tick_latency_ms_median': metrics.get('tick_latency_ms_median'),
+        layouts[layout] = {'rtf': metrics['realtime_factor'], 'rtf_runs': rtf_runs[f'formation_{layout}'],
+                           'tick_latency_ms_median': metrics.get('tick_latency_ms_median'),
                            'tick_latency_ms_p99': metrics.get('tick_latency_ms_p99'), 'cpu_s': cpu,
                            'cpu_s_per_sim_s': sum(cpu.values()) / metrics['duration']}
+    results['lockstep_repeats'] = args.repeats
     results['lockstep_formation_rtf'] = layouts['per-node']['rtf']
     results['tick_latency_ms_median'] = layouts['per-node']['tick_latency_ms_median']
     results['tick_latency_ms_p99'] = layouts['per-node']['tick_latency_ms_p99']
@@ -117,16 +147,12 @@ def main(argv=None) -> int:
     results['cpu_s_per_sim_s'] = layouts['per-node']['cpu_s_per_sim_s']
     results['lockstep_layouts'] = layouts
     # the same run on rclpy's SingleThreadedExecutor, side by side
-    baseline = fleet_run('paper_formation', duration, out / 'formation_rclpy_executor', 'per-node', 'rclpy')
-    results['lockstep_formation_rtf_rclpy_executor'] = baseline['realtime_factor']
-    results['lean_executor_speedup'] = results['lockstep_formation_rtf'] / baseline['realtime_factor']
-    by_followers = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        for count in (3,) if args.quick else (3, 6, 12):
-            path = followers_scenario(count, Path(tmp) / f'f{count}.yaml')
-            metrics = fleet_run(path, duration, out / f'followers_{count}', 'per-vehicle')
-            by_followers[count] = metrics['realtime_factor']
+    results['lockstep_formation_rtf_rclpy_executor'] = median['formation_rclpy_executor']['realtime_factor']
+    results['lean_executor_speedup'] = (results['lockstep_formation_rtf']
+                                        / results['lockstep_formation_rtf_rclpy_executor'])
+    by_followers = {count: median[f'followers_{count}']['realtime_factor'] for count in counts}
     results['lockstep_rtf_by_followers'] = by_followers
+    results['lockstep_rtf_runs'] = rtf_runs
     base = by_followers[min(by_followers)]
     results['lockstep_cost_per_vehicle_ratio'] = {
         n: (base / rtf) / ((n + 1) / (min(by_followers) + 1)) for n, rtf in by_followers.items()}
@@ -143,6 +169,8 @@ def main(argv=None) -> int:
               f"LeanExecutor {results['lean_executor_speedup']:.2f}x faster")]
     rows += [(f'followers {n} rtf', v, f"cost/vehicle x{results['lockstep_cost_per_vehicle_ratio'][n]:.2f}")
              for n, v in by_followers.items()]
+    rows += [(f'{name} runs', min(values), f'to {max(values):.3g} ({len(values)} runs)')
+             for name, values in rtf_runs.items() if len(values) > 1]
     for name, value, note in rows:
         print(f'{name:34s} {value:10.4g}  {note}')
     print(f'results in {out}/results.json')
