@@ -79,12 +79,13 @@ class RecordBuilder:
     def on_state(self, vehicle: str, msg) -> bool:
         return self.add_state(vehicle, stamp_ns_of(msg.header.stamp), msg.position)
 
-    def add_state(self, vehicle: str, stamp_ns: int, values) -> bool:
-        """A controller_state row; True if it was recorded."""
+    def add_state(self, vehicle: str, stamp_ns: int, values, sent_at: float | None = None) -> bool:
+        """A controller_state row; True if it was recorded. ``sent_at``: when the
+        controller published it (wall seconds; default: now), for the tick latencies."""
         tick = self._tick(vehicle, 'controller_state', stamp_ns)
         if tick is not None and len(values) == len(CONTROLLER_STATE_FIELDS):
             self.records[vehicle].controller_state[tick] = values
-            self.answered_at[self._row[vehicle], tick] = time.monotonic()
+            self.answered_at[self._row[vehicle], tick] = time.time() if sent_at is None else sent_at
             return True
         return False
 

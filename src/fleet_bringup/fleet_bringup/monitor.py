@@ -60,7 +60,7 @@ class FleetMonitor(Node):
             batch.add(lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench',
                                         lambda m, v=name: self.on_cmd(v, m), qos, raw=True))
             batch.add(lean_subscription(self, JointState, f'/{name}/controller_state',
-                                        lambda m, v=name: self.on_state(v, m), qos, raw=True))
+                                        lambda m, info, v=name: self.on_state(v, m, info), qos, raw=True))
             batch.add(lean_subscription(self, PoseStamped, f'/{name}/reference_pose',
                                         lambda m, v=name: builder.on_reference(v, m), qos))
 
@@ -89,9 +89,10 @@ class FleetMonitor(Node):
     def build_record(self, wall_time: float):
         return self.builder.build_record(wall_time)
 
-    def on_state(self, vehicle: str, data: bytes) -> None:
+    def on_state(self, vehicle: str, data: bytes, info: dict) -> None:
         state = self.readers[vehicle][2].read(data)
-        self.builder.add_state(vehicle, state.stamp_ns, state.values)
+        # the publisher's clock: read in batches, the arrival time says little
+        self.builder.add_state(vehicle, state.stamp_ns, state.values, info['source_timestamp'] * 1e-9)
 
     def on_cmd(self, vehicle: str, data: bytes) -> None:
         command = self.readers[vehicle][1].read(data)
