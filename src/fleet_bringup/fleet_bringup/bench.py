@@ -5,8 +5,9 @@ Writes ``OUT/results.json`` and prints a table. Figures:
 * ``ga_candidates_per_s``: batch evaluation of a population against one candidate at a
   time (ratio = batch speed-up), and the projected wall time of the paper's GA;
 * ``lockstep_formation_rtf`` with tick latencies and CPU per process (during the run, the
-  orchestrator's monitor included) for the distributed paper formation, in the per-node, per-vehicle and single-process layouts, and per-node
-  on rclpy's SingleThreadedExecutor (ratio = the LeanExecutor's speed-up);
+  orchestrator's monitor included) for the distributed paper formation, in the per-node,
+  per-vehicle and single-process layouts, and per-node on rclpy's SingleThreadedExecutor
+  (ratio = the LeanExecutor's speed-up);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
 Each lockstep configuration runs ``--repeats`` times, interleaved with the others; the
 median run is reported and every run's real-time factor is kept (``lockstep_rtf_runs``).

@@ -46,8 +46,8 @@ class FleetMonitor(Node):
         qos = qos_for(mode)
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
-        # lockstep.observer_lag_ticks); odometry, command and state are taken raw and read at the
-        # offsets of the fleet's own messages (fsmc_dynamics.wire), others in full
+        # lockstep.observer_lag_ticks); odometry, command and state are taken raw and read
+        # at the offsets of the fleet's own messages (fsmc_dynamics.wire), others in full
         batch = BatchedSubscriptions(self, OBSERVER_BATCH_PERIOD, after=self.acknowledge)
         self.readers = {}
         for vehicle in scenario.vehicles:
