@@ -9,6 +9,8 @@ message.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -21,11 +23,17 @@ from fsmc_dynamics.lockstep import acknowledged_planner_tick
 from fsmc_dynamics.messages import stamp_msg
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, OBSERVER_BATCH_PERIOD, READY_QOS, READY_TOPIC,
                                      lean_subscription, qos_for)
-from fsmc_dynamics.wire import named_values_reader, odometry_reader, wrench_reader
+from fsmc_dynamics.wire import WireReader, named_values_reader, odometry_reader, wrench_reader
 
 from .collect import RecordBuilder
 from .record import CONTROLLER_STATE_FIELDS
 from .scenario import Scenario
+
+
+class VehicleReaders(NamedTuple):
+    odometry: WireReader
+    command: WireReader
+    state: WireReader
 
 
 class FleetMonitor(Node):
@@ -53,8 +61,8 @@ class FleetMonitor(Node):
         for vehicle in scenario.vehicles:
             name = vehicle.name
             frame = f'{name}/base_link'
-            self.readers[name] = (odometry_reader(frame), wrench_reader(frame),
-                                  named_values_reader(CONTROLLER_STATE_FIELDS, frame))
+            self.readers[name] = VehicleReaders(odometry_reader(frame), wrench_reader(frame),
+                                                named_values_reader(CONTROLLER_STATE_FIELDS, frame))
             batch.add(lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos,
                                         raw=True))
             batch.add(lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench',
@@ -90,16 +98,16 @@ class FleetMonitor(Node):
         return self.builder.build_record(wall_time)
 
     def on_state(self, vehicle: str, data: bytes, info: dict) -> None:
-        state = self.readers[vehicle][2].read(data)
+        state = self.readers[vehicle].state.read(data)
         # the publisher's clock: read in batches, the arrival time says little
         self.builder.add_state(vehicle, state.stamp_ns, state.values, info['source_timestamp'] * 1e-9)
 
     def on_cmd(self, vehicle: str, data: bytes) -> None:
-        command = self.readers[vehicle][1].read(data)
+        command = self.readers[vehicle].command.read(data)
         self.builder.add_command(vehicle, command.stamp_ns, command.values)
 
     def on_odom(self, vehicle: str, data: bytes) -> None:
-        odometry = self.readers[vehicle][0].read(data)
+        odometry = self.readers[vehicle].odometry.read(data)
         self.builder.add_odometry(vehicle, odometry.stamp_ns, odometry.values)
 
     def acknowledge(self) -> None:

@@ -212,6 +212,7 @@ def run_fleet(options: RunOptions) -> int:
 def _run_on_domain(options: RunOptions, domain: int) -> int:
     import rclpy
     from fsmc_dynamics.executor import make_executor
+    from fsmc_dynamics.ros_common import drop_qos_event_handlers
 
     from .monitor import FleetMonitor
     from .report import write_report
@@ -229,6 +230,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     rclpy.init(context=context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     monitor = FleetMonitor(scenario, options.mode, context=context)
     executor = make_executor(context)
+    drop_qos_event_handlers(monitor)  # as every node does (ros_common.run_nodes)
     executor.add_node(monitor)
     spinner = threading.Thread(target=_spin, args=(executor, context), daemon=True)
     spinner.start()
@@ -241,6 +243,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
             from .recorder import BagRecorder
             recorder = BagRecorder(out / 'bag', context=context, topics=options.record_topics,
                                    mode=options.mode, scenario=scenario)
+            drop_qos_event_handlers(recorder.node)
             executor.add_node(recorder.node)
             sample_ns = scenario.clock.sample_time_ns
             monitor.observer_progress = lambda: (recorder.progress_ns() // sample_ns + 1

@@ -23,7 +23,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from .frames import odometry_array, odometry_from_state
+from .frames import odometry_array
 from .lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
 from .messages import rotor_speeds_message
 from .mixer import rotor_speeds_from_wrench
@@ -70,7 +70,7 @@ class DynamicsNode(Node):
         self.vehicle = Quadrotor(model, start, perturbation, substeps)
         # load the compiled kernels now, not on the first command (it would be answered late)
         Quadrotor(model, self.vehicle.state, perturbation, substeps).advance(0.0, sample_time, np.zeros(4))
-        odometry_from_state(self.vehicle.state)
+        odometry_array(self.vehicle.state)
         self.lockstep = DynamicsLockstep(self.clock_model, self.clock_model.ticks_for(duration) if duration else 0,
                                          tick=resume_tick)
         self.command = np.zeros(4)  # motors off until the first command

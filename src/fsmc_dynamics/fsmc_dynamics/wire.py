@@ -29,7 +29,7 @@ from rosbags.typesys import Stores, get_typestore
 from .frames import OdometryFields, odometry_values
 from .messages import (named_values_message, odometry_fields, odometry_message, stamp_ns_of, wrench_input,
                        wrench_message)
-from .timing import split_stamp
+from .timing import NS_PER_S, split_stamp
 
 _SEC_SENTINEL = 0x5A3C1E27
 _NANOSEC_SENTINEL = 0x2B4D6F18
@@ -139,7 +139,7 @@ class WireLayout:
         buffer = np.frombuffer(data, dtype=np.uint8)
         sec = int(buffer[self._sec_offset:self._sec_offset + 4].view(np.int32)[0])
         nanosec = int(buffer[self._nanosec_offset:self._nanosec_offset + 4].view(np.uint32)[0])
-        return sec * 1_000_000_000 + nanosec, buffer[self._values].view(np.float64)
+        return sec * NS_PER_S + nanosec, buffer[self._values].view(np.float64)
 
 
 ODOMETRY_FIELDS = tuple(f'pose.pose.position.{a}' for a in 'xyz') + tuple(
