@@ -279,7 +279,7 @@ def test_restarted_planner_plans_a_half_published_tick_from_the_recorded_states(
     state = [0.0, 0.0, 1.0] + [0.0] * 9
     node = processes.start(planner_args('lockstep') + ['-p', 'resume_tick:=20',
                                                        '-p', f"resume_states:='{{uav0: {state}}}'"], ros_env)
-    follower = probe.publisher(Odometry, '/uav1/odom')
+    follower = probe.publisher(Odometry, '/uav1/odom_throttle')
 
     def answered() -> bool:
         follower.publish(odometry('uav1', 20 * MS, (2.0, 0.0, 1.0)))
@@ -294,7 +294,7 @@ def test_planner_rejects_bad_odometry_and_holds_the_follower(ros_env, processes,
     leader_references = probe.listen(PoseStamped, '/uav0/reference_pose')
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     node = processes.start(planner_args('lockstep'), ros_env)
-    odom = {v: probe.publisher(Odometry, f'/{v}/odom') for v in ('uav0', 'uav1')}
+    odom = {v: probe.publisher(Odometry, f'/{v}/odom_throttle') for v in ('uav0', 'uav1')}
 
     def planner_tick(tick: int, follower: Odometry, leader: Odometry | None = None) -> PoseStamped:
         def again():

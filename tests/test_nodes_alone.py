@@ -10,8 +10,10 @@ from sensor_msgs.msg import JointState
 from fsmc_dynamics.frames import odometry_from_state
 from fsmc_dynamics.messages import odometry_message, pose_message, stamp_ns_of, wrench_message
 from fsmc_dynamics.model import QuadrotorParams, initial_state
-from fsmc_dynamics.ros_common import CLOCK_QOS
+from fsmc_dynamics.ros_common import CLOCK_QOS, REALTIME_QOS
 from helpers import BIN, RosProbe
+
+MS = 1_000_000
 
 
 @pytest.fixture
@@ -35,6 +37,42 @@ def test_dynamics_node_alone(ros_env, processes, probe):
     command.publish(wrench_message([QuadrotorParams().hover_thrust, 0, 0, 0], 0, 'uav7/base_link'))
     assert probe.spin_until(lambda: any(stamp_ns_of(m.header.stamp) == 1_000_000 for m in odom), 20)
     assert speeds and len(speeds[-1].velocity) == 4
+
+
+def test_dynamics_node_sends_planner_ticks_odometry_on_odom_throttle(ros_env, processes, probe):
+    """Lockstep, planner every 3 ticks: odom_throttle carries exactly the odometry of ticks
+    0, 3, 6, ..., the same message as on odom."""
+    odom = probe.listen(Odometry, '/uav7/odom')
+    throttled = probe.listen(Odometry, '/uav7/odom_throttle')
+    processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav7', '-p', 'sample_time:=0.001',
+                     '-p', 'planner_period:=0.003', '-p', 'initial_position:=[0.0, 0.0, 1.0]'], ros_env)
+    command = probe.publisher(WrenchStamped, '/uav7/cmd_wrench')
+    assert probe.spin_until(lambda: odom, 40), 'no odometry from the dynamics node'
+    for tick in range(8):  # answer every tick with a climb, so the states differ
+        assert probe.spin_until(lambda: any(stamp_ns_of(m.header.stamp) == tick * MS for m in odom), 20)
+        command.publish(wrench_message([QuadrotorParams().hover_thrust + 2.0, 0, 0, 0], tick * MS, 'uav7/base_link'))
+    assert probe.spin_until(lambda: any(stamp_ns_of(m.header.stamp) == 8 * MS for m in odom), 20)
+    assert probe.spin_until(lambda: len(throttled) >= 3, 10)
+    by_stamp = {stamp_ns_of(m.header.stamp): m for m in odom}
+    assert sorted({stamp_ns_of(m.header.stamp) for m in throttled}) == [0, 3 * MS, 6 * MS]
+    for message in throttled:
+        assert message == by_stamp[stamp_ns_of(message.header.stamp)]
+    assert throttled[-1].pose.pose.position.z > throttled[0].pose.pose.position.z
+
+
+def test_dynamics_node_throttles_odometry_in_realtime_too(ros_env, processes, probe):
+    """Realtime: every third odometry also goes out on odom_throttle."""
+    odom = probe.listen(Odometry, '/uav7/odom', REALTIME_QOS)
+    throttled = probe.listen(Odometry, '/uav7/odom_throttle', REALTIME_QOS)
+    processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav7', '-p', 'sample_time:=0.01',
+                     '-p', 'planner_period:=0.03', '-p', 'mode:=realtime'], ros_env)
+    assert probe.spin_until(lambda: len(throttled) >= 10, 40), 'too little throttled odometry'
+    sent = {stamp_ns_of(m.header.stamp) for m in odom}
+    stamps = [stamp_ns_of(m.header.stamp) for m in throttled]
+    in_both = [stamp for stamp in stamps if stamp in sent]
+    assert len(in_both) >= len(stamps) - 2  # best effort: the first may predate a match
+    spacing = sorted(b - a for a, b in zip(in_both, in_both[1:]))
+    assert spacing[len(spacing) // 2] == pytest.approx(30 * MS, rel=0.3)
 
 
 def test_controller_node_alone(ros_env, processes, probe):
@@ -62,7 +100,7 @@ def test_planner_node_alone(ros_env, processes, probe):
     processes.start([str(BIN / 'planner_node'), '--ros-args', '-p', "vehicles:=['uav0']", '-p', 'leader:=uav0',
                      '-p', 'planner_period:=0.001', '-p',
                      'mission:="{waypoints: [{time: 0, position: [1, 2, 3], yaw: 0.5}]}"'], ros_env)
-    odom = probe.publisher(Odometry, '/uav0/odom')
+    odom = probe.publisher(Odometry, '/uav0/odom_throttle')  # lockstep: planner ticks' odometry only
 
     def send():
         odom.publish(odometry_message(odometry_from_state(initial_state((0.0, 0.0, 0.0))), 0, 'uav0/base_link'))

@@ -37,9 +37,14 @@ class VehicleReaders(NamedTuple):
 
 
 class FleetMonitor(Node):
-    # subscribers each topic needs before the lockstep may start (this monitor included)
-    EXPECTED_SUBSCRIBERS = {'odom': 3, 'cmd_wrench': 2, 'controller_state': 1, 'reference_pose': 2,
-                            'rotor_speeds': 0}
+    # subscribers each topic needs before the run may start (this monitor included): the
+    # planner reads odom_throttle in lockstep, odom in realtime
+    EXPECTED_SUBSCRIBERS = {
+        'lockstep': {'odom': 2, 'odom_throttle': 1, 'cmd_wrench': 2, 'controller_state': 1, 'reference_pose': 2,
+                     'rotor_speeds': 0},
+        'realtime': {'odom': 3, 'odom_throttle': 0, 'cmd_wrench': 2, 'controller_state': 1, 'reference_pose': 2,
+                     'rotor_speeds': 0}}
+    PUBLISHED = ('/odom', '/odom_throttle', '/cmd_wrench', '/controller_state', '/reference_pose')
 
     def __init__(self, scenario: Scenario, mode: str, context=None) -> None:
         super().__init__('fleet_monitor', context=context)
@@ -124,7 +129,7 @@ class FleetMonitor(Node):
     def expected_subscribers(self, extra: dict[str, int] | None = None) -> dict[str, int]:
         """{topic: subscriptions required}; ``extra`` adds e.g. a recorder's."""
         expected = {f'/{v.name}/{topic}': count for v in self.scenario.vehicles
-                    for topic, count in self.EXPECTED_SUBSCRIBERS.items()}
+                    for topic, count in self.EXPECTED_SUBSCRIBERS[self.mode].items()}
         if self.mode == 'lockstep':
             expected['/clock'] = 2 * len(self.scenario.vehicles) + 1  # every node runs on sim time
         for topic, count in (extra or {}).items():
@@ -135,8 +140,7 @@ class FleetMonitor(Node):
         """Every fleet topic has its publisher and all its subscribers."""
         missing = []
         for name, expected in self.expected_subscribers(extra).items():
-            if name.endswith(('/odom', '/cmd_wrench', '/controller_state', '/reference_pose')) \
-                    and self.count_publishers(name) == 0:
+            if name.endswith(self.PUBLISHED) and self.count_publishers(name) == 0:
                 missing.append(f'{name} (no publisher)')
             elif self.count_subscribers(name) < expected:
                 missing.append(f'{name} ({self.count_subscribers(name)} of {expected} subscribers)')

@@ -48,7 +48,7 @@ def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
             'initial_position': [float(v) for v in vehicle.initial_position],
             'initial_yaw': float(vehicle.initial_yaw),
             'perturbation': yaml.safe_dump(vehicle.perturbation.to_dict(), default_flow_style=True).strip(),
-            'command_timeout': scenario.timeouts.command, 'wait_for_start': True,
+            'command_timeout': scenario.timeouts.command, 'planner_period': planner_period, 'wait_for_start': True,
         }
         nodes[f'/{vehicle.name}/controller'] = {
             **common, **model_parameters(scenario.model), **controller_parameters(scenario),

@@ -25,7 +25,8 @@ from fsmc_dynamics.executor import BatchedSubscriptions
 from fsmc_dynamics.ros_common import (CLOCK_QOS, DIAGNOSTICS_QOS, LOCKSTEP_QOS, OBSERVER_BATCH_PERIOD, REALTIME_QOS,
                                      lean_subscription)
 
-VEHICLE_TOPICS = {'odom': 'nav_msgs/msg/Odometry', 'cmd_wrench': 'geometry_msgs/msg/WrenchStamped',
+VEHICLE_TOPICS = {'odom': 'nav_msgs/msg/Odometry', 'odom_throttle': 'nav_msgs/msg/Odometry',
+                  'cmd_wrench': 'geometry_msgs/msg/WrenchStamped',
                   'reference_pose': 'geometry_msgs/msg/PoseStamped', 'rotor_speeds': 'sensor_msgs/msg/JointState',
                   'controller_state': 'sensor_msgs/msg/JointState'}
 GLOBAL_TOPICS = {'/clock': 'rosgraph_msgs/msg/Clock', '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}

@@ -1,6 +1,7 @@
 """Planner node: the leader's mission and the followers' potential field (Eqs. 47-67).
 
-Subscribes ``<vehicle>/odom`` for every vehicle; publishes ``<vehicle>/reference_pose``
+Subscribes ``<vehicle>/odom_throttle`` (lockstep: the odometry of planner ticks only) or
+``<vehicle>/odom`` (realtime: the newest) for every vehicle; publishes ``<vehicle>/reference_pose``
 and, in lockstep, ``/clock`` (it owns the fleet-wide barrier, see
 :mod:`fsmc_dynamics.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
 text in the scenario's format), ``formation.*``, ``sample_time``, ``planner_period``,
@@ -100,14 +101,18 @@ class PlannerNode(Node):
                                for v in self.vehicles}
         self.clock_pub = lean_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
-        # taken raw and read at the template's offsets (see fsmc_dynamics.wire); in lockstep
-        # only the newest is kept: a vehicle blocked at a planner tick sent that one last
+        # taken raw and read at the template's offsets (see fsmc_dynamics.wire). Lockstep:
+        # only planner ticks' odometry, on its own topic (every odometry woke the planner
+        # for the one in M it uses), and only the newest is kept: a vehicle blocked at a
+        # planner tick sent that one last
         self.odom_readers = {v: odometry_reader(f'{v}/base_link') for v in self.vehicles}
+        lockstep = self.mode == 'lockstep'
         odom_qos = QoSProfile(depth=1, reliability=qos.reliability, durability=qos.durability,
-                              history=qos.history) if self.mode == 'lockstep' else qos
+                              history=qos.history) if lockstep else qos
+        odom_topic = 'odom_throttle' if lockstep else 'odom'
         for vehicle in self.vehicles:
-            lean_subscription(self, Odometry, f'/{vehicle}/odom', lambda data, v=vehicle: self.on_odometry(v, data),
-                              odom_qos, raw=True)
+            lean_subscription(self, Odometry, f'/{vehicle}/{odom_topic}',
+                              lambda data, v=vehicle: self.on_odometry(v, data), odom_qos, raw=True)
         self.acked_ns = -1
         self.plan_pending = False
         self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'

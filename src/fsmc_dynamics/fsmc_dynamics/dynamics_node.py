@@ -1,8 +1,10 @@
 """Dynamics node: integrates one quadrotor (Eqs. 6-11) and publishes its odometry.
 
-Subscribes ``cmd_wrench``; publishes ``odom`` and ``rotor_speeds`` in its namespace.
+Subscribes ``cmd_wrench``; publishes ``odom``, ``odom_throttle`` (the odometry of planner
+ticks only, every ``planner_period``: what the planner reads in lockstep) and
+``rotor_speeds`` in its namespace.
 Parameters: ``model.*``, ``initial_position``, ``initial_yaw``, ``perturbation`` (YAML
-text in the scenario's format), ``sample_time``, ``duration`` (0 = unbounded),
+text in the scenario's format), ``sample_time``, ``planner_period``, ``duration`` (0 = unbounded),
 ``mode`` (lockstep | realtime), ``resend_period`` (wall s, lockstep recovery),
 ``wait_for_start`` (hold the first odometry until ``/fleet/start`` and matched endpoints),
 ``resume_tick`` and ``resume_state`` (lockstep: a restarted node carries on from the
@@ -45,6 +47,7 @@ class DynamicsNode(Node):
         yaw = self.declare_parameter('initial_yaw', 0.0).value
         perturbation = Perturbation.from_dict(yaml.safe_load(self.declare_parameter('perturbation', '{}').value))
         sample_time = self.declare_parameter('sample_time', 0.001).value
+        planner_period = self.declare_parameter('planner_period', 0.02).value
         duration = self.declare_parameter('duration', 0.0).value
         self.mode = self.declare_parameter('mode', 'lockstep').value
         # realtime: commands stamped further than this from our clock are not applied (s)
@@ -61,7 +64,7 @@ class DynamicsNode(Node):
 
         resume_tick = self.declare_parameter('resume_tick', 0).value
         resume_state = list(self.declare_parameter('resume_state', [0.0]).value)
-        self.clock_model = SimClock.from_seconds(sample_time)
+        self.clock_model = SimClock.from_seconds(sample_time, planner_period)
         start = initial_state(tuple(position), yaw)
         if resume_tick:
             if len(resume_state) != 12 or not all(math.isfinite(v) for v in resume_state):
@@ -84,6 +87,10 @@ class DynamicsNode(Node):
         qos = qos_for(self.mode)
         self.odom_pub = lean_publisher(self, Odometry, 'odom', qos)
         self.odom_wire = odometry_layout(self.child_frame)  # sent pre-serialized: see wire.py
+        # the planner reads one odometry in M: on its own topic the other M-1 are neither
+        # delivered to it nor wake it
+        self.throttle_pub = lean_publisher(self, Odometry, 'odom_throttle', qos)
+        self.published_states = 0  # realtime: odom_throttle carries every M-th
         self.rotor_pub = lean_publisher(self, JointState, 'rotor_speeds', qos)
         self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
         lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos, raw=True)
@@ -106,7 +113,15 @@ class DynamicsNode(Node):
 
     def publish_state(self) -> None:
         stamp = self.stamp_ns()
-        self.odom_pub.publish(self.odom_wire.encode(stamp, odometry_array(self.vehicle.state)))
+        odometry = self.odom_wire.encode(stamp, odometry_array(self.vehicle.state))
+        self.odom_pub.publish(odometry)
+        if self.mode == 'lockstep':
+            planner_tick = self.clock_model.is_planner_tick(self.lockstep.tick)
+        else:
+            planner_tick = self.published_states % self.clock_model.planner_period_ticks == 0
+            self.published_states += 1
+        if planner_tick:
+            self.throttle_pub.publish(odometry)
         if self.rotor_pub.get_subscription_count():  # unread, it cost a fifth of a tick
             speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
             self.rotor_pub.publish(rotor_speeds_message(speeds, stamp, self.child_frame))
