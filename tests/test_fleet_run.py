@@ -234,7 +234,20 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
                                str(out_dir), '--quiet', '--restart'], ros_env)
     wait_for_running(out_dir, victim.strip('/').replace('/', '_') + '.log')
     time.sleep(3.0)
-    os.kill(run_pids(out_dir)[victim], signal.SIGKILL)
+    first = run_pids(out_dir)[victim]
+    # --cpu-affinity vehicle (the default): uav2's two processes on its CPU, every thread
+    allowed = sorted(os.sched_getaffinity(0))
+    expected = set(allowed) if victim == '/planner' or len(allowed) < 2 else {allowed[2 % len(allowed)]}
+    assert {os.sched_getaffinity(int(t)) == expected for t in os.listdir(f'/proc/{first}/task')} == {True}
+    os.kill(first, signal.SIGKILL)
+    deadline = time.monotonic() + 30
+    while run_pids(out_dir)[victim] == first and time.monotonic() < deadline:
+        time.sleep(0.05)
+    restarted = run_pids(out_dir)[victim]
+    assert restarted != first
+    while os.sched_getaffinity(restarted) != expected and time.monotonic() < deadline:
+        time.sleep(0.05)  # it pins itself as it imports fsmc_dynamics, before any thread starts
+    assert os.sched_getaffinity(restarted) == expected  # the restarted one too
     output, _ = process.communicate(timeout=300)
     assert process.returncode == 0, output
     assert 'restarting' in output

@@ -1,5 +1,6 @@
 """Each node runs on its own with standard --ros-args, the way `ros2 run` starts it."""
 import math
+import os
 
 import pytest
 from geometry_msgs.msg import PoseStamped, WrenchStamped
@@ -58,6 +59,20 @@ def test_dynamics_node_sends_planner_ticks_odometry_on_odom_throttle(ros_env, pr
     for message in throttled:
         assert message == by_stamp[stamp_ns_of(message.header.stamp)]
     assert throttled[-1].pose.pose.position.z > throttled[0].pose.pose.position.z
+
+
+def test_node_process_runs_every_thread_on_the_cpus_it_is_given(ros_env, processes, probe):
+    """FLEET_CPU_AFFINITY (set by `fleet run --cpu-affinity vehicle`) pins the whole process:
+    applied before rclpy starts, so Fast DDS's threads inherit it."""
+    cpu = max(os.sched_getaffinity(0))
+    odom = probe.listen(Odometry, '/uav7/odom')
+    node = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav7'],
+                           {**ros_env, 'FLEET_CPU_AFFINITY': str(cpu)})
+    assert probe.spin_until(lambda: odom, 40), 'no odometry from the dynamics node'
+    threads = os.listdir(f'/proc/{node.pid}/task')
+    assert len(threads) > 5  # rclpy's and Fast DDS's
+    for tid in threads:
+        assert os.sched_getaffinity(int(tid)) == {cpu}, tid
 
 
 def test_dynamics_node_throttles_odometry_in_realtime_too(ros_env, processes, probe):

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import yaml
 
+from fsmc_dynamics import CPU_AFFINITY_VARIABLE
 from fsmc_dynamics.validation import ConfigError
 
 from .node_params import node_parameters, params_file_text
@@ -44,6 +45,7 @@ class NodeProcess:
     process: subprocess.Popen | None = None
     log: object = None
     restarts: int = 0
+    cpus: tuple[int, ...] | None = None  # CPU affinity (None: the scheduler's choice)
 
     @property
     def pid(self) -> int | None:
@@ -56,6 +58,7 @@ def executable(name: str) -> str:
 
 
 LAYOUTS = ('per-node', 'per-vehicle', 'single')
+AFFINITIES = ('vehicle', 'none')
 
 
 def group_nodes(names: list[str], layout: str) -> list[list[str]]:
@@ -71,10 +74,35 @@ def group_nodes(names: list[str], layout: str) -> list[list[str]]:
     return list(groups.values())
 
 
+def vehicle_cpus(groups: list[list[str]], vehicles: list[str], cpus: list[int]) -> list[int | None]:
+    """The CPU of each process group (None: not pinned). A vehicle whose nodes run in
+    several processes (per-node) gets all of them on one CPU, vehicles taking the CPUs
+    in turn: its dynamics and controller wake each other every tick, and a wake-up on the
+    other core costs an inter-processor interrupt and a cold cache (measured: 0.55x ->
+    0.66x real time, README "Performance"). The planner, processes of several vehicles,
+    and a vehicle in one process (which then loses nothing) stay free, as does everything
+    with fewer than two CPUs."""
+    processes_of: dict[str, int] = {}
+    owner: list[str | None] = []
+    for group in groups:
+        owners = {name.strip('/').split('/')[0] for name in group if name.strip('/').count('/') == 1}
+        single = owners.pop() if len(owners) == 1 and all(name.strip('/').count('/') == 1 for name in group) \
+            else None
+        owner.append(single)
+        if single is not None:
+            processes_of[single] = processes_of.get(single, 0) + 1
+    if len(cpus) < 2:
+        return [None] * len(groups)
+    return [cpus[vehicles.index(v) % len(cpus)] if v is not None and processes_of[v] > 1 else None
+            for v in owner]
+
+
 def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | None,
-                   layout: str = 'per-node') -> list[NodeProcess]:
+                   layout: str = 'per-node', affinity: str = 'vehicle') -> list[NodeProcess]:
     if layout not in LAYOUTS:
         raise ConfigError(f'--processes: expected one of {list(LAYOUTS)}, got {layout!r}')
+    if affinity not in AFFINITIES:
+        raise ConfigError(f'--cpu-affinity: expected one of {list(AFFINITIES)}, got {affinity!r}')
     params_dir = out / 'params'
     logs = out / 'logs'
     params_dir.mkdir(parents=True, exist_ok=True)
@@ -94,7 +122,10 @@ def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | N
             wanted.update(matches)
         names = [n for n in names if n in wanted]
     planned = []
-    for group in group_nodes(names, layout):
+    groups = group_nodes(names, layout)
+    cpus = vehicle_cpus(groups, [v.name for v in scenario.vehicles], sorted(os.sched_getaffinity(0))) \
+        if affinity == 'vehicle' else [None] * len(groups)
+    for group, cpu in zip(groups, cpus):
         label = '_'.join(n.strip('/').replace('/', '_') for n in group) if len(group) < 4 else 'fleet'
         if len(group) == 1:
             parts = group[0].strip('/').split('/')
@@ -105,7 +136,7 @@ def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | N
             args = [executable('fleet_container'), '--nodes', ','.join(group), '--ros-args']
             for node in group:
                 args += ['--params-file', str(params_paths[node])]
-        planned.append(NodeProcess(','.join(group), args, logs / f'{label}.log'))
+        planned.append(NodeProcess(','.join(group), args, logs / f'{label}.log', cpus=None if cpu is None else (cpu,)))
     return planned
 
 
@@ -119,6 +150,8 @@ def child_environment(domain: int) -> dict[str, str]:
 
 def start(node: NodeProcess, env: dict[str, str], append: bool = False, extra_args: list[str] = ()) -> None:
     node.log = open(node.log_path, 'a' if append else 'w')
+    if node.cpus is not None:
+        env = {**env, CPU_AFFINITY_VARIABLE: ','.join(map(str, node.cpus))}
     node.process = subprocess.Popen([*node.args, *extra_args], env=env, stdout=node.log, stderr=subprocess.STDOUT,
                                     stdin=subprocess.DEVNULL, start_new_session=True)
 
@@ -189,6 +222,7 @@ class RunOptions:
     record: bool = False
     record_topics: list[str] | None = None
     layout: str = 'per-node'
+    affinity: str = 'vehicle'
     extra: dict = field(default_factory=dict)
 
 
@@ -218,7 +252,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     from .report import write_report
 
     scenario, out = options.scenario, options.out
-    nodes = plan_processes(scenario, options.mode, out, options.only, options.layout)
+    nodes = plan_processes(scenario, options.mode, out, options.only, options.layout, options.affinity)
     env = child_environment(domain)
     interrupted: list[int] = []
 
@@ -290,6 +324,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     record = monitor.build_record(wall)
     summary = {'exit_codes': codes, 'domain_id': domain, 'failure': failure, 'mode': options.mode,
                'cpu_s': cpu, 'cpu_s_run': cpu_run, 'layout': options.layout,
+               'cpu_affinity': {n.name: list(n.cpus) for n in nodes if n.cpus is not None},
                'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts}}
     if record.leader.time.size > 1:
         metrics = write_report(record, scenario, out, extra={'run': summary, **options.extra})
@@ -474,6 +509,9 @@ def add_run_parser(sub) -> None:
     run.add_argument('--params', help='controller params YAML (e.g. a tuned best_params.yaml)')
     run.add_argument('--processes', choices=LAYOUTS, default='per-node',
                      help='how nodes share OS processes (default per-node)')
+    run.add_argument('--cpu-affinity', choices=AFFINITIES, default='vehicle',
+                     help="vehicle (default): a vehicle's processes share one CPU, vehicles take the CPUs in "
+                          'turn; none: the scheduler places every process')
     run.add_argument('--restart', action='store_true', help='restart a node that dies instead of failing')
     run.add_argument('--record', action='store_true', help='record a rosbag2 (MCAP) bag in OUT/bag')
     run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
@@ -490,5 +528,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     options = RunOptions(scenario=scenario, out=Path(args.out), mode=args.mode, domain_id=args.domain_id,
                          only=args.only.split(',') if args.only else None, progress=not args.quiet,
                          restart=args.restart, record=args.record, layout=args.processes,
+                         affinity=args.cpu_affinity,
                          record_topics=args.topics.split(',') if args.topics else None)
     return run_fleet(options)

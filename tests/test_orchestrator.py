@@ -1,0 +1,54 @@
+"""Process planning of `fleet run` (pure parts): layouts and CPU affinity."""
+import os
+
+import pytest
+
+from fleet_bringup.orchestrator import group_nodes, plan_processes, vehicle_cpus
+from fleet_bringup.scenario import load_scenario
+from fsmc_dynamics import apply_cpu_affinity
+from fsmc_dynamics.validation import ConfigError
+
+NODES = ['/uav0/dynamics', '/uav0/controller', '/uav1/dynamics', '/uav1/controller', '/uav2/dynamics',
+         '/uav2/controller', '/planner']
+VEHICLES = ['uav0', 'uav1', 'uav2']
+
+
+def test_group_nodes_by_layout():
+    assert group_nodes(NODES, 'per-node') == [[n] for n in NODES]
+    assert group_nodes(NODES, 'per-vehicle') == [NODES[0:2], NODES[2:4], NODES[4:6], ['/planner']]
+    assert group_nodes(NODES, 'single') == [NODES]
+
+
+def test_a_vehicles_processes_share_one_cpu_and_vehicles_take_turns():
+    cpus = vehicle_cpus(group_nodes(NODES, 'per-node'), VEHICLES, [2, 5])
+    assert cpus == [2, 2, 5, 5, 2, 2, None]  # the planner stays free
+
+
+def test_nothing_is_pinned_where_a_vehicle_is_one_process_or_there_is_one_cpu():
+    assert vehicle_cpus(group_nodes(NODES, 'per-vehicle'), VEHICLES, [0, 1]) == [None] * 4
+    assert vehicle_cpus(group_nodes(NODES, 'single'), VEHICLES, [0, 1]) == [None]
+    assert vehicle_cpus(group_nodes(NODES, 'per-node'), VEHICLES, [0]) == [None] * len(NODES)
+    # --only one node of a vehicle: its other process is not ours to place
+    assert vehicle_cpus(group_nodes(['/uav1/controller', '/planner'], 'per-node'), VEHICLES, [0, 1]) == [None, None]
+
+
+def test_plan_processes_pins_per_node_vehicles_unless_told_not_to(tmp_path):
+    scenario = load_scenario('paper_formation', 1.0)
+    allowed = sorted(os.sched_getaffinity(0))
+    planned = plan_processes(scenario, 'lockstep', tmp_path / 'a', None)
+    by_name = {p.name: p.cpus for p in planned}
+    if len(allowed) >= 2:
+        assert by_name['/uav0/dynamics'] == by_name['/uav0/controller'] == (allowed[0],)
+        assert by_name['/uav1/dynamics'] == by_name['/uav1/controller'] == (allowed[1 % len(allowed)],)
+    assert by_name['/planner'] is None
+    assert all(p.cpus is None for p in plan_processes(scenario, 'lockstep', tmp_path / 'b', None, affinity='none'))
+    with pytest.raises(ConfigError, match="--cpu-affinity.*'busy'"):
+        plan_processes(scenario, 'lockstep', tmp_path / 'c', None, affinity='busy')
+
+
+def test_apply_cpu_affinity_refuses_a_bad_list():
+    assert apply_cpu_affinity({}) is None
+    with pytest.raises(ValueError, match="FLEET_CPU_AFFINITY.*'zero'"):
+        apply_cpu_affinity({'FLEET_CPU_AFFINITY': 'zero'})
+    with pytest.raises(ValueError, match='FLEET_CPU_AFFINITY.*4096'):
+        apply_cpu_affinity({'FLEET_CPU_AFFINITY': '4096'})
