@@ -7,7 +7,8 @@ Writes ``OUT/results.json`` and prints a table. Figures:
 * ``lockstep_formation_rtf`` with tick latencies and CPU per process (during the run, the
   orchestrator's monitor included) for the distributed paper formation, in the per-node,
   per-vehicle and single-process layouts, and per-node on rclpy's SingleThreadedExecutor
-  (ratio = the LeanExecutor's speed-up);
+  (ratio = the LeanExecutor's speed-up), and per-node with ``--cpu-affinity none`` (ratio =
+  the gain of pinning each vehicle's two processes to one CPU);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
 Each lockstep configuration runs ``--repeats`` times, interleaved with the others; the
 median run is reported and every run's real-time factor is kept (``lockstep_rtf_runs``).
@@ -75,11 +76,11 @@ def ga_throughput(duration: float, population: int) -> dict:
 
 
 def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node',
-              executor: str = 'lean') -> dict:
+              executor: str = 'lean', affinity: str = 'vehicle') -> dict:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', FLEET_EXECUTOR=executor)
     fleet = str(Path(sys.executable).parent / 'fleet')
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
-                    '--processes', layout], env=env, check=True, stdout=subprocess.DEVNULL)
+                    '--processes', layout, '--cpu-affinity', affinity], env=env, check=True, stdout=subprocess.DEVNULL)
     return json.loads((out / 'metrics.json').read_text())
 
 
@@ -121,15 +122,17 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         # every configuration once per round, rounds interleaved: this machine's speed
         # drifts, and the median of runs spread over the whole bench is what is reported
-        configs = {f'formation_{layout}': ('paper_formation', layout, 'lean') for layout in layout_names}
-        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy')
+        configs = {f'formation_{layout}': ('paper_formation', layout, 'lean', 'vehicle') for layout in layout_names}
+        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy', 'vehicle')
+        configs['formation_unpinned'] = ('paper_formation', 'per-node', 'lean', 'none')
         for count in counts:
             configs[f'followers_{count}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), 'per-vehicle',
-                                             'lean')
+                                             'lean', 'vehicle')
         runs: dict[str, list[dict]] = {name: [] for name in configs}
         for round_index in range(args.repeats):
-            for name, (scenario, layout, executor) in configs.items():
-                runs[name].append(fleet_run(scenario, duration, out / name / f'run{round_index}', layout, executor))
+            for name, (scenario, layout, executor, affinity) in configs.items():
+                runs[name].append(fleet_run(scenario, duration, out / name / f'run{round_index}', layout, executor,
+                                            affinity))
     median = {name: median_run(found) for name, found in runs.items()}
     rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
     layouts = {}
@@ -151,6 +154,9 @@ def main(argv=None) -> int:
     results['lockstep_formation_rtf_rclpy_executor'] = median['formation_rclpy_executor']['realtime_factor']
     results['lean_executor_speedup'] = (results['lockstep_formation_rtf']
                                         / results['lockstep_formation_rtf_rclpy_executor'])
+    # the same run with the scheduler placing every process, side by side
+    results['lockstep_formation_rtf_unpinned'] = median['formation_unpinned']['realtime_factor']
+    results['cpu_affinity_speedup'] = results['lockstep_formation_rtf'] / results['lockstep_formation_rtf_unpinned']
     by_followers = {count: median[f'followers_{count}']['realtime_factor'] for count in counts}
     results['lockstep_rtf_by_followers'] = by_followers
     results['lockstep_rtf_runs'] = rtf_runs
@@ -168,6 +174,8 @@ def main(argv=None) -> int:
     rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}") for k, v in layouts.items()]
     rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
               f"LeanExecutor {results['lean_executor_speedup']:.2f}x faster")]
+    rows += [('per-node, --cpu-affinity none rtf', results['lockstep_formation_rtf_unpinned'],
+              f"pinned {results['cpu_affinity_speedup']:.2f}x faster")]
     rows += [(f'followers {n} rtf', v, f"cost/vehicle x{results['lockstep_cost_per_vehicle_ratio'][n]:.2f}")
              for n, v in by_followers.items()]
     rows += [(f'{name} runs', min(values), f'to {max(values):.3g} ({len(values)} runs)')
