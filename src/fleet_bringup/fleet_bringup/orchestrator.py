@@ -74,27 +74,25 @@ def group_nodes(names: list[str], layout: str) -> list[list[str]]:
     return list(groups.values())
 
 
+def vehicle_of(group: list[str]) -> str | None:
+    """The vehicle whose nodes a process hosts; None for the planner or several vehicles."""
+    parts = [name.strip('/').split('/') for name in group]
+    owners = {p[0] for p in parts if len(p) == 2}
+    return owners.pop() if len(owners) == 1 and all(len(p) == 2 for p in parts) else None
+
+
 def vehicle_cpus(groups: list[list[str]], vehicles: list[str], cpus: list[int]) -> list[int | None]:
     """The CPU of each process group (None: not pinned). A vehicle whose nodes run in
-    several processes (per-node) gets all of them on one CPU, vehicles taking the CPUs
-    in turn: its dynamics and controller wake each other every tick, and a wake-up on the
-    other core costs an inter-processor interrupt and a cold cache (measured: 0.55x ->
-    0.66x real time, README "Performance"). The planner, processes of several vehicles,
-    and a vehicle in one process (which then loses nothing) stay free, as does everything
-    with fewer than two CPUs."""
-    processes_of: dict[str, int] = {}
-    owner: list[str | None] = []
-    for group in groups:
-        owners = {name.strip('/').split('/')[0] for name in group if name.strip('/').count('/') == 1}
-        single = owners.pop() if len(owners) == 1 and all(name.strip('/').count('/') == 1 for name in group) \
-            else None
-        owner.append(single)
-        if single is not None:
-            processes_of[single] = processes_of.get(single, 0) + 1
+    several processes (per-node) gets all of them on one CPU, the vehicles taking the
+    CPUs in turn: its dynamics and controller wake each other every tick, and a wake-up
+    on the other core costs an inter-processor interrupt and a cold cache (README
+    "Performance"). The planner, processes of several vehicles, a vehicle in one process,
+    and everything on fewer than two CPUs stay free."""
+    owners = [vehicle_of(group) for group in groups]
     if len(cpus) < 2:
         return [None] * len(groups)
-    return [cpus[vehicles.index(v) % len(cpus)] if v is not None and processes_of[v] > 1 else None
-            for v in owner]
+    return [cpus[vehicles.index(v) % len(cpus)] if v is not None and owners.count(v) > 1 else None
+            for v in owners]
 
 
 def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | None,
