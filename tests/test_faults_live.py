@@ -225,8 +225,10 @@ def test_dynamics_realtime_ignores_stale_and_future_commands(ros_env, processes,
     command = probe.publisher(WrenchStamped, '/uav6/cmd_wrench', REALTIME_QOS)
     now = probe.node.get_clock().now().nanoseconds
     for kind, stamp in (('stale', now - 5 * 10 ** 9), ('future', now + 5 * 10 ** 9)):
-        command.publish(wrench_message([30.0, 0, 0, 0], stamp, 'uav6/base_link'))  # full thrust, if applied
-        assert probe.spin_until(lambda: reported(diagnostics, f'{kind}_stamp'), 10), kind
+        def refused(kind=kind, stamp=stamp) -> bool:  # sent until heard: the first may predate the match
+            command.publish(wrench_message([30.0, 0, 0, 0], stamp, 'uav6/base_link'))  # full thrust, if applied
+            return reported(diagnostics, f'{kind}_stamp')
+        assert probe.spin_until(refused, 10), kind
     probe.spin_until(lambda: False, 0.5)
     assert odom[-1].pose.pose.position.z == 0.0  # never commanded: still on the ground
     assert node.poll() is None

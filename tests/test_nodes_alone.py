@@ -50,9 +50,11 @@ def test_dynamics_node_sends_planner_ticks_odometry_on_odom_throttle(ros_env, pr
     command = probe.publisher(WrenchStamped, '/uav7/cmd_wrench')
     assert probe.spin_until(lambda: odom, 40), 'no odometry from the dynamics node'
     for tick in range(8):  # answer every tick with a climb, so the states differ
-        assert probe.spin_until(lambda: any(stamp_ns_of(m.header.stamp) == tick * MS for m in odom), 20)
-        command.publish(wrench_message([QuadrotorParams().hover_thrust + 2.0, 0, 0, 0], tick * MS, 'uav7/base_link'))
-    assert probe.spin_until(lambda: any(stamp_ns_of(m.header.stamp) == 8 * MS for m in odom), 20)
+        def answered(tick=tick) -> bool:  # repeated until it lands (a repeat is ignored)
+            command.publish(wrench_message([QuadrotorParams().hover_thrust + 2.0, 0, 0, 0], tick * MS,
+                                           'uav7/base_link'))
+            return any(stamp_ns_of(m.header.stamp) == (tick + 1) * MS for m in odom)
+        assert probe.spin_until(answered, 20), f'tick {tick} not answered'
     assert probe.spin_until(lambda: len(throttled) >= 3, 10)
     by_stamp = {stamp_ns_of(m.header.stamp): m for m in odom}
     assert sorted({stamp_ns_of(m.header.stamp) for m in throttled}) == [0, 3 * MS, 6 * MS]
@@ -85,7 +87,7 @@ def test_dynamics_node_throttles_odometry_in_realtime_too(ros_env, processes, pr
     sent = {stamp_ns_of(m.header.stamp) for m in odom}
     stamps = [stamp_ns_of(m.header.stamp) for m in throttled]
     in_both = [stamp for stamp in stamps if stamp in sent]
-    assert len(in_both) >= len(stamps) - 2  # best effort: the first may predate a match
+    assert len(in_both) >= 0.8 * len(stamps)  # best effort: the probe may miss a few
     spacing = sorted(b - a for a, b in zip(in_both, in_both[1:]))
     assert spacing[len(spacing) // 2] == pytest.approx(30 * MS, rel=0.3)
 

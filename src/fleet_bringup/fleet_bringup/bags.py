@@ -69,6 +69,9 @@ def _qos_from_offered(connection):
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=reliability, durability=durability)
 
 
+PLAY_SETTLE_S = 0.5
+
+
 def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for_subscribers: float = 0.0) -> int:
     """Republish the bag's serialized messages with their original spacing (``/clock`` too)."""
     import rclpy
@@ -86,6 +89,10 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
             deadline = time.monotonic() + wait_for_subscribers
             while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in publishers.values()):
                 time.sleep(0.05)
+            if wait_for_subscribers > 0:
+                # our writers have matched; a volatile reader drops what arrives before it
+                # has matched us in turn, which DDS does a moment later in its own process
+                time.sleep(PLAY_SETTLE_S)
             start_wall, start_bag = time.monotonic(), None
             for connection, timestamp, raw in reader.messages(connections=connections):
                 start_bag = timestamp if start_bag is None else start_bag
@@ -194,7 +201,7 @@ def add_parsers(sub) -> None:
     replay.add_argument('--rate', type=float, default=1.0)
     replay.add_argument('--topics', help='comma-separated subset')
     replay.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
-                        help='wait up to S seconds until every topic has a subscriber')
+                        help='wait up to S seconds until every topic has a matched subscriber (then 0.5 s more, for it to match back)')
     replay.set_defaults(func=cmd_bag)
 
     record = sub.add_parser('record', help='record topics of a running ROS 2 graph into a bag')

@@ -126,6 +126,11 @@ class FleetMonitor(Node):
             self.acked = held
             self.ack_pub.publish(Clock(clock=stamp_msg(self.scenario.clock.stamp_ns(held))))
 
+    def observed_topics(self) -> list[str]:
+        """The fleet topics this monitor reads."""
+        return [f'/{v.name}/{topic}' for v in self.scenario.vehicles
+                for topic in ('odom', 'cmd_wrench', 'controller_state', 'reference_pose')]
+
     def expected_subscribers(self, extra: dict[str, int] | None = None) -> dict[str, int]:
         """{topic: subscriptions required}; ``extra`` adds e.g. a recorder's."""
         expected = {f'/{v.name}/{topic}': count for v in self.scenario.vehicles

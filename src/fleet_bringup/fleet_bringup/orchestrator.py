@@ -59,6 +59,7 @@ def executable(name: str) -> str:
 
 LAYOUTS = ('per-node', 'per-vehicle', 'single')
 AFFINITIES = ('vehicle', 'none')
+PEER_MONITOR_WAIT = 10.0  # s: --only, waiting to see the other orchestrator's monitor
 
 
 def group_nodes(names: list[str], layout: str) -> list[list[str]]:
@@ -288,6 +289,8 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         extra = {topic: 1 for topic in recorder.types} if recorder is not None else {}
         observers = [monitor] + ([recorder.node] if recorder is not None else [])
         _wait_for_graph(monitor, nodes, scenario, interrupted, extra, observers)
+        if options.only:
+            _wait_for_peer_monitor(monitor, nodes, scenario, interrupted, extra, observers)
         _publish_start(monitor, extra)
         # each node opens its start gate once its endpoints are matched: wait for all of
         # them, the other orchestrators' too with --only, so nobody sends to an observer
@@ -432,11 +435,14 @@ def _check_alive(nodes) -> None:
                             f'during start-up; log tail:\n{log_tail(node)}')
 
 
-def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscribers: dict, observers) -> None:
+def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscribers: dict, observers,
+                    give_up: float | None = None) -> list[str]:
     """Every fleet topic has its publisher and subscribers, and this process's observers
-    (monitor, recorder) have matched every publisher they see."""
+    (monitor, recorder) have matched every publisher they see. After ``give_up`` seconds
+    returns what is missing instead of failing the run."""
     from fsmc_dynamics.ros_common import unmatched_endpoints
-    deadline = time.monotonic() + scenario.timeouts.startup
+    started = time.monotonic()
+    deadline = started + scenario.timeouts.startup
     while True:
         if interrupted:
             raise Interrupted(interrupted[0])
@@ -445,10 +451,27 @@ def _wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subsc
         if complete:
             missing = [f'{o.get_name()}: {m}' for o in observers for m in unmatched_endpoints(o)]
             if not missing:
-                return
+                return []
+        if give_up is not None and time.monotonic() > started + give_up:
+            return missing
         if time.monotonic() > deadline:
             raise RunFailed(f'graph incomplete after {scenario.timeouts.startup} s: {missing}')
         time.sleep(0.05)
+
+
+def _wait_for_peer_monitor(monitor, nodes, scenario: Scenario, interrupted, extra: dict, observers) -> None:
+    """With --only the rest of the fleet runs under another `fleet run --only`, whose
+    monitor must hear every message as well: wait until this graph shows one more
+    subscriber on every topic the monitor reads, so the /fleet/start sent from here counts
+    it and no node starts before it is matched. Someone may run the rest without an
+    orchestrator, so this gives up after PEER_MONITOR_WAIT seconds."""
+    peer = dict(extra)
+    for topic in monitor.observed_topics():
+        peer[topic] = peer.get(topic, 0) + 1
+    missing = _wait_for_graph(monitor, nodes, scenario, interrupted, peer, observers, give_up=PEER_MONITOR_WAIT)
+    if missing:
+        print(f"fleet: no other orchestrator's monitor seen after {PEER_MONITOR_WAIT:.0f} s ({missing[0]}, ...); "
+              'starting without it', file=sys.stderr, flush=True)
 
 
 def _wait_for_ready(monitor, nodes, scenario: Scenario, mode: str, interrupted) -> None:
