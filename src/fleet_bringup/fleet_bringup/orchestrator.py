@@ -398,8 +398,11 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
 
 
 def write_pids(nodes: list[NodeProcess], out: Path) -> None:
-    """pids.json: every node process of the run by name (restarts update it)."""
-    (out / 'pids.json').write_text(json.dumps({n.name: n.pid for n in nodes}, indent=2))
+    """pids.json: every node process of the run by name (restarts update it). Replaced
+    whole, so a reader never sees half a file."""
+    partial = out / 'pids.json.partial'
+    partial.write_text(json.dumps({n.name: n.pid for n in nodes}, indent=2))
+    os.replace(partial, out / 'pids.json')
 
 
 def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str, str], monitor) -> None:
