@@ -40,6 +40,8 @@ def test_plan_processes_pins_per_node_vehicles_unless_told_not_to(tmp_path):
     if len(allowed) >= 2:
         assert by_name['/uav0/dynamics'] == by_name['/uav0/controller'] == (allowed[0],)
         assert by_name['/uav1/dynamics'] == by_name['/uav1/controller'] == (allowed[1 % len(allowed)],)
+    else:
+        assert all(p.cpus is None for p in planned)
     assert by_name['/planner'] is None
     assert all(p.cpus is None for p in plan_processes(scenario, 'lockstep', tmp_path / 'b', None, affinity='none'))
     with pytest.raises(ConfigError, match="--cpu-affinity.*'busy'"):

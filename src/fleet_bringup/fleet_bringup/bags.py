@@ -201,7 +201,8 @@ def add_parsers(sub) -> None:
     replay.add_argument('--rate', type=float, default=1.0)
     replay.add_argument('--topics', help='comma-separated subset')
     replay.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
-                        help='wait up to S seconds until every topic has a matched subscriber (then 0.5 s more, for it to match back)')
+                        help='wait up to S seconds until every topic has a matched subscriber (then '
+                             f'{PLAY_SETTLE_S} s more, for it to match back)')
     replay.set_defaults(func=cmd_bag)
 
     record = sub.add_parser('record', help='record topics of a running ROS 2 graph into a bag')

@@ -25,7 +25,7 @@ from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, OBSERVER_BATCH_PERIOD,
                                      lean_subscription, qos_for)
 from fsmc_dynamics.wire import WireReader, named_values_reader, odometry_reader, wrench_reader
 
-from .collect import RecordBuilder
+from .collect import TOPICS, RecordBuilder
 from .record import CONTROLLER_STATE_FIELDS
 from .scenario import Scenario
 
@@ -128,8 +128,7 @@ class FleetMonitor(Node):
 
     def observed_topics(self) -> list[str]:
         """The fleet topics this monitor reads."""
-        return [f'/{v.name}/{topic}' for v in self.scenario.vehicles
-                for topic in ('odom', 'cmd_wrench', 'controller_state', 'reference_pose')]
+        return [f'/{v.name}/{topic}' for v in self.scenario.vehicles for topic in TOPICS]
 
     def expected_subscribers(self, extra: dict[str, int] | None = None) -> dict[str, int]:
         """{topic: subscriptions required}; ``extra`` adds e.g. a recorder's."""
