@@ -4,6 +4,7 @@ from __future__ import annotations
 import os
 
 os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')  # before numpy loads (see fsmc_dynamics)
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'  # this process's own nodes too
 import signal
 import subprocess
 import sys
@@ -28,6 +29,17 @@ def ros_env():
         env['MPLBACKEND'] = 'Agg'
         env['PYTHONUNBUFFERED'] = '1'
         yield env
+
+
+@pytest.fixture
+def rclpy_context():
+    """An rclpy context of this test process on a domain of its own."""
+    import rclpy
+    with domain_id() as domain:
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+        yield context
+        rclpy.try_shutdown(context=context)
 
 
 def pid_alive(pid: int) -> bool:

@@ -2,6 +2,7 @@
 import numpy as np
 
 from fleet_bringup.collect import RecordBuilder
+from fleet_bringup.record import CONTROLLER_STATE_FIELDS
 from fleet_bringup.scenario import load_scenario
 from fsmc_dynamics.frames import odometry_from_state
 from fsmc_dynamics.messages import odometry_message, pose_message
@@ -42,3 +43,36 @@ def test_a_tick_published_to_some_vehicles_only_is_planned_again_from_the_record
     assert sorted(states) == sorted(VEHICLES)
     for index, name in enumerate(VEHICLES):
         assert np.allclose(states[name][:3], [index, 20.0, 1.0])
+
+
+def test_observers_hold_a_tick_once_every_per_tick_topic_of_every_vehicle_is_in():
+    builder = RecordBuilder(SCENARIO)
+    clock = SCENARIO.clock
+    assert builder.answered_ticks() == 0
+    for name in VEHICLES:
+        for tick in range(5):
+            builder.add_odometry(name, clock.stamp_ns(tick), np.zeros(13))
+            builder.add_command(name, clock.stamp_ns(tick), np.zeros(4))
+            builder.add_state(name, clock.stamp_ns(tick), np.zeros(len(CONTROLLER_STATE_FIELDS)))
+    assert builder.answered_ticks() == 5
+    # one vehicle's odometry of tick 5 in, the others' not: still 5
+    builder.add_odometry(VEHICLES[0], clock.stamp_ns(5), np.zeros(13))
+    assert builder.answered_ticks() == 5
+
+
+def test_a_command_held_back_on_its_way_holds_the_observers_back():
+    """The monitor lost a command in transport (a reliable reader then waits for it to be
+    resent): controller_state and the next odometry of that tick arriving must not let the
+    planner run on, or the writer's history drops the command before it is resent."""
+    builder = RecordBuilder(SCENARIO)
+    clock = SCENARIO.clock
+    for name in VEHICLES:
+        for tick in range(20):
+            builder.add_odometry(name, clock.stamp_ns(tick), np.zeros(13))
+            if not (name == VEHICLES[2] and tick >= 7):
+                builder.add_command(name, clock.stamp_ns(tick), np.zeros(4))
+            builder.add_state(name, clock.stamp_ns(tick), np.zeros(len(CONTROLLER_STATE_FIELDS)))
+    assert builder.answered_ticks() == 7
+    for tick in range(7, 20):  # resent
+        builder.add_command(VEHICLES[2], clock.stamp_ns(tick), np.zeros(4))
+    assert builder.answered_ticks() == 20

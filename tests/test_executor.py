@@ -6,7 +6,6 @@ import time
 
 import pytest
 import rclpy
-from domain_coordinator import domain_id
 from rcl_interfaces.srv import GetParameters
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Int32
@@ -17,12 +16,8 @@ from fsmc_dynamics.executor import BatchedSubscriptions, LeanExecutor
 
 
 @pytest.fixture
-def context():
-    with domain_id() as domain:
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        yield ctx
-        rclpy.try_shutdown(context=ctx)
+def context(rclpy_context):
+    return rclpy_context
 
 
 def test_callbacks_timers_and_parameter_services_run(context):

@@ -132,3 +132,52 @@ def test_ctrl_c_finalizes_the_bag_and_reaps_every_node(tmp_path, ros_env, proces
     meta = yaml.safe_load((out / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['message_count'] > 0
     assert (out / 'metrics.json').exists()
+
+
+def test_recorder_progress_counts_every_recorded_per_tick_topic(tmp_path, rclpy_context):
+    """What the recorder tells the planner it holds (orchestrator: the monitor's ack): the
+    oldest newest-stamp of the per-tick topics it records; none recorded, no bound."""
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import JointState
+
+    from fleet_bringup.recorder import BagRecorder
+    from fleet_bringup.scenario import load_scenario
+    from fsmc_dynamics.messages import stamp_msg
+
+    scenario = load_scenario('paper_formation', 1.0)
+    sparse = BagRecorder(tmp_path / 'sparse', context=rclpy_context, topics=['/uav0/odom_throttle', '/clock'],
+                         scenario=scenario)
+    full = BagRecorder(tmp_path / 'full', context=rclpy_context, scenario=scenario)
+    try:
+        assert sparse.progress_ns() is None
+        assert full.progress_ns() == -1
+
+        def send(topic, message_type, stamp_ns):
+            message = message_type()
+            message.header.stamp = stamp_msg(stamp_ns)
+            full.on_message(topic, serialize_message(message))
+
+        for vehicle in scenario.vehicles:
+            for stamp in (2_000_000, 4_000_000):
+                send(f'/{vehicle.name}/odom', Odometry, stamp)
+                send(f'/{vehicle.name}/controller_state', JointState, stamp)
+                if vehicle.name != 'uav2' or stamp == 2_000_000:  # uav2's second command not in yet
+                    send(f'/{vehicle.name}/cmd_wrench', WrenchStamped, stamp)
+        assert full.progress_ns() == 2_000_000
+        send('/uav2/cmd_wrench', WrenchStamped, 4_000_000)
+        assert full.progress_ns() == 4_000_000
+    finally:
+        sparse.close()
+        full.close()
+
+
+def test_recording_some_topics_only_does_not_hold_the_fleet_back(tmp_path, ros_env, processes):
+    """A bag without controller_state (once a stall: the recorder said it held nothing)."""
+    out = tmp_path / 'run'
+    code, output = fleet(['run', 'paper_formation', '--duration', '1', '--out', out, '--quiet', '--record',
+                          '--topics', '/uav0/odom,/clock'], ros_env, processes)
+    assert code == 0, output
+    counts = bag_counts(out / 'bag')
+    assert sorted(counts) == ['/clock', '/uav0/odom']
+    assert counts['/uav0/odom'] == published_counts(out / 'logs')['/uav0/odom']

@@ -5,7 +5,6 @@ import time
 
 import pytest
 import rclpy
-from domain_coordinator import domain_id
 from std_msgs.msg import Int32, String
 
 from fsmc_dynamics.executor import LeanExecutor
@@ -14,28 +13,24 @@ from fsmc_dynamics.ros_common import (READY_QOS, READY_TOPIC, START_QOS, START_T
 
 
 @pytest.fixture
-def spinning():
-    """A context on an own domain with a LeanExecutor spinning in a thread."""
-    with domain_id() as domain:
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=domain, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        executor = LeanExecutor(context=ctx)
-        spinner = threading.Thread(target=executor.spin, daemon=True)
-        nodes = []
+def spinning(rclpy_context):
+    """A LeanExecutor spinning in a thread; ``spinning(name)`` adds a node to it."""
+    executor = LeanExecutor(context=rclpy_context)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    nodes = []
 
-        def add(name):
-            node = rclpy.create_node(name, context=ctx)
-            executor.add_node(node)
-            nodes.append(node)
-            return node
+    def add(name):
+        node = rclpy.create_node(name, context=rclpy_context)
+        executor.add_node(node)
+        nodes.append(node)
+        return node
 
-        spinner.start()
-        yield add
-        executor.shutdown(timeout_sec=1.0)
-        spinner.join(timeout=5)
-        for node in nodes:
-            node.destroy_node()
-        rclpy.try_shutdown(context=ctx)
+    spinner.start()
+    yield add
+    executor.shutdown(timeout_sec=1.0)
+    spinner.join(timeout=5)
+    for node in nodes:
+        node.destroy_node()
 
 
 def wait_until(condition, timeout=10.0):

@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_values, state_from_odometry_numbers
+from fsmc_dynamics.lockstep import PER_TICK_TOPICS
 from fsmc_dynamics.messages import odometry_fields, pose_reference, stamp_ns_of, wrench_input
 from fsmc_dynamics.timing import SimClock
 
@@ -29,7 +30,7 @@ class RecordBuilder:
         self.ticks = scenario.clock.ticks_for(scenario.duration) if ticks is None else ticks
         self.records = {v.name: VehicleRecord.empty(v.name, v.role, self.ticks) for v in scenario.vehicles}
         self.references: dict[str, dict[int, np.ndarray]] = {v.name: {} for v in scenario.vehicles}
-        self.progress = {v.name: {'odom': -1, 'cmd_wrench': -1, 'controller_state': -1} for v in scenario.vehicles}
+        self.progress = {v.name: dict.fromkeys(PER_TICK_TOPICS, -1) for v in scenario.vehicles}
         self.counts: dict[str, int] = {}
         self.answered_at = np.full((len(scenario.vehicles), self.ticks), np.nan)
         self._row = {v.name: i for i, v in enumerate(scenario.vehicles)}
@@ -139,10 +140,10 @@ class RecordBuilder:
         return 1 + min(p['controller_state'] for p in self.progress.values())
 
     def answered_ticks(self) -> int:
-        """Ticks every vehicle has got past: its controller_state arrived, or its next
-        odometry did (which proves the command was answered). A crashed node's last
-        messages may never arrive; the odometry keeps the observers' barrier moving."""
-        return min(max(p['controller_state'] + 1, p['odom']) for p in self.progress.values())
+        """Ticks for which every vehicle's odometry, command and controller_state are in
+        (see ``lockstep.PER_TICK_TOPICS``). A node that crashed before its last message
+        went out does not hold this back for long: its successor's messages move it on."""
+        return 1 + min(min(p.values()) for p in self.progress.values())
 
     def lagging(self) -> list[str]:
         """Node names behind the others: where a stalled lockstep is stuck."""

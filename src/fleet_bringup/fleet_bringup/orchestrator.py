@@ -278,9 +278,9 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
                                    mode=options.mode, scenario=scenario)
             drop_qos_event_handlers(recorder.node)
             executor.add_node(recorder.node)
-            sample_ns = scenario.clock.sample_time_ns
-            monitor.observer_progress = lambda: (recorder.progress_ns() // sample_ns + 1
-                                                 if recorder.progress_ns() >= 0 else 0)
+            if recorder.progress_ns() is not None:
+                sample_ns = scenario.clock.sample_time_ns
+                monitor.observer_progress = lambda: max(recorder.progress_ns() // sample_ns + 1, 0)
         for node in nodes:
             start(node, env)
         write_pids(nodes, out)

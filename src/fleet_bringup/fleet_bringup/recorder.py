@@ -22,6 +22,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from fsmc_dynamics.executor import BatchedSubscriptions
+from fsmc_dynamics.lockstep import PER_TICK_TOPICS
 from fsmc_dynamics.ros_common import (CLOCK_QOS, DIAGNOSTICS_QOS, LOCKSTEP_QOS, OBSERVER_BATCH_PERIOD, REALTIME_QOS,
                                      lean_subscription)
 
@@ -79,7 +80,8 @@ class BagRecorder:
         self.writer.open()
         self.connections = {}
         self.counts: dict[str, int] = {}
-        self.last_stamp: dict[str, int] = {}
+        # newest stamp of each recorded per-tick vehicle topic (lockstep.PER_TICK_TOPICS)
+        self.last_stamp = {t: -1 for t in self.types if t.rsplit('/', 1)[-1] in PER_TICK_TOPICS and t.count('/') == 2}
         self.lock = threading.Lock()
         self.closed = False
         data_qos = LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
@@ -109,17 +111,14 @@ class BagRecorder:
             stamp = stamp_of(raw)
             self.writer.write(connection, stamp, raw)
             self.counts[topic] = self.counts.get(topic, 0) + 1
-            if topic.endswith(('/controller_state', '/odom')):
-                self.last_stamp[topic] = max(self.last_stamp.get(topic, -1), stamp)
+            if topic in self.last_stamp:
+                self.last_stamp[topic] = max(self.last_stamp[topic], stamp)
 
-    def progress_ns(self) -> int:
-        """Stamp up to which every vehicle is in the bag (-1: none): its controller_state,
-        or its odometry one tick later (as :meth:`RecordBuilder.answered_ticks`)."""
-        vehicles = {t.rsplit('/', 1)[0] for t in self.types if t.endswith('/controller_state')}
-        if not vehicles:
-            return -1
-        return min(max(self.last_stamp.get(f'{v}/controller_state', -1), self.last_stamp.get(f'{v}/odom', -1) - 1)
-                   for v in vehicles)
+    def progress_ns(self) -> int | None:
+        """Stamp up to which the bag holds every recorded per-tick topic of every vehicle
+        (-1: not yet; None: it records none, so it never holds the fleet back); as
+        :meth:`RecordBuilder.answered_ticks`."""
+        return min(self.last_stamp.values()) if self.last_stamp else None
 
     def close(self, wall_time_s: float | None = None) -> None:
         with self.lock:

@@ -123,6 +123,16 @@ class PlannerBarrier:
         return self.tick >= self.ticks
 
 
+# Each vehicle's topics sent once a tick. An observer (the monitor, the recorder) holds a
+# tick only once all of them are in: a reliable reader hands samples over in order, so
+# one lost on the way (a shared-memory port overflowing while the observer waited for a
+# core) holds its topic back until it is resent, and the planner must wait for that:
+# the writer's history still has the sample only while the fleet is within
+# observer_lag_ticks. The sparser topics (odom_throttle, reference_pose) have a history
+# that spans ten times as many ticks.
+PER_TICK_TOPICS = ('odom', 'cmd_wrench', 'controller_state')
+
+
 def observer_lag_ticks(planner_period_ticks: int, history_depth: int) -> int:
     """How far behind the planner the run's observers may be (ticks): a whole number of
     planner periods within half their readers' history (so none of their messages is
