@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 BIN = Path(sys.executable).parent
@@ -19,6 +20,14 @@ def fleet(args, env, processes, timeout=600):
         out, _ = process.communicate()
         raise AssertionError(f'fleet {args} timed out; output:\n{out}')
     return process.returncode, out
+
+
+def wait_until(condition, timeout: float = 10.0) -> bool:
+    """Poll ``condition`` until it holds or ``timeout`` seconds pass; its last value."""
+    deadline = time.monotonic() + timeout
+    while not condition() and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return bool(condition())
 
 
 def metrics(out_dir: Path) -> dict:
@@ -54,7 +63,6 @@ class RosProbe:
         return self.node.create_publisher(msg_type, topic, qos or LOCKSTEP_QOS)
 
     def spin_until(self, predicate, timeout: float = 30.0) -> bool:
-        import time
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             if predicate():

@@ -11,7 +11,7 @@ from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Int32
 
 from conftest import pid_alive
-from helpers import BIN
+from helpers import BIN, wait_until
 from fsmc_dynamics.executor import BatchedSubscriptions, LeanExecutor
 
 
@@ -39,17 +39,14 @@ def test_callbacks_timers_and_parameter_services_run(context):
     client_executor = SingleThreadedExecutor(context=context)
     client_executor.add_node(client_node)
     try:
-        deadline = time.monotonic() + 10
-        while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
-            time.sleep(0.05)
+        assert wait_until(lambda: publisher.get_subscription_count() > 0)
         for value in range(5):
             publisher.publish(Int32(data=value))
         assert client.wait_for_service(timeout_sec=10)
         future = client.call_async(GetParameters.Request(names=['gain']))
         client_executor.spin_until_future_complete(future, timeout_sec=10)
         assert future.result().values[0].double_value == 2.5
-        while (len(received) < 5 or len(ticks) < 4) and time.monotonic() < deadline:
-            time.sleep(0.05)
+        assert wait_until(lambda: len(received) >= 5 and len(ticks) >= 4)
         assert received == [0, 1, 2, 3, 4]
         assert len(ticks) > 3
     finally:
@@ -157,15 +154,12 @@ def test_batched_subscriptions_see_every_message_once_and_in_order(executor_clas
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     try:
-        deadline = time.monotonic() + 10
-        while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
-            time.sleep(0.02)
+        assert wait_until(lambda: publisher.get_subscription_count() > 0)
         for value in range(100):
             publisher.publish(Int32(data=value))
             if value % 10 == 0:
                 time.sleep(0.01)
-        while len(received) < 100 and time.monotonic() < deadline:
-            time.sleep(0.02)
+        wait_until(lambda: len(received) >= 100)
         time.sleep(0.2)
         assert received == list(range(100))
         assert batches, 'the batch timer never ran'

@@ -48,7 +48,6 @@ def test_pd_attitude_reference_eqs_38_39_by_hand():
 def test_second_order_filter_reaches_step_with_consistent_derivatives():
     h = 0.001
     flt = SecondOrderFilter(3.0, 1.0, h, 1)
-    flt.reset_to(np.zeros(1))
     values, rates = [], []
     for _ in range(5000):
         values.append(flt.value[0])

@@ -3,8 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from fsmc_dynamics.model import (Quadrotor, QuadrotorParams, initial_state,
-                                 saturate_input, state_derivative)
+from fsmc_dynamics.model import Quadrotor, QuadrotorParams, initial_state, state_derivative
 from fsmc_dynamics.perturbation import Perturbation
 from fsmc_dynamics.validation import ConfigError
 
@@ -108,9 +107,10 @@ def test_rk4_is_fourth_order():
 
 
 def test_saturation_limits():
-    u = saturate_input(PARAMS, np.array([50.0, -20.0, 20.0, 5.0]))
-    assert np.allclose(u, [30.0, -10.0, 10.0, 1.0])
-    assert saturate_input(PARAMS, np.array([-1.0, 0, 0, 0]))[0] == 0.0
+    """Section III-B's limits, as the integration applies them (advance_kernel)."""
+    vehicle = Quadrotor(PARAMS, np.zeros((2, 12)))
+    vehicle.advance(0.0, 0.001, np.array([[50.0, -20.0, 20.0, 5.0], [-1.0, 0.5, -0.5, -5.0]]))
+    assert np.allclose(vehicle.applied_input, [[30.0, -10.0, 10.0, 1.0], [0.0, 0.5, -0.5, -1.0]])
 
 
 def test_batched_derivative_equals_single():

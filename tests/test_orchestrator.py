@@ -1,8 +1,10 @@
-"""Process planning of `fleet run` (pure parts): layouts and CPU affinity."""
+"""Process planning of `fleet run` (pure parts): layouts, CPU affinity, the --only peer wait."""
 import os
+import time
 
 import pytest
 
+from fleet_bringup import orchestrator
 from fleet_bringup.orchestrator import group_nodes, plan_processes, vehicle_cpus
 from fleet_bringup.scenario import load_scenario
 from fsmc_dynamics import apply_cpu_affinity
@@ -54,3 +56,36 @@ def test_apply_cpu_affinity_refuses_a_bad_list():
         apply_cpu_affinity({'FLEET_CPU_AFFINITY': 'zero'})
     with pytest.raises(ValueError, match='FLEET_CPU_AFFINITY.*4096'):
         apply_cpu_affinity({'FLEET_CPU_AFFINITY': '4096'})
+
+
+class GraphWithPeer:
+    """A monitor's view of the graph: the other orchestrator's monitor (one more subscriber
+    on every observed topic) shows up after ``appears_after`` seconds, or never (None)."""
+
+    def __init__(self, appears_after):
+        self.appears_at = None if appears_after is None else time.monotonic() + appears_after
+        self.asked = []
+
+    def observed_topics(self):
+        return ['/uav0/odom', '/uav0/cmd_wrench']
+
+    def graph_complete(self, extra):
+        self.asked.append(dict(extra))
+        seen = self.appears_at is not None and time.monotonic() >= self.appears_at
+        return (True, []) if seen else (False, ['/uav0/odom (2 of 3 subscribers)'])
+
+
+@pytest.mark.parametrize('appears_after', [0.2, None])
+def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatch, capsys):
+    monkeypatch.setattr(orchestrator, 'PEER_MONITOR_WAIT', 0.6)
+    graph = GraphWithPeer(appears_after)
+    started = time.monotonic()
+    orchestrator._wait_for_peer_monitor(graph, [], load_scenario('paper_formation', 1.0), [], {'/clock': 1}, [])
+    waited = time.monotonic() - started
+    assert graph.asked[0] == {'/clock': 1, '/uav0/odom': 1, '/uav0/cmd_wrench': 1}
+    warning = capsys.readouterr().err
+    if appears_after is None:  # the rest of the fleet runs without an orchestrator: go on
+        assert waited >= 0.6 and "no other orchestrator's monitor seen after" in warning
+        assert '/uav0/odom (2 of 3 subscribers)' in warning
+    else:
+        assert 0.2 <= waited < 0.6 and warning == ''

@@ -7,6 +7,7 @@ import pytest
 import rclpy
 from std_msgs.msg import Int32, String
 
+from helpers import wait_until
 from fsmc_dynamics.executor import LeanExecutor
 from fsmc_dynamics.ros_common import (READY_QOS, READY_TOPIC, START_QOS, START_TOPIC, StartGate,
                                       unmatched_endpoints)
@@ -31,13 +32,6 @@ def spinning(rclpy_context):
     spinner.join(timeout=5)
     for node in nodes:
         node.destroy_node()
-
-
-def wait_until(condition, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while not condition() and time.monotonic() < deadline:
-        time.sleep(0.02)
-    return condition()
 
 
 def test_the_gate_holds_calls_until_start_and_matched_then_replays_them_in_order(spinning):

@@ -113,3 +113,26 @@ def test_any_other_message_is_deserialized_in_full(change):
             index = data.find(b'world' if change == 'frame' else b'uav3')
             data[index] = ord('W' if change == 'frame' else 'x')
         assert odometry_reader('uav3/base_link').read(bytes(data)).message is not None
+
+
+@pytest.mark.parametrize('change', ['none', 'child_frame', 'frame', 'nan'])
+def test_odometry_state_checks_frames_and_numbers(change):
+    from fsmc_dynamics.frames import InvalidMeasurement
+    from fsmc_dynamics.wire import WrongFrame, odometry_state
+    state = np.array([0.5, 0.25, 1.0, 0.0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
+    msg = odometry_message(odometry_from_state(state), STAMP, 'uav3/base_link')
+    if change == 'child_frame':
+        msg.child_frame_id = 'uav4/base_link'
+    elif change == 'frame':
+        msg.header.frame_id = 'map'
+    elif change == 'nan':
+        msg.pose.pose.position.z = math.nan
+    received = odometry_reader('uav3/base_link').read(serialize_message(msg))
+    if change == 'none':
+        assert np.allclose(odometry_state(received, 'uav3/base_link'), state)
+    elif change == 'nan':
+        with pytest.raises(InvalidMeasurement):
+            odometry_state(received, 'uav3/base_link')
+    else:
+        with pytest.raises(WrongFrame, match="'uav4/base_link'" if change == 'child_frame' else "'map'"):
+            odometry_state(received, 'uav3/base_link')

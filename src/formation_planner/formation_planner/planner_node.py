@@ -32,7 +32,7 @@ from fsmc_dynamics.messages import pose_message, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, LOCKSTEP_QOS, DiagnosticsReporter,
                                      StartGate, lean_publisher, lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
-from fsmc_dynamics.wire import Received, odometry_reader
+from fsmc_dynamics.wire import Received, WrongFrame, odometry_reader, odometry_state
 
 from .fleet_planner import FleetPlanner
 from .mission import LeaderMission
@@ -128,14 +128,11 @@ class PlannerNode(Node):
         self.get_logger().info(f'planner up: {self.mode}, leader {self.leader}, followers {followers}')
 
     def pose_of(self, vehicle: str, odometry: Received) -> np.ndarray | None:
-        msg = odometry.message
-        if msg is not None and (msg.header.frame_id != 'world' or msg.child_frame_id != f'{vehicle}/base_link'):
-            self.diagnostics.report(f'bad_frame_{vehicle}', f'{vehicle}: rejected odometry in frames '
-                                    f'{msg.header.frame_id!r} -> {msg.child_frame_id!r}, expected world -> '
-                                    f'{vehicle}/base_link')
-            return None
         try:
-            state = state_from_odometry_numbers(odometry.values)
+            state = odometry_state(odometry, f'{vehicle}/base_link')
+        except WrongFrame as error:
+            self.diagnostics.report(f'bad_frame_{vehicle}', f'{vehicle}: rejected {error}')
+            return None
         except InvalidMeasurement as error:
             self.diagnostics.report(f'bad_odometry_{vehicle}', f'{vehicle}: rejected odometry: {error}')
             return None

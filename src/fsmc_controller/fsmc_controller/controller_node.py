@@ -17,13 +17,14 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from fsmc_dynamics.frames import InvalidMeasurement, state_from_odometry_numbers
+from fsmc_dynamics.frames import InvalidMeasurement
 from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
 from fsmc_dynamics.messages import pose_reference, stamp_ns_of
 from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                                      lean_subscription, qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
-from fsmc_dynamics.wire import Received, named_values_layout, odometry_reader, wrench_layout
+from fsmc_dynamics.wire import (Received, WrongFrame, named_values_layout, odometry_reader, odometry_state,
+                                wrench_layout)
 
 from .fsmc import CONTROLLER_STATE_FIELDS, SAFE_MODE_COLUMN, ControllerConfig, FsmcController
 
@@ -89,16 +90,13 @@ class ControllerNode(Node):
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
 
     def measure(self, odometry: Received) -> np.ndarray | None:
-        msg = odometry.message
-        if msg is not None and (msg.header.frame_id != 'world' or msg.child_frame_id != self.frame):
-            self.diagnostics.report('bad_frame', f'odometry in frames {msg.header.frame_id!r} -> '
-                                    f'{msg.child_frame_id!r}, expected world -> {self.frame!r}')
-            return None
         try:
-            return state_from_odometry_numbers(odometry.values)
+            return odometry_state(odometry, self.frame)
+        except WrongFrame as error:
+            self.diagnostics.report('bad_frame', str(error))
         except InvalidMeasurement as error:
             self.diagnostics.report('bad_odometry', f'rejected odometry: {error}')
-            return None
+        return None
 
     def on_reference(self, msg: PoseStamped) -> None:
         if self.gate.hold(self.on_reference, msg):

@@ -47,10 +47,6 @@ class SecondOrderFilter:
         self.value = np.zeros(channels)
         self.rate = np.zeros(channels)
 
-    def reset_to(self, value: np.ndarray) -> None:
-        self.value = np.array(value, dtype=float)
-        self.rate = np.zeros_like(self.value)
-
     def acceleration(self, r: np.ndarray) -> np.ndarray:
         r = np.broadcast_to(np.asarray(r, dtype=float), self.value.shape)
         return np.array([second_order_acceleration(wn, zeta, x, x_dot, ri) for wn, zeta, x, x_dot, ri in

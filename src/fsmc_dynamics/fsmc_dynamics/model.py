@@ -85,12 +85,6 @@ class QuadrotorParams:
         return np.array([self.hover_thrust, 0.0, 0.0, 0.0])
 
 
-def saturate_input(params: QuadrotorParams, u: np.ndarray) -> np.ndarray:
-    """Clip ``u`` to the actuator limits of Section III-B (u1 in [0, 30] N, ...)."""
-    low, high = params.input_limits
-    return np.clip(u, low, high)
-
-
 def model_constants(params: QuadrotorParams) -> np.ndarray:
     """[m, Ixx, Iyy, Izz, g]: what the compiled kernels need of the parameters."""
     return np.array([params.mass, *params.inertia, params.gravity])

@@ -26,7 +26,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
-from .frames import OdometryFields, odometry_values
+from .frames import OdometryFields, odometry_values, state_from_odometry_numbers
 from .messages import (named_values_message, odometry_fields, odometry_message, stamp_ns_of, wrench_input,
                        wrench_message)
 from .timing import NS_PER_S, split_stamp
@@ -190,6 +190,21 @@ class WireReader:
 def odometry_reader(child_frame: str) -> WireReader:
     """Raw ``<ns>/odom``: values are the 13 numbers of ``frames.ODOMETRY_FIELD_NAMES``."""
     return WireReader(odometry_layout(child_frame), lambda msg: odometry_values(odometry_fields(msg)))
+
+
+class WrongFrame(ValueError):
+    """A message in frames other than the ones its topic carries."""
+
+
+def odometry_state(odometry: Received, child_frame: str) -> np.ndarray:
+    """The state an odometry read by :func:`odometry_reader` measures. Raises
+    :class:`WrongFrame` unless it is world -> ``child_frame``, and
+    ``frames.InvalidMeasurement`` for numbers that are no state (non-finite, say)."""
+    msg = odometry.message
+    if msg is not None and (msg.header.frame_id != 'world' or msg.child_frame_id != child_frame):
+        raise WrongFrame(f'odometry in frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, '
+                         f'expected world -> {child_frame!r}')
+    return state_from_odometry_numbers(odometry.values)
 
 
 def wrench_reader(frame: str) -> WireReader:
