@@ -3,8 +3,9 @@ import numpy as np
 
 from fleet_bringup.collect import RecordBuilder
 from fleet_bringup.record import CONTROLLER_STATE_FIELDS
+from fsmc_controller.fsmc import CONTROLLER_STATE_MESSAGE_FIELDS
 from fleet_bringup.scenario import load_scenario
-from fsmc_dynamics.frames import odometry_from_state
+from fsmc_dynamics.frames import odometry_from_state, odometry_values
 from fsmc_dynamics.messages import odometry_message, pose_message
 from fsmc_dynamics.model import initial_state
 
@@ -76,3 +77,46 @@ def test_a_command_held_back_on_its_way_holds_the_observers_back():
     for tick in range(7, 20):  # resent
         builder.add_command(VEHICLES[2], clock.stamp_ns(tick), np.zeros(4))
     assert builder.answered_ticks() == 20
+
+
+def message_values(state, command, row_value=0.5):
+    """A controller_state message's values: the row, the measured state, the command."""
+    return np.concatenate((np.full(len(CONTROLLER_STATE_FIELDS), row_value), state, command))
+
+
+def test_controller_state_messages_carry_the_state_and_command_into_the_record():
+    builder = RecordBuilder(SCENARIO, held_topics=('controller_state',))
+    clock = SCENARIO.clock
+    state = initial_state((1.0, 2.0, 3.0))
+    assert len(message_values(state, np.zeros(4))) == len(CONTROLLER_STATE_MESSAGE_FIELDS)
+    for name in VEHICLES:
+        builder.add_state(name, clock.stamp_ns(0), message_values(state, np.array([13.7, 0.1, -0.1, 0.0])))
+    record = builder.records[VEHICLES[0]]
+    assert np.array_equal(record.state[0], state) and record.time[0] == 0.0
+    assert np.array_equal(record.command[0], [13.7, 0.1, -0.1, 0.0])
+    assert np.all(record.controller_state[0] == 0.5)
+    # the monitor reads no command and no reliable odometry: controller_state alone holds ticks
+    assert builder.answered_ticks() == 1
+    assert builder.last_odometry(VEHICLES[0])[0] == 0
+    # a rejected measurement (NaN state) leaves what odometry may have recorded
+    builder.add_odometry(VEHICLES[0], clock.stamp_ns(1), odometry_values(odometry_from_state(state)))
+    builder.add_state(VEHICLES[0], clock.stamp_ns(1), message_values(np.full(12, np.nan), np.zeros(4)))
+    assert np.array_equal(record.state[1], state)
+    # rows of older bags (no state or command) are still read
+    assert builder.add_state(VEHICLES[1], clock.stamp_ns(1), np.zeros(len(CONTROLLER_STATE_FIELDS)))
+    assert not builder.add_state(VEHICLES[1], clock.stamp_ns(2), np.zeros(7))
+
+
+def test_a_restarted_dynamics_resumes_from_the_newest_tick_seen_on_odom_or_controller_state():
+    builder = RecordBuilder(SCENARIO, held_topics=('controller_state',))
+    clock = SCENARIO.clock
+    name = VEHICLES[0]
+    for tick in range(3):
+        state = initial_state((float(tick), 0.0, 1.0))
+        builder.add_state(name, clock.stamp_ns(tick), message_values(state, np.zeros(4)))
+    builder.add_odometry(name, clock.stamp_ns(1), odometry_values(odometry_from_state(initial_state((1.0, 0, 1)))))
+    tick, state = builder.last_odometry(name)  # odometry of tick 2 not seen (best-effort)
+    assert tick == 2 and np.allclose(state[:3], [2.0, 0.0, 1.0])
+    builder.add_odometry(name, clock.stamp_ns(3), odometry_values(odometry_from_state(initial_state((3.0, 0, 1)))))
+    tick, state = builder.last_odometry(name)
+    assert tick == 3 and np.allclose(state[:3], [3.0, 0.0, 1.0])

@@ -182,8 +182,12 @@ def hovering_dynamics(ros_env, processes, probe):
                             '-p', 'initial_position:=[0.0, 0.0, 5.0]'], ros_env)
     assert probe.spin_until(lambda: odom, 40)
     command = probe.publisher(WrenchStamped, '/uav6/cmd_wrench')
-    command.publish(wrench_message([HOVER, 0, 0, 0], 0, 'uav6/base_link'))
-    assert probe.spin_until(lambda: 1 * MS in stamps(odom), 20)
+
+    def hover():  # resent until heard: the node's best-effort reader may match after the first
+        command.publish(wrench_message([HOVER, 0, 0, 0], 0, 'uav6/base_link'))
+        return 1 * MS in stamps(odom)
+
+    assert probe.spin_until(hover, 20)
     return node, odom, diagnostics, command
 
 

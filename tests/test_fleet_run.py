@@ -14,7 +14,7 @@ from fleet_bringup.offline import simulate
 from fleet_bringup.record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fsmc_dynamics.ros_common import REALTIME_QOS
-from helpers import BIN, RosProbe, fleet, metrics
+from helpers import BIN, RosProbe, fleet, metrics, wait_until
 
 
 def run_pids(out):
@@ -265,3 +265,34 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
         assert (out_dir / 'params' / 'uav2_dynamics_resume.yaml').exists()
         assert np.max(np.abs(np.diff(state[:, :3], axis=0))) < 0.01
         assert_equals_offline(out_dir, load_scenario('paper_formation', duration=6.0), tolerance=1e-6)
+
+
+def test_fleet_readers_best_effort_writers_and_record_readers_reliable(tmp_path, ros_env, processes):
+    """The QoS the fleet's endpoints show on a live graph (README, Topics): every writer
+    reliable; the pair's, the planner's and the monitor's odometry readers best effort;
+    the monitor's controller_state reader reliable (the record must not lose a tick)."""
+    out = tmp_path / 'run'
+    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
+                               '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+    probe = RosProbe(ros_env)
+    expected_readers = {'/uav1/odom': {('controller', 'BEST_EFFORT'), ('fleet_monitor', 'BEST_EFFORT')},
+                        '/uav1/odom_throttle': {('planner', 'BEST_EFFORT')},
+                        '/uav1/cmd_wrench': {('dynamics', 'BEST_EFFORT')},
+                        '/uav1/controller_state': {('fleet_monitor', 'RELIABLE')}}
+
+    def readers(topic):
+        return {(info.node_name, info.qos_profile.reliability.name)
+                for info in probe.node.get_subscriptions_info_by_topic(topic)}
+
+    try:
+        complete = wait_until(lambda: all(readers(t) == r for t, r in expected_readers.items()), 60)
+        seen = {topic: readers(topic) for topic in expected_readers}
+        writers = {topic: {info.qos_profile.reliability.name for info in probe.node.get_publishers_info_by_topic(topic)}
+                   for topic in expected_readers}
+    finally:
+        probe.close()
+        process.send_signal(signal.SIGINT)
+        output, _ = process.communicate(timeout=60)
+    assert complete, seen
+    assert all(kinds == {'RELIABLE'} for kinds in writers.values()), writers
+    assert process.returncode == 130, output

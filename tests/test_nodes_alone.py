@@ -8,9 +8,10 @@ from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from fsmc_controller.fsmc import CONTROLLER_STATE_MESSAGE_FIELDS
 from fsmc_dynamics.frames import odometry_from_state
 from fsmc_dynamics.messages import odometry_message, pose_message, stamp_ns_of, wrench_message
-from fsmc_dynamics.model import QuadrotorParams, initial_state
+from fsmc_dynamics.model import INPUT_FIELDS, STATE_FIELDS, QuadrotorParams, initial_state
 from fsmc_dynamics.ros_common import CLOCK_QOS, REALTIME_QOS
 from helpers import BIN, RosProbe
 
@@ -108,7 +109,12 @@ def test_controller_node_alone(ros_env, processes, probe):
     assert probe.spin_until(send, 40), 'no command from the controller node'
     assert commands[0].wrench.force.z == pytest.approx(QuadrotorParams().hover_thrust, rel=1e-6)
     assert probe.spin_until(lambda: states, 10)
-    assert 's_z' in states[0].name and len(states[0].name) == len(states[0].position)
+    assert list(states[0].name) == list(CONTROLLER_STATE_MESSAGE_FIELDS)
+    values = dict(zip(states[0].name, states[0].position))
+    # the whole tick in one message: the state it measured and the command it sent
+    assert [values[f] for f in STATE_FIELDS] == pytest.approx(initial_state((0.0, 0.0, 1.0)).tolist(), abs=1e-12)
+    wrench = commands[0].wrench
+    assert [values[f] for f in INPUT_FIELDS] == [wrench.force.z, wrench.torque.x, wrench.torque.y, wrench.torque.z]
 
 
 def test_planner_node_alone(ros_env, processes, probe):

@@ -65,8 +65,13 @@ def test_report_from_bag_equals_run_metrics(recorded, tmp_path, ros_env, process
     live, replayed = metrics(recorded), metrics(tmp_path)
     assert live['iae'] is not None
     for key, value in live.items():
-        if key not in WALL_KEYS:
+        if key not in WALL_KEYS | {'message_counts'}:
             assert replayed[key] == value, key
+    # what each observer saw: the monitor reads no commands, and odometry best effort (it
+    # may miss one); the topics it reads reliably agree with the bag
+    reliable = {t: n for t, n in live['message_counts'].items() if t.endswith(('/controller_state', '/reference_pose'))}
+    assert len(reliable) == 8 and all(replayed['message_counts'][t] == n for t, n in reliable.items())
+    assert all(t in replayed['message_counts'] for t in live['message_counts'])
     assert (tmp_path / 'figures' / 'formation_paths.png').exists()
 
 

@@ -11,20 +11,23 @@ import time
 
 import numpy as np
 
+from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_values, state_from_odometry_numbers
 from fsmc_dynamics.lockstep import PER_TICK_TOPICS
 from fsmc_dynamics.messages import odometry_fields, pose_reference, stamp_ns_of, wrench_input
+from fsmc_dynamics.model import STATE_SIZE
 from fsmc_dynamics.timing import SimClock
 
-from .record import CONTROLLER_STATE_FIELDS, RunRecord, VehicleRecord
+from .record import RunRecord, VehicleRecord
 from .scenario import Scenario
 
-TOPICS = ('odom', 'cmd_wrench', 'controller_state', 'reference_pose')
-
-
 class RecordBuilder:
-    def __init__(self, scenario: Scenario, mode: str = 'lockstep', ticks: int | None = None) -> None:
+    def __init__(self, scenario: Scenario, mode: str = 'lockstep', ticks: int | None = None,
+                 held_topics: tuple[str, ...] = PER_TICK_TOPICS) -> None:
+        """``held_topics``: the per-tick topics :meth:`answered_ticks` waits for (those
+        read reliably; the monitor reads everything it records from controller_state)."""
         self.scenario = scenario
+        self.held_topics = held_topics
         self.mode = mode
         self.clock_model: SimClock = scenario.clock
         self.ticks = scenario.clock.ticks_for(scenario.duration) if ticks is None else ticks
@@ -81,14 +84,23 @@ class RecordBuilder:
         return self.add_state(vehicle, stamp_ns_of(msg.header.stamp), msg.position)
 
     def add_state(self, vehicle: str, stamp_ns: int, values, sent_at: float | None = None) -> bool:
-        """A controller_state row; True if it was recorded. ``sent_at``: when the
-        controller published it (wall seconds; default: now), for the tick latencies."""
+        """A controller_state message's values (``CONTROLLER_STATE_MESSAGE_FIELDS``: the
+        row, the measured state and the command; or the row alone, as in older bags); True
+        if it was recorded. ``sent_at``: when the controller published it (wall seconds;
+        default: now), for the tick latencies."""
         tick = self._tick(vehicle, 'controller_state', stamp_ns)
-        if tick is not None and len(values) == len(CONTROLLER_STATE_FIELDS):
-            self.records[vehicle].controller_state[tick] = values
-            self.answered_at[self._row[vehicle], tick] = time.time() if sent_at is None else sent_at
-            return True
-        return False
+        if tick is None or len(values) not in (len(CONTROLLER_STATE_FIELDS), len(CONTROLLER_STATE_MESSAGE_FIELDS)):
+            return False
+        record, columns = self.records[vehicle], len(CONTROLLER_STATE_FIELDS)
+        record.controller_state[tick] = values[:columns]
+        if len(values) > columns:
+            state, command = np.asarray(values[columns:columns + STATE_SIZE]), values[columns + STATE_SIZE:]
+            if np.all(np.isfinite(state)):  # else no usable measurement (as a rejected odometry)
+                record.state[tick] = state
+                record.time[tick] = self.clock_model.time(tick)
+            record.command[tick] = command
+        self.answered_at[self._row[vehicle], tick] = time.time() if sent_at is None else sent_at
+        return True
 
     def on_reference(self, vehicle: str, msg) -> None:
         self.counts[f'/{vehicle}/reference_pose'] = self.counts.get(f'/{vehicle}/reference_pose', 0) + 1
@@ -112,8 +124,9 @@ class RecordBuilder:
             handler(parts[0], msg)
 
     def last_odometry(self, vehicle: str) -> tuple[int, np.ndarray] | None:
-        """(tick, measured state) of the newest odometry seen from ``vehicle``, if any."""
-        tick = self.progress[vehicle]['odom']
+        """(tick, measured state) of the newest odometry seen from ``vehicle``, if any: on
+        ``odom`` or, as its controller measured it, in controller_state."""
+        tick = max(self.progress[vehicle]['odom'], self.progress[vehicle]['controller_state'])
         if tick < 0:
             return None
         state = self.records[vehicle].state[tick]
@@ -140,10 +153,10 @@ class RecordBuilder:
         return 1 + min(p['controller_state'] for p in self.progress.values())
 
     def answered_ticks(self) -> int:
-        """Ticks for which every vehicle's odometry, command and controller_state are in
-        (see ``lockstep.PER_TICK_TOPICS``). A node that crashed before its last message
-        went out does not hold this back for long: its successor's messages move it on."""
-        return 1 + min(min(p.values()) for p in self.progress.values())
+        """Ticks for which every vehicle's ``held_topics`` are in (see
+        ``lockstep.PER_TICK_TOPICS``). A node that crashed before its last message went
+        out does not hold this back for long: its successor's messages move it on."""
+        return 1 + min(min(p[topic] for topic in self.held_topics) for p in self.progress.values())
 
     def lagging(self) -> list[str]:
         """Node names behind the others: where a stalled lockstep is stuck."""

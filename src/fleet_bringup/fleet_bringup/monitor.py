@@ -1,9 +1,12 @@
 """The orchestrator's own node: watches the fleet's topics and keeps the run's record.
 
-It subscribes to every vehicle's odometry, command, controller state and reference and
-hands them to a :class:`RecordBuilder` (one row per tick, the input of the metrics). It
-knows how far each vehicle has got, which is how a stalled node is named, and it
-acknowledges on ``/fleet/ack`` the last planner tick up to which it (and the recorder)
+It subscribes to every vehicle's controller state (which carries the tick's measured
+state and command), odometry and reference and hands them to a :class:`RecordBuilder`
+(one row per tick, the input of the metrics). Only controller_state and reference_pose
+are read reliably: a reliable reader of odometry or commands would cost their writers a
+fifth of the fleet's CPU (``ros_common.LOCKSTEP_READER_QOS``), and odometry is read only
+to know how far each dynamics node has got, which is how a stalled node is named and
+where a restarted one resumes. It acknowledges on ``/fleet/ack`` the last planner tick up to which it (and the recorder)
 holds everything: the planner does not run ahead of that, so observers never lose a
 message.
 """
@@ -11,28 +14,29 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
+from fsmc_controller.fsmc import CONTROLLER_STATE_MESSAGE_FIELDS
 from fsmc_dynamics.executor import BatchedSubscriptions
 from fsmc_dynamics.lockstep import acknowledged_planner_tick
 from fsmc_dynamics.messages import stamp_msg
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, OBSERVER_BATCH_PERIOD, READY_QOS, READY_TOPIC,
-                                     lean_subscription, qos_for)
-from fsmc_dynamics.wire import WireReader, named_values_reader, odometry_reader, wrench_reader
+                                     lean_subscription, qos_for, reader_qos_for)
+from fsmc_dynamics.wire import WireReader, named_values_reader, odometry_reader
 
-from .collect import TOPICS, RecordBuilder
-from .record import CONTROLLER_STATE_FIELDS
+from .collect import RecordBuilder
 from .scenario import Scenario
+
+TOPICS = ('odom', 'controller_state', 'reference_pose')  # of each vehicle, read by the monitor
 
 
 class VehicleReaders(NamedTuple):
     odometry: WireReader
-    command: WireReader
     state: WireReader
 
 
@@ -40,9 +44,9 @@ class FleetMonitor(Node):
     # subscribers each topic needs before the run may start (this monitor included): the
     # planner reads odom_throttle in lockstep, odom in realtime
     EXPECTED_SUBSCRIBERS = {
-        'lockstep': {'odom': 2, 'odom_throttle': 1, 'cmd_wrench': 2, 'controller_state': 1, 'reference_pose': 2,
+        'lockstep': {'odom': 2, 'odom_throttle': 1, 'cmd_wrench': 1, 'controller_state': 1, 'reference_pose': 2,
                      'rotor_speeds': 0},
-        'realtime': {'odom': 3, 'odom_throttle': 0, 'cmd_wrench': 2, 'controller_state': 1, 'reference_pose': 2,
+        'realtime': {'odom': 3, 'odom_throttle': 0, 'cmd_wrench': 1, 'controller_state': 1, 'reference_pose': 2,
                      'rotor_speeds': 0}}
     PUBLISHED = ('/odom', '/odom_throttle', '/cmd_wrench', '/controller_state', '/reference_pose')
 
@@ -50,28 +54,26 @@ class FleetMonitor(Node):
         super().__init__('fleet_monitor', context=context)
         self.scenario = scenario
         self.mode = mode
-        self.builder = RecordBuilder(scenario, mode)
+        self.builder = RecordBuilder(scenario, mode, held_topics=('controller_state',))
         self.ack_pub = self.create_publisher(Clock, ACK_TOPIC, ACK_QOS)
         self.acked = -1
         self.observer_progress = None  # e.g. a recorder's: () -> ticks it holds in full
         self.ready: set[str] = set()  # nodes whose start gate has opened (/fleet/ready)
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
-        qos = qos_for(mode)
+        qos, odometry_qos = qos_for(mode), reader_qos_for(mode)
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
-        # lockstep.observer_lag_ticks); odometry, command and state are taken raw and read
-        # at the offsets of the fleet's own messages (fsmc_dynamics.wire), others in full
+        # lockstep.observer_lag_ticks); odometry and state are taken raw and read at the
+        # offsets of the fleet's own messages (fsmc_dynamics.wire), references in full
         batch = BatchedSubscriptions(self, OBSERVER_BATCH_PERIOD, after=self.acknowledge)
         self.readers = {}
         for vehicle in scenario.vehicles:
             name = vehicle.name
             frame = f'{name}/base_link'
-            self.readers[name] = VehicleReaders(odometry_reader(frame), wrench_reader(frame),
-                                                named_values_reader(CONTROLLER_STATE_FIELDS, frame))
-            batch.add(lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m), qos,
-                                        raw=True))
-            batch.add(lean_subscription(self, WrenchStamped, f'/{name}/cmd_wrench',
-                                        lambda m, v=name: self.on_cmd(v, m), qos, raw=True))
+            self.readers[name] = VehicleReaders(odometry_reader(frame),
+                                                named_values_reader(CONTROLLER_STATE_MESSAGE_FIELDS, frame))
+            batch.add(lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m),
+                                        odometry_qos, raw=True))
             batch.add(lean_subscription(self, JointState, f'/{name}/controller_state',
                                         lambda m, info, v=name: self.on_state(v, m, info), qos, raw=True))
             batch.add(lean_subscription(self, PoseStamped, f'/{name}/reference_pose',
@@ -106,10 +108,6 @@ class FleetMonitor(Node):
         state = self.readers[vehicle].state.read(data)
         # the publisher's clock: read in batches, the arrival time says little
         self.builder.add_state(vehicle, state.stamp_ns, state.values, info['source_timestamp'] * 1e-9)
-
-    def on_cmd(self, vehicle: str, data: bytes) -> None:
-        command = self.readers[vehicle].command.read(data)
-        self.builder.add_command(vehicle, command.stamp_ns, command.values)
 
     def on_odom(self, vehicle: str, data: bytes) -> None:
         odometry = self.readers[vehicle].odometry.read(data)

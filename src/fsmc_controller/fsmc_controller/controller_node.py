@@ -21,12 +21,13 @@ from fsmc_dynamics.frames import InvalidMeasurement
 from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
 from fsmc_dynamics.messages import pose_reference, stamp_ns_of
 from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
-                                     lean_subscription, qos_for, run_node)
+                                     lean_subscription, qos_for, reader_qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 from fsmc_dynamics.wire import (Received, WrongFrame, named_values_layout, odometry_reader, odometry_state,
                                 wrench_layout)
 
-from .fsmc import CONTROLLER_STATE_FIELDS, SAFE_MODE_COLUMN, ControllerConfig, FsmcController
+from .fsmc import (CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS, SAFE_MODE_COLUMN, ControllerConfig,
+                   FsmcController)
 
 
 
@@ -69,7 +70,6 @@ class ControllerNode(Node):
         self.last_accepted = -1e9  # monotonic time of the last odometry accepted (realtime)
         self.odometry_spacing = StampSpacing()
         self.latest_reference: np.ndarray | None = None
-        self.names = list(CONTROLLER_STATE_FIELDS)
         self.safe_command = model.safe_input
         namespace = self.get_namespace().strip('/')
         self.frame = f'{namespace}/base_link' if namespace else 'base_link'
@@ -80,12 +80,13 @@ class ControllerNode(Node):
         self.state_pub = lean_publisher(self, JointState, 'controller_state', qos)
         # both sent pre-serialized (see fsmc_dynamics.wire)
         self.cmd_wire = wrench_layout(self.frame)
-        self.state_wire = named_values_layout(self.names, self.frame)
-        self.safe_state_values = [float('nan')] * (len(self.names) - 1) + [1.0]
+        self.state_wire = named_values_layout(CONTROLLER_STATE_MESSAGE_FIELDS, self.frame)
+        self.safe_row = np.array([np.nan] * (len(CONTROLLER_STATE_FIELDS) - 1) + [1.0])  # no valid step
+        self.state_values = np.full(len(CONTROLLER_STATE_MESSAGE_FIELDS), np.nan)  # reused for every message
         # taken raw and read at the template's offsets (see fsmc_dynamics.wire): an
         # Odometry built in Python cost a third of this node's CPU
         self.odom_reader = odometry_reader(self.frame)
-        lean_subscription(self, Odometry, 'odom', self.on_odometry, qos, raw=True)
+        lean_subscription(self, Odometry, 'odom', self.on_odometry, reader_qos_for(self.mode), raw=True)
         lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
 
@@ -153,7 +154,7 @@ class ControllerNode(Node):
                                     f'last accepted {self.last_stamp_ns} ns)')
             untrusted = time.monotonic() - self.last_accepted > self.max_stamp_age_ns * 1e-9
             if verdict in ('stale', 'future') and untrusted and self.latest_reference is not None:
-                self.publish(stamp, self.safe_command, None)  # nothing trustworthy to control on
+                self.publish(stamp, self.safe_command, None, None)  # nothing trustworthy to control on
             return
         self.last_stamp_ns = stamp
         self.last_accepted = time.monotonic()
@@ -161,9 +162,9 @@ class ControllerNode(Node):
             return
         state = self.measure(odometry)
         if state is not None:
-            self.publish(stamp, *self.controller.step_row(state, self.latest_reference))
+            self.publish(stamp, *self.controller.step_row(state, self.latest_reference), state)
         else:
-            self.publish(stamp, self.safe_command, None)
+            self.publish(stamp, self.safe_command, None, None)
 
     def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> None:
         stamp = self.clock_model.stamp_ns(tick)
@@ -173,15 +174,20 @@ class ControllerNode(Node):
             u, row = self.controller.step_row(state, reference)
             if row[SAFE_MODE_COLUMN]:
                 self.diagnostics.report('safe_mode', 'controller output not finite; safe command sent')
-        msg = self.publish(stamp, u, row)
+        msg = self.publish(stamp, u, row, state)
         self.lockstep.answered(tick, msg)
 
-    def publish(self, stamp: int, u: np.ndarray, row: np.ndarray | None) -> bytes:
-        """Send the command and the controller state (``row`` in CONTROLLER_STATE_FIELDS
-        order; None: no valid step); returns the command as sent."""
+    def publish(self, stamp: int, u: np.ndarray, row: np.ndarray | None, state: np.ndarray | None) -> bytes:
+        """Send the command and the controller state: ``row`` in CONTROLLER_STATE_FIELDS
+        order (None: no valid step), then the measured ``state`` (None: none usable) and
+        ``u`` (CONTROLLER_STATE_MESSAGE_FIELDS). Returns the command as sent."""
         msg = self.cmd_wire.encode(stamp, u)
         self.cmd_pub.publish(msg)
-        self.state_pub.publish(self.state_wire.encode(stamp, self.safe_state_values if row is None else row))
+        values, rows = self.state_values, len(CONTROLLER_STATE_FIELDS)
+        values[:rows] = self.safe_row if row is None else row
+        values[rows:rows + 12] = np.nan if state is None else state
+        values[rows + 12:] = u
+        self.state_pub.publish(self.state_wire.encode(stamp, values))
         return msg
 
 

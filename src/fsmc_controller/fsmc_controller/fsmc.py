@@ -21,7 +21,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from fsmc_dynamics.jit import kernel
-from fsmc_dynamics.model import QuadrotorParams, model_constants
+from fsmc_dynamics.model import INPUT_FIELDS, STATE_FIELDS, QuadrotorParams, model_constants
 from fsmc_dynamics.validation import ConfigError
 
 from .filters import SecondOrderFilter, second_order_acceleration, second_order_update
@@ -248,6 +248,9 @@ DIAGNOSTIC_FIELDS = (
 )
 DIAGNOSTIC_FLAGS = ('saturated_u1', 'saturated_u2', 'saturated_u3', 'saturated_u4', 'safe_mode')
 CONTROLLER_STATE_FIELDS = DIAGNOSTIC_FIELDS + DIAGNOSTIC_FLAGS
+# <ns>/controller_state also carries the state the step measured and the command it sent,
+# so that observers need no other topic of the tick (README: topics)
+CONTROLLER_STATE_MESSAGE_FIELDS = CONTROLLER_STATE_FIELDS + STATE_FIELDS + INPUT_FIELDS
 
 
 SATURATED_START = len(DIAGNOSTIC_FIELDS)  # columns of the four saturation flags

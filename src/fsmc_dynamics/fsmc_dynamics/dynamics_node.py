@@ -32,7 +32,7 @@ from .mixer import rotor_speeds_from_wrench
 from .model import Quadrotor, initial_state
 from .perturbation import Perturbation
 from .ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
-                         lean_subscription, qos_for, run_node)
+                         lean_subscription, qos_for, reader_qos_for, run_node)
 from .timing import SimClock
 from .wire import Received, odometry_layout, wrench_reader
 
@@ -93,7 +93,7 @@ class DynamicsNode(Node):
         self.published_states = 0  # realtime: odom_throttle carries every M-th
         self.rotor_pub = lean_publisher(self, JointState, 'rotor_speeds', qos)
         self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
-        lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, qos, raw=True)
+        lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, reader_qos_for(self.mode), raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
         self.gate = StartGate(self, wait_for_start, on_open=self.on_gate_open)

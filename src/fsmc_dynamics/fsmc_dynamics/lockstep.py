@@ -123,13 +123,14 @@ class PlannerBarrier:
         return self.tick >= self.ticks
 
 
-# Each vehicle's topics sent once a tick. An observer (the monitor, the recorder) holds a
-# tick only once all of them are in: a reliable reader hands samples over in order, so
-# one lost on the way (a shared-memory port overflowing while the observer waited for a
-# core) holds its topic back until it is resent, and the planner must wait for that:
-# the writer's history still has the sample only while the fleet is within
-# observer_lag_ticks. The sparser topics (odom_throttle, reference_pose) have a history
-# that spans ten times as many ticks.
+# Each vehicle's topics sent once a tick. An observer holds a tick only once every one of
+# them it reads reliably is in (the recorder: those it records; the monitor: only
+# controller_state, which carries the tick's state and command): a reliable reader hands
+# samples over in order, so one lost on the way (a shared-memory port overflowing while
+# the observer waited for a core) holds its topic back until it is resent, and the
+# planner must wait for that: the writer's history still has the sample only while the
+# fleet is within observer_lag_ticks. The sparser topics (odom_throttle, reference_pose)
+# have a history that spans ten times as many ticks.
 PER_TICK_TOPICS = ('odom', 'cmd_wrench', 'controller_state')
 
 

@@ -27,6 +27,8 @@ POSITION = slice(0, 3)
 ANGLES = slice(3, 6)
 VELOCITY = slice(6, 9)
 ANGLE_RATES = slice(9, 12)
+STATE_FIELDS = ('x', 'y', 'z', 'phi', 'theta', 'psi', 'x_dot', 'y_dot', 'z_dot', 'phi_dot', 'theta_dot', 'psi_dot')
+INPUT_FIELDS = ('u1', 'u2', 'u3', 'u4')
 
 
 @dataclass(frozen=True)

@@ -17,6 +17,13 @@ from .model import QuadrotorParams
 # of bursts. Realtime traffic would rather drop than queue.
 LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST,
                           depth=200, durability=DurabilityPolicy.VOLATILE)
+# Lockstep readers that need not be reliable (writers are): the pair's own (odometry to
+# the controller, command to the dynamics node; a lost one is recovered by the periodic
+# resend) and the planner's. Each reliable reader costs its writer a timer restart on
+# every sample (a wake-up of Fast DDS's event thread): about a fifth of the fleet's CPU
+# (README, Performance). Observers read reliably what they must not lose.
+LOCKSTEP_READER_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
+                                 depth=LOCKSTEP_QOS.depth, durability=DurabilityPolicy.VOLATILE)
 # wall seconds between an observer's batches (executor.BatchedSubscriptions)
 OBSERVER_BATCH_PERIOD = 0.002
 REALTIME_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
@@ -91,6 +98,11 @@ def drop_qos_event_handlers(node: Node) -> None:
 
 def qos_for(mode: str) -> QoSProfile:
     return LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
+
+
+def reader_qos_for(mode: str) -> QoSProfile:
+    """The QoS of a fleet node's per-tick readers (see LOCKSTEP_READER_QOS)."""
+    return LOCKSTEP_READER_QOS if mode == 'lockstep' else REALTIME_QOS
 
 
 MODEL_PARAMETERS = {
