@@ -6,9 +6,9 @@ state and command), odometry and reference and hands them to a :class:`RecordBui
 are read reliably: a reliable reader of odometry or commands would cost their writers a
 fifth of the fleet's CPU (``ros_common.LOCKSTEP_READER_QOS``), and odometry is read only
 to know how far each dynamics node has got, which is how a stalled node is named and
-where a restarted one resumes. It acknowledges on ``/fleet/ack`` the last planner tick up to which it (and the recorder)
-holds everything: the planner does not run ahead of that, so observers never lose a
-message.
+where a restarted one resumes. It acknowledges on ``/fleet/ack`` the last planner tick
+up to which it (and the recorder) holds everything: the planner does not run ahead of
+that, so observers never lose a message they read reliably.
 """
 from __future__ import annotations
 

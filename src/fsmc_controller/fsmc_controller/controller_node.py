@@ -20,6 +20,7 @@ from sensor_msgs.msg import JointState
 from fsmc_dynamics.frames import InvalidMeasurement
 from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
 from fsmc_dynamics.messages import pose_reference, stamp_ns_of
+from fsmc_dynamics.model import STATE_SIZE
 from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                                      lean_subscription, qos_for, reader_qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
@@ -185,8 +186,8 @@ class ControllerNode(Node):
         self.cmd_pub.publish(msg)
         values, rows = self.state_values, len(CONTROLLER_STATE_FIELDS)
         values[:rows] = self.safe_row if row is None else row
-        values[rows:rows + 12] = np.nan if state is None else state
-        values[rows + 12:] = u
+        values[rows:rows + STATE_SIZE] = np.nan if state is None else state
+        values[rows + STATE_SIZE:] = u
         self.state_pub.publish(self.state_wire.encode(stamp, values))
         return msg
 
