@@ -89,3 +89,45 @@ def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatc
         assert '/uav0/odom (2 of 3 subscribers)' in warning
     else:
         assert 0.2 <= waited < 0.6 and warning == ''
+
+
+class MonitorsOfTwoOrchestrators:
+    """Two monitors in the graph; the other orchestrator announces its observers matched
+    after ``announces_after`` seconds, or never (None)."""
+
+    def __init__(self, announces_after):
+        self.ready = set()
+        self.sent = []
+        self.announces_at = None if announces_after is None else time.monotonic() + announces_after
+
+    def get_name(self):
+        return 'fleet_monitor'
+
+    def get_node_names_and_namespaces(self):
+        if self.announces_at is not None and time.monotonic() >= self.announces_at:
+            self.ready.add(f'{orchestrator.OBSERVERS_MATCHED}otherhost:42')
+        return [('fleet_monitor', '/'), ('fleet_monitor', '/'), ('planner', '/')]
+
+    def create_publisher(self, msg_type, topic, qos):
+        monitor = self
+
+        class Publisher:
+            def publish(self, msg):
+                monitor.sent.append((topic, msg.data))
+                monitor.ready.add(msg.data)  # latched: heard by this monitor too
+        return Publisher()
+
+
+@pytest.mark.parametrize('announces_after', [0.2, None])
+def test_only_announces_its_observers_and_waits_for_the_other_orchestrators(announces_after, monkeypatch, capsys):
+    monkeypatch.setattr(orchestrator, 'PEER_MONITOR_WAIT', 0.6)
+    monitor = MonitorsOfTwoOrchestrators(announces_after)
+    started = time.monotonic()
+    orchestrator._wait_for_peer_observers(monitor, [])
+    waited = time.monotonic() - started
+    assert monitor.sent == [('/fleet/ready', f'{orchestrator.OBSERVERS_MATCHED}{os.uname().nodename}:{os.getpid()}')]
+    warning = capsys.readouterr().err
+    if announces_after is None:
+        assert waited >= 0.6 and '1 of 2 orchestrators announced their observers matched' in warning
+    else:
+        assert 0.2 <= waited < 0.6 and warning == ''

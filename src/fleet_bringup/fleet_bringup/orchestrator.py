@@ -291,6 +291,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         _wait_for_graph(monitor, nodes, scenario, interrupted, extra, observers)
         if options.only:
             _wait_for_peer_monitor(monitor, nodes, scenario, interrupted, extra, observers)
+            _wait_for_peer_observers(monitor, interrupted)
         _publish_start(monitor, extra)
         # each node opens its start gate once its endpoints are matched: wait for all of
         # them, the other orchestrators' too with --only, so nobody sends to an observer
@@ -475,6 +476,38 @@ def _wait_for_peer_monitor(monitor, nodes, scenario: Scenario, interrupted, extr
     if missing:
         print(f"fleet: no other orchestrator's monitor seen after {PEER_MONITOR_WAIT:.0f} s ({missing[0]}, ...); "
               'starting without it', file=sys.stderr, flush=True)
+
+
+OBSERVERS_MATCHED = 'observers matched: '  # on /fleet/ready, then the orchestrator's host:pid
+
+
+def _wait_for_peer_observers(monitor, interrupted) -> None:
+    """With --only, a node starts on whichever orchestrator's /fleet/start it sees first,
+    and a volatile reader drops what a writer sent before the reader had matched it: so
+    every orchestrator's observers must have matched the fleet's publishers before any
+    /fleet/start goes out. Each orchestrator announces on /fleet/ready (latched) that its
+    own have, then waits (up to PEER_MONITOR_WAIT seconds) until it has seen as many
+    announcements as the graph shows monitors."""
+    import socket
+
+    from std_msgs.msg import String
+
+    from fsmc_dynamics.ros_common import READY_QOS, READY_TOPIC
+    monitor.observers_matched_pub = monitor.create_publisher(String, READY_TOPIC, READY_QOS)
+    monitor.observers_matched_pub.publish(String(data=f'{OBSERVERS_MATCHED}{socket.gethostname()}:{os.getpid()}'))
+    deadline = time.monotonic() + PEER_MONITOR_WAIT
+    while True:
+        if interrupted:
+            raise Interrupted(interrupted[0])
+        monitors = sum(name == monitor.get_name() for name, _ in monitor.get_node_names_and_namespaces())
+        announced = sum(entry.startswith(OBSERVERS_MATCHED) for entry in list(monitor.ready))
+        if announced >= monitors:
+            return
+        if time.monotonic() > deadline:
+            print(f'fleet: {announced} of {monitors} orchestrators announced their observers matched after '
+                  f'{PEER_MONITOR_WAIT:.0f} s; starting anyway', file=sys.stderr, flush=True)
+            return
+        time.sleep(0.05)
 
 
 def _wait_for_ready(monitor, nodes, scenario: Scenario, mode: str, interrupted) -> None:
