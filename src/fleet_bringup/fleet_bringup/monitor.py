@@ -17,6 +17,7 @@ from typing import NamedTuple
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -33,6 +34,9 @@ from .collect import RecordBuilder
 from .scenario import Scenario
 
 TOPICS = ('odom', 'controller_state', 'reference_pose')  # of each vehicle, read by the monitor
+# the monitor's reliable readers' history: with --only the planner follows the newest
+# /fleet/ack of several monitors, so a slower one must hold more than the lag bound
+MONITOR_READER_DEPTH = 2000
 
 
 class VehicleReaders(NamedTuple):
@@ -61,6 +65,9 @@ class FleetMonitor(Node):
         self.ready: set[str] = set()  # nodes whose start gate has opened (/fleet/ready)
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
         qos, odometry_qos = qos_for(mode), reader_qos_for(mode)
+        if mode == 'lockstep':  # 20x the planner's lag bound: with --only it may not wait for us
+            qos = QoSProfile(reliability=qos.reliability, history=qos.history, durability=qos.durability,
+                             depth=MONITOR_READER_DEPTH)
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
         # lockstep.observer_lag_ticks); odometry and state are taken raw and read at the
