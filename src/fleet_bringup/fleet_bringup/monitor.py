@@ -17,7 +17,6 @@ from typing import NamedTuple
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
@@ -27,7 +26,7 @@ from fsmc_dynamics.executor import BatchedSubscriptions
 from fsmc_dynamics.lockstep import acknowledged_planner_tick
 from fsmc_dynamics.messages import stamp_msg
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, OBSERVER_BATCH_PERIOD, READY_QOS, READY_TOPIC,
-                                     lean_subscription, qos_for, reader_qos_for)
+                                     lean_subscription, qos_for, reader_qos_for, with_depth)
 from fsmc_dynamics.wire import WireReader, named_values_reader, odometry_reader
 
 from .collect import RecordBuilder
@@ -66,8 +65,7 @@ class FleetMonitor(Node):
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
         qos, odometry_qos = qos_for(mode), reader_qos_for(mode)
         if mode == 'lockstep':  # 20x the planner's lag bound: with --only it may not wait for us
-            qos = QoSProfile(reliability=qos.reliability, history=qos.history, durability=qos.durability,
-                             depth=MONITOR_READER_DEPTH)
+            qos = with_depth(qos, MONITOR_READER_DEPTH)
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
         # lockstep.observer_lag_ticks); odometry and state are taken raw and read at the

@@ -23,7 +23,6 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_array, state_from_odometry_numbers
@@ -31,7 +30,7 @@ from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, observer_lag_tick
 from fsmc_dynamics.messages import pose_message, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, LOCKSTEP_QOS, DiagnosticsReporter,
                                      StartGate, lean_publisher, lean_subscription, qos_for, reader_qos_for,
-                                     run_node)
+                                     run_node, with_depth)
 from fsmc_dynamics.timing import SimClock
 from fsmc_dynamics.wire import Received, WrongFrame, odometry_reader, odometry_state
 
@@ -108,9 +107,7 @@ class PlannerNode(Node):
         # planner tick sent that one last
         self.odom_readers = {v: odometry_reader(f'{v}/base_link') for v in self.vehicles}
         lockstep = self.mode == 'lockstep'
-        reader_qos = reader_qos_for(self.mode)
-        odom_qos = QoSProfile(depth=1, reliability=reader_qos.reliability, durability=reader_qos.durability,
-                              history=reader_qos.history) if lockstep else reader_qos
+        odom_qos = with_depth(reader_qos_for(self.mode), 1) if lockstep else reader_qos_for(self.mode)
         odom_topic = 'odom_throttle' if lockstep else 'odom'
         for vehicle in self.vehicles:
             lean_subscription(self, Odometry, f'/{vehicle}/{odom_topic}',

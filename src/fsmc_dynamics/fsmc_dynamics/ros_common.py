@@ -1,6 +1,7 @@
 """rclpy helpers shared by the nodes: QoS profiles, parameter loading, diagnostics."""
 from __future__ import annotations
 
+import copy
 import json
 import time
 from typing import Any
@@ -98,6 +99,13 @@ def drop_qos_event_handlers(node: Node) -> None:
 
 def qos_for(mode: str) -> QoSProfile:
     return LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
+
+
+def with_depth(qos: QoSProfile, depth: int) -> QoSProfile:
+    """``qos`` with another KEEP_LAST depth."""
+    copied = copy.copy(qos)
+    copied.depth = depth
+    return copied
 
 
 def reader_qos_for(mode: str) -> QoSProfile:
