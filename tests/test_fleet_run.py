@@ -24,6 +24,10 @@ def run_pids(out):
 def assert_all_reaped(out):
     alive = {name: pid for name, pid in run_pids(out).items() if pid_alive(pid)}
     assert not alive, f'node processes survived the run: {alive}'
+    spinners = out / 'idle_spin_pids.json'
+    alive = {cpu: pid for cpu, pid in (json.loads(spinners.read_text()) if spinners.exists() else {}).items()
+             if pid_alive(pid)}
+    assert not alive, f'--cpu-idle spin helpers survived the run: {alive}'
 
 
 def assert_equals_offline(out, scenario, tolerance=1e-9):
@@ -48,17 +52,24 @@ def test_lockstep_run_equals_offline_simulation(tmp_path, ros_env, processes):
                 'settle_time_d', 'relocation_times', 'min_pair_distance', 'iae', 'wall_time_s', 'realtime_factor'):
         assert key in result
     assert result['run']['failure'] is None
+    # lockstep keeps the CPUs awake by default: one spinner per CPU, reaped (above)
+    assert result['run']['cpu_idle'] == 'spin'
+    assert len(json.loads((tmp_path / 'idle_spin_pids.json').read_text())) == len(os.sched_getaffinity(0))
+    assert result['run']['idle_spin_cpu_s_run'] > 0
     assert (tmp_path / 'figures' / 'formation_paths.png').exists()
     assert (tmp_path / 'figures' / 'leader_distance.png').exists()
 
 
 @pytest.mark.parametrize('layout', ['per-vehicle', 'single'])
 def test_process_layouts_give_identical_results(layout, tmp_path, ros_env, processes):
+    # the CPUs left to sleep when idle: the results do not depend on it
     code, out = fleet(['run', 'paper_formation', '--duration', '1', '--out', tmp_path, '--quiet',
-                       '--processes', layout], ros_env, processes)
+                       '--processes', layout, '--cpu-idle', 'sleep'], ros_env, processes)
     assert code == 0, out
     assert_all_reaped(tmp_path)
     assert_equals_offline(tmp_path, load_scenario('paper_formation', duration=1.0), tolerance=0.0)
+    assert metrics(tmp_path)['run']['cpu_idle'] == 'sleep'
+    assert not (tmp_path / 'idle_spin_pids.json').exists()
 
 
 def test_six_followers(tmp_path, ros_env, processes):
@@ -206,6 +217,7 @@ def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, 
     assert valid.shape[0] > 500
     assert np.min(valid[-100:, 2]) > 1.3 and np.max(valid[:, 2]) < 2.0, valid[-1]  # flies on at its waypoint
     assert 0.5 < metrics(out)['realtime_factor'] < 1.5  # wall-clock paced
+    assert metrics(out)['run']['cpu_idle'] == 'sleep'  # the realtime default: nothing to gain by polling
     assert_all_reaped(out)
 
 

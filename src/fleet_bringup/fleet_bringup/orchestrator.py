@@ -26,6 +26,7 @@ import yaml
 from fsmc_dynamics import CPU_AFFINITY_VARIABLE
 from fsmc_dynamics.validation import ConfigError
 
+from .idle_spin import CHOICES as IDLE_CHOICES, default_cpu_idle, start_spinners, stop_spinners
 from .node_params import node_parameters, params_file_text
 from .scenario import Scenario, load_scenario
 
@@ -222,6 +223,7 @@ class RunOptions:
     record_topics: list[str] | None = None
     layout: str = 'per-node'
     affinity: str = 'vehicle'
+    cpu_idle: str | None = None  # 'spin' or 'sleep' (None: idle_spin.default_cpu_idle)
     extra: dict = field(default_factory=dict)
 
 
@@ -252,6 +254,9 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
 
     scenario, out = options.scenario, options.out
     nodes = plan_processes(scenario, options.mode, out, options.only, options.layout, options.affinity)
+    cpu_idle = options.cpu_idle or default_cpu_idle(options.mode)
+    if cpu_idle not in IDLE_CHOICES:
+        raise ConfigError(f'--cpu-idle: expected one of {list(IDLE_CHOICES)}, got {cpu_idle!r}')
     env = child_environment(domain)
     interrupted: list[int] = []
 
@@ -271,7 +276,13 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     exit_code, failure = 0, None
     started = time.monotonic()
     cpu_at_start: dict[str, float | None] = {}
+    spinners: list[subprocess.Popen] = []
+    spin_at_start: list[float | None] = []
     try:
+        if cpu_idle == 'spin':
+            spinners = start_spinners(sorted(os.sched_getaffinity(0)))
+            write_json(out / 'idle_spin_pids.json', {f'cpu{cpu}': p.pid
+                                                     for cpu, p in zip(sorted(os.sched_getaffinity(0)), spinners)})
         if options.record:
             from .recorder import BagRecorder
             recorder = BagRecorder(out / 'bag', context=context, topics=options.record_topics,
@@ -299,6 +310,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         _wait_for_ready(monitor, nodes, scenario, options.mode, interrupted)
         started = time.monotonic()
         cpu_at_start = _cpu_by_process(nodes)
+        spin_at_start = [cpu_seconds(p.pid) for p in spinners]
         _supervise(monitor, nodes, scenario, options, interrupted, env, started)
     except RunFailed as error:
         exit_code, failure = 1, str(error)
@@ -310,9 +322,12 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         cpu = {name: value for name, value in cpu_at_end.items() if name != ORCHESTRATOR}
         cpu_run = {name: round(value - cpu_at_start[name], 3) for name, value in cpu_at_end.items()
                    if value is not None and cpu_at_start.get(name) is not None}
+        spin_run = sum(end - begin for begin, end in zip(spin_at_start, [cpu_seconds(p.pid) for p in spinners])
+                       if begin is not None and end is not None)
         if failure is None:  # the fleet is idle at its last tick: let in-flight messages land
             _drain(monitor, recorder)
         codes = stop_all(nodes)  # interrupted or failed: stop the children first
+        stop_spinners(spinners)
         if failure is not None:
             _drain(monitor, recorder, limit=1.0)
         if recorder is not None:
@@ -325,7 +340,8 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
             signal.signal(sig, handler)
     record = monitor.build_record(wall)
     summary = {'exit_codes': codes, 'domain_id': domain, 'failure': failure, 'mode': options.mode,
-               'cpu_s': cpu, 'cpu_s_run': cpu_run, 'layout': options.layout,
+               'cpu_s': cpu, 'cpu_s_run': cpu_run, 'layout': options.layout, 'cpu_idle': cpu_idle,
+               'idle_spin_cpu_s_run': round(spin_run, 3),
                'cpu_affinity': {n.name: list(n.cpus) for n in nodes if n.cpus is not None},
                'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts}}
     if record.leader.time.size > 1:
@@ -399,11 +415,16 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
 
 
 def write_pids(nodes: list[NodeProcess], out: Path) -> None:
-    """pids.json: every node process of the run by name (restarts update it). Replaced
-    whole, so a reader never sees half a file."""
-    partial = out / 'pids.json.partial'
-    partial.write_text(json.dumps({n.name: n.pid for n in nodes}, indent=2))
-    os.replace(partial, out / 'pids.json')
+    """pids.json: every node process of the run by name (restarts update it; the
+    ``--cpu-idle spin`` helpers are in idle_spin_pids.json)."""
+    write_json(out / 'pids.json', {n.name: n.pid for n in nodes})
+
+
+def write_json(path: Path, value) -> None:
+    """Replaced whole, so a reader never sees half a file."""
+    partial = path.with_name(path.name + '.partial')
+    partial.write_text(json.dumps(value, indent=2))
+    os.replace(partial, path)
 
 
 def _check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str, str], monitor) -> None:
@@ -569,6 +590,9 @@ def add_run_parser(sub) -> None:
     run.add_argument('--cpu-affinity', choices=AFFINITIES, default='vehicle',
                      help="vehicle (default): a vehicle's processes share one CPU, vehicles take the CPUs in "
                           'turn; none: the scheduler places every process')
+    run.add_argument('--cpu-idle', choices=IDLE_CHOICES,
+                     help='spin (default in lockstep): a SCHED_IDLE busy loop per CPU keeps idle CPUs from '
+                          'sleeping between ticks; sleep (default in realtime): leave idle CPUs alone')
     run.add_argument('--restart', action='store_true', help='restart a node that dies instead of failing')
     run.add_argument('--record', action='store_true', help='record a rosbag2 (MCAP) bag in OUT/bag')
     run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
@@ -585,6 +609,6 @@ def cmd_run(args: argparse.Namespace) -> int:
     options = RunOptions(scenario=scenario, out=Path(args.out), mode=args.mode, domain_id=args.domain_id,
                          only=args.only.split(',') if args.only else None, progress=not args.quiet,
                          restart=args.restart, record=args.record, layout=args.processes,
-                         affinity=args.cpu_affinity,
+                         affinity=args.cpu_affinity, cpu_idle=args.cpu_idle,
                          record_topics=args.topics.split(',') if args.topics else None)
     return run_fleet(options)
