@@ -8,7 +8,8 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   orchestrator's monitor included) for the distributed paper formation, in the per-node,
   per-vehicle and single-process layouts, and per-node on rclpy's SingleThreadedExecutor
   (ratio = the LeanExecutor's speed-up), and per-node with ``--cpu-affinity none`` (ratio =
-  the gain of pinning each vehicle's two processes to one CPU);
+  the gain of pinning each vehicle's two processes to one CPU), and per-node with
+  ``--cpu-idle sleep`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
 Each lockstep configuration runs ``--repeats`` times, interleaved with the others; the
 median run is reported and every run's real-time factor is kept (``lockstep_rtf_runs``).
@@ -76,11 +77,11 @@ def ga_throughput(duration: float, population: int) -> dict:
 
 
 def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node',
-              executor: str = 'lean', affinity: str = 'vehicle') -> dict:
+              executor: str = 'lean', affinity: str = 'vehicle', cpu_idle: str = 'spin') -> dict:
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', FLEET_EXECUTOR=executor)
     fleet = str(Path(sys.executable).parent / 'fleet')
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
-                    '--processes', layout, '--cpu-affinity', affinity], env=env, check=True, stdout=subprocess.DEVNULL)
+                    '--processes', layout, '--cpu-affinity', affinity, '--cpu-idle', cpu_idle], env=env, check=True, stdout=subprocess.DEVNULL)
     return json.loads((out / 'metrics.json').read_text())
 
 
@@ -122,17 +123,19 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         # every configuration once per round, rounds interleaved: this machine's speed
         # drifts, and the median of runs spread over the whole bench is what is reported
-        configs = {f'formation_{layout}': ('paper_formation', layout, 'lean', 'vehicle') for layout in layout_names}
-        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy', 'vehicle')
-        configs['formation_unpinned'] = ('paper_formation', 'per-node', 'lean', 'none')
+        configs = {f'formation_{layout}': ('paper_formation', layout, 'lean', 'vehicle', 'spin')
+                   for layout in layout_names}
+        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy', 'vehicle', 'spin')
+        configs['formation_unpinned'] = ('paper_formation', 'per-node', 'lean', 'none', 'spin')
+        configs['formation_cpu_sleep'] = ('paper_formation', 'per-node', 'lean', 'vehicle', 'sleep')
         for count in counts:
             configs[f'followers_{count}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), 'per-vehicle',
-                                             'lean', 'vehicle')
+                                             'lean', 'vehicle', 'spin')
         runs: dict[str, list[dict]] = {name: [] for name in configs}
         for round_index in range(args.repeats):
-            for name, (scenario, layout, executor, affinity) in configs.items():
+            for name, (scenario, layout, executor, affinity, cpu_idle) in configs.items():
                 runs[name].append(fleet_run(scenario, duration, out / name / f'run{round_index}', layout, executor,
-                                            affinity))
+                                            affinity, cpu_idle))
     median = {name: median_run(found) for name, found in runs.items()}
     rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
     layouts = {}
@@ -142,13 +145,15 @@ def main(argv=None) -> int:
         layouts[layout] = {'rtf': metrics['realtime_factor'], 'rtf_runs': rtf_runs[f'formation_{layout}'],
                            'tick_latency_ms_median': metrics.get('tick_latency_ms_median'),
                            'tick_latency_ms_p99': metrics.get('tick_latency_ms_p99'), 'cpu_s': cpu,
-                           'cpu_s_per_sim_s': sum(cpu.values()) / metrics['duration']}
+                           'cpu_s_per_sim_s': sum(cpu.values()) / metrics['duration'],
+                           'idle_spin_cpu_s_per_sim_s': metrics['run']['idle_spin_cpu_s_run'] / metrics['duration']}
     results['lockstep_repeats'] = args.repeats
     results['lockstep_formation_rtf'] = layouts['per-node']['rtf']
     results['tick_latency_ms_median'] = layouts['per-node']['tick_latency_ms_median']
     results['tick_latency_ms_p99'] = layouts['per-node']['tick_latency_ms_p99']
     results['cpu_s_per_process'] = layouts['per-node']['cpu_s']
     results['cpu_s_per_sim_s'] = layouts['per-node']['cpu_s_per_sim_s']
+    results['idle_spin_cpu_s_per_sim_s'] = layouts['per-node']['idle_spin_cpu_s_per_sim_s']
     results['lockstep_layouts'] = layouts
     # the same run on rclpy's SingleThreadedExecutor, side by side
     results['lockstep_formation_rtf_rclpy_executor'] = median['formation_rclpy_executor']['realtime_factor']
@@ -157,6 +162,11 @@ def main(argv=None) -> int:
     # the same run with the scheduler placing every process, side by side
     results['lockstep_formation_rtf_unpinned'] = median['formation_unpinned']['realtime_factor']
     results['cpu_affinity_speedup'] = results['lockstep_formation_rtf'] / results['lockstep_formation_rtf_unpinned']
+    # the same run with idle CPUs left to sleep (--cpu-idle sleep), side by side
+    sleeping = median['formation_cpu_sleep']
+    results['lockstep_formation_rtf_cpu_sleep'] = sleeping['realtime_factor']
+    results['cpu_s_per_sim_s_cpu_sleep'] = sum(sleeping['run']['cpu_s_run'].values()) / sleeping['duration']
+    results['cpu_idle_spin_speedup'] = results['lockstep_formation_rtf'] / results['lockstep_formation_rtf_cpu_sleep']
     by_followers = {count: median[f'followers_{count}']['realtime_factor'] for count in counts}
     results['lockstep_rtf_by_followers'] = by_followers
     results['lockstep_rtf_runs'] = rtf_runs
@@ -170,12 +180,16 @@ def main(argv=None) -> int:
             ('ga paper config projected [s]', results['ga_paper_config_projected_wall_s'], 'goal <= 900 s'),
             ('lockstep_formation_rtf', results['lockstep_formation_rtf'], 'x real time (goal >= 1)'),
             ('tick_latency_ms_median', results['tick_latency_ms_median'], f"p99 {results['tick_latency_ms_p99']:.2f} ms")]
-    rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'], '2 cores: 1.0x needs <= 2')]
+    rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'],
+              f"nodes; the idle spinners {results['idle_spin_cpu_s_per_sim_s']:.2f} more")]
     rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}") for k, v in layouts.items()]
     rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
               f"LeanExecutor {results['lean_executor_speedup']:.2f}x faster")]
     rows += [('per-node, --cpu-affinity none rtf', results['lockstep_formation_rtf_unpinned'],
               f"pinned {results['cpu_affinity_speedup']:.2f}x faster")]
+    rows += [('per-node, --cpu-idle sleep rtf', results['lockstep_formation_rtf_cpu_sleep'],
+              f"spin {results['cpu_idle_spin_speedup']:.2f}x faster; CPU s per sim s "
+              f"{results['cpu_s_per_sim_s_cpu_sleep']:.2f}")]
     rows += [(f'followers {n} rtf', v, f"cost/vehicle x{results['lockstep_cost_per_vehicle_ratio'][n]:.2f}")
              for n, v in by_followers.items()]
     rows += [(f'{name} runs', min(values), f'to {max(values):.3g} ({len(values)} runs)')
