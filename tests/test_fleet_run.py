@@ -62,9 +62,9 @@ def test_lockstep_run_equals_offline_simulation(tmp_path, ros_env, processes):
 
 @pytest.mark.parametrize('layout', ['per-vehicle', 'single'])
 def test_process_layouts_give_identical_results(layout, tmp_path, ros_env, processes):
-    # the CPUs left to sleep when idle: the results do not depend on it
+    # composed layouts leave idle CPUs to sleep by default; the results do not depend on it
     code, out = fleet(['run', 'paper_formation', '--duration', '1', '--out', tmp_path, '--quiet',
-                       '--processes', layout, '--cpu-idle', 'sleep'], ros_env, processes)
+                       '--processes', layout], ros_env, processes)
     assert code == 0, out
     assert_all_reaped(tmp_path)
     assert_equals_offline(tmp_path, load_scenario('paper_formation', duration=1.0), tolerance=0.0)
@@ -74,8 +74,10 @@ def test_process_layouts_give_identical_results(layout, tmp_path, ros_env, proce
 
 def test_six_followers(tmp_path, ros_env, processes):
     code, out = fleet(['run', 'formation_6', '--duration', '1', '--out', tmp_path, '--quiet',
-                       '--processes', 'per-vehicle'], ros_env, processes)
+                       '--processes', 'per-vehicle', '--cpu-idle', 'spin'], ros_env, processes)
     assert code == 0, out
+    assert metrics(tmp_path)['run']['cpu_idle'] == 'spin'  # not the default for a composed layout
+    assert_all_reaped(tmp_path)
     assert len(metrics(tmp_path)['followers']) == 6
     assert_equals_offline(tmp_path, load_scenario('formation_6', duration=1.0))
 

@@ -77,11 +77,13 @@ def ga_throughput(duration: float, population: int) -> dict:
 
 
 def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node',
-              executor: str = 'lean', affinity: str = 'vehicle', cpu_idle: str = 'spin') -> dict:
+              executor: str = 'lean', affinity: str = 'vehicle', cpu_idle: str | None = None) -> dict:
+    """One ``fleet run``; ``cpu_idle`` None: its default for the layout."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', FLEET_EXECUTOR=executor)
     fleet = str(Path(sys.executable).parent / 'fleet')
+    idle = ['--cpu-idle', cpu_idle] if cpu_idle else []
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
-                    '--processes', layout, '--cpu-affinity', affinity, '--cpu-idle', cpu_idle], env=env, check=True, stdout=subprocess.DEVNULL)
+                    '--processes', layout, '--cpu-affinity', affinity, *idle], env=env, check=True, stdout=subprocess.DEVNULL)
     return json.loads((out / 'metrics.json').read_text())
 
 
@@ -123,14 +125,14 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         # every configuration once per round, rounds interleaved: this machine's speed
         # drifts, and the median of runs spread over the whole bench is what is reported
-        configs = {f'formation_{layout}': ('paper_formation', layout, 'lean', 'vehicle', 'spin')
+        configs = {f'formation_{layout}': ('paper_formation', layout, 'lean', 'vehicle', None)
                    for layout in layout_names}
-        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy', 'vehicle', 'spin')
-        configs['formation_unpinned'] = ('paper_formation', 'per-node', 'lean', 'none', 'spin')
+        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy', 'vehicle', None)
+        configs['formation_unpinned'] = ('paper_formation', 'per-node', 'lean', 'none', None)
         configs['formation_cpu_sleep'] = ('paper_formation', 'per-node', 'lean', 'vehicle', 'sleep')
         for count in counts:
             configs[f'followers_{count}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), 'per-vehicle',
-                                             'lean', 'vehicle', 'spin')
+                                             'lean', 'vehicle', None)
         runs: dict[str, list[dict]] = {name: [] for name in configs}
         for round_index in range(args.repeats):
             for name, (scenario, layout, executor, affinity, cpu_idle) in configs.items():

@@ -1,4 +1,5 @@
-"""Keep the fleet's CPUs awake during a lockstep run (``fleet run --cpu-idle spin``).
+"""Keep the fleet's CPUs awake during a lockstep run (``fleet run --cpu-idle spin``, the
+default for lockstep runs in the per-node layout).
 
 A lockstep tick is a chain of wake-ups (odometry wakes the controller, the command wakes
 the dynamics node), and between them a CPU often has nothing to run for a few
@@ -34,10 +35,12 @@ PR_SET_PDEATHSIG = 1  # linux/prctl.h
 CHOICES = ('spin', 'sleep')
 
 
-def default_cpu_idle(mode: str) -> str:
-    """``spin`` for lockstep runs (they run as fast as the CPUs allow), ``sleep`` for
-    realtime runs (they wait for the wall clock anyway)."""
-    return 'spin' if mode == 'lockstep' else 'sleep'
+def default_cpu_idle(mode: str, layout: str = 'per-node') -> str:
+    """``spin`` for lockstep runs in the per-node layout (they run as fast as the CPUs
+    allow, each vehicle's two processes pinned to one CPU); ``sleep`` otherwise: realtime
+    runs wait for the wall clock anyway, and with the composed layouts' processes left to
+    the scheduler the spinners measured a loss (README, Performance)."""
+    return 'spin' if mode == 'lockstep' and layout == 'per-node' else 'sleep'
 
 
 def spin(cpu: int, parent: int, lifetime: float) -> None:

@@ -254,7 +254,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
 
     scenario, out = options.scenario, options.out
     nodes = plan_processes(scenario, options.mode, out, options.only, options.layout, options.affinity)
-    cpu_idle = options.cpu_idle or default_cpu_idle(options.mode)
+    cpu_idle = options.cpu_idle or default_cpu_idle(options.mode, options.layout)
     if cpu_idle not in IDLE_CHOICES:
         raise ConfigError(f'--cpu-idle: expected one of {list(IDLE_CHOICES)}, got {cpu_idle!r}')
     env = child_environment(domain)
@@ -591,8 +591,8 @@ def add_run_parser(sub) -> None:
                      help="vehicle (default): a vehicle's processes share one CPU, vehicles take the CPUs in "
                           'turn; none: the scheduler places every process')
     run.add_argument('--cpu-idle', choices=IDLE_CHOICES,
-                     help='spin (default in lockstep): a SCHED_IDLE busy loop per CPU keeps idle CPUs from '
-                          'sleeping between ticks; sleep (default in realtime): leave idle CPUs alone')
+                     help='spin (default for lockstep per-node runs): a SCHED_IDLE busy loop per CPU keeps idle '
+                          'CPUs from sleeping between ticks; sleep (default otherwise): leave idle CPUs alone')
     run.add_argument('--restart', action='store_true', help='restart a node that dies instead of failing')
     run.add_argument('--record', action='store_true', help='record a rosbag2 (MCAP) bag in OUT/bag')
     run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
