@@ -10,11 +10,13 @@ cold. Measured here (README, Performance): the per-node fleet spends about a thi
 CPU per tick that way.
 
 The cure used by latency-sensitive programs is to poll instead of sleeping. This module
-runs one busy loop per CPU, pinned to it and at ``SCHED_IDLE``: the kernel runs it only
-when nothing else on that CPU can run, and any woken task preempts it at once, so it
-never takes time from the fleet or from anything else on the machine. Its cost is power
-and a CPU that shows as busy for the length of the run. Holding ``/dev/cpu_dma_latency``
-at 0 (the kernel's own idle polling) was measured too, and gained less here (README).
+runs one busy loop per CPU, pinned to it and at ``SCHED_IDLE``, in its own session whose
+autogroup is set to nice 19 (``SCHED_IDLE`` ranks a task only among its own autogroup's,
+and each node process has a session of its own): the kernel runs it when nothing else on
+that CPU can run, and gives way to any other process (tested). Its cost is power and a
+CPU that shows as busy for the length of the run. How much it gains depends on how busy
+the host is (README, Performance). Holding ``/dev/cpu_dma_latency`` at 0 (the kernel's
+own idle polling) was measured too, and gained less here.
 
 A spinner ends on SIGTERM, when its parent is gone (``PR_SET_PDEATHSIG`` and a check of
 its parent's PID, so a killed orchestrator leaves none behind), or after ``lifetime``.
