@@ -36,8 +36,15 @@ def test_dynamics_node_alone(ros_env, processes, probe):
     assert first.header.frame_id == 'world' and first.child_frame_id == 'uav7/base_link'
     assert stamp_ns_of(first.header.stamp) == 0
     command = probe.publisher(WrenchStamped, '/uav7/cmd_wrench')
-    command.publish(wrench_message([QuadrotorParams().hover_thrust, 0, 0, 0], 0, 'uav7/base_link'))
-    assert probe.spin_until(lambda: any(stamp_ns_of(m.header.stamp) == 1_000_000 for m in odom), 20)
+    # rotor_speeds goes out on a step once the node's writer has matched our reader, which
+    # discovery may report a little after the odometry's: answer ticks until it comes
+    for tick in range(50):
+        def answered(tick=tick) -> bool:  # repeated until it lands (a repeat is ignored)
+            command.publish(wrench_message([QuadrotorParams().hover_thrust, 0, 0, 0], tick * MS, 'uav7/base_link'))
+            return any(stamp_ns_of(m.header.stamp) == (tick + 1) * MS for m in odom)
+        assert probe.spin_until(answered, 20), f'tick {tick} not answered'
+        if probe.spin_until(lambda: speeds, 0.1):
+            break
     assert speeds and len(speeds[-1].velocity) == 4
 
 

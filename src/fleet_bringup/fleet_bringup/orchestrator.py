@@ -280,9 +280,9 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     spin_at_start: list[float | None] = []
     try:
         if cpu_idle == 'spin':
-            spinners = start_spinners(sorted(os.sched_getaffinity(0)))
-            write_json(out / 'idle_spin_pids.json', {f'cpu{cpu}': p.pid
-                                                     for cpu, p in zip(sorted(os.sched_getaffinity(0)), spinners)})
+            cpus = sorted(os.sched_getaffinity(0))
+            spinners = start_spinners(cpus)
+            write_json(out / 'idle_spin_pids.json', {f'cpu{cpu}': p.pid for cpu, p in zip(cpus, spinners)})
         if options.record:
             from .recorder import BagRecorder
             recorder = BagRecorder(out / 'bag', context=context, topics=options.record_topics,
