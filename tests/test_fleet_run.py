@@ -42,7 +42,8 @@ def assert_equals_offline(out, scenario, tolerance=1e-9):
 
 
 def test_lockstep_run_equals_offline_simulation(tmp_path, ros_env, processes):
-    code, out = fleet(['run', 'paper_formation', '--duration', '10', '--out', tmp_path, '--quiet'], ros_env, processes)
+    code, out = fleet(['run', 'paper_formation', '--duration', '10', '--out', tmp_path, '--quiet', '--cpu-idle', 'spin'],
+                      ros_env, processes)
     assert code == 0, out
     assert 'ROS_DOMAIN_ID=' in out
     assert_all_reaped(tmp_path)
@@ -52,7 +53,7 @@ def test_lockstep_run_equals_offline_simulation(tmp_path, ros_env, processes):
                 'settle_time_d', 'relocation_times', 'min_pair_distance', 'iae', 'wall_time_s', 'realtime_factor'):
         assert key in result
     assert result['run']['failure'] is None
-    # lockstep keeps the CPUs awake by default: one spinner per CPU, reaped (above)
+    # --cpu-idle spin: one spinner per CPU, reaped (above); the results as offline (above)
     assert result['run']['cpu_idle'] == 'spin'
     assert len(json.loads((tmp_path / 'idle_spin_pids.json').read_text())) == len(os.sched_getaffinity(0))
     assert result['run']['idle_spin_cpu_s_run'] > 0
@@ -62,7 +63,7 @@ def test_lockstep_run_equals_offline_simulation(tmp_path, ros_env, processes):
 
 @pytest.mark.parametrize('layout', ['per-vehicle', 'single'])
 def test_process_layouts_give_identical_results(layout, tmp_path, ros_env, processes):
-    # composed layouts leave idle CPUs to sleep by default; the results do not depend on it
+    # idle CPUs left to sleep (the default); the results do not depend on it
     code, out = fleet(['run', 'paper_formation', '--duration', '1', '--out', tmp_path, '--quiet',
                        '--processes', layout], ros_env, processes)
     assert code == 0, out
@@ -76,7 +77,7 @@ def test_six_followers(tmp_path, ros_env, processes):
     code, out = fleet(['run', 'formation_6', '--duration', '1', '--out', tmp_path, '--quiet',
                        '--processes', 'per-vehicle', '--cpu-idle', 'spin'], ros_env, processes)
     assert code == 0, out
-    assert metrics(tmp_path)['run']['cpu_idle'] == 'spin'  # not the default for a composed layout
+    assert metrics(tmp_path)['run']['cpu_idle'] == 'spin'
     assert_all_reaped(tmp_path)
     assert len(metrics(tmp_path)['followers']) == 6
     assert_equals_offline(tmp_path, load_scenario('formation_6', duration=1.0))
@@ -219,7 +220,7 @@ def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, 
     assert valid.shape[0] > 500
     assert np.min(valid[-100:, 2]) > 1.3 and np.max(valid[:, 2]) < 2.0, valid[-1]  # flies on at its waypoint
     assert 0.5 < metrics(out)['realtime_factor'] < 1.5  # wall-clock paced
-    assert metrics(out)['run']['cpu_idle'] == 'sleep'  # the realtime default: nothing to gain by polling
+    assert metrics(out)['run']['cpu_idle'] == 'sleep'  # the default
     assert_all_reaped(out)
 
 

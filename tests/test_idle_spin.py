@@ -22,13 +22,6 @@ def spinner_ready(pid: int) -> bool:
         return False
 
 
-def test_default_spins_in_lockstep_per_node_only():
-    assert idle_spin.default_cpu_idle('lockstep', 'per-node') == 'spin'
-    assert idle_spin.default_cpu_idle('realtime', 'per-node') == 'sleep'
-    assert idle_spin.default_cpu_idle('lockstep', 'per-vehicle') == 'sleep'
-    assert idle_spin.default_cpu_idle('lockstep', 'single') == 'sleep'
-
-
 def test_spinner_is_pinned_idle_priority_and_stops_on_sigterm():
     spinners = idle_spin.start_spinners([CPU])
     try:

@@ -9,7 +9,7 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   per-vehicle and single-process layouts, and per-node on rclpy's SingleThreadedExecutor
   (ratio = the LeanExecutor's speed-up), and per-node with ``--cpu-affinity none`` (ratio =
   the gain of pinning each vehicle's two processes to one CPU), and per-node with
-  ``--cpu-idle sleep`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``);
+  ``--cpu-idle spin`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
 Each lockstep configuration runs ``--repeats`` times, interleaved with the others; the
 median run is reported and every run's real-time factor is kept (``lockstep_rtf_runs``).
@@ -78,7 +78,7 @@ def ga_throughput(duration: float, population: int) -> dict:
 
 def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node',
               executor: str = 'lean', affinity: str = 'vehicle', cpu_idle: str | None = None) -> dict:
-    """One ``fleet run``; ``cpu_idle`` None: its default for the layout."""
+    """One ``fleet run``; ``cpu_idle`` None: the CLI's default."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', FLEET_EXECUTOR=executor)
     fleet = str(Path(sys.executable).parent / 'fleet')
     idle = ['--cpu-idle', cpu_idle] if cpu_idle else []
@@ -129,7 +129,7 @@ def main(argv=None) -> int:
                    for layout in layout_names}
         configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy', 'vehicle', None)
         configs['formation_unpinned'] = ('paper_formation', 'per-node', 'lean', 'none', None)
-        configs['formation_cpu_sleep'] = ('paper_formation', 'per-node', 'lean', 'vehicle', 'sleep')
+        configs['formation_cpu_spin'] = ('paper_formation', 'per-node', 'lean', 'vehicle', 'spin')
         for count in counts:
             configs[f'followers_{count}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), 'per-vehicle',
                                              'lean', 'vehicle', None)
@@ -147,15 +147,13 @@ def main(argv=None) -> int:
         layouts[layout] = {'rtf': metrics['realtime_factor'], 'rtf_runs': rtf_runs[f'formation_{layout}'],
                            'tick_latency_ms_median': metrics.get('tick_latency_ms_median'),
                            'tick_latency_ms_p99': metrics.get('tick_latency_ms_p99'), 'cpu_s': cpu,
-                           'cpu_s_per_sim_s': sum(cpu.values()) / metrics['duration'],
-                           'idle_spin_cpu_s_per_sim_s': metrics['run']['idle_spin_cpu_s_run'] / metrics['duration']}
+                           'cpu_s_per_sim_s': sum(cpu.values()) / metrics['duration']}
     results['lockstep_repeats'] = args.repeats
     results['lockstep_formation_rtf'] = layouts['per-node']['rtf']
     results['tick_latency_ms_median'] = layouts['per-node']['tick_latency_ms_median']
     results['tick_latency_ms_p99'] = layouts['per-node']['tick_latency_ms_p99']
     results['cpu_s_per_process'] = layouts['per-node']['cpu_s']
     results['cpu_s_per_sim_s'] = layouts['per-node']['cpu_s_per_sim_s']
-    results['idle_spin_cpu_s_per_sim_s'] = layouts['per-node']['idle_spin_cpu_s_per_sim_s']
     results['lockstep_layouts'] = layouts
     # the same run on rclpy's SingleThreadedExecutor, side by side
     results['lockstep_formation_rtf_rclpy_executor'] = median['formation_rclpy_executor']['realtime_factor']
@@ -164,11 +162,12 @@ def main(argv=None) -> int:
     # the same run with the scheduler placing every process, side by side
     results['lockstep_formation_rtf_unpinned'] = median['formation_unpinned']['realtime_factor']
     results['cpu_affinity_speedup'] = results['lockstep_formation_rtf'] / results['lockstep_formation_rtf_unpinned']
-    # the same run with idle CPUs left to sleep (--cpu-idle sleep), side by side
-    sleeping = median['formation_cpu_sleep']
-    results['lockstep_formation_rtf_cpu_sleep'] = sleeping['realtime_factor']
-    results['cpu_s_per_sim_s_cpu_sleep'] = sum(sleeping['run']['cpu_s_run'].values()) / sleeping['duration']
-    results['cpu_idle_spin_speedup'] = results['lockstep_formation_rtf'] / results['lockstep_formation_rtf_cpu_sleep']
+    # the same run with idle CPUs kept awake (--cpu-idle spin), side by side
+    spinning = median['formation_cpu_spin']
+    results['lockstep_formation_rtf_cpu_spin'] = spinning['realtime_factor']
+    results['cpu_s_per_sim_s_cpu_spin'] = sum(spinning['run']['cpu_s_run'].values()) / spinning['duration']
+    results['idle_spin_cpu_s_per_sim_s'] = spinning['run']['idle_spin_cpu_s_run'] / spinning['duration']
+    results['cpu_idle_spin_speedup'] = results['lockstep_formation_rtf_cpu_spin'] / results['lockstep_formation_rtf']
     by_followers = {count: median[f'followers_{count}']['realtime_factor'] for count in counts}
     results['lockstep_rtf_by_followers'] = by_followers
     results['lockstep_rtf_runs'] = rtf_runs
@@ -182,16 +181,15 @@ def main(argv=None) -> int:
             ('ga paper config projected [s]', results['ga_paper_config_projected_wall_s'], 'goal <= 900 s'),
             ('lockstep_formation_rtf', results['lockstep_formation_rtf'], 'x real time (goal >= 1)'),
             ('tick_latency_ms_median', results['tick_latency_ms_median'], f"p99 {results['tick_latency_ms_p99']:.2f} ms")]
-    rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'],
-              f"nodes; the idle spinners {results['idle_spin_cpu_s_per_sim_s']:.2f} more")]
+    rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'], '2 cores: 1.0x needs <= 2')]
     rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}") for k, v in layouts.items()]
     rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
               f"LeanExecutor {results['lean_executor_speedup']:.2f}x faster")]
     rows += [('per-node, --cpu-affinity none rtf', results['lockstep_formation_rtf_unpinned'],
               f"pinned {results['cpu_affinity_speedup']:.2f}x faster")]
-    rows += [('per-node, --cpu-idle sleep rtf', results['lockstep_formation_rtf_cpu_sleep'],
-              f"spin {results['cpu_idle_spin_speedup']:.2f}x faster; CPU s per sim s "
-              f"{results['cpu_s_per_sim_s_cpu_sleep']:.2f}")]
+    rows += [('per-node, --cpu-idle spin rtf', results['lockstep_formation_rtf_cpu_spin'],
+              f"{results['cpu_idle_spin_speedup']:.2f}x the default; CPU s per sim s "
+              f"{results['cpu_s_per_sim_s_cpu_spin']:.2f}, the spinners {results['idle_spin_cpu_s_per_sim_s']:.2f} more")]
     rows += [(f'followers {n} rtf', v, f"cost/vehicle x{results['lockstep_cost_per_vehicle_ratio'][n]:.2f}")
              for n, v in by_followers.items()]
     rows += [(f'{name} runs', min(values), f'to {max(values):.3g} ({len(values)} runs)')

@@ -1,5 +1,4 @@
-"""Keep the fleet's CPUs awake during a lockstep run (``fleet run --cpu-idle spin``, the
-default for lockstep runs in the per-node layout).
+"""Keep the fleet's CPUs awake during a lockstep run (``fleet run --cpu-idle spin``, opt-in).
 
 A lockstep tick is a chain of wake-ups (odometry wakes the controller, the command wakes
 the dynamics node), and between them a CPU often has nothing to run for a few
@@ -13,8 +12,10 @@ The cure used by latency-sensitive programs is to poll instead of sleeping. This
 runs one busy loop per CPU, pinned to it and at ``SCHED_IDLE``, in its own session whose
 autogroup is set to nice 19 (``SCHED_IDLE`` ranks a task only among its own autogroup's,
 and each node process has a session of its own): the kernel runs it when nothing else on
-that CPU can run, and gives way to any other process (tested). Its cost is power and a
-CPU that shows as busy for the length of the run. How much it gains depends on how busy
+that CPU can run, and gives way to any other busy process (tested). But a task woken
+from another autogroup may wait for the rest of the spinner's time slice (the kernel's
+immediate preemption of SCHED_IDLE works only within one group), which is why it is not
+the default. Its cost is power and a CPU that shows as busy for the length of the run. How much it gains depends on how busy
 the host is (README, Performance). Holding ``/dev/cpu_dma_latency`` at 0 (the kernel's
 own idle polling) was measured too, and gained less here.
 
@@ -35,14 +36,11 @@ from pathlib import Path
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 CHOICES = ('spin', 'sleep')
-
-
-def default_cpu_idle(mode: str, layout: str = 'per-node') -> str:
-    """``spin`` for lockstep runs in the per-node layout (they run as fast as the CPUs
-    allow, each vehicle's two processes pinned to one CPU); ``sleep`` otherwise: realtime
-    runs wait for the wall clock anyway, and with the composed layouts' processes left to
-    the scheduler the spinners measured a loss (README, Performance)."""
-    return 'spin' if mode == 'lockstep' and layout == 'per-node' else 'sleep'
+# spinning is an opt-in: it gained in lockstep per-node runs here, but a task woken from
+# another autogroup waits for the rest of the spinner's time slice, and the runs that
+# depend on such wake-ups lost: with --record (0.21-0.22x vs 0.36-0.49x) and in the
+# composed layouts (README, Performance)
+DEFAULT = 'sleep'
 
 
 def spin(cpu: int, parent: int, lifetime: float) -> None:

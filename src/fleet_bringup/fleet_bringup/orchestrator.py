@@ -26,7 +26,7 @@ import yaml
 from fsmc_dynamics import CPU_AFFINITY_VARIABLE
 from fsmc_dynamics.validation import ConfigError
 
-from .idle_spin import CHOICES as IDLE_CHOICES, default_cpu_idle, start_spinners, stop_spinners
+from .idle_spin import CHOICES as IDLE_CHOICES, DEFAULT as IDLE_DEFAULT, start_spinners, stop_spinners
 from .node_params import node_parameters, params_file_text
 from .scenario import Scenario, load_scenario
 
@@ -223,7 +223,7 @@ class RunOptions:
     record_topics: list[str] | None = None
     layout: str = 'per-node'
     affinity: str = 'vehicle'
-    cpu_idle: str | None = None  # 'spin' or 'sleep' (None: idle_spin.default_cpu_idle)
+    cpu_idle: str = IDLE_DEFAULT  # 'spin': keep idle CPUs awake (fleet_bringup.idle_spin)
     extra: dict = field(default_factory=dict)
 
 
@@ -254,7 +254,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
 
     scenario, out = options.scenario, options.out
     nodes = plan_processes(scenario, options.mode, out, options.only, options.layout, options.affinity)
-    cpu_idle = options.cpu_idle or default_cpu_idle(options.mode, options.layout)
+    cpu_idle = options.cpu_idle
     if cpu_idle not in IDLE_CHOICES:
         raise ConfigError(f'--cpu-idle: expected one of {list(IDLE_CHOICES)}, got {cpu_idle!r}')
     env = child_environment(domain)
@@ -590,9 +590,10 @@ def add_run_parser(sub) -> None:
     run.add_argument('--cpu-affinity', choices=AFFINITIES, default='vehicle',
                      help="vehicle (default): a vehicle's processes share one CPU, vehicles take the CPUs in "
                           'turn; none: the scheduler places every process')
-    run.add_argument('--cpu-idle', choices=IDLE_CHOICES,
-                     help='spin (default for lockstep per-node runs): a SCHED_IDLE busy loop per CPU keeps idle '
-                          'CPUs from sleeping between ticks; sleep (default otherwise): leave idle CPUs alone')
+    run.add_argument('--cpu-idle', choices=IDLE_CHOICES, default=IDLE_DEFAULT,
+                     help='sleep (default): leave idle CPUs alone; spin: a SCHED_IDLE busy loop per CPU keeps them '
+                          'from halting between ticks (faster lockstep per-node runs on some VMs, slower with '
+                          '--record; see README)')
     run.add_argument('--restart', action='store_true', help='restart a node that dies instead of failing')
     run.add_argument('--record', action='store_true', help='record a rosbag2 (MCAP) bag in OUT/bag')
     run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
