@@ -12,12 +12,14 @@ The cure used by latency-sensitive programs is to poll instead of sleeping. This
 runs one busy loop per CPU, pinned to it and at ``SCHED_IDLE``, in its own session whose
 autogroup is set to nice 19 (``SCHED_IDLE`` ranks a task only among its own autogroup's,
 and each node process has a session of its own): the kernel runs it when nothing else on
-that CPU can run, and gives way to any other busy process (tested). But a task woken
-from another autogroup may wait for the rest of the spinner's time slice (the kernel's
-immediate preemption of SCHED_IDLE works only within one group), which is why it is not
-the default. Its cost is power and a CPU that shows as busy for the length of the run. How much it gains depends on how busy
-the host is (README, Performance). Holding ``/dev/cpu_dma_latency`` at 0 (the kernel's
-own idle polling) was measured too, and gained less here.
+that CPU can run, and gives way to any other busy process (tested). It is not the
+default: runs that depend on wake-ups from other processes (``--record``, the composed
+layouts) were slower with it. Our reading: a task woken from another autogroup may wait
+for the rest of the spinner's time slice, since the kernel preempts a SCHED_IDLE task at
+once only for a task of its own group. Its cost is power and a CPU that shows as busy for
+the length of the run; how much it gains depends on how busy the host is (README,
+Performance). Holding ``/dev/cpu_dma_latency`` at 0 (the kernel's own idle polling) was
+measured too, and gained less here.
 
 A spinner ends on SIGTERM, when its parent is gone (``PR_SET_PDEATHSIG`` and a check of
 its parent's PID, so a killed orchestrator leaves none behind), or after ``lifetime``.
@@ -36,10 +38,8 @@ from pathlib import Path
 
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 CHOICES = ('spin', 'sleep')
-# spinning is an opt-in: it gained in lockstep per-node runs here, but a task woken from
-# another autogroup waits for the rest of the spinner's time slice, and the runs that
-# depend on such wake-ups lost: with --record (0.21-0.22x vs 0.36-0.49x) and in the
-# composed layouts (README, Performance)
+# an opt-in: it gained in lockstep per-node runs here, and lost with --record (0.21-0.22x
+# vs 0.36-0.49x) and in the composed layouts (README, Performance)
 DEFAULT = 'sleep'
 
 
