@@ -41,22 +41,25 @@ def assert_equals_offline(out, scenario, tolerance=1e-9):
         assert np.max(np.abs(other.command - vehicle.command)) <= tolerance, name
 
 
-def test_lockstep_run_equals_offline_simulation(tmp_path, ros_env, processes):
-    code, out = fleet(['run', 'paper_formation', '--duration', '10', '--out', tmp_path, '--quiet', '--cpu-idle', 'spin'],
-                      ros_env, processes)
+@pytest.mark.parametrize('cpu_idle, duration', [('sleep', 10.0), ('spin', 2.0)])
+def test_lockstep_run_equals_offline_simulation(cpu_idle, duration, tmp_path, ros_env, processes):
+    code, out = fleet(['run', 'paper_formation', '--duration', str(duration), '--out', tmp_path, '--quiet',
+                       '--cpu-idle', cpu_idle], ros_env, processes)
     assert code == 0, out
     assert 'ROS_DOMAIN_ID=' in out
     assert_all_reaped(tmp_path)
-    assert_equals_offline(tmp_path, load_scenario('paper_formation', duration=10.0))
+    assert_equals_offline(tmp_path, load_scenario('paper_formation', duration=duration))
     result = metrics(tmp_path)
     for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error', 'settle_time_R',
                 'settle_time_d', 'relocation_times', 'min_pair_distance', 'iae', 'wall_time_s', 'realtime_factor'):
         assert key in result
     assert result['run']['failure'] is None
-    # --cpu-idle spin: one spinner per CPU, reaped (above); the results as offline (above)
-    assert result['run']['cpu_idle'] == 'spin'
-    assert len(json.loads((tmp_path / 'idle_spin_pids.json').read_text())) == len(os.sched_getaffinity(0))
-    assert result['run']['idle_spin_cpu_s_run'] > 0
+    assert result['run']['cpu_idle'] == cpu_idle
+    if cpu_idle == 'spin':  # one spinner per CPU, reaped (above); the results as offline (above)
+        assert len(json.loads((tmp_path / 'idle_spin_pids.json').read_text())) == len(os.sched_getaffinity(0))
+        assert result['run']['idle_spin_cpu_s_run'] > 0
+    else:
+        assert not (tmp_path / 'idle_spin_pids.json').exists()
     assert (tmp_path / 'figures' / 'formation_paths.png').exists()
     assert (tmp_path / 'figures' / 'leader_distance.png').exists()
 
