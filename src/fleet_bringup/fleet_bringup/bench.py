@@ -87,6 +87,11 @@ def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'p
     return json.loads((out / 'metrics.json').read_text())
 
 
+def cpu_per_sim_s(metrics: dict) -> float:
+    """CPU seconds of the run's processes (start-up excluded) per simulated second."""
+    return sum(metrics['run']['cpu_s_run'].values()) / metrics['duration']
+
+
 def median_run(runs: list[dict]) -> dict:
     """The run whose real-time factor is the median (the lower one of an even count)."""
     ordered = sorted(runs, key=lambda metrics: metrics['realtime_factor'])
@@ -147,7 +152,7 @@ def main(argv=None) -> int:
         layouts[layout] = {'rtf': metrics['realtime_factor'], 'rtf_runs': rtf_runs[f'formation_{layout}'],
                            'tick_latency_ms_median': metrics.get('tick_latency_ms_median'),
                            'tick_latency_ms_p99': metrics.get('tick_latency_ms_p99'), 'cpu_s': cpu,
-                           'cpu_s_per_sim_s': sum(cpu.values()) / metrics['duration']}
+                           'cpu_s_per_sim_s': cpu_per_sim_s(metrics)}
     results['lockstep_repeats'] = args.repeats
     results['lockstep_formation_rtf'] = layouts['per-node']['rtf']
     results['tick_latency_ms_median'] = layouts['per-node']['tick_latency_ms_median']
@@ -165,7 +170,7 @@ def main(argv=None) -> int:
     # the same run with idle CPUs kept awake (--cpu-idle spin), side by side
     spinning = median['formation_cpu_spin']
     results['lockstep_formation_rtf_cpu_spin'] = spinning['realtime_factor']
-    results['cpu_s_per_sim_s_cpu_spin'] = sum(spinning['run']['cpu_s_run'].values()) / spinning['duration']
+    results['cpu_s_per_sim_s_cpu_spin'] = cpu_per_sim_s(spinning)
     results['idle_spin_cpu_s_per_sim_s'] = spinning['run']['idle_spin_cpu_s_run'] / spinning['duration']
     results['cpu_idle_spin_speedup'] = results['lockstep_formation_rtf_cpu_spin'] / results['lockstep_formation_rtf']
     by_followers = {count: median[f'followers_{count}']['realtime_factor'] for count in counts}
