@@ -3,16 +3,17 @@ import math
 
 import numpy as np
 import pytest
-from geometry_msgs.msg import WrenchStamped
+from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
 from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS
 from fsmc_dynamics.frames import odometry_from_state, odometry_values
-from fsmc_dynamics.messages import named_values_message, odometry_message, wrench_message
+from fsmc_dynamics.messages import (named_values_message, odometry_message, pose_message, pose_numbers,
+                                   reference_from_pose_numbers, wrench_message)
 from fsmc_dynamics.wire import (named_values_layout, named_values_reader, odometry_layout, odometry_reader,
-                                wrench_layout, wrench_reader)
+                                pose_layout, pose_reader, wrench_layout, wrench_reader)
 
 STAMP = 1_797_126_210_999_022_762  # a wall-clock stamp: sec and nanosec both large
 
@@ -136,3 +137,26 @@ def test_odometry_state_checks_frames_and_numbers(change):
     else:
         with pytest.raises(WrongFrame, match="'uav4/base_link'" if change == 'child_frame' else "'map'"):
             odometry_state(received, 'uav3/base_link')
+
+
+def test_reference_pose_bytes_are_the_message_rclpy_would_send_and_read_back():
+    reference = [1.5, -2.0, 3.25, 2.5]
+    data = pose_layout().encode(STAMP, pose_numbers(reference))
+    assert deserialize_message(data, PoseStamped) == pose_message(reference, STAMP)
+    received = pose_reader().read(data)
+    assert received.stamp_ns == STAMP and received.message is None
+    assert np.allclose(reference_from_pose_numbers(received.values), reference, atol=1e-12)
+    other = pose_message(reference, STAMP)
+    other.header.frame_id = 'map'  # read in full, so the controller sees the frame it refuses
+    assert pose_reader().read(serialize_message(other)).message.header.frame_id == 'map'
+
+
+def test_reference_from_pose_numbers_against_hand_values():
+    half = math.sqrt(0.5)  # a quarter turn about z: (0, 0, sin(pi/4), cos(pi/4))
+    assert np.allclose(pose_numbers([1.0, 2.0, 3.0, math.pi / 2]), [1.0, 2.0, 3.0, 0.0, 0.0, half, half])
+    assert np.allclose(reference_from_pose_numbers([1.0, 2.0, 3.0, 0.0, 0.0, half, half]),
+                       [1.0, 2.0, 3.0, math.pi / 2])
+    assert np.allclose(reference_from_pose_numbers([0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0]), [0.0, 0.0, 1.0, math.pi])
+    not_unit = reference_from_pose_numbers([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.5])
+    assert not_unit[:3].tolist() == [1.0, 2.0, 3.0] and math.isnan(not_unit[3])
+    assert math.isnan(reference_from_pose_numbers([0.0, 0.0, 0.0, math.nan, 0.0, 0.0, 1.0])[3])

@@ -27,12 +27,12 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fsmc_dynamics.frames import InvalidMeasurement, odometry_array, state_from_odometry_numbers
 from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
-from fsmc_dynamics.messages import pose_message, stamp_msg, stamp_ns_of
+from fsmc_dynamics.messages import pose_numbers, stamp_msg, stamp_ns_of
 from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, LOCKSTEP_QOS, DiagnosticsReporter,
                                      StartGate, lean_publisher, lean_subscription, qos_for, reader_qos_for,
                                      run_node, with_depth)
 from fsmc_dynamics.timing import SimClock
-from fsmc_dynamics.wire import Received, WrongFrame, odometry_reader, odometry_state
+from fsmc_dynamics.wire import Received, WrongFrame, odometry_reader, odometry_state, pose_layout
 
 from .fleet_planner import FleetPlanner
 from .mission import LeaderMission
@@ -100,6 +100,9 @@ class PlannerNode(Node):
         self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
                                for v in self.vehicles}
         self.clock_pub = lean_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
+        # sent pre-serialized (see fsmc_dynamics.wire): building and converting a
+        # PoseStamped per vehicle was most of a planner tick, on the fleet's barrier
+        self.reference_wire = pose_layout()
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
         # taken raw and read at the template's offsets (see fsmc_dynamics.wire). Lockstep:
         # only planner ticks' odometry, on its own topic (every odometry woke the planner
@@ -198,7 +201,7 @@ class PlannerNode(Node):
 
     def publish(self, stamp: int, references: dict[str, np.ndarray], clock: bool) -> None:
         for vehicle, reference in references.items():
-            self.reference_pubs[vehicle].publish(pose_message(reference, stamp))
+            self.reference_pubs[vehicle].publish(self.reference_wire.encode(stamp, pose_numbers(reference)))
         if clock:
             self.clock_pub.publish(ClockMsg(clock=stamp_msg(stamp)))
 

@@ -19,13 +19,13 @@ from sensor_msgs.msg import JointState
 
 from fsmc_dynamics.frames import InvalidMeasurement
 from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
-from fsmc_dynamics.messages import pose_reference, stamp_ns_of
+from fsmc_dynamics.messages import reference_from_pose_numbers
 from fsmc_dynamics.model import STATE_SIZE
 from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
                                      lean_subscription, qos_for, reader_qos_for, run_node)
 from fsmc_dynamics.timing import SimClock
 from fsmc_dynamics.wire import (Received, WrongFrame, named_values_layout, odometry_reader, odometry_state,
-                                wrench_layout)
+                                pose_reader, wrench_layout)
 
 from .fsmc import (CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS, SAFE_MODE_COLUMN, ControllerConfig,
                    FsmcController)
@@ -88,7 +88,8 @@ class ControllerNode(Node):
         # Odometry built in Python cost a third of this node's CPU
         self.odom_reader = odometry_reader(self.frame)
         lean_subscription(self, Odometry, 'odom', self.on_odometry, reader_qos_for(self.mode), raw=True)
-        lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos)
+        self.reference_reader = pose_reader()
+        lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos, raw=True)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
 
     def measure(self, odometry: Received) -> np.ndarray | None:
@@ -100,12 +101,13 @@ class ControllerNode(Node):
             self.diagnostics.report('bad_odometry', f'rejected odometry: {error}')
         return None
 
-    def on_reference(self, msg: PoseStamped) -> None:
-        if self.gate.hold(self.on_reference, msg):
+    def on_reference(self, data: bytes) -> None:
+        if self.gate.hold(self.on_reference, data):
             return
-        reference = pose_reference(msg)
-        if msg.header.frame_id != 'world':
-            kind, problem = 'bad_frame_reference', f'in frame {msg.header.frame_id!r}, expected world'
+        received = self.reference_reader.read(data)
+        reference = reference_from_pose_numbers(received.values)
+        if received.message is not None and received.message.header.frame_id != 'world':
+            kind, problem = 'bad_frame_reference', f'in frame {received.message.header.frame_id!r}, expected world'
         elif not np.all(np.isfinite(reference)) or np.any(np.abs(reference) > 1e6):
             kind, problem = 'bad_reference', f'with values {reference.tolist()}'
         else:
@@ -118,7 +120,7 @@ class ControllerNode(Node):
         self.latest_reference = reference
         if self.mode == 'realtime':
             return
-        if self.lockstep.on_reference(stamp_ns_of(msg.header.stamp), reference) == 'step':
+        if self.lockstep.on_reference(received.stamp_ns, reference) == 'step':
             self.step(*self.lockstep.take())
 
     def on_odometry(self, data: bytes) -> None:

@@ -67,24 +67,41 @@ def wrench_input(msg: WrenchStamped) -> np.ndarray:
     return np.array([w.force.z, w.torque.x, w.torque.y, w.torque.z])
 
 
+def pose_numbers(reference: Sequence[float]) -> tuple[float, ...]:
+    """Position (x, y, z) and orientation (x, y, z, w) of the pose a reference
+    (x, y, z, yaw) stands for, in ``wire.POSE_FIELDS`` order."""
+    return (float(reference[0]), float(reference[1]), float(reference[2]),
+            *quaternion_from_euler(0.0, 0.0, float(reference[3])))
+
+
 def pose_message(reference: Sequence[float], stamp_ns: int) -> PoseStamped:
     msg = PoseStamped()
     msg.header.stamp = stamp_msg(stamp_ns)
     msg.header.frame_id = WORLD_FRAME
-    msg.pose.position.x, msg.pose.position.y, msg.pose.position.z = (float(v) for v in reference[:3])
-    q = quaternion_from_euler(0.0, 0.0, float(reference[3]))
-    o = msg.pose.orientation
-    o.x, o.y, o.z, o.w = q
+    p, o = msg.pose.position, msg.pose.orientation
+    p.x, p.y, p.z, o.x, o.y, o.z, o.w = pose_numbers(reference)
     return msg
 
 
-def pose_reference(msg: PoseStamped) -> np.ndarray:
-    """(x, y, z, yaw) of a reference pose; roll and pitch of the orientation are ignored."""
+def pose_message_numbers(msg: PoseStamped) -> tuple[float, ...]:
+    """The numbers of :func:`pose_numbers` as a message carries them."""
     p, o = msg.pose.position, msg.pose.orientation
-    norm = math.sqrt(o.x * o.x + o.y * o.y + o.z * o.z + o.w * o.w)
+    return (p.x, p.y, p.z, o.x, o.y, o.z, o.w)
+
+
+def reference_from_pose_numbers(numbers: Sequence[float]) -> np.ndarray:
+    """(x, y, z, yaw) of a reference pose's :func:`pose_numbers`; roll and pitch of the
+    orientation are ignored, and yaw is NaN unless the quaternion is a unit one."""
+    x, y, z, qx, qy, qz, qw = (float(v) for v in numbers)
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
     if not math.isfinite(norm) or abs(norm - 1.0) > 1e-3:
-        return np.array([p.x, p.y, p.z, math.nan])
-    return np.array([p.x, p.y, p.z, euler_from_quaternion((o.x, o.y, o.z, o.w))[2]])
+        return np.array([x, y, z, math.nan])
+    return np.array([x, y, z, euler_from_quaternion((qx, qy, qz, qw))[2]])
+
+
+def pose_reference(msg: PoseStamped) -> np.ndarray:
+    """(x, y, z, yaw) of a reference pose message (:func:`reference_from_pose_numbers`)."""
+    return reference_from_pose_numbers(pose_message_numbers(msg))
 
 
 def named_values_message(names: Sequence[str], values: Sequence[float], stamp_ns: int,

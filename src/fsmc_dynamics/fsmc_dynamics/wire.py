@@ -27,8 +27,8 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
 from .frames import OdometryFields, odometry_values, state_from_odometry_numbers
-from .messages import (named_values_message, odometry_fields, odometry_message, stamp_ns_of, wrench_input,
-                       wrench_message)
+from .messages import (named_values_message, odometry_fields, odometry_message, pose_message, pose_message_numbers,
+                       stamp_ns_of, wrench_input, wrench_message)
 from .timing import NS_PER_S, split_stamp
 
 _SEC_SENTINEL = 0x5A3C1E27
@@ -145,6 +145,7 @@ class WireLayout:
 ODOMETRY_FIELDS = tuple(f'pose.pose.position.{a}' for a in 'xyz') + tuple(
     f'pose.pose.orientation.{a}' for a in 'xyzw') + tuple(f'twist.twist.linear.{a}' for a in 'xyz') + tuple(
     f'twist.twist.angular.{a}' for a in 'xyz')
+POSE_FIELDS = tuple(f'pose.position.{a}' for a in 'xyz') + tuple(f'pose.orientation.{a}' for a in 'xyzw')
 WRENCH_FIELDS = ('wrench.force.z', 'wrench.torque.x', 'wrench.torque.y', 'wrench.torque.z')
 
 
@@ -152,6 +153,11 @@ def odometry_layout(child_frame: str) -> WireLayout:
     """``<ns>/odom`` of one vehicle: the 13 numbers of :class:`OdometryFields`, in order."""
     zero = OdometryFields((0.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     return WireLayout(odometry_message(zero, 0, child_frame), ODOMETRY_FIELDS)
+
+
+def pose_layout() -> WireLayout:
+    """``<ns>/reference_pose`` in the world frame: ``messages.pose_numbers``, in order."""
+    return WireLayout(pose_message([0.0] * 4, 0), POSE_FIELDS)
 
 
 def wrench_layout(frame: str) -> WireLayout:
@@ -205,6 +211,12 @@ def odometry_state(odometry: Received, child_frame: str) -> np.ndarray:
         raise WrongFrame(f'odometry in frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, '
                          f'expected world -> {child_frame!r}')
     return state_from_odometry_numbers(odometry.values)
+
+
+def pose_reader() -> WireReader:
+    """Raw ``<ns>/reference_pose``: values are ``messages.pose_numbers``; the caller checks
+    the frame of a message read in full."""
+    return WireReader(pose_layout(), pose_message_numbers)
 
 
 def wrench_reader(frame: str) -> WireReader:
