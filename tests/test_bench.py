@@ -16,7 +16,8 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
                 'lockstep_rtf_by_followers', 'lockstep_formation_rtf_rclpy_executor', 'lean_executor_speedup',
                 'cpu_s_per_sim_s', 'lockstep_formation_rtf_unpinned', 'cpu_affinity_speedup',
                 'lockstep_formation_rtf_cpu_spin', 'cpu_idle_spin_speedup', 'idle_spin_cpu_s_per_sim_s',
-                'cpu_s_per_sim_s_cpu_spin'):
+                'cpu_s_per_sim_s_cpu_spin', 'lockstep_formation_rtf_fastdds_defaults', 'dds_profile_speedup',
+                'cpu_s_per_sim_s_fastdds_defaults'):
         assert key in results, key
     assert results['offline_single_rtf'] > 0.5
     assert results["ga_candidates_per_s"] > 0 and results["ga_batch_speedup"] > 0
@@ -26,7 +27,7 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     # two interleaved runs of each lockstep configuration, the median (lower) one reported
     runs = results['lockstep_rtf_runs']
     assert set(runs) == {'formation_per-node', 'formation_rclpy_executor', 'formation_unpinned',
-                         'formation_cpu_spin', 'followers_3'}
+                         'formation_cpu_spin', 'formation_fastdds_defaults', 'followers_3'}
     assert all(len(values) == 2 for values in runs.values())
     assert results['lockstep_formation_rtf'] == min(runs['formation_per-node'])
     assert results['lockstep_rtf_by_followers']['3'] == min(runs['followers_3'])
@@ -34,6 +35,7 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert results['cpu_affinity_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_unpinned'])
     assert results['cpu_idle_spin_speedup'] == min(runs['formation_cpu_spin']) / results['lockstep_formation_rtf']
     assert results['idle_spin_cpu_s_per_sim_s'] > 0  # the side-by-side runs spun
+    assert results['dds_profile_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_fastdds_defaults'])
     assert 'offline_single_rtf' in output
 
 

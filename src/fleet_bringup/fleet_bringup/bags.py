@@ -75,8 +75,10 @@ PLAY_SETTLE_S = 0.5
 def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for_subscribers: float = 0.0) -> int:
     """Republish the bag's serialized messages with their original spacing (``/clock`` too)."""
     import rclpy
+    from fsmc_dynamics.ros_common import use_fleet_dds_profile
     if rate <= 0:
         raise ConfigError(f'--rate: must be > 0, got {rate!r}')
+    use_fleet_dds_profile()  # a reliable reader that misses a sample gets it back within 50 ms
     rclpy.init()
     node = rclpy.create_node('fleet_bag_player')
     published = 0

@@ -9,7 +9,9 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   per-vehicle and single-process layouts, and per-node on rclpy's SingleThreadedExecutor
   (ratio = the LeanExecutor's speed-up), and per-node with ``--cpu-affinity none`` (ratio =
   the gain of pinning each vehicle's two processes to one CPU), and per-node with
-  ``--cpu-idle spin`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``);
+  ``--cpu-idle spin`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``),
+  and per-node on Fast DDS's own defaults (``FLEET_DDS_PROFILE=fastdds``; ratio = the gain of
+  the fleet's profile, ``fsmc_dynamics/fastdds_profile.xml``);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
 Each lockstep configuration runs ``--repeats`` times, interleaved with the others; the
 median run is reported and every run's real-time factor is kept (``lockstep_rtf_runs``).
@@ -77,9 +79,11 @@ def ga_throughput(duration: float, population: int) -> dict:
 
 
 def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node',
-              executor: str = 'lean', affinity: str = 'vehicle', cpu_idle: str | None = None) -> dict:
-    """One ``fleet run``; ``cpu_idle`` None: the CLI's default."""
-    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', FLEET_EXECUTOR=executor)
+              environment: dict[str, str] | None = None, affinity: str = 'vehicle',
+              cpu_idle: str | None = None) -> dict:
+    """One ``fleet run``; ``environment``: variables set for it (``FLEET_EXECUTOR``, say);
+    ``cpu_idle`` None: the CLI's default."""
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', **(environment or {}))
     fleet = str(Path(sys.executable).parent / 'fleet')
     idle = ['--cpu-idle', cpu_idle] if cpu_idle else []
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
@@ -130,18 +134,21 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         # every configuration once per round, rounds interleaved: this machine's speed
         # drifts, and the median of runs spread over the whole bench is what is reported
-        configs = {f'formation_{layout}': ('paper_formation', layout, 'lean', 'vehicle', None)
+        configs = {f'formation_{layout}': ('paper_formation', layout, None, 'vehicle', None)
                    for layout in layout_names}
-        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', 'rclpy', 'vehicle', None)
-        configs['formation_unpinned'] = ('paper_formation', 'per-node', 'lean', 'none', None)
-        configs['formation_cpu_spin'] = ('paper_formation', 'per-node', 'lean', 'vehicle', 'spin')
+        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', {'FLEET_EXECUTOR': 'rclpy'}, 'vehicle',
+                                               None)
+        configs['formation_unpinned'] = ('paper_formation', 'per-node', None, 'none', None)
+        configs['formation_cpu_spin'] = ('paper_formation', 'per-node', None, 'vehicle', 'spin')
+        configs['formation_fastdds_defaults'] = ('paper_formation', 'per-node', {'FLEET_DDS_PROFILE': 'fastdds'},
+                                                 'vehicle', None)
         for count in counts:
             configs[f'followers_{count}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), 'per-vehicle',
-                                             'lean', 'vehicle', None)
+                                             None, 'vehicle', None)
         runs: dict[str, list[dict]] = {name: [] for name in configs}
         for round_index in range(args.repeats):
-            for name, (scenario, layout, executor, affinity, cpu_idle) in configs.items():
-                runs[name].append(fleet_run(scenario, duration, out / name / f'run{round_index}', layout, executor,
+            for name, (scenario, layout, environment, affinity, cpu_idle) in configs.items():
+                runs[name].append(fleet_run(scenario, duration, out / name / f'run{round_index}', layout, environment,
                                             affinity, cpu_idle))
     median = {name: median_run(found) for name, found in runs.items()}
     rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
@@ -173,6 +180,12 @@ def main(argv=None) -> int:
     results['cpu_s_per_sim_s_cpu_spin'] = cpu_per_sim_s(spinning)
     results['idle_spin_cpu_s_per_sim_s'] = spinning['run']['idle_spin_cpu_s_run'] / spinning['duration']
     results['cpu_idle_spin_speedup'] = results['lockstep_formation_rtf_cpu_spin'] / results['lockstep_formation_rtf']
+    # the same run on Fast DDS's defaults instead of the fleet's profile, side by side
+    defaults = median['formation_fastdds_defaults']
+    results['lockstep_formation_rtf_fastdds_defaults'] = defaults['realtime_factor']
+    results['cpu_s_per_sim_s_fastdds_defaults'] = cpu_per_sim_s(defaults)
+    results['dds_profile_speedup'] = (results['lockstep_formation_rtf']
+                                      / results['lockstep_formation_rtf_fastdds_defaults'])
     by_followers = {count: median[f'followers_{count}']['realtime_factor'] for count in counts}
     results['lockstep_rtf_by_followers'] = by_followers
     results['lockstep_rtf_runs'] = rtf_runs
@@ -195,6 +208,9 @@ def main(argv=None) -> int:
     rows += [('per-node, --cpu-idle spin rtf', results['lockstep_formation_rtf_cpu_spin'],
               f"{results['cpu_idle_spin_speedup']:.2f}x the default; CPU s per sim s "
               f"{results['cpu_s_per_sim_s_cpu_spin']:.2f}, the spinners {results['idle_spin_cpu_s_per_sim_s']:.2f} more")]
+    rows += [('per-node, Fast DDS defaults rtf', results['lockstep_formation_rtf_fastdds_defaults'],
+              f"the fleet's profile {results['dds_profile_speedup']:.2f}x faster; CPU s per sim s "
+              f"{results['cpu_s_per_sim_s_fastdds_defaults']:.2f}")]
     rows += [(f'followers {n} rtf', v, f"cost/vehicle x{results['lockstep_cost_per_vehicle_ratio'][n]:.2f}")
              for n, v in by_followers.items()]
     rows += [(f'{name} runs', min(values), f'to {max(values):.3g} ({len(values)} runs)')

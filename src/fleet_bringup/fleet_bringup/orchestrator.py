@@ -247,11 +247,12 @@ def run_fleet(options: RunOptions) -> int:
 def _run_on_domain(options: RunOptions, domain: int) -> int:
     import rclpy
     from fsmc_dynamics.executor import make_executor
-    from fsmc_dynamics.ros_common import drop_qos_event_handlers
+    from fsmc_dynamics.ros_common import drop_qos_event_handlers, use_fleet_dds_profile
 
     from .monitor import FleetMonitor
     from .report import write_report
 
+    use_fleet_dds_profile()  # this process's writers (/fleet/start, /fleet/ack) and, inherited, the nodes'
     scenario, out = options.scenario, options.out
     nodes = plan_processes(scenario, options.mode, out, options.only, options.layout, options.affinity)
     cpu_idle = options.cpu_idle

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import copy
 import json
+import os
 import time
+from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -13,6 +15,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from .model import QuadrotorParams
+from .validation import ConfigError
 
 # Lockstep traffic must not lose a sample: reliable, deep enough for a planner period
 # of bursts. Realtime traffic would rather drop than queue.
@@ -263,6 +266,29 @@ class StartGate:
             callback(*args)
 
 
+# Fast DDS settings ROS QoS does not cover (see the file); FLEET_DDS_PROFILE chooses
+DDS_PROFILE_VARIABLE = 'FLEET_DDS_PROFILE'
+DDS_PROFILES = ('fleet', 'fastdds')  # the fleet's file, or Fast DDS's own defaults
+FASTDDS_PROFILES_FILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
+FLEET_DDS_PROFILE_FILE = Path(__file__).with_name('fastdds_profile.xml')
+
+
+def use_fleet_dds_profile(environ=None) -> str | None:
+    """Point Fast DDS at the fleet's XML profile (``fastdds_profile.xml``: a reliable
+    writer's heartbeat every 50 ms) before this process's first participant exists, so
+    that its children inherit it too; returns the profiles file Fast DDS will read, if
+    any. A profiles file the user chose (``FASTRTPS_DEFAULT_PROFILES_FILE`` already set)
+    is kept; ``FLEET_DDS_PROFILE=fastdds`` leaves Fast DDS on its defaults (the bench's
+    baseline)."""
+    environ = os.environ if environ is None else environ
+    choice = environ.get(DDS_PROFILE_VARIABLE, 'fleet')
+    if choice not in DDS_PROFILES:
+        raise ConfigError(f'{DDS_PROFILE_VARIABLE}: expected one of {list(DDS_PROFILES)}, got {choice!r}')
+    if choice == 'fleet':
+        environ.setdefault(FASTDDS_PROFILES_FILE_VARIABLE, str(FLEET_DDS_PROFILE_FILE))
+    return environ.get(FASTDDS_PROFILES_FILE_VARIABLE)
+
+
 def run_node(factory, args=None) -> None:
     """``main()`` body shared by the nodes: init, spin, clean shutdown on SIGINT/SIGTERM."""
     run_nodes([factory], args)
@@ -278,6 +304,7 @@ def run_nodes(factories, args=None) -> None:
 
     from .executor import make_executor
 
+    use_fleet_dds_profile()
     rclpy.init(args=args)
     nodes = []
     executor = make_executor()

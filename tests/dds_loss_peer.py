@@ -1,0 +1,69 @@
+"""A peer of tests/test_dds_profile.py (not a test): ``writer`` publishes bursts of numbered
+messages when told on stdin; ``reader`` reads them reliably and reports, for each burst,
+how long after its first message the last one arrived. Both choose the fleet's Fast DDS
+profile the way the nodes do (``FLEET_DDS_PROFILE`` decides)."""
+import sys
+import threading
+import time
+
+from fsmc_dynamics.ros_common import use_fleet_dds_profile
+
+use_fleet_dds_profile()
+import rclpy  # noqa: E402
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import UInt32  # noqa: E402
+
+TOPIC = '/dds_loss_probe'
+# deep enough to keep a whole burst for resending; below the writer's max_samples, so
+# the history never reports itself full (a full one sends a heartbeat with every sample)
+QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
+
+
+def writer(node) -> None:
+    publisher = node.create_publisher(UInt32, TOPIC, QOS)
+    while publisher.get_subscription_count() < 1:
+        time.sleep(0.05)
+    print('matched', flush=True)
+    sent = 0
+    for line in sys.stdin:
+        for _ in range(int(line)):
+            publisher.publish(UInt32(data=sent))
+            sent += 1
+        print(f'sent {sent}', flush=True)
+
+
+def reader(node) -> None:
+    received: set[int] = set()
+    burst = {'expected': 0, 'first': None}
+
+    def on_message(msg) -> None:
+        received.add(msg.data)
+        if burst['first'] is None:
+            burst['first'] = time.monotonic()
+        if len(received) == burst['expected']:
+            print(f"complete {len(received)} {time.monotonic() - burst['first']:.3f}", flush=True)
+            burst['first'] = None
+
+    def read_expected() -> None:
+        for line in sys.stdin:
+            burst['expected'] = int(line)
+
+    node.create_subscription(UInt32, TOPIC, on_message, QOS)
+    threading.Thread(target=read_expected, daemon=True).start()
+    while node.count_publishers(TOPIC) < 1:
+        rclpy.spin_once(node, timeout_sec=0.05)
+    print('matched', flush=True)
+    rclpy.spin(node)
+
+
+if __name__ == '__main__':
+    role = sys.argv[1]
+    rclpy.init()
+    node = rclpy.create_node(f'dds_loss_{role}')
+    try:
+        writer(node) if role == 'writer' else reader(node)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()

@@ -1,0 +1,118 @@
+"""The fleet's Fast DDS profile (fsmc_dynamics/fastdds_profile.xml): chosen before rclpy
+starts, a user's own profiles file kept, a file Fast DDS itself reads without error, and
+what it is for: a reliable reader gets a sample it missed back within the heartbeat."""
+import os
+import signal
+import subprocess
+import sys
+import time
+import xml.etree.ElementTree as ElementTree
+from pathlib import Path
+
+import pytest
+
+from fsmc_dynamics.ros_common import (FASTDDS_PROFILES_FILE_VARIABLE, FLEET_DDS_PROFILE_FILE,
+                                      use_fleet_dds_profile)
+from fsmc_dynamics.validation import ConfigError
+
+NAMESPACE = '{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}'
+
+
+def test_the_fleet_profile_is_chosen_when_none_is_set():
+    environ = {}
+    assert use_fleet_dds_profile(environ) == str(FLEET_DDS_PROFILE_FILE)
+    assert environ == {FASTDDS_PROFILES_FILE_VARIABLE: str(FLEET_DDS_PROFILE_FILE)}
+    writer = ElementTree.parse(FLEET_DDS_PROFILE_FILE).getroot().find(f'{NAMESPACE}data_writer')
+    assert writer.get('is_default_profile') == 'true'  # applies to every writer rmw_fastrtps creates
+    period = writer.find(f'{NAMESPACE}times/{NAMESPACE}heartbeatPeriod')
+    assert int(period.find(f'{NAMESPACE}sec').text) * 10**9 + int(period.find(f'{NAMESPACE}nanosec').text) == 50_000_000
+
+
+def test_a_users_own_profiles_file_is_kept():
+    environ = {FASTDDS_PROFILES_FILE_VARIABLE: '/home/me/my_profiles.xml'}
+    assert use_fleet_dds_profile(environ) == '/home/me/my_profiles.xml'
+    assert environ == {FASTDDS_PROFILES_FILE_VARIABLE: '/home/me/my_profiles.xml'}
+
+
+def test_fastdds_choice_leaves_fast_dds_on_its_defaults():
+    environ = {'FLEET_DDS_PROFILE': 'fastdds'}
+    assert use_fleet_dds_profile(environ) is None
+    assert FASTDDS_PROFILES_FILE_VARIABLE not in environ
+
+
+def test_an_unknown_choice_is_refused_by_name():
+    with pytest.raises(ConfigError, match=r"FLEET_DDS_PROFILE: expected one of \['fleet', 'fastdds'\], got 'fast'"):
+        use_fleet_dds_profile({'FLEET_DDS_PROFILE': 'fast'})
+
+
+PARTICIPANT = ('import rclpy; from std_msgs.msg import String; rclpy.init(); node = rclpy.create_node("probe"); '
+               'node.create_publisher(String, "probe", 10); node.destroy_node(); rclpy.shutdown(); print("done")')
+
+
+def _participant_output(env, profiles_file) -> str:
+    env = {**env, FASTDDS_PROFILES_FILE_VARIABLE: str(profiles_file)}
+    result = subprocess.run([sys.executable, '-c', PARTICIPANT], env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    return result.stdout + result.stderr
+
+
+def test_fast_dds_reads_the_profile_without_error(ros_env, tmp_path):
+    assert 'XMLPARSER' not in _participant_output(ros_env, FLEET_DDS_PROFILE_FILE)
+    # the check can fail: a profile Fast DDS cannot parse is reported on the same output
+    broken = tmp_path / 'broken.xml'
+    broken.write_text(FLEET_DDS_PROFILE_FILE.read_text().replace('<sec>0</sec>', '<sec>zero</sec>'))
+    assert 'XMLPARSER' in _participant_output(ros_env, broken)
+
+
+def test_a_node_refuses_an_unknown_profile_choice_before_it_starts(ros_env):
+    result = subprocess.run([sys.executable, '-m', 'fsmc_dynamics.dynamics_node'],
+                            env={**ros_env, 'FLEET_DDS_PROFILE': 'bogus'}, capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+    assert "FLEET_DDS_PROFILE: expected one of ['fleet', 'fastdds'], got 'bogus'" in result.stderr
+
+
+PEER = str(Path(__file__).with_name('dds_loss_peer.py'))
+
+
+def _line(process, prefix: str) -> str:
+    """The next line of ``process`` that starts with ``prefix`` (rclpy's logs come between)."""
+    for line in process.stdout:
+        if line.startswith(prefix):
+            return line.strip()
+    raise AssertionError(f'pid {process.pid} ended before printing {prefix!r}')
+
+
+def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[float]:
+    """Seconds from the first to the last message of each burst, at a reader that was
+    stopped while the burst was sent: its shared-memory queue (512 messages) overflowed,
+    and the rest comes only once the writer's heartbeat lets it ask for them."""
+    reader = processes.start([sys.executable, PEER, 'reader'], env, stdin=subprocess.PIPE)
+    writer = processes.start([sys.executable, PEER, 'writer'], env, stdin=subprocess.PIPE)
+    assert _line(reader, 'matched') and _line(writer, 'matched')
+    time.sleep(0.5)  # both sides have matched each other
+    times, total = [], 0
+    for _ in range(bursts):
+        total += size
+        os.kill(reader.pid, signal.SIGSTOP)
+        reader.stdin.write(f'{total}\n')  # read once it runs again
+        reader.stdin.flush()
+        writer.stdin.write(f'{size}\n')
+        writer.stdin.flush()
+        assert _line(writer, 'sent') == f'sent {total}'
+        os.kill(reader.pid, signal.SIGCONT)
+        count, seconds = _line(reader, 'complete').split()[1:]
+        assert int(count) == total
+        times.append(float(seconds))
+    writer.stdin.close()  # its loop ends
+    reader.send_signal(signal.SIGINT)
+    for process in (writer, reader):  # gone before another pair takes the topic
+        process.wait(timeout=30)
+    return times
+
+
+def test_a_lost_sample_comes_back_within_the_heartbeat(ros_env, processes):
+    with_profile = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fleet'}, processes)
+    assert max(with_profile) < 1.0, with_profile  # measured here: 0.07-0.1 s
+    # the control: on Fast DDS's defaults the same bursts wait for its 3 s heartbeat
+    defaults = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fastdds'}, processes, bursts=2)
+    assert min(defaults) > 2.0, defaults
