@@ -1,9 +1,8 @@
-"""A peer of tests/test_dds_profile.py (not a test): ``writer`` publishes bursts of numbered
-messages when told on stdin; ``reader`` reads them reliably and reports, for each burst,
-how long after its first message the last one arrived. Both choose the fleet's Fast DDS
-profile the way the nodes do (``FLEET_DDS_PROFILE`` decides)."""
+"""A peer of tests/test_dds_profile.py (not a test): ``writer BURST`` publishes BURST
+numbered messages each time a line comes on stdin; ``reader BURST`` reads them reliably
+and reports, for each burst, how long after its first message the last one arrived. Both
+choose the fleet's Fast DDS profile the way the nodes do (``FLEET_DDS_PROFILE`` decides)."""
 import sys
-import threading
 import time
 
 from fsmc_dynamics.ros_common import use_fleet_dds_profile
@@ -19,37 +18,32 @@ TOPIC = '/dds_loss_probe'
 QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=1000)
 
 
-def writer(node) -> None:
+def writer(node, burst: int) -> None:
     publisher = node.create_publisher(UInt32, TOPIC, QOS)
     while publisher.get_subscription_count() < 1:
         time.sleep(0.05)
     print('matched', flush=True)
     sent = 0
-    for line in sys.stdin:
-        for _ in range(int(line)):
+    for _ in sys.stdin:
+        for _ in range(burst):
             publisher.publish(UInt32(data=sent))
             sent += 1
         print(f'sent {sent}', flush=True)
 
 
-def reader(node) -> None:
+def reader(node, burst: int) -> None:
     received: set[int] = set()
-    burst = {'expected': 0, 'first': None}
+    first = [None]  # arrival of the current burst's first message
 
     def on_message(msg) -> None:
         received.add(msg.data)
-        if burst['first'] is None:
-            burst['first'] = time.monotonic()
-        if len(received) == burst['expected']:
-            print(f"complete {len(received)} {time.monotonic() - burst['first']:.3f}", flush=True)
-            burst['first'] = None
-
-    def read_expected() -> None:
-        for line in sys.stdin:
-            burst['expected'] = int(line)
+        if first[0] is None:
+            first[0] = time.monotonic()
+        if len(received) % burst == 0:
+            print(f'complete {len(received)} {time.monotonic() - first[0]:.3f}', flush=True)
+            first[0] = None
 
     node.create_subscription(UInt32, TOPIC, on_message, QOS)
-    threading.Thread(target=read_expected, daemon=True).start()
     while node.count_publishers(TOPIC) < 1:
         rclpy.spin_once(node, timeout_sec=0.05)
     print('matched', flush=True)
@@ -57,11 +51,11 @@ def reader(node) -> None:
 
 
 if __name__ == '__main__':
-    role = sys.argv[1]
+    role, size = sys.argv[1], int(sys.argv[2])
     rclpy.init()
     node = rclpy.create_node(f'dds_loss_{role}')
     try:
-        writer(node) if role == 'writer' else reader(node)
+        writer(node, size) if role == 'writer' else reader(node, size)
     except KeyboardInterrupt:
         pass
     finally:

@@ -2,6 +2,7 @@
 starts, a user's own profiles file kept, a file Fast DDS itself reads without error, and
 what it is for: a reliable reader gets a sample it missed back within the heartbeat."""
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -74,34 +75,48 @@ def test_a_node_refuses_an_unknown_profile_choice_before_it_starts(ros_env):
 PEER = str(Path(__file__).with_name('dds_loss_peer.py'))
 
 
-def _line(process, prefix: str) -> str:
-    """The next line of ``process`` that starts with ``prefix`` (rclpy's logs come between)."""
-    for line in process.stdout:
-        if line.startswith(prefix):
-            return line.strip()
-    raise AssertionError(f'pid {process.pid} ended before printing {prefix!r}')
+class Lines:
+    """A child's output lines, each awaited with a deadline (a stuck peer fails the test
+    instead of hanging it); read from the pipe's descriptor, past its text wrapper."""
+
+    def __init__(self, process) -> None:
+        self.process, self.buffer = process, b''
+
+    def next(self, prefix: str, timeout: float = 30.0) -> str:
+        """The next line that starts with ``prefix`` (rclpy's logs come between)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            while b'\n' in self.buffer:
+                line, self.buffer = self.buffer.split(b'\n', 1)
+                if line.decode(errors='replace').startswith(prefix):
+                    return line.decode().strip()
+            left = deadline - time.monotonic()
+            ready, _, _ = select.select([self.process.stdout], [], [], max(left, 0))
+            chunk = os.read(self.process.stdout.fileno(), 65536) if ready else b''
+            if not chunk:
+                raise AssertionError(f'pid {self.process.pid}: no line starting {prefix!r} within {timeout} s '
+                                     f'(or it ended); last output {self.buffer[-500:]!r}')
+            self.buffer += chunk
 
 
 def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[float]:
     """Seconds from the first to the last message of each burst, at a reader that was
     stopped while the burst was sent: its shared-memory queue (512 messages) overflowed,
     and the rest comes only once the writer's heartbeat lets it ask for them."""
-    reader = processes.start([sys.executable, PEER, 'reader'], env, stdin=subprocess.PIPE)
-    writer = processes.start([sys.executable, PEER, 'writer'], env, stdin=subprocess.PIPE)
-    assert _line(reader, 'matched') and _line(writer, 'matched')
+    reader = processes.start([sys.executable, PEER, 'reader', str(size)], env, stdin=subprocess.PIPE)
+    writer = processes.start([sys.executable, PEER, 'writer', str(size)], env, stdin=subprocess.PIPE)
+    reader_lines, writer_lines = Lines(reader), Lines(writer)
+    assert reader_lines.next('matched') and writer_lines.next('matched')
     time.sleep(0.5)  # both sides have matched each other
-    times, total = [], 0
-    for _ in range(bursts):
-        total += size
+    times = []
+    for burst in range(1, bursts + 1):
         os.kill(reader.pid, signal.SIGSTOP)
-        reader.stdin.write(f'{total}\n')  # read once it runs again
-        reader.stdin.flush()
-        writer.stdin.write(f'{size}\n')
+        writer.stdin.write('go\n')
         writer.stdin.flush()
-        assert _line(writer, 'sent') == f'sent {total}'
+        assert writer_lines.next('sent') == f'sent {burst * size}'
         os.kill(reader.pid, signal.SIGCONT)
-        count, seconds = _line(reader, 'complete').split()[1:]
-        assert int(count) == total
+        count, seconds = reader_lines.next('complete').split()[1:]
+        assert int(count) == burst * size
         times.append(float(seconds))
     writer.stdin.close()  # its loop ends
     reader.send_signal(signal.SIGINT)
