@@ -302,15 +302,19 @@ def test_fleet_readers_best_effort_writers_and_record_readers_reliable(tmp_path,
         return {(info.node_name, info.qos_profile.reliability.name)
                 for info in probe.node.get_subscriptions_info_by_topic(topic)}
 
+    def writers():  # the graph learns each endpoint on its own: wait for every writer too
+        return {topic: {info.qos_profile.reliability.name for info in probe.node.get_publishers_info_by_topic(topic)}
+                for topic in expected_readers}
+
     try:
-        complete = wait_until(lambda: all(readers(t) == r for t, r in expected_readers.items()), 60)
+        complete = wait_until(lambda: all(readers(t) == r for t, r in expected_readers.items())
+                              and all(writers().values()), 60)
         seen = {topic: readers(topic) for topic in expected_readers}
-        writers = {topic: {info.qos_profile.reliability.name for info in probe.node.get_publishers_info_by_topic(topic)}
-                   for topic in expected_readers}
+        written = writers()
     finally:
         probe.close()
         process.send_signal(signal.SIGINT)
         output, _ = process.communicate(timeout=60)
-    assert complete, seen
-    assert all(kinds == {'RELIABLE'} for kinds in writers.values()), writers
+    assert complete, (seen, written)
+    assert all(kinds == {'RELIABLE'} for kinds in written.values()), written
     assert process.returncode == 130, output

@@ -91,11 +91,17 @@ def test_dynamics_node_throttles_odometry_in_realtime_too(ros_env, processes, pr
     throttled = probe.listen(Odometry, '/uav7/odom_throttle', REALTIME_QOS)
     processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav7', '-p', 'sample_time:=0.01',
                      '-p', 'planner_period:=0.03', '-p', 'mode:=realtime'], ros_env)
-    assert probe.spin_until(lambda: len(throttled) >= 10, 40), 'too little throttled odometry'
+    # the probe's two readers match the node one after the other: compare from the first
+    # odometry on (best effort: the probe may still miss a few)
+    def throttled_since_first_odometry():
+        first = min((stamp_ns_of(m.header.stamp) for m in odom), default=None)
+        return [] if first is None else [s for s in (stamp_ns_of(m.header.stamp) for m in throttled) if s >= first]
+
+    assert probe.spin_until(lambda: len(throttled_since_first_odometry()) >= 10, 40), 'too little throttled odometry'
     sent = {stamp_ns_of(m.header.stamp) for m in odom}
-    stamps = [stamp_ns_of(m.header.stamp) for m in throttled]
+    stamps = throttled_since_first_odometry()
     in_both = [stamp for stamp in stamps if stamp in sent]
-    assert len(in_both) >= 0.8 * len(stamps)  # best effort: the probe may miss a few
+    assert len(in_both) >= 0.8 * len(stamps), (len(in_both), len(stamps))
     spacing = sorted(b - a for a, b in zip(in_both, in_both[1:]))
     assert spacing[len(spacing) // 2] == pytest.approx(30 * MS, rel=0.3)
 
