@@ -5,7 +5,7 @@ the dynamics node), and between them a CPU often has nothing to run for a few
 microseconds. On a virtual machine whose guest halts an idle CPU at once (here:
 Firecracker, ``haltpoll.guest_halt_poll_ns=0``) every such gap is a halt: a VM exit, the
 host runs something else, and the next wake-up costs an interrupt and finds the caches
-cold. Measured here (README, Performance): the per-node fleet spends about a third more
+cold. Measured here (docs/performance.md): the per-node fleet spends about a third more
 CPU per tick that way.
 
 The cure used by latency-sensitive programs is to poll instead of sleeping. This module
@@ -17,8 +17,8 @@ default: runs that depend on wake-ups from other processes (``--record``, the co
 layouts) were slower with it. Our reading: a task woken from another autogroup may wait
 for the rest of the spinner's time slice, since the kernel preempts a SCHED_IDLE task at
 once only for a task of its own group. Its cost is power and a CPU that shows as busy for
-the length of the run; how much it gains depends on how busy the host is (README,
-Performance). Holding ``/dev/cpu_dma_latency`` at 0 (the kernel's own idle polling) was
+the length of the run; how much it gains depends on how busy the host is
+(docs/performance.md). Holding ``/dev/cpu_dma_latency`` at 0 (the kernel's own idle polling) was
 measured too, and gained less here.
 
 A spinner ends on SIGTERM, when its parent is gone (``PR_SET_PDEATHSIG`` and a check of
@@ -39,7 +39,7 @@ from pathlib import Path
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
 CHOICES = ('spin', 'sleep')
 # an opt-in: it gained in lockstep per-node runs here, and lost with --record (0.21-0.22x
-# vs 0.36-0.49x) and in the composed layouts (README, Performance)
+# vs 0.36-0.49x) and in the composed layouts (docs/performance.md)
 DEFAULT = 'sleep'
 
 

@@ -11,8 +11,8 @@
   sample arrives up to a heartbeat period late. Samples are lost when a reader's shared-memory queue overflows while its
   process waits for a core: the bag recorder, which reads every topic of the fleet in one process,
   lost one every ten seconds or so in `make demo`, and the fleet, which may run only 100 ticks
-  ahead of its observers, then stood still for 0.4-2.5 s until the sample came (README,
-  Performance). With 50 ms the sample comes back while the fleet is still within that lag.
+  ahead of its observers, then stood still for 0.4-2.5 s until the sample came
+  (docs/performance.md). With 50 ms the sample comes back while the fleet is still within that lag.
 -->
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <data_writer profile_name="fleet_data_writer" is_default_profile="true">

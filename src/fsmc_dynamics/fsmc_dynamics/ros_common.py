@@ -25,7 +25,7 @@ LOCKSTEP_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=Histor
 # the controller, command to the dynamics node; a lost one is recovered by the periodic
 # resend) and the planner's. Each reliable reader costs its writer a timer restart on
 # every sample (a wake-up of Fast DDS's event thread): about a fifth of the fleet's CPU
-# (README, Performance). Observers read reliably what they must not lose.
+# (docs/performance.md). Observers read reliably what they must not lose.
 LOCKSTEP_READER_QOS = QoSProfile(reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST,
                                  depth=LOCKSTEP_QOS.depth, durability=DurabilityPolicy.VOLATILE)
 # wall seconds between an observer's batches (executor.BatchedSubscriptions)

@@ -1,7 +1,7 @@
 """Pre-serialized messages: the CDR bytes of a message whose strings never change, with
 only its stamp and numbers rewritten for each send, and read back the same way.
 
-Profiling the lockstep fleet (README, Performance) showed that building a message in
+Profiling the lockstep fleet (docs/performance.md) showed that building a message in
 Python and converting it for the serializer cost more CPU than sending it. A
 :class:`WireLayout` is calibrated once with rclpy's own serializer: the template message
 is serialized with a distinct sentinel in every numeric field that changes, and the
