@@ -1,0 +1,155 @@
+"""The README's pointers stay true: every function its equation table names can be
+imported, every file its layout lists exists, every test its failure table cites is
+defined, and every file it links to is there. A rename that forgets the README fails here."""
+from __future__ import annotations
+
+import ast
+import importlib
+import re
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+README = (REPO / 'README.md').read_text()
+PACKAGES = ('fsmc_dynamics', 'fsmc_controller', 'formation_planner', 'fleet_bringup')
+
+
+def section(title: str) -> str:
+    """The README's text under the heading `## title`, up to the next such heading."""
+    start = README.index(f'\n## {title}\n')
+    end = README.find('\n## ', start + 1)
+    return README[start:end if end >= 0 else None]
+
+
+def table_rows(text: str) -> list[list[str]]:
+    """The cells of a markdown table's body rows (header and rule skipped)."""
+    rows = [line for line in text.splitlines() if line.startswith('|')]
+    return [[cell.strip() for cell in row.strip('|').split('|')] for row in rows[2:]]
+
+
+def import_longest_module(dotted: str) -> tuple[ModuleType, list[str]] | None:
+    """The deepest module of the project's packages on `dotted` (a full path, or one
+    relative to a package: `fsmc.sliding_surface`), and the names left over after it."""
+    parts = dotted.split('.')
+    for prefix in ('',) + tuple(package + '.' for package in PACKAGES):
+        for cut in range(len(parts), 0, -1):
+            module_name = prefix + '.'.join(parts[:cut])
+            if module_name.split('.')[0] not in PACKAGES:
+                continue
+            try:
+                return importlib.import_module(module_name), parts[cut:]
+            except ImportError:
+                continue
+    return None
+
+
+def resolve(name: str, context: ModuleType | None) -> tuple[object, ModuleType | None]:
+    """The object a backticked name of the equation table means: a dotted path from a
+    package, or a name (or Class.attribute) in the module the cell named last, or an
+    attribute of a class in that module. Raises AttributeError if there is none."""
+    found = import_longest_module(name) if '.' in name else None
+    if found is not None:
+        obj, module = found[0], found[0]
+        for attribute in found[1]:
+            obj = getattr(obj, attribute)
+        return obj, module
+    if context is None:
+        raise AttributeError(f'{name!r}: no module named before it')
+    obj = context
+    try:
+        for attribute in name.split('.'):
+            obj = getattr(obj, attribute)
+        return obj, context
+    except AttributeError:
+        pass
+    for member in vars(context).values():
+        if isinstance(member, type) and hasattr(member, name):
+            return getattr(member, name), context
+    raise AttributeError(f'{name!r} is not in {context.__name__} nor in any of its classes')
+
+
+EQUATION_ROWS = table_rows(section('Equations and where they live'))
+
+
+@pytest.mark.parametrize('row', EQUATION_ROWS, ids=[row[0] for row in EQUATION_ROWS])
+def test_every_function_of_the_equation_table_exists(row):
+    names = re.findall(r'`([A-Za-z_][\w.]*)`', row[2])
+    assert names, f'row {row[0]!r} names no function'
+    context = None
+    for name in names:
+        obj, context = resolve(name, context)
+        assert callable(obj) or isinstance(obj, ModuleType), f'{name} is not callable'
+
+
+def test_resolve_refuses_a_name_that_is_not_there():
+    # the check above must be able to fail
+    with pytest.raises(AttributeError):
+        resolve('fsmc.no_such_equation', None)
+    module = importlib.import_module('fsmc_controller.fsmc')
+    with pytest.raises(AttributeError):
+        resolve('no_such_equation', module)
+    assert resolve('sliding_surface', module)[0] is module.sliding_surface
+
+
+def layout_files() -> list[tuple[str, str]]:
+    """Every file the layout block lists, with the folder whose line lists it."""
+    block = section('Layout').split('```')[1]
+    files, folder = [], ''
+    for line in block.splitlines():
+        first = line.split(' ', 1)[0]
+        if first.endswith('/'):
+            folder = first
+        files += [(folder, token) for token in re.findall(r'[\w/*.-]+\.(?:py|xml|yaml|md)\b', line)]
+    return files
+
+
+def listed_file_exists(folder: str, name: str) -> bool:
+    """A package folder's files live in its Python package (src/pkg/pkg/...); a name with a
+    folder of its own (docs/...) is relative to the repository."""
+    package = Path(folder).name
+    candidates = (f'{folder}{name}', f'{folder}{package}/{name}', name)
+    return any(list(REPO.glob(candidate)) for candidate in candidates)
+
+
+def test_every_file_of_the_layout_exists():
+    files = layout_files()
+    assert len(files) > 30
+    missing = [folder + name for folder, name in files if not listed_file_exists(folder, name)]
+    assert not missing, f'listed in the README layout, not in the repository: {missing}'
+    assert not listed_file_exists('src/fsmc_dynamics/', 'no_such_module.py')
+
+
+def test_every_module_is_in_the_layout():
+    listed = {name for _, name in layout_files()}
+    modules = [path for path in sorted(REPO.glob('src/*/*/*.py'))
+               if path.name != '__init__.py' and path.parent.name == path.parents[1].name]
+    assert len(modules) > 30
+    unlisted = [str(path.relative_to(REPO)) for path in modules if path.name not in listed]
+    assert not unlisted, f'modules the README layout does not list: {unlisted}'
+
+
+def defined_tests(path: Path) -> set[str]:
+    return {node.name for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.FunctionDef) and node.name.startswith('test_')}
+
+
+def test_every_test_the_failure_table_cites_is_defined():
+    cited = []
+    for row in table_rows(section('Failure behaviour')):
+        cited += re.findall(r'`(test_\w+\.py)(?:::(test_\w+))?', row[-1])
+    assert len(cited) > 20
+    missing = []
+    for file, function in cited:
+        path = REPO / 'tests' / file
+        if not path.exists() or (function and function not in defined_tests(path)):
+            missing.append(f'{file}::{function}' if function else file)
+    assert not missing, f'cited in the README failure table, not defined: {missing}'
+
+
+def test_every_linked_file_exists():
+    links = re.findall(r'\]\(([^)#]+)(?:#[^)]*)?\)', README)
+    assert 'docs/performance.md' in links
+    missing = [link for link in links if not link.startswith('http') and not (REPO / link).exists()]
+    assert not missing, f'linked from the README, not in the repository: {missing}'
