@@ -6,6 +6,7 @@ from __future__ import annotations
 import ast
 import importlib
 import re
+import shlex
 from pathlib import Path
 from types import ModuleType
 
@@ -153,3 +154,35 @@ def test_every_linked_file_exists():
     assert 'docs/performance.md' in links
     missing = [link for link in links if not link.startswith('http') and not (REPO / link).exists()]
     assert not missing, f'linked from the README, not in the repository: {missing}'
+
+
+def readme_fleet_commands() -> list[list[str]]:
+    """The `fleet` command lines of the README's command block, comments and `...` cut."""
+    block = section('The `fleet` command').split('```')[1]
+    commands = []
+    for line in block.splitlines():
+        for command in line.split('#', 1)[0].split(';'):
+            words = [word for word in shlex.split(command) if word != '...']
+            if words[:1] == ['fleet']:
+                commands.append(words[1:])
+    return commands
+
+
+def test_every_fleet_command_of_the_readme_parses_and_names_a_shipped_scenario():
+    from fleet_bringup.cli import build_parser
+    from fleet_bringup.scenario import shipped_scenarios
+
+    commands = readme_fleet_commands()
+    assert len(commands) > 15
+    parser = build_parser()
+    shipped = set(shipped_scenarios())
+    for words in commands:
+        try:
+            args = parser.parse_args(words)
+        except SystemExit as error:
+            raise AssertionError(f'README: `fleet {shlex.join(words)}` does not parse') from error
+        scenario = getattr(args, 'scenario', None)
+        if scenario is not None and scenario.islower():  # SCENARIO is a placeholder
+            assert scenario in shipped, f'README: `fleet {shlex.join(words)}`: no such scenario'
+    with pytest.raises(SystemExit):
+        parser.parse_args(['run', 'paper_formation', '--no-such-option'])
