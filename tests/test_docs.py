@@ -1,6 +1,7 @@
 """The README's pointers stay true: every function its equation table names can be
-imported, every file its layout lists exists, every test its failure table cites is
-defined, and every file it links to is there. A rename that forgets the README fails here."""
+imported, every file its layout lists exists and every module is listed, every test its
+failure table cites is defined, every file it links to is there, and every `fleet`
+command it shows parses. A rename that forgets the README fails here."""
 from __future__ import annotations
 
 import ast

@@ -18,8 +18,8 @@ layouts) were slower with it. Our reading: a task woken from another autogroup m
 for the rest of the spinner's time slice, since the kernel preempts a SCHED_IDLE task at
 once only for a task of its own group. Its cost is power and a CPU that shows as busy for
 the length of the run; how much it gains depends on how busy the host is
-(docs/performance.md). Holding ``/dev/cpu_dma_latency`` at 0 (the kernel's own idle polling) was
-measured too, and gained less here.
+(docs/performance.md). Holding ``/dev/cpu_dma_latency`` at 0 (the kernel's own idle
+polling) was measured too, and gained less here.
 
 A spinner ends on SIGTERM, when its parent is gone (``PR_SET_PDEATHSIG`` and a check of
 its parent's PID, so a killed orchestrator leaves none behind), or after ``lifetime``.

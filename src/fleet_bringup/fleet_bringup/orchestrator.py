@@ -88,8 +88,8 @@ def vehicle_cpus(groups: list[list[str]], vehicles: list[str], cpus: list[int]) 
     several processes (per-node) gets all of them on one CPU, the vehicles taking the
     CPUs in turn: its dynamics and controller wake each other every tick, and a wake-up
     on the other core costs an inter-processor interrupt and a cold cache
-    (docs/performance.md). The planner, processes of several vehicles, a vehicle in one process,
-    and everything on fewer than two CPUs stay free."""
+    (docs/performance.md). The planner, processes of several vehicles, a vehicle in one
+    process, and everything on fewer than two CPUs stay free."""
     owners = [vehicle_of(group) for group in groups]
     if len(cpus) < 2:
         return [None] * len(groups)
