@@ -126,6 +126,8 @@ def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[flo
 
 
 def test_a_lost_sample_comes_back_within_the_heartbeat(ros_env, processes):
+    # each arm's choice alone decides: a profiles file set where the tests run would be kept
+    ros_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
     with_profile = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fleet'}, processes)
     assert max(with_profile) < 1.0, with_profile  # measured here: 0.07-0.1 s
     # the control: on Fast DDS's defaults the same bursts wait for its 3 s heartbeat
