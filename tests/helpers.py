@@ -117,3 +117,38 @@ def bag_counts(bag: Path) -> dict[str, int]:
     import yaml
     meta = yaml.safe_load((Path(bag) / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     return {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
+
+
+def finalized_bag_messages(bag: Path) -> int:
+    """Messages a bag's MCAP files hold by their summary sections (a file that was not
+    finalized has none: it raises), checked against metadata.yaml's count."""
+    import yaml
+    from mcap.reader import make_reader
+    total = 0
+    for path in sorted(Path(bag).glob('*.mcap')):
+        with open(path, 'rb') as stream:
+            summary = make_reader(stream).get_summary()
+        assert summary is not None and summary.statistics is not None, f'{path}: no summary (not finalized)'
+        total += summary.statistics.message_count
+    meta = yaml.safe_load((Path(bag) / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
+    assert meta['message_count'] == total, (meta['message_count'], total)
+    return total
+
+
+def signal_and_time_the_stop(process, sig, pids: list[int], timeout: float = 30.0) -> tuple[float, str]:
+    """Send ``sig`` to ``process``; returns (seconds until every pid in ``pids`` was gone,
+    the process's whole output), reading the output meanwhile so no pipe fills."""
+    import threading
+
+    from conftest import pid_alive
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(process.stdout), daemon=True)
+    reader.start()
+    process.send_signal(sig)
+    sent = time.monotonic()
+    while any(pid_alive(pid) for pid in pids) and time.monotonic() - sent < timeout:
+        time.sleep(0.02)
+    children_gone = time.monotonic() - sent
+    process.wait(timeout=timeout)
+    reader.join(timeout=10)
+    return children_gone, ''.join(lines)

@@ -99,6 +99,19 @@ class Lines:
             self.buffer += chunk
 
 
+def shared_memory_problem() -> str | None:
+    """Why Fast DDS cannot use its shared-memory transport here, or None: the overflow
+    this test provokes is that transport's queue (512 messages); over UDP it does not
+    happen, and the control arm would fail for a reason the test did not mean."""
+    shm = Path('/dev/shm')
+    if not shm.is_dir() or not os.access(shm, os.W_OK):
+        return '/dev/shm is missing or not writable'
+    free = os.statvfs(shm).f_bavail * os.statvfs(shm).f_frsize
+    if free < 64 * 2**20:
+        return f'/dev/shm has {free / 2**20:.0f} MiB free; Fast DDS segments need about 64 MiB'
+    return None
+
+
 def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[float]:
     """Seconds from the first to the last message of each burst, at a reader that was
     stopped while the burst was sent: its shared-memory queue (512 messages) overflowed,
@@ -107,6 +120,8 @@ def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[flo
     writer = processes.start([sys.executable, PEER, 'writer', str(size)], env, stdin=subprocess.PIPE)
     reader_lines, writer_lines = Lines(reader), Lines(writer)
     assert reader_lines.next('matched') and writer_lines.next('matched')
+    segments = [path for path in Path('/dev/shm').glob('fastrtps_*') if not path.name.startswith('fastrtps_port')]
+    assert segments, 'Fast DDS made no shared-memory segment: the two peers do not talk over shared memory'
     time.sleep(0.5)  # both sides have matched each other
     times = []
     for burst in range(1, bursts + 1):
@@ -126,6 +141,8 @@ def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[flo
 
 
 def test_a_lost_sample_comes_back_within_the_heartbeat(ros_env, processes):
+    problem = shared_memory_problem()
+    assert problem is None, f'this test needs Fast DDS shared memory, which this machine lacks: {problem}'
     # each arm's choice alone decides: a profiles file set where the tests run would be kept
     ros_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
     with_profile = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fleet'}, processes)

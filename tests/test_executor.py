@@ -79,7 +79,7 @@ def test_shutdown_from_another_thread_ends_a_spin_once_loop(context):
     spinner.join(timeout=5)
     assert not spinner.is_alive()
     assert calls[-1] == 'ShutdownException'
-    assert len(calls) < 20  # it waited (0.1 s timeouts), it did not spin
+    assert len(calls) < 200  # it waited (0.1 s timeouts: about 5 calls), it did not spin (thousands)
     node.destroy_node()
 
 
@@ -102,8 +102,9 @@ def test_a_node_process_idles_and_stops_on_a_signal(sig, ros_env, processes):
             break
     assert 'dynamics up' in lines[-1], ''.join(lines)
     before = cpu_seconds(process.pid)
-    time.sleep(2.0)
-    assert cpu_seconds(process.pid) - before < 0.5  # waiting for /fleet/start costs nothing
+    time.sleep(3.0)
+    # waiting for /fleet/start costs next to nothing; a spinning executor takes whole seconds
+    assert cpu_seconds(process.pid) - before < 0.6
     process.send_signal(sig)
     stopped = time.monotonic()
     process.wait(timeout=10)

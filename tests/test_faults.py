@@ -4,7 +4,7 @@ import signal
 import time
 
 from conftest import pid_alive
-from helpers import BIN
+from helpers import BIN, signal_and_time_the_stop
 
 
 def test_sigterm_stops_the_run_with_143(tmp_path, ros_env, processes):
@@ -15,10 +15,9 @@ def test_sigterm_stops_the_run_with_143(tmp_path, ros_env, processes):
     while time.monotonic() < deadline and not (out / 'pids.json').exists():
         time.sleep(0.2)
     time.sleep(5.0)
-    process.send_signal(signal.SIGTERM)
-    stopped = time.monotonic()
-    output, _ = process.communicate(timeout=30)
+    pids = list(json.loads((out / 'pids.json').read_text()).values())
+    children_gone, output = signal_and_time_the_stop(process, signal.SIGTERM, pids)
     assert process.returncode == 143, output
-    assert time.monotonic() - stopped < 8.0
-    assert not [p for p in json.loads((out / 'pids.json').read_text()).values() if pid_alive(p)]
+    assert children_gone < 5.0, children_gone
+    assert not [p for p in pids if pid_alive(p)]
     assert json.loads((out / 'metrics.json').read_text())['run']['failure'] == 'interrupted by SIGTERM'

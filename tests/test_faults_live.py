@@ -1,4 +1,4 @@
-"""Fault injection against live nodes, node by node (issue: reliability, section 1 and 3).
+"""Fault injection against live nodes, node by node.
 
 Each test starts the real node process on its own domain and plays the rest of the
 fleet from a probe node: bad stamps (duplicated, out of order, far in the future or
@@ -7,20 +7,25 @@ past), floods, bad values and frames, loss of the leader or of a follower.
 import math
 import time
 
+import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from fsmc_dynamics.frames import odometry_from_state
+from fsmc_controller.fsmc import ControllerConfig, FsmcController
+from fsmc_dynamics.frames import odometry_from_state, state_from_odometry
+from fsmc_dynamics.mixer import rotor_speeds_from_wrench
 from fsmc_dynamics.messages import odometry_message, pose_message, pose_reference, stamp_ns_of, wrench_message
 from fsmc_dynamics.model import QuadrotorParams, initial_state
 from fsmc_dynamics.ros_common import DIAGNOSTICS_QOS, REALTIME_QOS
 from helpers import BIN, RosProbe
 
 HOVER = QuadrotorParams().hover_thrust
+SAFE = (HOVER, 0.0, 0.0, 0.0)  # the documented safe command
 MS = 1_000_000  # one tick of 1 ms, in ns
+REFERENCE = [0.0, 0.0, 1.0, 0.0]
 
 
 @pytest.fixture
@@ -34,27 +39,66 @@ def odometry(vehicle: str, stamp: int, position=(0.0, 0.0, 1.0)) -> Odometry:
     return odometry_message(odometry_from_state(initial_state(position)), stamp, f'{vehicle}/base_link')
 
 
+def flying_state(tick: int) -> np.ndarray:
+    """Rolled by 0.2 rad and sinking: the controller's normal answer is far from the
+    safe command (full thrust, a roll torque), so a test can tell the two apart."""
+    state = initial_state((0.01 * tick, 0.0, 1.0))
+    state[3], state[8] = 0.2, -0.5
+    return state
+
+
+def flying_odometry(stamp: int, tick: int, vehicle: str = 'uav5') -> Odometry:
+    return odometry_message(odometry_from_state(flying_state(tick)), stamp, f'{vehicle}/base_link')
+
+
 def reported(diagnostics: list, fragment: str) -> bool:
     return any(fragment in status.name for array in diagnostics for status in array.status)
+
+
+def reported_exactly(diagnostics: list, name: str) -> bool:
+    return any(status.name == name for array in diagnostics for status in array.status)
 
 
 def stamps(messages: list) -> list[int]:
     return [stamp_ns_of(m.header.stamp) for m in messages]
 
 
+def wrench(msg: WrenchStamped) -> tuple[float, ...]:
+    w = msg.wrench
+    return (w.force.z, w.torque.x, w.torque.y, w.torque.z)
+
+
+def answer_at(commands: list, stamp: int) -> tuple[float, ...]:
+    return wrench(next(c for c in commands if stamp_ns_of(c.header.stamp) == stamp))
+
+
+def safe_mode_at(states: list, stamp: int) -> float:
+    msg = next(s for s in states if stamp_ns_of(s.header.stamp) == stamp)
+    return msg.position[list(msg.name).index('safe_mode')]
+
+
+def offline_answers(steps: list[tuple[np.ndarray, list[float]]], sample_time: float = 0.001) -> list[np.ndarray]:
+    """The commands an FsmcController with the node's defaults gives for (state, reference)
+    steps, each state measured through its odometry as the node measures it."""
+    controller = FsmcController(QuadrotorParams(), ControllerConfig(sample_time=sample_time))
+    return [controller.step_row(state_from_odometry(odometry_from_state(state)), np.array(reference))[0].copy()
+            for state, reference in steps]
+
+
 def live_controller(ros_env, processes, probe):
     """A live lockstep controller in /uav5 (a planner tick every tick) and the probe's ends."""
     commands = probe.listen(WrenchStamped, '/uav5/cmd_wrench')
+    states = probe.listen(JointState, '/uav5/controller_state')
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     node = processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav5',
                             '-p', 'planner_period:=0.001'], ros_env)
     odom = probe.publisher(Odometry, '/uav5/odom')
     reference = probe.publisher(PoseStamped, '/uav5/reference_pose')
-    return node, commands, diagnostics, odom, reference
+    return node, commands, states, diagnostics, odom, reference
 
 
 def bad_odometry(kind: str, stamp: int) -> Odometry:
-    msg = odometry_message(odometry_from_state(initial_state((0.0, 0.0, 1.0))), stamp, 'uav5/base_link')
+    msg = flying_odometry(stamp, 1)
     if kind == 'nan':
         msg.pose.pose.position.x = math.nan
     elif kind == 'inf':
@@ -62,115 +106,144 @@ def bad_odometry(kind: str, stamp: int) -> Odometry:
     elif kind == 'huge':
         msg.pose.pose.position.z = 1e308
     elif kind == 'zero_quaternion':
-        msg.pose.pose.orientation.w = 0.0
+        msg.pose.pose.orientation.x = msg.pose.pose.orientation.w = 0.0
+    elif kind == 'unnormalised_quaternion':
+        msg.pose.pose.orientation.w *= 3.0
     elif kind == 'wrong_frame':
         msg.header.frame_id = 'map'
     return msg
 
 
-@pytest.mark.parametrize('kind', ['nan', 'inf', 'huge', 'zero_quaternion', 'wrong_frame'])
+@pytest.mark.parametrize('kind', ['nan', 'inf', 'huge', 'zero_quaternion', 'unnormalised_quaternion', 'wrong_frame'])
 def test_controller_rejects_bad_odometry_and_answers_safely(kind, ros_env, processes, probe):
-    node, commands, diagnostics, odom, reference = live_controller(ros_env, processes, probe)
+    node, commands, states, diagnostics, odom, reference = live_controller(ros_env, processes, probe)
 
     def send(tick, msg):
         def again():
             odom.publish(msg)
-            reference.publish(pose_message([0.0, 0.0, 1.0, 0.0], tick * 1_000_000))
-            return any(stamp_ns_of(c.header.stamp) == tick * 1_000_000 for c in commands)
+            reference.publish(pose_message(REFERENCE, tick * MS))
+            return tick * MS in stamps(commands) and tick * MS in stamps(states)
         return again
 
-    assert probe.spin_until(send(0, bad_odometry(kind, 0)), 40), 'no answer to a bad odometry'
-    answer = commands[-1].wrench
-    assert (answer.force.z, answer.torque.x, answer.torque.y, answer.torque.z) == (pytest.approx(HOVER), 0, 0, 0)
-    assert probe.spin_until(lambda: any('uav5' in s.name for d in diagnostics for s in d.status), 10)
-    good = odometry_message(odometry_from_state(initial_state((0.0, 0.0, 1.0))), 1_000_000, 'uav5/base_link')
-    assert probe.spin_until(send(1, good), 20), 'the controller stopped answering after a bad message'
+    assert probe.spin_until(send(0, flying_odometry(0, 0)), 40), 'no answer to a good odometry'
+    normal = answer_at(commands, 0)
+    assert abs(normal[0] - HOVER) > 1.0 and abs(normal[1]) > 1e-3, normal  # far from the safe command
+    assert safe_mode_at(states, 0) == 0.0
+    assert probe.spin_until(send(1, bad_odometry(kind, MS)), 20), 'no answer to a bad odometry'
+    assert answer_at(commands, MS) == pytest.approx(SAFE, abs=1e-12)
+    assert safe_mode_at(states, MS) == 1.0
+    name = '/uav5/controller: ' + ('bad_frame' if kind == 'wrong_frame' else 'bad_odometry')
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, name), 10), [
+        s.name for d in diagnostics for s in d.status]
+    # the next good odometry is controlled normally again: the law's answer, not the safe one
+    assert probe.spin_until(send(2, flying_odometry(2 * MS, 2)), 20), 'no answer after a bad message'
+    recovered = answer_at(commands, 2 * MS)
+    assert abs(recovered[0] - HOVER) > 1.0 and abs(recovered[1]) > 1e-3, recovered
+    assert safe_mode_at(states, 2 * MS) == 0.0
     assert node.poll() is None
-    assert math.isfinite(commands[-1].wrench.force.z)
 
 
 def test_controller_stamps_floods_and_bad_references(ros_env, processes, probe):
-    node, commands, diagnostics, odom, reference = live_controller(ros_env, processes, probe)
+    node, commands, states, diagnostics, odom, reference = live_controller(ros_env, processes, probe)
 
     def answered(tick: int, count: int = 1):
         return lambda: stamps(commands).count(tick * MS) >= count
 
     def step(tick: int) -> None:
         def again():
-            reference.publish(pose_message([0.0, 0.0, 1.0, 0.0], tick * MS))
-            odom.publish(odometry('uav5', tick * MS))
+            reference.publish(pose_message(REFERENCE, tick * MS))
+            odom.publish(flying_odometry(tick * MS, tick))
             return answered(tick)()
         assert probe.spin_until(again, 40), f'no answer to tick {tick}'
 
     step(0)
     step(1)
-    # duplicate: answered again with the same command (this is how a lost message recovers)
-    odom.publish(odometry('uav5', 1 * MS))
+    assert probe.spin_until(lambda: 1 * MS in stamps(states), 10)
+    # duplicate: answered again with the same command (how a lost message recovers), never stepped twice
+    odom.publish(flying_odometry(1 * MS, 1))
     assert probe.spin_until(answered(1, 2), 10)
     assert commands[-1].wrench == commands[-2].wrench
-    # out of order and far in the future: ignored, reported, nothing answered
+    # out of order, far in the future, off the tick grid: ignored, reported, nothing answered
+    diagnostics.clear()
     answers_at_zero = stamps(commands).count(0)
-    odom.publish(odometry('uav5', 0))
-    odom.publish(odometry('uav5', 10 ** 9 * MS))
-    assert probe.spin_until(lambda: reported(diagnostics, 'unexpected_stamp'), 10)
+    for stamp in (0, 10 ** 9 * MS, 1 * MS + MS // 2):
+        odom.publish(flying_odometry(stamp, 1))
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav5/controller: unexpected_stamp'), 10)
     probe.spin_until(lambda: False, 0.5)
-    assert stamps(commands).count(0) == answers_at_zero and 10 ** 9 * MS not in stamps(commands)
-    # a flood of duplicates far faster than any lockstep rate: answered at most ~20/s
-    before = len(commands)
+    assert stamps(commands).count(0) == answers_at_zero
+    assert 10 ** 9 * MS not in stamps(commands) and 1 * MS + MS // 2 not in stamps(commands)
+    # a flood of duplicates far faster than any lockstep rate: at most 20 answers in any 1 s
+    before = stamps(commands).count(1 * MS)
+    started = time.monotonic()
     for _ in range(400):
-        odom.publish(odometry('uav5', 1 * MS))
-    assert probe.spin_until(lambda: reported(diagnostics, 'flood'), 10)
-    probe.spin_until(lambda: False, 1.0)
-    assert len(commands) - before <= 60  # of 400
-    # bad references: rejected and reported; the next tick flies on the last good one
+        odom.publish(flying_odometry(1 * MS, 1))
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav5/controller: flood'), 10)
+    probe.spin_until(lambda: False, 0.3)
+    elapsed = time.monotonic() - started
+    assert stamps(commands).count(1 * MS) - before <= 20 * math.ceil(elapsed), elapsed
+    # one controller_state per tick: repeats re-send the command only
+    assert stamps(states).count(1 * MS) == 1 and stamps(states).count(0) == 1
+    # bad references: rejected and reported; tick 2 flies on the last good one
     for bad in ([math.nan, 0.0, 1.0, 0.0], [0.0, math.inf, 1.0, 0.0], [0.0, 0.0, 1e308, 0.0]):
         reference.publish(pose_message(bad, 2 * MS))
-    zero_quaternion = pose_message([0.0, 0.0, 1.0, 0.0], 2 * MS)
+    zero_quaternion = pose_message([5.0, 5.0, 5.0, 0.0], 2 * MS)
     zero_quaternion.pose.orientation.w = 0.0
     reference.publish(zero_quaternion)
     wrong_frame = pose_message([5.0, 5.0, 5.0, 0.0], 2 * MS)
     wrong_frame.header.frame_id = 'map'
     reference.publish(wrong_frame)
-    assert probe.spin_until(lambda: reported(diagnostics, 'bad_reference'), 10)
-    assert probe.spin_until(lambda: reported(diagnostics, 'bad_frame_reference'), 10)
-    odom.publish(odometry('uav5', 2 * MS))
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav5/controller: bad_reference'), 10)
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav5/controller: bad_frame_reference'), 10)
+    odom.publish(flying_odometry(2 * MS, 2))
     assert probe.spin_until(answered(2), 10)
-    force = commands[-1].wrench.force.z
-    assert math.isfinite(force) and 0.0 < force < 30.0
+    held = offline_answers([(flying_state(k), REFERENCE) for k in range(3)])[2]
+    moved = offline_answers([(flying_state(0), REFERENCE), (flying_state(1), REFERENCE),
+                             (flying_state(2), [5.0, 5.0, 5.0, 0.0])])[2]
+    assert not np.allclose(held, moved)  # the two are told apart by the answer
+    assert answer_at(commands, 2 * MS) == pytest.approx(tuple(held), rel=1e-12, abs=1e-12)
     assert node.poll() is None
 
 
-def test_controller_realtime_refuses_stale_and_future_odometry(ros_env, processes, probe):
+def test_controller_realtime_refuses_stale_future_out_of_order_and_floods(ros_env, processes, probe):
     commands = probe.listen(WrenchStamped, '/uav5/cmd_wrench', REALTIME_QOS)
+    states = probe.listen(JointState, '/uav5/controller_state', REALTIME_QOS)
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     node = processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav5', '-p', 'mode:=realtime',
                             '-p', 'sample_time:=0.002'], ros_env)
     odom = probe.publisher(Odometry, '/uav5/odom', REALTIME_QOS)
     reference = probe.publisher(PoseStamped, '/uav5/reference_pose', REALTIME_QOS)
     now = lambda: probe.node.get_clock().now().nanoseconds  # noqa: E731
+    sent: list[int] = []
 
     def fresh():
-        reference.publish(pose_message([0.0, 0.0, 1.0, 0.0], now()))
-        odom.publish(odometry('uav5', now()))
-        return len(commands) > 0
+        reference.publish(pose_message(REFERENCE, now()))
+        sent.append(now())
+        odom.publish(flying_odometry(sent[-1], 0))
+        return any(s in stamps(commands) for s in sent)
     assert probe.spin_until(fresh, 40)
-    odom.publish(odometry('uav5', now() - 10 ** 9))  # one stale message among fresh ones: ignored
-    assert probe.spin_until(lambda: reported(diagnostics, 'stale_stamp'), 10)
+    first_answered = next(s for s in sent if s in stamps(commands))
+    normal = answer_at(commands, first_answered)
+    assert abs(normal[0] - HOVER) > 1.0 and abs(normal[1]) > 1e-3, normal
+    odom.publish(flying_odometry(first_answered - MS, 0))  # older than one accepted, yet fresh
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav5/controller: out_of_order_stamp'), 10)
+    odom.publish(flying_odometry(now() - 10 ** 9, 0))  # one stale message among fresh ones: ignored
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav5/controller: stale_stamp'), 10)
     probe.spin_until(lambda: False, 2.2)  # nothing fresh for > max_stamp_age; past the 2 s report limit
     diagnostics.clear()
     for kind, stamp in (('stale', now() - 5 * 10 ** 9), ('future', now() + 5 * 10 ** 9)):
-        odom.publish(odometry('uav5', stamp))
-        assert probe.spin_until(lambda: reported(diagnostics, f'{kind}_stamp'), 10), kind
-        # no trustworthy measurement: the documented safe command
-        assert probe.spin_until(lambda: stamp in stamps(commands), 10)
-        answer = next(c for c in commands if stamp_ns_of(c.header.stamp) == stamp).wrench
-        assert (answer.force.z, answer.torque.x, answer.torque.y, answer.torque.z) == \
-            (pytest.approx(HOVER), 0.0, 0.0, 0.0)
-    # a flood: odometry as fast as the probe can send it (a few per control period of 2 ms)
-    for _ in range(300):
-        odom.publish(odometry('uav5', now()))
-        time.sleep(0.0002)
-    assert probe.spin_until(lambda: reported(diagnostics, 'flood_stamp'), 10)
+        odom.publish(flying_odometry(stamp, 0))
+        assert probe.spin_until(lambda: reported_exactly(diagnostics, f'/uav5/controller: {kind}_stamp'), 10), kind
+        # no trustworthy measurement: the documented safe command, flagged
+        assert probe.spin_until(lambda: stamp in stamps(commands) and stamp in stamps(states), 10)
+        assert answer_at(commands, stamp) == pytest.approx(SAFE, abs=1e-12)
+        assert safe_mode_at(states, stamp) == 1.0
+    # a flood: stamps 0.1 ms apart, 20 times the control rate, sent at the control rate
+    # (a burst would overflow the best-effort reader's queue of 5, not test the check)
+    base = now()
+    for i in range(150):
+        odom.publish(flying_odometry(base + i * MS // 10, 0))
+        time.sleep(0.002)
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav5/controller: flood_stamp'), 10)
     assert node.poll() is None
 
 
@@ -194,25 +267,31 @@ def hovering_dynamics(ros_env, processes, probe):
 @pytest.mark.parametrize('kind', ['nan', 'inf', 'huge', 'wrong_frame'])
 def test_dynamics_rejects_bad_commands_and_holds_the_last_good_one(kind, ros_env, processes, probe):
     node, odom, diagnostics, command = hovering_dynamics(ros_env, processes, probe)
-    value = {'nan': math.nan, 'inf': math.inf, 'huge': 1e308, 'wrong_frame': 0.0}[kind]
-    bad = wrench_message([HOVER, value, 0, 0], 1 * MS, 'map' if kind == 'wrong_frame' else 'uav6/base_link')
+    # applied, the wrong-frame command (20 N, 0.5 N m) would lift and roll the vehicle
+    value = {'nan': math.nan, 'inf': math.inf, 'huge': 1e308, 'wrong_frame': 0.5}[kind]
+    bad = wrench_message([20.0, value, 0, 0], 1 * MS, 'map' if kind == 'wrong_frame' else 'uav6/base_link')
     command.publish(bad)
     assert probe.spin_until(lambda: 2 * MS in stamps(odom), 20)
     latest = odom[-1]
-    assert latest.pose.pose.position.z == pytest.approx(5.0, abs=1e-9)  # hover held: nothing fell
-    assert latest.pose.pose.orientation.w == pytest.approx(1.0, abs=1e-12)  # no torque applied
-    fragment = 'bad_frame' if kind == 'wrong_frame' else 'bad_command'
-    assert probe.spin_until(lambda: reported(diagnostics, fragment), 10)
+    assert latest.pose.pose.position.z == pytest.approx(5.0, abs=1e-9)  # hover held: nothing fell or rose
+    assert latest.twist.twist.angular.x == pytest.approx(0.0, abs=1e-12)  # no torque applied
+    name = '/uav6/dynamics: ' + ('bad_frame' if kind == 'wrong_frame' else 'bad_command')
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, name), 10)
     assert node.poll() is None
 
 
 def test_dynamics_ignores_future_stamps_and_floods(ros_env, processes, probe):
     node, odom, diagnostics, command = hovering_dynamics(ros_env, processes, probe)
     command.publish(wrench_message([30.0, 0, 0, 0], 10 ** 6 * MS, 'uav6/base_link'))  # far future
-    assert probe.spin_until(lambda: reported(diagnostics, 'unexpected_stamp'), 10)
-    for _ in range(300):  # a flood of an answer already applied
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav6/dynamics: unexpected_stamp'), 10)
+    # repeats of an answer already applied: 45 in a second are no flood, 300 are (limit 50/s)
+    for _ in range(45):
         command.publish(wrench_message([0.0, 0, 0, 0], 0, 'uav6/base_link'))
-    assert probe.spin_until(lambda: reported(diagnostics, 'flood'), 10)
+    probe.spin_until(lambda: False, 0.3)
+    assert not reported(diagnostics, 'flood')
+    for _ in range(300):
+        command.publish(wrench_message([0.0, 0, 0, 0], 0, 'uav6/base_link'))
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav6/dynamics: flood'), 10)
     assert max(stamps(odom)) == 1 * MS  # neither advanced the vehicle
     command.publish(wrench_message([HOVER, 0, 0, 0], 1 * MS, 'uav6/base_link'))
     assert probe.spin_until(lambda: 2 * MS in stamps(odom), 20)
@@ -231,7 +310,7 @@ def test_dynamics_realtime_ignores_stale_and_future_commands(ros_env, processes,
     for kind, stamp in (('stale', now - 5 * 10 ** 9), ('future', now + 5 * 10 ** 9)):
         def refused(kind=kind, stamp=stamp) -> bool:  # sent until heard: the first may predate the match
             command.publish(wrench_message([30.0, 0, 0, 0], stamp, 'uav6/base_link'))  # full thrust, if applied
-            return reported(diagnostics, f'{kind}_stamp')
+            return reported_exactly(diagnostics, f'/uav6/dynamics: {kind}_stamp')
         assert probe.spin_until(refused, 10), kind
     probe.spin_until(lambda: False, 0.5)
     assert odom[-1].pose.pose.position.z == 0.0  # never commanded: still on the ground
@@ -259,14 +338,25 @@ def test_dynamics_realtime_command_timeout_applies_the_safe_input(ros_env, proce
                                        'uav6/base_link'))
         probe.spin_until(torque_applied, 0.02)
     assert torque_applied()
-    assert probe.spin_until(lambda: reported(diagnostics, 'command_timeout'), 10)
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/uav6/dynamics: command_timeout'), 10)
     count = len(rotors)
     probe.spin_until(lambda: False, 0.5)
     speeds = rotors[-1].velocity
-    assert len(rotors) > count and max(speeds) - min(speeds) < 1e-9, speeds  # no torque any more
+    hover_speeds, _ = rotor_speeds_from_wrench(QuadrotorParams(), np.array(SAFE))
+    assert len(rotors) > count
+    assert list(speeds) == pytest.approx(list(hover_speeds), rel=1e-9), speeds  # hover thrust, no torque
+    assert min(hover_speeds) > 100.0  # and not motors off
     roll_rate = odom[-1].twist.twist.angular.x
     # 0.2 N m on Ixx = 0.02 kg m^2 is 10 rad/s^2: held for the 0.5 s waited, 5 rad/s
     assert 0.0 < roll_rate < 2.0, roll_rate
+    # a fresh command is applied again at once
+    rotors.clear()
+    deadline = time.monotonic() + 10
+    while not torque_applied() and time.monotonic() < deadline:
+        command.publish(wrench_message([HOVER, 0.2, 0, 0], probe.node.get_clock().now().nanoseconds,
+                                       'uav6/base_link'))
+        probe.spin_until(torque_applied, 0.02)
+    assert torque_applied()
     assert node.poll() is None
 
 
@@ -317,27 +407,29 @@ def test_planner_rejects_bad_odometry_and_holds_the_follower(ros_env, processes,
     bad_values.pose.pose.position.y = math.nan
     held = pose_reference(planner_tick(20, bad_values))
     assert (held == second).all()
-    assert probe.spin_until(lambda: reported(diagnostics, 'bad_odometry_uav1'), 10)
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/planner: bad_odometry_uav1'), 10)
     wrong_frame = odometry('uav1', 30 * MS, (0.5, 0.5, 1.0))
     wrong_frame.header.frame_id = 'map'
     assert (pose_reference(planner_tick(30, wrong_frame)) == second).all()
-    assert probe.spin_until(lambda: reported(diagnostics, 'bad_frame_uav1'), 10)
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/planner: bad_frame_uav1'), 10)
     # a bad leader: every follower holds its last reference
     bad_leader = odometry('uav0', 40 * MS, (0.0, 0.0, 1.0))
     bad_leader.pose.pose.orientation.w = 3.0  # unnormalised quaternion
     assert (pose_reference(planner_tick(40, odometry('uav1', 40 * MS, (3.0, 3.0, 1.0)), bad_leader)) == second).all()
-    assert probe.spin_until(lambda: reported(diagnostics, 'bad_odometry_uav0'), 10)
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/planner: bad_odometry_uav0'), 10)
     assert probe.spin_until(lambda: 40 * MS in stamps(leader_references), 10)  # the mission goes on
     # a stamp from a planner tick not reached yet
     odom['uav1'].publish(odometry('uav1', 10 ** 6 * MS))
-    assert probe.spin_until(lambda: reported(diagnostics, 'unexpected_stamp_uav1'), 10)
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/planner: unexpected_stamp_uav1'), 10)
     # a flood of a planner tick's odometry: its references are re-sent at most ~40 times a second
     before = len(references)
+    started = time.monotonic()
     for _ in range(400):
         odom['uav1'].publish(odometry('uav1', 40 * MS, (3.0, 3.0, 1.0)))
-    assert probe.spin_until(lambda: reported(diagnostics, 'flood_uav1'), 10)
-    probe.spin_until(lambda: False, 1.0)
-    assert len(references) - before <= 120  # of 400
+    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/planner: flood_uav1'), 10)
+    probe.spin_until(lambda: False, 0.3)
+    elapsed = time.monotonic() - started
+    assert len(references) - before <= 40 * math.ceil(elapsed), elapsed  # of 400
     assert node.poll() is None
 
 
@@ -370,12 +462,12 @@ def test_planner_realtime_leader_and_follower_loss(ros_env, processes, probe):
     assert all(references[v] for v in vehicles)
     fly(1.0, vehicles, drift=0.002)
     fly(0.8, ('uav1', 'uav2'), drift=0.002)  # the leader goes silent
-    assert reported(diagnostics, 'stale_uav0')
+    assert reported_exactly(diagnostics, '/planner: stale_uav0')
     held = {v: latest(v) for v in ('uav1', 'uav2')}
     fly(0.5, ('uav1', 'uav2'), drift=0.002)
     assert all((latest(v) == held[v]).all() for v in ('uav1', 'uav2'))
     fly(1.0, ('uav0', 'uav1'), drift=0.002)  # the leader is back; uav2 goes silent
-    assert reported(diagnostics, 'stale_uav2')
+    assert reported_exactly(diagnostics, '/planner: stale_uav2')
     held_uav2 = latest('uav2')
     before_uav1 = latest('uav1')
     fly(0.5, ('uav0', 'uav1'), drift=0.002)

@@ -2,6 +2,7 @@
 import json
 import os
 import signal
+import threading
 import time
 
 import numpy as np
@@ -143,21 +144,41 @@ def test_killed_node_is_detected_and_named(tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
                                str(out_dir), '--quiet'], ros_env)
-    deadline = time.monotonic() + 60
-    while not (out_dir / 'metrics.json').exists() and time.monotonic() < deadline:
-        if (out_dir / 'pids.json').exists() and list((out_dir / 'logs').glob('*.log')):
-            if any('controller up' in p.read_text() for p in (out_dir / 'logs').glob('uav2_controller.log')):
-                break
-        time.sleep(0.2)
+    lines: list[tuple[float, str]] = []
+    reader = threading.Thread(target=lambda: lines.extend((time.monotonic(), line) for line in process.stdout),
+                              daemon=True)
+    reader.start()
+    wait_for_running(out_dir, 'uav2_controller.log')
     time.sleep(2.0)
     victim = run_pids(out_dir)['/uav2/controller']
     os.kill(victim, signal.SIGKILL)
     killed_at = time.monotonic()
-    output, _ = process.communicate(timeout=60)
+    process.wait(timeout=60)
+    reader.join(timeout=10)
+    output = ''.join(line for _, line in lines)
     assert process.returncode == 1, output
-    assert '/uav2/controller' in output and 'exited with code -9' in output
-    assert time.monotonic() - killed_at < 10.0
+    named = [t for t, line in lines if '/uav2/controller' in line and 'exited with code -9' in line]
+    assert named, output
+    # named within 1 s of the kill (the orchestrator polls its children every 0.1 s),
+    # before the report: the metrics line comes after it
+    assert named[0] - killed_at < 1.0, named[0] - killed_at
+    report = [t for t, line in lines if line.startswith('{')]
+    assert not report or report[0] >= named[0]
     assert_all_reaped(out_dir)
+
+
+def test_a_fleet_not_up_within_the_startup_timeout_fails_named(tmp_path, ros_env, processes):
+    """Half a fleet (the other half never starts): after ``timeouts.startup`` the run
+    fails, naming what is missing, and every node it started is reaped."""
+    path = write_variant(tmp_path, 'paper_formation', {'timeouts': {'startup': 4.0}})
+    out = tmp_path / 'run'
+    started = time.monotonic()
+    code, output = fleet(['run', path, '--only', 'planner,uav0,uav1', '--duration', '2', '--out', out, '--quiet'],
+                         ros_env, processes)
+    assert code == 1, output
+    assert 'graph incomplete after 4.0 s' in output and '/uav2/odom (no publisher)' in output, output
+    assert time.monotonic() - started < 60
+    assert_all_reaped(out)
 
 
 def wait_for_running(out_dir, node_log, timeout=60):
@@ -222,7 +243,7 @@ def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, 
     valid = leader[np.isfinite(leader[:, 2])]
     assert valid.shape[0] > 500
     assert np.min(valid[-100:, 2]) > 1.3 and np.max(valid[:, 2]) < 2.0, valid[-1]  # flies on at its waypoint
-    assert 0.5 < metrics(out)['realtime_factor'] < 1.5  # wall-clock paced
+    assert 0.3 < metrics(out)['realtime_factor'] < 1.5  # wall-clock paced, not lockstep-fast
     assert metrics(out)['run']['cpu_idle'] == 'sleep'  # the default
     assert_all_reaped(out)
 

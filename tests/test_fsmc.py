@@ -2,6 +2,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
 
 from fsmc_controller.filters import SecondOrderFilter
 from fsmc_controller.fsmc import (ControllerConfig, FsmcController, FsmcGains, PdGains,
@@ -177,3 +178,78 @@ def test_step_row_equals_step(method, memory):
         assert np.array_equal(u, u_row) and np.array_equal(by_step.last_diagnostics[0], row, equal_nan=True)
         vehicle.advance(k * h, h, u)
     assert np.all(np.isfinite(vehicle.state)) and vehicle.state[2] > 0.3  # it flew
+
+
+def test_first_sample_at_a_non_trivial_state_by_hand_from_the_papers_equations():
+    """Every output of one controller sample, computed here from Eqs. 14-44 with plain
+    arithmetic (no function of the controller), at a state that moves on every axis.
+
+    The reference is the vehicle's own pose, so the reference filters start there at
+    rest (x_d = x, x_d' = x_d'' = 0) and the errors are the velocities; the attitude
+    differentiator starts at 0; Grunwald-Letnikov's first sample is D^a f = h^-a f(0)."""
+    h, alpha = 0.001, 0.4
+    gains = FsmcGains(lambda_z=3.0, lambda_phi=2.0, lambda_theta=1.5, lambda_psi=4.0, rho_z=1.5, rho_phi=2.5,
+                      rho_theta=0.7, rho_psi=1.2, k_z=2.0, k_phi=1.5, k_theta=3.0, k_psi=5.0, alpha=alpha)
+    pd = PdGains(kp_x=30.0, kd_x=6.0, kp_y=20.0, kd_y=4.0)
+    config = ControllerConfig(sample_time=h, fsmc=gains, pd=pd, fractional_method='grunwald_letnikov')
+    state = np.array([0.3, -0.4, 2.0, 0.1, -0.05, 0.2, 0.05, -0.04, 0.08, 0.04, -0.03, 0.025])
+    x, y, z, phi, theta, psi, vx, vy, vz, p, q, r = state
+    u, diag = FsmcController(PARAMS, config).step(state, np.array([x, y, z, psi]))
+    m, g, eps, scale = PARAMS.mass, PARAMS.gravity, gains.eps, h ** -alpha
+
+    def sgn(s):
+        return s / (abs(s) + eps)
+
+    # z: e_z = 0, e_z' = vz (Eqs. 14-15); s_z (Eq. 16); P_z (Eq. 33); u1 (Eq. 32)
+    s_z = vz + gains.lambda_z * scale * 0.0 + gains.rho_z * 0.0
+    p_z = 0.0 - gains.lambda_z * scale * vz - gains.rho_z * vz - gains.k_z * sgn(s_z)
+    u1 = m / (math.cos(phi) * math.cos(theta)) * (p_z + g)
+    # x-y PD (Eqs. 37-39), turned into the heading frame
+    a_x, a_y = -pd.kd_x * vx, -pd.kd_y * vy
+    theta_d = math.atan((math.cos(psi) * a_x + math.sin(psi) * a_y) / (p_z + g))
+    phi_d = -math.atan((-math.sin(psi) * a_x + math.cos(psi) * a_y) / (p_z + g))
+    # attitude (Eqs. 40-44): the differentiator at 0 gives angle_d = 0, angle_d'' = w^2 angle_d_raw
+    w = config.attitude_filter_bandwidth
+    expected = [u1]
+    for angle, rate, lam, rho, k, inertia, acc in (
+            (phi, p, gains.lambda_phi, gains.rho_phi, gains.k_phi, PARAMS.inertia[0], w ** 2 * phi_d),
+            (theta, q, gains.lambda_theta, gains.rho_theta, gains.k_theta, PARAMS.inertia[1], w ** 2 * theta_d),
+            (0.0, r, gains.lambda_psi, gains.rho_psi, gains.k_psi, PARAMS.inertia[2], 0.0)):
+        s = rate + lam * scale * angle + rho * angle
+        expected.append(inertia * (acc - lam * scale * rate - rho * rate - k * sgn(s)))
+    assert diag['s_z'] == pytest.approx(s_z, rel=1e-12)
+    assert diag['e_phi'] == pytest.approx(phi, rel=1e-12) and diag['e_x'] == 0.0
+    assert not diag['saturated'].any(), u
+    assert u == pytest.approx(np.array(expected), rel=1e-10, abs=1e-12)
+    assert abs(u[0] - PARAMS.hover_thrust) > 1.0 and min(abs(u[1:])) > 0.01  # nothing trivial
+    assert abs(theta_d) > 0.01 and abs(phi_d) > 0.01
+
+
+def test_altitude_surface_follows_its_analytic_reaching_law_as_h_shrinks():
+    """With the vehicle level and the reference at rest, the law (Eqs. 32-33) makes
+    s_z' = -k_z sgn(s_z) = -k_z s / (|s| + eps) exactly in continuous time, whatever
+    lambda and alpha (the filter's D^alpha commutes with d/dt for e(0) = 0). Solved by
+    hand: s - s0 + eps ln(s / s0) = -k_z t. The sampled loop converges to it."""
+    gains = FsmcGains(lambda_z=0.1, rho_z=1.0, k_z=2.0, alpha=0.5)
+    s0, k, eps = 0.5, gains.k_z, gains.eps
+
+    def analytic(t: float) -> float:
+        return brentq(lambda s: s - s0 + eps * math.log(s / s0) + k * t, 1e-300, s0)
+
+    times = np.arange(0.05, 0.4, 0.05)
+    exact = np.array([analytic(t) for t in times])
+    errors = []
+    for h in (0.001, 0.0005, 0.00025):
+        controller = FsmcController(PARAMS, ControllerConfig(sample_time=h, fsmc=gains))
+        start = initial_state((0.0, 0.0, 1.0))
+        start[8] = s0  # e_z = 0, e_z' = s0
+        vehicle = Quadrotor(PARAMS, start)
+        record = []
+        fly(controller, vehicle, lambda t: np.array([0.0, 0.0, 1.0, 0.0]), 0.4, h, record)
+        s = np.array([d['s_z'] for _, d, _ in record])
+        assert not any(d['saturated'].any() for _, d, _ in record)
+        errors.append(np.max(np.abs(s[np.rint(times / h).astype(int)] - exact)))
+    # first order in h (measured 4.5e-4, 2.3e-4, 1.1e-4)
+    assert all(1.8 < coarse / fine < 2.2 for coarse, fine in zip(errors, errors[1:])), errors
+    assert errors[2] < 2.5e-4
+    assert exact[-1] < eps  # inside the boundary layer by the end

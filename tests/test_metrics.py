@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
 
-from fleet_bringup.metrics import ring_neighbours, step_response
+from fleet_bringup.metrics import (DIVERGENCE_LIMIT, FLIP_LIMIT, TRACK_LOSS_LIMIT, diverged, integral_absolute_error,
+                                   ring_neighbours, step_response)
+from fleet_bringup.record import VehicleRecord
+from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS
 
 
 def test_step_response_of_first_order_lag():
@@ -28,3 +31,55 @@ def test_ring_neighbours_of_a_hexagon():
     assert len(pairs) == 6
     for i, j in pairs:
         assert np.linalg.norm(positions[i] - positions[j]) == pytest.approx(1.0)
+
+
+def record_with(errors: np.ndarray, h: float = 0.01, state: np.ndarray | None = None) -> VehicleRecord:
+    """A record whose e_x, e_y, e_z columns are ``errors`` (n, 3), at rest at 1 m otherwise."""
+    n = errors.shape[0]
+    record = VehicleRecord.empty('uav0', 'leader', n)
+    record.time[:] = np.arange(n) * h
+    record.state[:] = 0.0
+    record.state[:, 2] = 1.0
+    if state is not None:
+        record.state[:] = state
+    for i, axis in enumerate('xyz'):
+        record.controller_state[:, CONTROLLER_STATE_FIELDS.index(f'e_{axis}')] = errors[:, i]
+    return record
+
+
+def test_iae_of_a_known_error_record():
+    # e_x = 0.5 (constant), e_y = -t (a ramp), e_z = 0 over t = 0, 0.01, ..., 0.99 (Eq. 12, rectangle rule)
+    t = np.arange(100) * 0.01
+    iae = integral_absolute_error(record_with(np.stack([np.full(100, 0.5), -t, np.zeros(100)], axis=1)))
+    assert iae['iae_x'] == pytest.approx(0.5 * 100 * 0.01, rel=1e-12)
+    assert iae['iae_y'] == pytest.approx(0.01 * 0.01 * 99 * 100 / 2, rel=1e-12)  # h * sum(k h), k < 100
+    assert iae['iae_z'] == 0.0
+    assert iae['iae'] == pytest.approx(0.5 + 0.495, rel=1e-12)
+    # a missed sample (NaN) counts nothing, the others still count
+    errors = np.stack([np.full(100, 0.5), np.zeros(100), np.zeros(100)], axis=1)
+    errors[10, 0] = np.nan
+    assert integral_absolute_error(record_with(errors))['iae_x'] == pytest.approx(0.5 * 99 * 0.01, rel=1e-12)
+
+
+def test_divergence_is_leaving_the_track_not_only_passing_1_km():
+    calm = np.zeros((50, 3))
+    assert not diverged(record_with(calm))
+    off_track = calm.copy()
+    off_track[30, 0] = TRACK_LOSS_LIMIT + 0.1  # 10.1 m behind its reference, far inside 1 km
+    assert diverged(record_with(off_track))
+    lagging = calm.copy()
+    lagging[:, 1] = TRACK_LOSS_LIMIT - 0.1
+    assert not diverged(record_with(lagging))
+    flipped = np.zeros((50, 12))
+    flipped[:, 2] = 1.0
+    flipped[40:, 3] = FLIP_LIMIT + 0.05  # rolled past 90 degrees
+    assert diverged(record_with(calm, state=flipped))
+    gone = np.zeros((50, 12))
+    gone[45:, 0] = np.inf
+    assert diverged(record_with(calm, state=gone))
+    far = np.zeros((50, 12))
+    far[:, 0] = 1.5 * DIVERGENCE_LIMIT
+    assert diverged(record_with(calm, state=far))
+    missing = calm.copy()
+    missing[10:20] = np.nan  # missed samples are no evidence either way
+    assert not diverged(record_with(missing))

@@ -77,7 +77,7 @@ class GraphWithPeer:
 
 @pytest.mark.parametrize('appears_after', [0.2, None])
 def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatch, capsys):
-    monkeypatch.setattr(orchestrator, 'PEER_MONITOR_WAIT', 0.6)
+    monkeypatch.setattr(orchestrator, 'PEER_MONITOR_WAIT', 2.0)
     graph = GraphWithPeer(appears_after)
     started = time.monotonic()
     orchestrator._wait_for_peer_monitor(graph, [], load_scenario('paper_formation', 1.0), [], {'/clock': 1}, [])
@@ -85,10 +85,10 @@ def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatc
     assert graph.asked[0] == {'/clock': 1, '/uav0/odom': 1, '/uav0/cmd_wrench': 1}
     warning = capsys.readouterr().err
     if appears_after is None:  # the rest of the fleet runs without an orchestrator: go on
-        assert waited >= 0.6 and "no other orchestrator's monitor seen after" in warning
+        assert waited >= 2.0 and "no other orchestrator's monitor seen after" in warning
         assert '/uav0/odom (2 of 3 subscribers)' in warning
     else:
-        assert 0.2 <= waited < 0.6 and warning == ''
+        assert 0.2 <= waited < 2.0 and warning == ''  # went on once seen, not at the limit
 
 
 class MonitorsOfTwoOrchestrators:
@@ -120,7 +120,7 @@ class MonitorsOfTwoOrchestrators:
 
 @pytest.mark.parametrize('announces_after', [0.2, None])
 def test_only_announces_its_observers_and_waits_for_the_other_orchestrators(announces_after, monkeypatch, capsys):
-    monkeypatch.setattr(orchestrator, 'PEER_MONITOR_WAIT', 0.6)
+    monkeypatch.setattr(orchestrator, 'PEER_MONITOR_WAIT', 2.0)
     monitor = MonitorsOfTwoOrchestrators(announces_after)
     started = time.monotonic()
     orchestrator._wait_for_peer_observers(monitor, [])
@@ -128,6 +128,6 @@ def test_only_announces_its_observers_and_waits_for_the_other_orchestrators(anno
     assert monitor.sent == [('/fleet/ready', f'{orchestrator.OBSERVERS_MATCHED}{os.uname().nodename}:{os.getpid()}')]
     warning = capsys.readouterr().err
     if announces_after is None:
-        assert waited >= 0.6 and '1 of 2 orchestrators announced their observers matched' in warning
+        assert waited >= 2.0 and '1 of 2 orchestrators announced their observers matched' in warning
     else:
-        assert 0.2 <= waited < 0.6 and warning == ''
+        assert 0.2 <= waited < 2.0 and warning == ''  # went on once seen, not at the limit

@@ -10,7 +10,8 @@ from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 
-from helpers import BIN, RosProbe, bag_counts, fleet, metrics, published_counts, recorded_run
+from helpers import (BIN, RosProbe, bag_counts, finalized_bag_messages, fleet, metrics, published_counts, recorded_run,
+                     signal_and_time_the_stop)
 
 WALL_KEYS = {'wall_time_s', 'realtime_factor', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'run'}
 
@@ -127,15 +128,12 @@ def test_ctrl_c_finalizes_the_bag_and_reaps_every_node(tmp_path, ros_env, proces
                 and any(p.stat().st_size > 0 for p in (out / 'bag').glob('*.mcap')):
             break
     time.sleep(3.0)
-    process.send_signal(signal.SIGINT)
-    stopped = time.monotonic()
-    output, _ = process.communicate(timeout=30)
+    pids = list(json.loads((out / 'pids.json').read_text()).values())
+    children_gone, output = signal_and_time_the_stop(process, signal.SIGINT, pids)
     assert process.returncode == 130, output
-    assert time.monotonic() - stopped < 8.0
-    pids = json.loads((out / 'pids.json').read_text())
-    assert not [p for p in pids.values() if pid_alive(p)]
-    meta = yaml.safe_load((out / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
-    assert meta['message_count'] > 0
+    assert children_gone < 5.0, children_gone
+    assert not [p for p in pids if pid_alive(p)]
+    assert finalized_bag_messages(out / 'bag') > 1000  # summary and metadata read back
     assert (out / 'metrics.json').exists()
 
 

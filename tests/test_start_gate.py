@@ -5,12 +5,16 @@ import time
 
 import pytest
 import rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32, String
 
 from helpers import wait_until
 from fsmc_dynamics.executor import LeanExecutor
 from fsmc_dynamics.ros_common import (READY_QOS, READY_TOPIC, START_QOS, START_TOPIC, StartGate,
                                       unmatched_endpoints)
+
+RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
 @pytest.fixture
@@ -83,10 +87,24 @@ def test_a_gate_gives_up_on_an_endpoint_that_never_matches(spinning):
     assert wait_until(lambda: gate.open, timeout=5.0)  # opened after give_up, with a warning
 
 
-def test_unmatched_endpoints_names_subscriptions_without_their_publishers(spinning):
+def test_unmatched_endpoints_names_endpoints_the_graph_shows_unmatched(spinning):
+    # a best-effort writer and a reliable reader never match (incompatible QoS), yet the
+    # graph shows both: the endpoint stays unmatched for as long as it is looked at
     node = spinning('listener')
-    node.create_subscription(Int32, 'numbers', lambda m: None, 10)
-    assert unmatched_endpoints(node) == []  # no publisher in the graph: nothing to wait for
-    spinning('talker').create_publisher(Int32, 'numbers', 10)
-    assert wait_until(lambda: node.count_publishers('/numbers') == 1)
-    assert wait_until(lambda: unmatched_endpoints(node) == [])  # matched soon after
+    node.create_subscription(Int32, 'numbers', lambda m: None, RELIABLE)
+    node.create_publisher(Int32, 'letters', BEST_EFFORT)
+    assert unmatched_endpoints(node) == []  # nothing in the graph: nothing to wait for
+    talker = spinning('talker')
+    talker.create_publisher(Int32, 'numbers', BEST_EFFORT)
+    talker.create_subscription(Int32, 'letters', lambda m: None, RELIABLE)
+    assert wait_until(lambda: node.count_publishers('/numbers') == 1 and node.count_subscribers('/letters') == 1)
+    time.sleep(0.5)
+    assert unmatched_endpoints(node) == ['/letters (0 of 1 subscribers)', '/numbers (0 of 1 publishers)']
+    # a compatible writer matches; the incompatible one is still missing
+    talker.create_publisher(Int32, 'numbers', RELIABLE)
+    assert wait_until(lambda: unmatched_endpoints(node) == ['/letters (0 of 1 subscribers)',
+                                                            '/numbers (1 of 2 publishers)'])
+    # a count asked for by /fleet/start above what the graph shows
+    assert unmatched_endpoints(node, {'/letters': 0, '/numbers': 0}) == unmatched_endpoints(node)
+    node.create_publisher(Int32, 'alone', RELIABLE)
+    assert '/alone (0 of 3 subscribers)' in unmatched_endpoints(node, {'/alone': 3})

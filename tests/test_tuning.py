@@ -1,5 +1,6 @@
 """`fleet tune` and the batch evaluator (short scenarios, small populations)."""
 import csv
+from pathlib import Path
 
 import numpy as np
 import yaml
@@ -9,6 +10,8 @@ from fleet_bringup.offline import simulate
 from fleet_bringup.scenario import load_scenario
 from fleet_bringup.tuning import DIVERGED_COST, candidate_costs
 from helpers import fleet
+
+SCENARIOS = Path(__file__).resolve().parents[1] / 'src' / 'fleet_bringup' / 'fleet_bringup' / 'scenarios'
 
 
 def test_batch_costs_equal_single_runs():
@@ -21,17 +24,32 @@ def test_batch_costs_equal_single_runs():
     for row, cost in zip(population, batch):
         single = load_scenario('paper_single', 12.0, overrides={
             'controller.fsmc.alpha': row[0], 'controller.fsmc.lambda_z': row[1], 'controller.pd.kp_x': row[2]})
+        result = run_metrics(simulate(single), single)
+        if result['diverged']:  # the GA parks what the metrics call diverged
+            assert cost == DIVERGED_COST
+            continue
         # same trajectory; only the order of the IAE summation differs (metrics sums an array)
-        assert abs(cost - run_metrics(simulate(single), single)['iae']) <= 1e-12 * cost
+        assert abs(cost - result['iae']) <= 1e-12 * cost
+    assert np.sum(batch < DIVERGED_COST) >= 3
 
 
-def test_diverging_candidate_gets_a_finite_penalty():
-    # alpha = 0.9 with Table 1 gains diverges after the t = 23 s perturbation (README)
-    scenario = load_scenario('paper_single', duration=35.0)
-    costs = candidate_costs(scenario, ['alpha'], np.array([[0.9], [0.1]]))
-    assert np.all(np.isfinite(costs))
+def test_diverging_candidate_gets_a_finite_penalty(tmp_path):
+    """A constant 2 m/s^2 push along x from t = 2 s: the candidate without an x loop
+    (kp_x = kd_x = 0) drifts as x = (t - 2)^2 and leaves the track (10 m) at t = 5.2 s on
+    any CPU, by physics, not by rounding; the Table 1 loop holds it within centimetres.
+    At 0.5 ms both loops are far inside the sampled boundary-layer bound h k / eps < 2."""
+    spec = yaml.safe_load((SCENARIOS / 'paper_single.yaml').read_text())
+    spec['sample_time'] = 0.0005
+    spec['vehicles'][0]['perturbation'] = {'x': {'offset': 2.0, 'amplitude': 0.0, 'period': 1.0, 'start': 2.0}}
+    (tmp_path / 'pushed.yaml').write_text(yaml.safe_dump(spec))
+    costs = candidate_costs(load_scenario(str(tmp_path / 'pushed.yaml'), duration=10.0), ['kp_x', 'kd_x'],
+                            np.array([[0.0, 0.0], [30.0, 5.0]]))
     assert costs[0] == DIVERGED_COST
-    assert costs[1] < 1.0
+    assert np.isfinite(costs[1]) and costs[1] < 1.0
+    # the same candidate at 5 s (3 s of drift, 9 m): off, but not yet gone
+    early = candidate_costs(load_scenario(str(tmp_path / 'pushed.yaml'), duration=5.0), ['kp_x', 'kd_x'],
+                            np.array([[0.0, 0.0]]))
+    assert 5.0 < early[0] < 20.0
 
 
 def tune_args(out, extra=()):
@@ -75,7 +93,6 @@ def test_differential_evolution_with_the_same_budget(tmp_path, ros_env, processe
 def test_shipped_paper_ga_result_reproduces_its_cost():
     """The paper's GA configuration (200 x 50) was run once; its gains fly to the IAE it found."""
     import fleet_bringup
-    from pathlib import Path
     params = Path(fleet_bringup.__file__).parent / 'params' / 'paper_single_ga_200x50.yaml'
     meta = yaml.safe_load(params.read_text())['meta']
     assert meta['population'] == 200 and meta['generations'] == 50 and meta['evaluations'] == 10_000

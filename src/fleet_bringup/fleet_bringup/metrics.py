@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 
+from fsmc_dynamics.jit import kernel
+
 from .record import RunRecord, VehicleRecord
 from .scenario import Scenario
 
@@ -83,13 +85,43 @@ def perturbation_start(scenario: Scenario, vehicle: str) -> float | None:
     return min(starts) if starts else None
 
 
-DIVERGENCE_LIMIT = 1e3  # m or rad
+DIVERGENCE_LIMIT = 1e3  # any state beyond it (m, rad, m/s, rad/s): numerically gone
+TRACK_LOSS_LIMIT = 10.0  # m of position error against the filtered reference
+FLIP_LIMIT = math.pi / 2  # rad of roll or pitch: upside down, which the tilt limit never asks for
+
+
+@kernel
+def left_the_envelope(state, errors) -> bool:
+    """A vehicle that has left the track for good: a state that is not finite or beyond
+    ``DIVERGENCE_LIMIT``, roll or pitch beyond ``FLIP_LIMIT``, or a position error
+    (``errors`` = e_x, e_y, e_z) beyond ``TRACK_LOSS_LIMIT``. The GA parks such a
+    candidate and ``diverged`` flags such a run."""
+    for j in range(state.shape[0]):
+        if not abs(state[j]) <= DIVERGENCE_LIMIT:
+            return True
+    if abs(state[3]) > FLIP_LIMIT or abs(state[4]) > FLIP_LIMIT:
+        return True
+    for j in range(3):
+        if abs(errors[j]) > TRACK_LOSS_LIMIT:  # a missing (NaN) error is no evidence
+            return True
+    return False
+
+
+@kernel
+def first_left_the_envelope(states, errors) -> int:
+    """Index of the first row of ``states`` (n, 12) and ``errors`` (n, 3) that has left
+    the envelope (:func:`left_the_envelope`), or -1."""
+    for i in range(states.shape[0]):
+        if left_the_envelope(states[i], errors[i]):
+            return i
+    return -1
 
 
 def diverged(record: VehicleRecord) -> bool:
-    """The run left the flight envelope: a non-finite state or one beyond 1 km / 1000 rad."""
-    state = record.state[np.isfinite(record.time)]
-    return bool(not np.all(np.isfinite(state)) or np.max(np.abs(state), initial=0.0) > DIVERGENCE_LIMIT)
+    """The vehicle left the track for good at some sample (:func:`left_the_envelope`)."""
+    kept = np.isfinite(record.time)
+    errors = np.stack([record.diag(f'e_{axis}') for axis in 'xyz'], axis=1)[kept]
+    return first_left_the_envelope(np.ascontiguousarray(record.state[kept]), np.ascontiguousarray(errors)) >= 0
 
 
 def vehicle_metrics(record: VehicleRecord, scenario: Scenario) -> dict[str, Any]:

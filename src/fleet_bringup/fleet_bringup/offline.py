@@ -24,6 +24,7 @@ from fsmc_dynamics.model import RK4_SCRATCH_ROWS, Quadrotor, initial_state, mode
 from fsmc_dynamics.timing import SimClock
 from formation_planner.fleet_planner import FleetPlanner
 
+from .metrics import left_the_envelope
 from .record import RunRecord, VehicleRecord
 from .scenario import Scenario
 
@@ -55,7 +56,7 @@ def tick_times(clock: SimClock, ticks: int) -> np.ndarray:
 
 @kernel
 def simulate_ticks(times, first, stop, h, states, terms, substeps, constants, low, high, references, measure,
-                   park_limit, starts, diverged, iae, record_state, record_command, record_controller,
+                   park, starts, diverged, iae, record_state, record_command, record_controller,
                    initialised, ref_value, ref_rate, ref_ad, ref_bd, ref_bandwidth, ref_damping, att_value, att_rate,
                    att_ad, att_bd, att_bandwidth, att_damping, lam, rho, k, kp, kd, eps, max_tilt, model, u_low,
                    u_high, safe, method, frac_a, frac_b, frac_c, frac_d, frac_e, frac_f):
@@ -64,7 +65,7 @@ def simulate_ticks(times, first, stop, h, states, terms, substeps, constants, lo
 
     ``measure``: controllers see the odometry round trip of the state (as in the
     distributed run). ``iae`` accumulates h (|e_x| + |e_y| + |e_z|) (Eq. 12). With
-    ``park_limit`` > 0 a member whose state leaves |x| <= park_limit (or goes non-finite)
+    ``park`` a member that has left the track for good (``metrics.left_the_envelope``)
     is flagged in ``diverged`` and parked at its start state. Records are written when
     ``record_state`` has room for the ticks (pass empty arrays to skip them).
     """
@@ -94,18 +95,14 @@ def simulate_ticks(times, first, stop, h, states, terms, substeps, constants, lo
             for j in range(4):
                 applied[j] = min(max(commands[b, j], low[j]), high[j])
             rk4_kernel(states[b], applied, terms[b], t, h, substeps, constants, scratch)
-            if park_limit > 0.0:
-                bad = False
-                for j in range(states.shape[1]):
-                    bad = bad or not (abs(states[b, j]) <= park_limit)
-                if bad:
-                    diverged[b] = True
-                    states[b, :] = starts[b]
+            if park and left_the_envelope(states[b], diag[b]):
+                diverged[b] = True
+                states[b, :] = starts[b]
 
 
 def run_ticks(fleet: Quadrotor, controller: FsmcController, times: np.ndarray, h: float, first: int, stop: int,
               references: np.ndarray, iae: np.ndarray, records: tuple[np.ndarray, ...] | None = None,
-              measure: bool = True, park_limit: float = 0.0, starts: np.ndarray | None = None,
+              measure: bool = True, park: bool = False, starts: np.ndarray | None = None,
               diverged: np.ndarray | None = None) -> None:
     """:func:`simulate_ticks` on a fleet and its batched controller (their arrays move on);
     ``references`` is (B or 1, ticks, 4)."""
@@ -117,7 +114,7 @@ def run_ticks(fleet: Quadrotor, controller: FsmcController, times: np.ndarray, h
     low, high = fleet.params.input_limits
     simulate_ticks(times, first, stop, h, fleet.state,
                    fleet.terms, fleet.substeps, model_constants(fleet.params), low, high,
-                   references, measure, park_limit,
+                   references, measure, park,
                    fleet.state.copy() if starts is None else starts,
                    np.zeros(batch, dtype=bool) if diverged is None else diverged, iae, *records,
                    *controller.kernel_arguments())

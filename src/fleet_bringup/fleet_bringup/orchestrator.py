@@ -315,6 +315,8 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         _supervise(monitor, nodes, scenario, options, interrupted, env, started)
     except RunFailed as error:
         exit_code, failure = 1, str(error)
+        # said the moment it is known, before the fleet is stopped and the report written
+        print(f'fleet: run failed: {failure}', file=sys.stderr, flush=True)
     except Interrupted as error:
         exit_code, failure = error.exit_code, f'interrupted by {error}'
     finally:
@@ -354,7 +356,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     if recorder is not None:
         print(f'fleet: bag written to {out / "bag"} ({sum(recorder.counts.values())} messages)')
     if failure:
-        print(f'fleet: run failed: {failure}', file=sys.stderr)
+        print(f'fleet: run failed: {failure.splitlines()[0]}', file=sys.stderr)
     else:
         print(f'fleet: done, report in {out}/metrics.json')
     return exit_code

@@ -24,7 +24,6 @@ from fsmc_controller.fsmc import FsmcController, FsmcGains
 from fsmc_dynamics.model import Quadrotor, initial_state
 from fsmc_dynamics.validation import ConfigError
 
-from .metrics import DIVERGENCE_LIMIT
 from .offline import run_ticks, tick_times
 from .scenario import Scenario, load_scenario
 
@@ -38,8 +37,9 @@ def candidate_costs(scenario: Scenario, gene_names: list[str], population: np.nd
 
     One compiled loop (:func:`fleet_bringup.offline.simulate_ticks`, the offline
     simulator's own) flies every candidate, odometry round trip included, so each cost
-    equals the IAE of a single offline run with those gains. A candidate whose state
-    leaves ``DIVERGENCE_LIMIT`` is parked at its start and costs ``DIVERGED_COST``.
+    equals the IAE of a single offline run with those gains. A candidate that leaves the
+    track for good (``metrics.left_the_envelope``: 10 m off its reference, upside down,
+    or numerically gone) is parked at its start and costs ``DIVERGED_COST``.
     """
     population = np.atleast_2d(population)
     count = population.shape[0]
@@ -57,7 +57,7 @@ def candidate_costs(scenario: Scenario, gene_names: list[str], population: np.nd
     iae = np.zeros(count)
     diverged = np.zeros(count, dtype=bool)
     run_ticks(vehicles, controller, times, clock.sample_time, 0, ticks, references, iae,
-              park_limit=DIVERGENCE_LIMIT, starts=vehicles.state.copy(), diverged=diverged)
+              park=True, starts=vehicles.state.copy(), diverged=diverged)
     iae = np.where(diverged | ~np.isfinite(iae), DIVERGED_COST, iae)
     return np.minimum(iae, DIVERGED_COST)
 
