@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-stamp
-PACKAGES := src/fsmc_dynamics src/fsmc_controller src/formation_planner src/fleet_bringup
+PACKAGES := src/fleet_common src/fsmc_dynamics src/fsmc_controller src/formation_planner src/fleet_bringup
 # Hard network rule: loopback discovery only, on a domain id chosen per process tree.
 export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg

@@ -5,7 +5,7 @@ choose the fleet's Fast DDS profile the way the nodes do (``FLEET_DDS_PROFILE`` 
 import sys
 import time
 
-from fsmc_dynamics.ros_common import use_fleet_dds_profile
+from fleet_common.ros_common import use_fleet_dds_profile
 
 use_fleet_dds_profile()
 import rclpy  # noqa: E402

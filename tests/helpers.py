@@ -15,10 +15,10 @@ def fleet(args, env, processes, timeout=600):
     process = processes.start([str(BIN / 'fleet'), *map(str, args)], env)
     try:
         out, _ = process.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired:
+    except subprocess.TimeoutExpired as error:
         process.kill()
         out, _ = process.communicate()
-        raise AssertionError(f'fleet {args} timed out; output:\n{out}')
+        raise AssertionError(f'fleet {args} timed out; output:\n{out}') from error
     return process.returncode, out
 
 
@@ -53,13 +53,13 @@ class RosProbe:
         self.received: dict[str, list] = {}
 
     def listen(self, msg_type, topic: str, qos=None):
-        from fsmc_dynamics.ros_common import LOCKSTEP_QOS
+        from fleet_common.ros_common import LOCKSTEP_QOS
         self.received[topic] = []
         self.node.create_subscription(msg_type, topic, self.received[topic].append, qos or LOCKSTEP_QOS)
         return self.received[topic]
 
     def publisher(self, msg_type, topic: str, qos=None):
-        from fsmc_dynamics.ros_common import LOCKSTEP_QOS
+        from fleet_common.ros_common import LOCKSTEP_QOS
         return self.node.create_publisher(msg_type, topic, qos or LOCKSTEP_QOS)
 
     def spin_until(self, predicate, timeout: float = 30.0) -> bool:
@@ -88,8 +88,9 @@ def recorded_run(tmp_path_factory, name: str, duration: float) -> Path:
     """A `fleet run --record` of ``name`` on a domain of its own, all processes reaped."""
     import os
 
-    from conftest import Processes
     from domain_coordinator import domain_id
+
+    from conftest import Processes
     out = tmp_path_factory.mktemp(name)
     group = Processes()
     with domain_id() as domain:

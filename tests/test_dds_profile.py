@@ -1,4 +1,4 @@
-"""The fleet's Fast DDS profile (fsmc_dynamics/fastdds_profile.xml): chosen before rclpy
+"""The fleet's Fast DDS profile (fleet_common/fastdds_profile.xml): chosen before rclpy
 starts, a user's own profiles file kept, a file Fast DDS itself reads without error, and
 what it is for: a reliable reader gets a sample it missed back within the heartbeat."""
 import os
@@ -12,9 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from fsmc_dynamics.ros_common import (FASTDDS_PROFILES_FILE_VARIABLE, FLEET_DDS_PROFILE_FILE,
-                                      use_fleet_dds_profile)
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.ros_common import FASTDDS_PROFILES_FILE_VARIABLE, FLEET_DDS_PROFILE_FILE, use_fleet_dds_profile
+from fleet_common.validation import ConfigError
 
 NAMESPACE = '{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}'
 

@@ -1,4 +1,4 @@
-"""LeanExecutor: runs callbacks, timers and services like rclpy's, and shuts down cleanly."""
+"""PlainCallbackExecutor: runs callbacks, timers and services like rclpy's, and shuts down cleanly."""
 import os
 import signal
 import threading
@@ -11,8 +11,8 @@ from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Int32
 
 from conftest import pid_alive
+from fleet_common.executor import BatchedSubscriptions, PlainCallbackExecutor
 from helpers import BIN, wait_until
-from fsmc_dynamics.executor import BatchedSubscriptions, LeanExecutor
 
 
 @pytest.fixture
@@ -28,7 +28,7 @@ def test_callbacks_timers_and_parameter_services_run(context):
     other.create_subscription(Int32, 'numbers', lambda m: received.append(m.data), 10)
     node.create_timer(0.01, lambda: ticks.append(1))
     publisher = node.create_publisher(Int32, 'numbers', 10)
-    executor = LeanExecutor(context=context)
+    executor = PlainCallbackExecutor(context=context)
     executor.add_node(node)
     executor.add_node(other)
     spinner = threading.Thread(target=executor.spin, daemon=True)
@@ -60,7 +60,7 @@ def test_callbacks_timers_and_parameter_services_run(context):
 
 def test_shutdown_from_another_thread_ends_a_spin_once_loop(context):
     node = rclpy.create_node('lean_loop', context=context)
-    executor = LeanExecutor(context=context)
+    executor = PlainCallbackExecutor(context=context)
     executor.add_node(node)
     calls = []
 
@@ -114,19 +114,19 @@ def test_a_node_process_idles_and_stops_on_a_signal(sig, ros_env, processes):
 
 
 def test_fleet_executor_chooses_the_executor(monkeypatch, context):
-    from fsmc_dynamics.executor import make_executor
+    from fleet_common.executor import make_executor
     monkeypatch.setenv('FLEET_EXECUTOR', 'rclpy')
     assert isinstance(make_executor(context), SingleThreadedExecutor)
     monkeypatch.setenv('FLEET_EXECUTOR', 'fast')
-    with pytest.raises(ValueError, match="FLEET_EXECUTOR: expected one of \\['lean', 'rclpy'\\], got 'fast'"):
+    with pytest.raises(ValueError, match="FLEET_EXECUTOR: expected one of \\['plain', 'rclpy'\\], got 'fast'"):
         make_executor(context)
     monkeypatch.delenv('FLEET_EXECUTOR')
-    assert isinstance(make_executor(context), LeanExecutor)
+    assert isinstance(make_executor(context), PlainCallbackExecutor)
 
 
-@pytest.mark.parametrize('executor_class', [LeanExecutor, SingleThreadedExecutor])
+@pytest.mark.parametrize('executor_class', [PlainCallbackExecutor, SingleThreadedExecutor])
 def test_batched_subscriptions_see_every_message_once_and_in_order(executor_class, context):
-    """The LeanExecutor serves them only from the batch timer; rclpy's executor may also
+    """The PlainCallbackExecutor serves them only from the batch timer; rclpy's executor may also
     serve them one by one: either way each message arrives once, in order."""
     received, from_batch, batches = [], [], []
     observer = rclpy.create_node('batched_observer', context=context)
@@ -164,8 +164,8 @@ def test_batched_subscriptions_see_every_message_once_and_in_order(executor_clas
         time.sleep(0.2)
         assert received == list(range(100))
         assert batches, 'the batch timer never ran'
-        if executor_class is LeanExecutor:
-            assert all(from_batch), 'the LeanExecutor woke for a batched subscription'
+        if executor_class is PlainCallbackExecutor:
+            assert all(from_batch), 'the PlainCallbackExecutor woke for a batched subscription'
     finally:
         executor.shutdown(timeout_sec=2.0)
         spinner.join(timeout=5)

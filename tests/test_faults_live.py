@@ -14,12 +14,13 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from fsmc_controller.fsmc import ControllerConfig, FsmcController
-from fsmc_dynamics.frames import odometry_from_state, state_from_odometry
+from fleet_common.messages import odometry_message, pose_message, pose_reference, stamp_ns_of, wrench_message
+from fleet_common.ros_common import DIAGNOSTICS_QOS, REALTIME_QOS
+from fleet_common.state_odometry import odometry_from_state, state_from_odometry
+from fsmc_controller.config import ControllerConfig
+from fsmc_controller.fsmc import FsmcController
 from fsmc_dynamics.mixer import rotor_speeds_from_wrench
-from fsmc_dynamics.messages import odometry_message, pose_message, pose_reference, stamp_ns_of, wrench_message
 from fsmc_dynamics.model import QuadrotorParams, initial_state
-from fsmc_dynamics.ros_common import DIAGNOSTICS_QOS, REALTIME_QOS
 from helpers import BIN, RosProbe
 
 HOVER = QuadrotorParams().hover_thrust
@@ -232,9 +233,9 @@ def test_controller_realtime_refuses_stale_future_out_of_order_and_floods(ros_en
     diagnostics.clear()
     for kind, stamp in (('stale', now() - 5 * 10 ** 9), ('future', now() + 5 * 10 ** 9)):
         odom.publish(flying_odometry(stamp, 0))
-        assert probe.spin_until(lambda: reported_exactly(diagnostics, f'/uav5/controller: {kind}_stamp'), 10), kind
+        assert probe.spin_until(lambda kind=kind: reported_exactly(diagnostics, f'/uav5/controller: {kind}_stamp'), 10), kind
         # no trustworthy measurement: the documented safe command, flagged
-        assert probe.spin_until(lambda: stamp in stamps(commands) and stamp in stamps(states), 10)
+        assert probe.spin_until(lambda stamp=stamp: stamp in stamps(commands) and stamp in stamps(states), 10)
         assert answer_at(commands, stamp) == pytest.approx(SAFE, abs=1e-12)
         assert safe_mode_at(states, stamp) == 1.0
     # a flood: stamps 0.1 ms apart, 20 times the control rate, sent at the control rate

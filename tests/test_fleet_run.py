@@ -12,9 +12,9 @@ from nav_msgs.msg import Odometry
 
 from conftest import pid_alive
 from fleet_bringup.offline import simulate
-from fleet_bringup.record import RunRecord
+from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
-from fsmc_dynamics.ros_common import REALTIME_QOS
+from fleet_common.ros_common import REALTIME_QOS
 from helpers import BIN, RosProbe, fleet, metrics, wait_until
 
 

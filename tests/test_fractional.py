@@ -4,10 +4,15 @@ import numpy as np
 import pytest
 from scipy.special import gamma
 
-from fsmc_controller.fractional import (GrunwaldLetnikovDerivative, OustaloupDerivative,
-                                        grunwald_letnikov_weights, make_fractional_derivative,
-                                        oustaloup_state_space, oustaloup_zpk)
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.validation import ConfigError
+from fsmc_controller.fractional import (
+    GrunwaldLetnikovDerivative,
+    OustaloupDerivative,
+    grunwald_letnikov_weights,
+    make_fractional_derivative,
+    oustaloup_state_space,
+    oustaloup_zpk,
+)
 
 
 def frequency_response(alpha, order=5, band=(1e-3, 1e3), w=np.logspace(-2, 2, 401)):

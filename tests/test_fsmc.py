@@ -4,14 +4,22 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
+from fleet_common.state_odometry import measured_state
+from fleet_common.validation import ConfigError
+from fsmc_controller.config import ControllerConfig, FsmcGains, PdGains
 from fsmc_controller.filters import SecondOrderFilter
-from fsmc_controller.fsmc import (ControllerConfig, FsmcController, FsmcGains, PdGains,
-                                  altitude_virtual_control, attitude_torque, pd_acceleration,
-                                  sliding_surface, smooth_sign, thrust_command, tilt_reference)
-from fsmc_dynamics.frames import measured_state
+from fsmc_controller.fsmc import FsmcController
+from fsmc_controller.law import (
+    altitude_virtual_control,
+    attitude_torque,
+    pd_acceleration,
+    sliding_surface,
+    smooth_sign,
+    thrust_command,
+    tilt_reference,
+)
 from fsmc_dynamics.model import Quadrotor, QuadrotorParams, initial_state
 from fsmc_dynamics.perturbation import Perturbation
-from fsmc_dynamics.validation import ConfigError
 
 PARAMS = QuadrotorParams()
 

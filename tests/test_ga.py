@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
+from fleet_common.validation import ConfigError
 from fsmc_controller import ga
-from fsmc_dynamics.validation import ConfigError
 
 LOWER, UPPER = np.array([0.0, -1.0, 10.0]), np.array([1.0, 1.0, 20.0])
 

@@ -1,8 +1,16 @@
 import pytest
 
-from fsmc_dynamics.lockstep import (BurstMeter, ControllerLockstep, DynamicsLockstep, PlannerBarrier, StampSpacing,
-                                    acknowledged_planner_tick, observer_lag_ticks, realtime_stamp_verdict)
-from fsmc_dynamics.timing import SimClock
+from fleet_common.lockstep import (
+    BurstMeter,
+    ControllerLockstep,
+    DynamicsLockstep,
+    PlannerBarrier,
+    StampSpacing,
+    acknowledged_planner_tick,
+    observer_lag_ticks,
+    realtime_stamp_verdict,
+)
+from fleet_common.timing import SimClock
 
 CLOCK = SimClock(1_000_000, planner_period_ticks=10)
 

@@ -1,10 +1,17 @@
 import numpy as np
 import pytest
 
-from fleet_bringup.metrics import (DIVERGENCE_LIMIT, FLIP_LIMIT, TRACK_LOSS_LIMIT, diverged, integral_absolute_error,
-                                   ring_neighbours, step_response)
-from fleet_bringup.record import VehicleRecord
-from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS
+from fleet_bringup.metrics import (
+    DIVERGENCE_LIMIT,
+    FLIP_LIMIT,
+    TRACK_LOSS_LIMIT,
+    diverged,
+    integral_absolute_error,
+    ring_neighbours,
+    step_response,
+)
+from fleet_bringup.run_record import VehicleRecord
+from fsmc_controller.law import CONTROLLER_STATE_FIELDS
 
 
 def test_step_response_of_first_order_lag():

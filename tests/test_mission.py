@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
+from fleet_common.validation import ConfigError
 from formation_planner.mission import LeaderMission
-from fsmc_dynamics.validation import ConfigError
 
 
 def test_steps_and_sines():

@@ -3,9 +3,9 @@ import math
 import numpy as np
 import pytest
 
+from fleet_common.validation import ConfigError
 from fsmc_dynamics.model import Quadrotor, QuadrotorParams, initial_state, state_derivative
 from fsmc_dynamics.perturbation import Perturbation
-from fsmc_dynamics.validation import ConfigError
 
 PARAMS = QuadrotorParams()
 ZERO_NU = np.zeros(6)

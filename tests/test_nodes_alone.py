@@ -8,11 +8,11 @@ from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
-from fsmc_controller.fsmc import CONTROLLER_STATE_MESSAGE_FIELDS
-from fsmc_dynamics.frames import odometry_from_state
-from fsmc_dynamics.messages import odometry_message, pose_message, stamp_ns_of, wrench_message
+from fleet_common.messages import odometry_message, pose_message, stamp_ns_of, wrench_message
+from fleet_common.ros_common import CLOCK_QOS, REALTIME_QOS
+from fleet_common.state_odometry import odometry_from_state
+from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
 from fsmc_dynamics.model import INPUT_FIELDS, STATE_FIELDS, QuadrotorParams, initial_state
-from fsmc_dynamics.ros_common import CLOCK_QOS, REALTIME_QOS
 from helpers import BIN, RosProbe
 
 MS = 1_000_000

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
+from fleet_common.validation import ConfigError
 from fsmc_dynamics.perturbation import Perturbation, PerturbationTerm
-from fsmc_dynamics.validation import ConfigError
 
 
 def test_term_is_zero_before_start_and_eq_46_after():

@@ -3,10 +3,18 @@ import math
 import numpy as np
 import pytest
 
-from formation_planner.potential_field import (FormationParams, FormationPlanner, attractive_force,
-                                               attractive_potential, formation_force, formation_radius,
-                                               formation_spacing, repulsive_force, repulsive_potential)
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.validation import ConfigError
+from formation_planner.potential_field import (
+    FormationParams,
+    FormationPlanner,
+    attractive_force,
+    attractive_potential,
+    formation_force,
+    formation_radius,
+    formation_spacing,
+    repulsive_force,
+    repulsive_potential,
+)
 
 
 def numerical_gradient(f, p, step=1e-6):

@@ -10,8 +10,17 @@ from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 
-from helpers import (BIN, RosProbe, bag_counts, finalized_bag_messages, fleet, metrics, published_counts, recorded_run,
-                     signal_and_time_the_stop)
+from helpers import (
+    BIN,
+    RosProbe,
+    bag_counts,
+    finalized_bag_messages,
+    fleet,
+    metrics,
+    published_counts,
+    recorded_run,
+    signal_and_time_the_stop,
+)
 
 WALL_KEYS = {'wall_time_s', 'realtime_factor', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'run'}
 
@@ -144,9 +153,9 @@ def test_recorder_progress_counts_every_recorded_per_tick_topic(tmp_path, rclpy_
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    from fleet_bringup.recorder import BagRecorder
+    from fleet_bringup.bag_recorder import BagRecorder
     from fleet_bringup.scenario import load_scenario
-    from fsmc_dynamics.messages import stamp_msg
+    from fleet_common.messages import stamp_msg
 
     scenario = load_scenario('paper_formation', 1.0)
     sparse = BagRecorder(tmp_path / 'sparse', context=rclpy_context, topics=['/uav0/odom_throttle', '/clock'],

@@ -5,7 +5,7 @@ import pytest
 import yaml
 
 from fleet_bringup.scenario import load_scenario, parse_scenario, resolve_scenario_path, shipped_scenarios
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.validation import ConfigError
 
 
 def base():

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from conftest import pid_alive
-from fleet_bringup.record import RunRecord
+from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario
 from helpers import BIN, bag_counts, published_counts
 

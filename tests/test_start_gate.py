@@ -8,10 +8,9 @@ import rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32, String
 
+from fleet_common.executor import PlainCallbackExecutor
+from fleet_common.ros_common import READY_QOS, READY_TOPIC, START_QOS, START_TOPIC, StartGate, unmatched_endpoints
 from helpers import wait_until
-from fsmc_dynamics.executor import LeanExecutor
-from fsmc_dynamics.ros_common import (READY_QOS, READY_TOPIC, START_QOS, START_TOPIC, StartGate,
-                                      unmatched_endpoints)
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
@@ -19,8 +18,8 @@ BEST_EFFORT = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
 
 @pytest.fixture
 def spinning(rclpy_context):
-    """A LeanExecutor spinning in a thread; ``spinning(name)`` adds a node to it."""
-    executor = LeanExecutor(context=rclpy_context)
+    """A PlainCallbackExecutor spinning in a thread; ``spinning(name)`` adds a node to it."""
+    executor = PlainCallbackExecutor(context=rclpy_context)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     nodes = []
 

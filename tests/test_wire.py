@@ -1,4 +1,4 @@
-"""Pre-serialized messages (fsmc_dynamics.wire) against rclpy's own serialization."""
+"""Pre-serialized messages (fleet_common.wire) against rclpy's own serialization."""
 import math
 
 import numpy as np
@@ -8,12 +8,26 @@ from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS
-from fsmc_dynamics.frames import odometry_from_state, odometry_values
-from fsmc_dynamics.messages import (named_values_message, odometry_message, pose_message, pose_numbers,
-                                   reference_from_pose_numbers, wrench_message)
-from fsmc_dynamics.wire import (named_values_layout, named_values_reader, odometry_layout, odometry_reader,
-                                pose_layout, pose_reader, wrench_layout, wrench_reader)
+from fleet_common.messages import (
+    named_values_message,
+    odometry_message,
+    pose_message,
+    pose_numbers,
+    reference_from_pose_numbers,
+    wrench_message,
+)
+from fleet_common.state_odometry import odometry_from_state, odometry_values
+from fleet_common.wire import (
+    named_values_layout,
+    named_values_reader,
+    odometry_layout,
+    odometry_reader,
+    pose_layout,
+    pose_reader,
+    wrench_layout,
+    wrench_reader,
+)
+from fsmc_controller.law import CONTROLLER_STATE_FIELDS
 
 STAMP = 1_797_126_210_999_022_762  # a wall-clock stamp: sec and nanosec both large
 
@@ -118,8 +132,8 @@ def test_any_other_message_is_deserialized_in_full(change):
 
 @pytest.mark.parametrize('change', ['none', 'child_frame', 'frame', 'nan'])
 def test_odometry_state_checks_frames_and_numbers(change):
-    from fsmc_dynamics.frames import InvalidMeasurement
-    from fsmc_dynamics.wire import WrongFrame, odometry_state
+    from fleet_common.state_odometry import InvalidMeasurement
+    from fleet_common.wire import WrongFrame, odometry_state
     state = np.array([0.5, 0.25, 1.0, 0.0, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 0.0, 0.0])
     msg = odometry_message(odometry_from_state(state), STAMP, 'uav3/base_link')
     if change == 'child_frame':

@@ -6,6 +6,7 @@
   <description>The fleet CLI: scenarios, orchestration, offline simulation, recording, topic tools and reports.</description>
   <maintainer email="fleet@example.org">FSMC fleet maintainers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>fleet_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>fsmc_dynamics</exec_depend>
   <exec_depend>fsmc_controller</exec_depend>

@@ -6,6 +6,7 @@
   <description>Leader-follower potential fields (Eqs. 47-67), the planner node and the leader mission.</description>
   <maintainer email="fleet@example.org">FSMC fleet maintainers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>fleet_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>fsmc_dynamics</exec_depend>
   <exec_depend>nav_msgs</exec_depend>

@@ -6,6 +6,7 @@
   <description>Fractional operators (Oustaloup, Grunwald-Letnikov), the FSMC + PD control law, GA tuning and the controller node.</description>
   <maintainer email="fleet@example.org">FSMC fleet maintainers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>fleet_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>fsmc_dynamics</exec_depend>
   <exec_depend>nav_msgs</exec_depend>

@@ -6,19 +6,15 @@
   <description>Quadrotor rigid-body model (Eqs. 6-11), rotor mixer, perturbations and the dynamics node.</description>
   <maintainer email="fleet@example.org">FSMC fleet maintainers</maintainer>
   <license>Apache-2.0</license>
+  <exec_depend>fleet_common</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
-  <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <exec_depend>std_msgs</exec_depend>
-  <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
-  <!-- rosbags is a PyPI package (pinned in requirements.txt): exact CDR templates (wire.py) -->
-  <exec_depend>python3-rosbags-pip</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

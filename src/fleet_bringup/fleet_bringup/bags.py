@@ -14,7 +14,7 @@ from pathlib import Path
 import yaml
 from rosbags.rosbag2 import Reader
 
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.validation import ConfigError
 
 
 def _metadata(bag: Path) -> dict:
@@ -75,7 +75,8 @@ PLAY_SETTLE_S = 0.5
 def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for_subscribers: float = 0.0) -> int:
     """Republish the bag's serialized messages with their original spacing (``/clock`` too)."""
     import rclpy
-    from fsmc_dynamics.ros_common import use_fleet_dds_profile
+
+    from fleet_common.ros_common import use_fleet_dds_profile
     if rate <= 0:
         raise ConfigError(f'--rate: must be > 0, got {rate!r}')
     use_fleet_dds_profile()  # a reliable reader that misses a sample gets it back within 50 ms
@@ -114,8 +115,8 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
 
 def report_from_bag(bag: Path, out: Path) -> dict:
     """metrics.json and figures from the bag alone (scenario from its custom data)."""
-    from .collect import RecordBuilder
-    from .recorder import TYPESTORE
+    from .bag_recorder import TYPESTORE
+    from .record_builder import RecordBuilder
     from .report import write_report
     from .scenario import parse_scenario
     meta = _metadata(bag)
@@ -154,7 +155,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from .recorder import BagRecorder
+    from .bag_recorder import BagRecorder
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -7,16 +7,20 @@ Writes ``OUT/results.json`` and prints a table. Figures:
 * ``lockstep_formation_rtf`` with tick latencies and CPU per process (during the run, the
   orchestrator's monitor included) for the distributed paper formation, in the per-node,
   per-vehicle and single-process layouts, and per-node on rclpy's SingleThreadedExecutor
-  (ratio = the LeanExecutor's speed-up), and per-node with ``--cpu-affinity none`` (ratio =
+  (ratio = the PlainCallbackExecutor's speed-up), and per-node with ``--cpu-affinity none`` (ratio =
   the gain of pinning each vehicle's two processes to one CPU), and per-node with
   ``--cpu-idle spin`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``),
   and per-node on Fast DDS's own defaults (``FLEET_DDS_PROFILE=fastdds``; ratio = the gain of
-  the fleet's profile, ``fsmc_dynamics/fastdds_profile.xml``);
+  the fleet's profile, ``fleet_common/fastdds_profile.xml``);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
 Each lockstep configuration runs ``--repeats`` times, interleaved with the others; the
 median run is reported and every run's real-time factor is kept (``lockstep_rtf_runs``).
 """
 from __future__ import annotations
+
+from fleet_common.process_setup import prepare_process
+
+prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
 
 import argparse
 import json
@@ -50,8 +54,9 @@ def ga_throughput(duration: float, population: int) -> dict:
     """The tuner's evaluator (the population split over both cores, each half one compiled
     batch) against one candidate at a time in one process."""
     from fsmc_controller import ga as ga_module
-    from .tuning import Evaluator, candidate_costs
+
     from .scenario import load_scenario
+    from .tuning import Evaluator, candidate_costs
     scenario = load_scenario('paper_single', duration)
     names = list(ga_module.PAPER_GENES)
     rng = np.random.default_rng(0)
@@ -202,7 +207,7 @@ def main(argv=None) -> int:
     rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'], '2 cores: 1.0x needs <= 2')]
     rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}") for k, v in layouts.items()]
     rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
-              f"LeanExecutor {results['lean_executor_speedup']:.2f}x faster")]
+              f"PlainCallbackExecutor {results['lean_executor_speedup']:.2f}x faster")]
     rows += [('per-node, --cpu-affinity none rtf', results['lockstep_formation_rtf_unpinned'],
               f"pinned {results['cpu_affinity_speedup']:.2f}x faster")]
     rows += [('per-node, --cpu-idle spin rtf', results['lockstep_formation_rtf_cpu_spin'],

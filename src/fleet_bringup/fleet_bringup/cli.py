@@ -1,6 +1,10 @@
 """``fleet``: the command line of the project (see ``fleet --help``)."""
 from __future__ import annotations
 
+from fleet_common.process_setup import prepare_process
+
+prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
+
 import argparse
 import csv
 import json
@@ -10,7 +14,7 @@ from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Sequence
 
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.validation import ConfigError
 
 EXIT_CONFIG_ERROR = 2
 SWEEP_SHORTCUTS = {'alpha': 'controller.fsmc.alpha'}

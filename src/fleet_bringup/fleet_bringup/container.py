@@ -7,10 +7,14 @@ one-process-per-node layout.
 """
 from __future__ import annotations
 
+from fleet_common.process_setup import prepare_process
+
+prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
+
 import functools
 import sys
 
-from fsmc_dynamics.ros_common import run_nodes
+from fleet_common.ros_common import run_nodes
 
 
 def node_classes() -> dict:

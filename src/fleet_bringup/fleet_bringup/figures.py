@@ -11,7 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .metrics import ring_neighbours  # noqa: E402
-from .record import RunRecord, VehicleRecord  # noqa: E402
+from .run_record import RunRecord, VehicleRecord  # noqa: E402
 
 AXES = ('x', 'y', 'z')
 

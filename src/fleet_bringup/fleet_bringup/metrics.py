@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_dynamics.jit import kernel
+from fleet_common.jit import kernel
 
-from .record import RunRecord, VehicleRecord
+from .run_record import RunRecord, VehicleRecord
 from .scenario import Scenario
 
 FORMATION_BAND = 0.05

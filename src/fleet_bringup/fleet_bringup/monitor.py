@@ -21,15 +21,24 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from fsmc_controller.fsmc import CONTROLLER_STATE_MESSAGE_FIELDS
-from fsmc_dynamics.executor import BatchedSubscriptions
-from fsmc_dynamics.lockstep import acknowledged_planner_tick
-from fsmc_dynamics.messages import stamp_msg
-from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, OBSERVER_BATCH_PERIOD, READY_QOS, READY_TOPIC,
-                                     lean_subscription, qos_for, reader_qos_for, with_depth)
-from fsmc_dynamics.wire import WireReader, named_values_reader, odometry_reader
+from fleet_common.executor import BatchedSubscriptions
+from fleet_common.lockstep import acknowledged_planner_tick
+from fleet_common.messages import stamp_msg
+from fleet_common.ros_common import (
+    ACK_QOS,
+    ACK_TOPIC,
+    OBSERVER_BATCH_PERIOD,
+    READY_QOS,
+    READY_TOPIC,
+    handlerless_subscription,
+    qos_for,
+    reader_qos_for,
+    with_depth,
+)
+from fleet_common.wire import WireReader, named_values_reader, odometry_reader
+from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
 
-from .collect import RecordBuilder
+from .record_builder import RecordBuilder
 from .scenario import Scenario
 
 TOPICS = ('odom', 'controller_state', 'reference_pose')  # of each vehicle, read by the monitor
@@ -69,7 +78,7 @@ class FleetMonitor(Node):
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
         # lockstep.observer_lag_ticks); odometry and state are taken raw and read at the
-        # offsets of the fleet's own messages (fsmc_dynamics.wire), references in full
+        # offsets of the fleet's own messages (fleet_common.wire), references in full
         batch = BatchedSubscriptions(self, OBSERVER_BATCH_PERIOD, after=self.acknowledge)
         self.readers = {}
         for vehicle in scenario.vehicles:
@@ -77,11 +86,11 @@ class FleetMonitor(Node):
             frame = f'{name}/base_link'
             self.readers[name] = VehicleReaders(odometry_reader(frame),
                                                 named_values_reader(CONTROLLER_STATE_MESSAGE_FIELDS, frame))
-            batch.add(lean_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m),
+            batch.add(handlerless_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m),
                                         odometry_qos, raw=True))
-            batch.add(lean_subscription(self, JointState, f'/{name}/controller_state',
+            batch.add(handlerless_subscription(self, JointState, f'/{name}/controller_state',
                                         lambda m, info, v=name: self.on_state(v, m, info), qos, raw=True))
-            batch.add(lean_subscription(self, PoseStamped, f'/{name}/reference_pose',
+            batch.add(handlerless_subscription(self, PoseStamped, f'/{name}/reference_pose',
                                         lambda m, v=name: builder.on_reference(v, m), qos))
 
     @property

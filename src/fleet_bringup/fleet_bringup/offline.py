@@ -17,17 +17,18 @@ from typing import Callable
 
 import numpy as np
 
-from fsmc_controller.fsmc import CONTROLLER_SCRATCH, CONTROLLER_STATE_FIELDS, FsmcController, controller_member_step
-from fsmc_dynamics.frames import measured_state_into
-from fsmc_dynamics.jit import kernel
-from fsmc_dynamics.model import RK4_SCRATCH_ROWS, Quadrotor, initial_state, model_constants, rk4_kernel
-from fsmc_dynamics.timing import SimClock
+from fleet_common.jit import kernel
+from fleet_common.state_odometry import measured_state_into
+from fleet_common.timing import SimClock
 from formation_planner.fleet_planner import FleetPlanner
+from fsmc_controller.batch_kernel import CONTROLLER_SCRATCH, controller_member_step
+from fsmc_controller.fsmc import FsmcController
+from fsmc_controller.law import CONTROLLER_STATE_FIELDS
+from fsmc_dynamics.model import RK4_SCRATCH_ROWS, Quadrotor, initial_state, model_constants, rk4_kernel
 
 from .metrics import left_the_envelope
-from .record import RunRecord, VehicleRecord
+from .run_record import RunRecord, VehicleRecord
 from .scenario import Scenario
-
 
 PROGRESS_TICKS = 1000  # progress is reported (and a leader-only run is split) every 1000 ticks
 

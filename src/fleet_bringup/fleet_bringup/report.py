@@ -7,7 +7,7 @@ from typing import Any
 
 from .figures import formation_figures, single_vehicle_figures
 from .metrics import run_metrics
-from .record import RunRecord
+from .run_record import RunRecord
 from .scenario import Scenario
 
 

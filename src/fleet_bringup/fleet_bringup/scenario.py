@@ -13,14 +13,13 @@ from typing import Any, Mapping
 
 import yaml
 
-from fsmc_controller.fsmc import ControllerConfig
-from fsmc_dynamics.model import QuadrotorParams
-from fsmc_dynamics.perturbation import Perturbation
-from fsmc_dynamics.timing import SimClock
-from fsmc_dynamics.validation import (ConfigError, require_finite, require_positive,
-                                      require_vector)
+from fleet_common.timing import SimClock
+from fleet_common.validation import ConfigError, require_finite, require_positive, require_vector
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import FormationParams
+from fsmc_controller.config import ControllerConfig
+from fsmc_dynamics.model import QuadrotorParams
+from fsmc_dynamics.perturbation import Perturbation
 
 SCENARIO_DIR = Path(__file__).parent / 'scenarios'
 NAME_PATTERN = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')

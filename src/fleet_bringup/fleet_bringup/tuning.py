@@ -19,10 +19,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from fleet_common.validation import ConfigError
 from fsmc_controller import ga
-from fsmc_controller.fsmc import FsmcController, FsmcGains
+from fsmc_controller.config import FsmcGains
+from fsmc_controller.fsmc import FsmcController
 from fsmc_dynamics.model import Quadrotor, initial_state
-from fsmc_dynamics.validation import ConfigError
 
 from .offline import run_ticks, tick_times
 from .scenario import Scenario, load_scenario

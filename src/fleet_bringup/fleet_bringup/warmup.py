@@ -3,6 +3,10 @@ beside the sources, so the first node processes of a fresh clone load it in abou
 instead of each compiling it at once (about 10-20 s apiece on two shared cores)."""
 from __future__ import annotations
 
+from fleet_common.process_setup import prepare_process
+
+prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
+
 import time
 
 import numpy as np
@@ -10,8 +14,8 @@ import numpy as np
 
 def main() -> None:
     started = time.perf_counter()
+    from fleet_common.state_odometry import odometry_from_state, state_from_odometry
     from fsmc_controller.fsmc import ControllerConfig, FsmcController
-    from fsmc_dynamics.frames import odometry_from_state, state_from_odometry
     from fsmc_dynamics.model import Quadrotor, QuadrotorParams, initial_state, state_derivative
 
     from .offline import simulate

@@ -11,8 +11,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from fsmc_dynamics.jit import kernel
-from fsmc_dynamics.validation import ConfigError, require_finite, require_non_negative, require_vector
+from fleet_common.jit import kernel
+from fleet_common.validation import ConfigError, require_finite, require_non_negative, require_vector
 
 AXES = ('x', 'y', 'z', 'psi')
 

@@ -3,7 +3,7 @@
 Subscribes ``<vehicle>/odom_throttle`` (lockstep: the odometry of planner ticks only) or
 ``<vehicle>/odom`` (realtime: the newest) for every vehicle; publishes ``<vehicle>/reference_pose``
 and, in lockstep, ``/clock`` (it owns the fleet-wide barrier, see
-:mod:`fsmc_dynamics.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
+:mod:`fleet_common.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
 text in the scenario's format), ``formation.*``, ``sample_time``, ``planner_period``,
 ``duration``, ``mode``, ``step_timeout``, ``stale_odometry`` and ``max_stamp_age`` (wall
 seconds), ``resume_tick`` and ``resume_states`` (lockstep restart), ``wait_for_observers`` and
@@ -12,6 +12,10 @@ protocol) is rejected and reported on /diagnostics; the vehicle is then not coun
 and, if it is a follower, holds its last reference (all followers do if it is the leader).
 """
 from __future__ import annotations
+
+from fleet_common.process_setup import prepare_process
+
+prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
 
 import math
 import time
@@ -25,14 +29,25 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from fsmc_dynamics.frames import InvalidMeasurement, odometry_array, state_from_odometry_numbers
-from fsmc_dynamics.lockstep import BurstMeter, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
-from fsmc_dynamics.messages import pose_numbers, stamp_msg, stamp_ns_of
-from fsmc_dynamics.ros_common import (ACK_QOS, ACK_TOPIC, CLOCK_QOS, LOCKSTEP_QOS, DiagnosticsReporter,
-                                     StartGate, lean_publisher, lean_subscription, qos_for, reader_qos_for,
-                                     run_node, with_depth)
-from fsmc_dynamics.timing import SimClock
-from fsmc_dynamics.wire import Received, WrongFrame, odometry_reader, odometry_state, pose_layout
+from fleet_common.lockstep import BurstMeter, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
+from fleet_common.messages import pose_numbers, stamp_msg, stamp_ns_of
+from fleet_common.ros_common import (
+    ACK_QOS,
+    ACK_TOPIC,
+    CLOCK_QOS,
+    LOCKSTEP_QOS,
+    DiagnosticsReporter,
+    StartGate,
+    counted_publisher,
+    handlerless_subscription,
+    qos_for,
+    reader_qos_for,
+    run_node,
+    with_depth,
+)
+from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
+from fleet_common.timing import SimClock
+from fleet_common.wire import Received, WrongFrame, odometry_reader, odometry_state, pose_layout
 
 from .fleet_planner import FleetPlanner
 from .mission import LeaderMission
@@ -97,14 +112,14 @@ class PlannerNode(Node):
         self.diagnostics = DiagnosticsReporter(self)
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
-        self.reference_pubs = {v: lean_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
+        self.reference_pubs = {v: counted_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
                                for v in self.vehicles}
-        self.clock_pub = lean_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
-        # sent pre-serialized (see fsmc_dynamics.wire): building and converting a
+        self.clock_pub = counted_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
+        # sent pre-serialized (see fleet_common.wire): building and converting a
         # PoseStamped per vehicle was most of a planner tick, on the fleet's barrier
         self.reference_wire = pose_layout()
         self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
-        # taken raw and read at the template's offsets (see fsmc_dynamics.wire). Lockstep:
+        # taken raw and read at the template's offsets (see fleet_common.wire). Lockstep:
         # only planner ticks' odometry, on its own topic (every odometry woke the planner
         # for the one in M it uses), and only the newest is kept: a vehicle blocked at a
         # planner tick sent that one last
@@ -113,7 +128,7 @@ class PlannerNode(Node):
         odom_qos = with_depth(reader_qos_for(self.mode), 1) if lockstep else reader_qos_for(self.mode)
         odom_topic = 'odom_throttle' if lockstep else 'odom'
         for vehicle in self.vehicles:
-            lean_subscription(self, Odometry, f'/{vehicle}/{odom_topic}',
+            handlerless_subscription(self, Odometry, f'/{vehicle}/{odom_topic}',
                               lambda data, v=vehicle: self.on_odometry(v, data), odom_qos, raw=True)
         self.acked_ns = -1
         self.plan_pending = False
@@ -174,7 +189,7 @@ class PlannerNode(Node):
 
     def observers_caught_up(self) -> bool:
         """Observers must hold every message up to ``observer_lag`` ticks back
-        (:func:`~fsmc_dynamics.lockstep.observer_lag_ticks`): nothing is lost, and a
+        (:func:`~fleet_common.lockstep.observer_lag_ticks`): nothing is lost, and a
         monitor that falls behind for a moment does not stop the fleet."""
         if not self.wait_for_observers:
             return True

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fsmc_dynamics.validation import ConfigError, require_non_negative, require_positive
+from fleet_common.validation import ConfigError, require_non_negative, require_positive
 
 
 def formation_radius(spacing: float, followers: int) -> float:

@@ -5,9 +5,13 @@ Subscribes ``odom`` and ``reference_pose``; publishes ``cmd_wrench`` and
 its value; see README). Gains come from ``fsmc.*`` and ``pd.*`` parameters (a params
 YAML), the rest of :class:`ControllerConfig` likewise; ``planner_period`` tells the
 lockstep which ticks carry a new reference; ``wait_for_start`` holds every answer until
-``/fleet/start`` and matched endpoints (:class:`fsmc_dynamics.ros_common.StartGate`).
+``/fleet/start`` and matched endpoints (:class:`fleet_common.ros_common.StartGate`).
 """
 from __future__ import annotations
+
+from fleet_common.process_setup import prepare_process
+
+prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
 
 import time
 
@@ -17,19 +21,34 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from fsmc_dynamics.frames import InvalidMeasurement
-from fsmc_dynamics.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
-from fsmc_dynamics.messages import reference_from_pose_numbers
+from fleet_common.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
+from fleet_common.messages import reference_from_pose_numbers
+from fleet_common.ros_common import (
+    DiagnosticsReporter,
+    StartGate,
+    counted_publisher,
+    handlerless_subscription,
+    qos_for,
+    reader_qos_for,
+    run_node,
+)
+from fleet_common.state_odometry import InvalidMeasurement
+from fleet_common.timing import SimClock
+from fleet_common.wire import (
+    Received,
+    WrongFrame,
+    named_values_layout,
+    odometry_reader,
+    odometry_state,
+    pose_reader,
+    wrench_layout,
+)
 from fsmc_dynamics.model import STATE_SIZE
-from fsmc_dynamics.ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
-                                     lean_subscription, qos_for, reader_qos_for, run_node)
-from fsmc_dynamics.timing import SimClock
-from fsmc_dynamics.wire import (Received, WrongFrame, named_values_layout, odometry_reader, odometry_state,
-                                pose_reader, wrench_layout)
+from fsmc_dynamics.model_parameters import declare_model
 
-from .fsmc import (CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS, SAFE_MODE_COLUMN, ControllerConfig,
-                   FsmcController)
-
+from .config import ControllerConfig
+from .fsmc import FsmcController
+from .law import CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS, SAFE_MODE_COLUMN
 
 
 def declare_controller_config(node: Node, sample_time: float) -> ControllerConfig:
@@ -77,19 +96,19 @@ class ControllerNode(Node):
         self.diagnostics = DiagnosticsReporter(self)
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
-        self.cmd_pub = lean_publisher(self, WrenchStamped, 'cmd_wrench', qos)
-        self.state_pub = lean_publisher(self, JointState, 'controller_state', qos)
-        # both sent pre-serialized (see fsmc_dynamics.wire)
+        self.cmd_pub = counted_publisher(self, WrenchStamped, 'cmd_wrench', qos)
+        self.state_pub = counted_publisher(self, JointState, 'controller_state', qos)
+        # both sent pre-serialized (see fleet_common.wire)
         self.cmd_wire = wrench_layout(self.frame)
         self.state_wire = named_values_layout(CONTROLLER_STATE_MESSAGE_FIELDS, self.frame)
         self.safe_row = np.array([np.nan] * (len(CONTROLLER_STATE_FIELDS) - 1) + [1.0])  # no valid step
         self.state_values = np.full(len(CONTROLLER_STATE_MESSAGE_FIELDS), np.nan)  # reused for every message
-        # taken raw and read at the template's offsets (see fsmc_dynamics.wire): an
+        # taken raw and read at the template's offsets (see fleet_common.wire): an
         # Odometry built in Python cost a third of this node's CPU
         self.odom_reader = odometry_reader(self.frame)
-        lean_subscription(self, Odometry, 'odom', self.on_odometry, reader_qos_for(self.mode), raw=True)
+        handlerless_subscription(self, Odometry, 'odom', self.on_odometry, reader_qos_for(self.mode), raw=True)
         self.reference_reader = pose_reader()
-        lean_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos, raw=True)
+        handlerless_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos, raw=True)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
 
     def measure(self, odometry: Received) -> np.ndarray | None:

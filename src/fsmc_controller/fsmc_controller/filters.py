@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fsmc_dynamics.jit import kernel
-from fsmc_dynamics.validation import ConfigError, require_positive
+from fleet_common.jit import kernel
+from fleet_common.validation import ConfigError, require_positive
 
 from .fractional import zoh_discretize
 

@@ -21,8 +21,8 @@ from typing import Protocol
 import numpy as np
 from scipy.linalg import expm
 
-from fsmc_dynamics.jit import kernel
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.jit import kernel
+from fleet_common.validation import ConfigError
 
 OUSTALOUP, GRUNWALD_LETNIKOV = 0, 1  # method ids of the compiled controller step
 

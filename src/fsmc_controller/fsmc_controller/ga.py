@@ -21,7 +21,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.validation import ConfigError
 
 PAPER_GENES = {  # name: (lower, upper), Section IV-C
     'rho_z': (1.0, 10.0), 'rho_phi': (1.0, 10.0), 'rho_theta': (1.0, 10.0), 'rho_psi': (1.0, 10.0),

@@ -14,6 +14,10 @@ the safe input, hover thrust and no torque, instead of its last command).
 """
 from __future__ import annotations
 
+from fleet_common.process_setup import prepare_process
+
+prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
+
 import math
 import time
 
@@ -25,16 +29,25 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from .frames import odometry_array
-from .lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
-from .messages import rotor_speeds_message
+from fleet_common.lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
+from fleet_common.messages import rotor_speeds_message
+from fleet_common.ros_common import (
+    DiagnosticsReporter,
+    StartGate,
+    counted_publisher,
+    handlerless_subscription,
+    qos_for,
+    reader_qos_for,
+    run_node,
+)
+from fleet_common.state_odometry import odometry_array
+from fleet_common.timing import SimClock
+from fleet_common.wire import Received, odometry_layout, wrench_reader
+
 from .mixer import rotor_speeds_from_wrench
 from .model import Quadrotor, initial_state
+from .model_parameters import declare_model
 from .perturbation import Perturbation
-from .ros_common import (DiagnosticsReporter, StartGate, declare_model, lean_publisher,
-                         lean_subscription, qos_for, reader_qos_for, run_node)
-from .timing import SimClock
-from .wire import Received, odometry_layout, wrench_reader
 
 MAX_ABS_INPUT = 1e4  # anything beyond is not a command but a corrupted message
 
@@ -85,15 +98,15 @@ class DynamicsNode(Node):
         self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
-        self.odom_pub = lean_publisher(self, Odometry, 'odom', qos)
+        self.odom_pub = counted_publisher(self, Odometry, 'odom', qos)
         self.odom_wire = odometry_layout(self.child_frame)  # sent pre-serialized: see wire.py
         # the planner reads one odometry in M: on its own topic the other M-1 are neither
         # delivered to it nor wake it
-        self.throttle_pub = lean_publisher(self, Odometry, 'odom_throttle', qos)
+        self.throttle_pub = counted_publisher(self, Odometry, 'odom_throttle', qos)
         self.published_states = 0  # realtime: odom_throttle carries every M-th
-        self.rotor_pub = lean_publisher(self, JointState, 'rotor_speeds', qos)
+        self.rotor_pub = counted_publisher(self, JointState, 'rotor_speeds', qos)
         self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
-        lean_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, reader_qos_for(self.mode), raw=True)
+        handlerless_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, reader_qos_for(self.mode), raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
         self.gate = StartGate(self, wait_for_start, on_open=self.on_gate_open)

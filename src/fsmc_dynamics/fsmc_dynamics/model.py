@@ -17,11 +17,12 @@ from typing import Sequence
 
 import numpy as np
 
-from .jit import kernel
-from .perturbation import Perturbation, perturbation_kernel, perturbation_tables
-from .validation import ConfigError, require_limits, require_positive
+from fleet_common.jit import kernel
+from fleet_common.state_odometry import STATE_SIZE
+from fleet_common.validation import ConfigError, require_limits, require_positive
 
-STATE_SIZE = 12
+from .perturbation import Perturbation, perturbation_kernel, perturbation_tables
+
 X, Y, Z, PHI, THETA, PSI = range(6)
 POSITION = slice(0, 3)
 ANGLES = slice(3, 6)

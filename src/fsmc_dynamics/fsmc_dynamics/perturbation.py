@@ -11,8 +11,8 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .jit import kernel
-from .validation import ConfigError, require_finite, require_non_negative, require_positive
+from fleet_common.jit import kernel
+from fleet_common.validation import ConfigError, require_finite, require_non_negative, require_positive
 
 AXES = ('x', 'y', 'z', 'phi', 'theta', 'psi')
 TERM_COLUMNS = ('axis', 'offset', 'amplitude', 'period', 'start')  # a row of a term table

@@ -26,9 +26,17 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_typestore
 
-from .frames import OdometryFields, odometry_values, state_from_odometry_numbers
-from .messages import (named_values_message, odometry_fields, odometry_message, pose_message, pose_message_numbers,
-                       stamp_ns_of, wrench_input, wrench_message)
+from .messages import (
+    named_values_message,
+    odometry_fields,
+    odometry_message,
+    pose_message,
+    pose_message_numbers,
+    stamp_ns_of,
+    wrench_input,
+    wrench_message,
+)
+from .state_odometry import OdometryFields, odometry_values, state_from_odometry_numbers
 from .timing import NS_PER_S, split_stamp
 
 _SEC_SENTINEL = 0x5A3C1E27

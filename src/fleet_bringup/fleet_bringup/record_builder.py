@@ -11,15 +11,16 @@ import time
 
 import numpy as np
 
-from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS
-from fsmc_dynamics.frames import InvalidMeasurement, odometry_values, state_from_odometry_numbers
-from fsmc_dynamics.lockstep import PER_TICK_TOPICS
-from fsmc_dynamics.messages import odometry_fields, pose_reference, stamp_ns_of, wrench_input
+from fleet_common.lockstep import PER_TICK_TOPICS
+from fleet_common.messages import odometry_fields, pose_reference, stamp_ns_of, wrench_input
+from fleet_common.state_odometry import InvalidMeasurement, odometry_values, state_from_odometry_numbers
+from fleet_common.timing import SimClock
+from fsmc_controller.law import CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS
 from fsmc_dynamics.model import STATE_SIZE
-from fsmc_dynamics.timing import SimClock
 
-from .record import RunRecord, VehicleRecord
+from .run_record import RunRecord, VehicleRecord
 from .scenario import Scenario
+
 
 class RecordBuilder:
     def __init__(self, scenario: Scenario, mode: str = 'lockstep', ticks: int | None = None,

@@ -13,7 +13,9 @@ from typing import Sequence
 import numpy as np
 
 from .jit import kernel
-from .model import STATE_SIZE
+
+# the model's state as odometry carries it: x, y, z, phi, theta, psi and their rates
+STATE_SIZE = 12
 
 QUATERNION_NORM_TOLERANCE = 1e-3
 

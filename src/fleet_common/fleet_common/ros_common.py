@@ -14,7 +14,6 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from .model import QuadrotorParams
 from .validation import ConfigError
 
 # Lockstep traffic must not lose a sample: reliable, deep enough for a planner period
@@ -71,7 +70,7 @@ class CountingPublisher:
         return self.publisher.get_subscription_count()
 
 
-def lean_publisher(node: Node, msg_type, topic: str, qos: QoSProfile) -> CountingPublisher:
+def counted_publisher(node: Node, msg_type, topic: str, qos: QoSProfile) -> CountingPublisher:
     """A counted publisher without QoS-event handlers: each handler is one more entity
     the executor rebuilds into its wait set on every wake-up (a measured hot spot)."""
     return CountingPublisher(node.create_publisher(
@@ -83,7 +82,7 @@ def log_published_counts() -> None:
     print('fleet-published ' + json.dumps(PUBLISHED, sort_keys=True), file=sys.stderr, flush=True)
 
 
-def lean_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):
+def handlerless_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):
     return node.create_subscription(msg_type, topic, callback, qos, raw=raw,
                                     event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
 
@@ -91,7 +90,7 @@ def lean_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfil
 def drop_qos_event_handlers(node: Node) -> None:
     """Remove the QoS-event handlers rclpy gives endpoints by default (a node's own
     /parameter_events publisher, say): each is a waitable an executor checks on every
-    wake-up, four per node. The fleet's endpoints have none (see ``lean_subscription``);
+    wake-up, four per node. The fleet's endpoints have none (see ``handlerless_subscription``);
     a mismatched QoS shows as an endpoint its start gate never sees matched."""
     for endpoint in (*node.publishers, *node.subscriptions):
         for handler in endpoint.event_handlers:
@@ -114,25 +113,6 @@ def with_depth(qos: QoSProfile, depth: int) -> QoSProfile:
 def reader_qos_for(mode: str) -> QoSProfile:
     """The QoS of a fleet node's per-tick readers (see LOCKSTEP_READER_QOS)."""
     return LOCKSTEP_READER_QOS if mode == 'lockstep' else REALTIME_QOS
-
-
-MODEL_PARAMETERS = {
-    'mass': 1.4, 'inertia': [0.02, 0.02, 0.04], 'gravity': 9.81, 'arm_length': 0.25,
-    'thrust_coefficient': 8.55e-6, 'drag_coefficient': 1.37e-7, 'thrust_limits': [0.0, 30.0],
-    'roll_torque_limits': [-10.0, 10.0], 'pitch_torque_limits': [-10.0, 10.0],
-    'yaw_torque_limits': [-1.0, 1.0],
-}
-
-
-def declare_model(node: Node) -> QuadrotorParams:
-    """Declare ``model.*`` parameters and build the validated model from them."""
-    values = {}
-    for name, default in MODEL_PARAMETERS.items():
-        values[name] = node.declare_parameter(f'model.{name}', default).value
-    for name, value in values.items():
-        if isinstance(value, list):
-            values[name] = tuple(float(v) for v in value)
-    return QuadrotorParams(**values)
 
 
 class DiagnosticsReporter:

@@ -16,7 +16,7 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
-from .frames import OdometryFields, euler_from_quaternion, quaternion_from_euler
+from .state_odometry import OdometryFields, euler_from_quaternion, quaternion_from_euler
 from .timing import NS_PER_S, split_stamp
 
 WORLD_FRAME = 'world'

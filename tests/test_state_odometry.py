@@ -3,8 +3,15 @@ import math
 import numpy as np
 import pytest
 
-from fsmc_dynamics.frames import (InvalidMeasurement, OdometryFields, measured_state, odometry_from_state,
-                                  quaternion_from_euler, rotation_matrix, state_from_odometry)
+from fleet_common.state_odometry import (
+    InvalidMeasurement,
+    OdometryFields,
+    measured_state,
+    odometry_from_state,
+    quaternion_from_euler,
+    rotation_matrix,
+    state_from_odometry,
+)
 
 
 def test_quaternion_matches_rotation_matrix():

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from fsmc_controller.fsmc import CONTROLLER_STATE_FIELDS
+from fsmc_controller.law import CONTROLLER_STATE_FIELDS
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""A single-threaded executor for plain (non-async) callbacks, with less work per wake-up.
+"""A single-threaded executor for plain callbacks (functions, not coroutines), with less
+work per wake-up: :class:`PlainCallbackExecutor`.
 
 rclpy's SingleThreadedExecutor wraps every callback in a Task and a coroutine and
 triggers its guard condition twice per callback, so each message costs one more pass
@@ -25,19 +26,18 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.subscription import Subscription
 from rclpy.utilities import timeout_sec_to_nsec
 
-
-EXECUTORS = ('lean', 'rclpy')
+EXECUTORS = ('plain', 'rclpy')
 
 
 def make_executor(context=None) -> Executor:
-    """The executor ``FLEET_EXECUTOR`` names: ``lean`` (default) or ``rclpy``."""
-    choice = os.environ.get('FLEET_EXECUTOR', 'lean')
+    """The executor ``FLEET_EXECUTOR`` names: ``plain`` (default) or ``rclpy``."""
+    choice = os.environ.get('FLEET_EXECUTOR', 'plain')
     if choice not in EXECUTORS:
         raise ValueError(f'FLEET_EXECUTOR: expected one of {list(EXECUTORS)}, got {choice!r}')
     if choice == 'rclpy':
         from rclpy.executors import SingleThreadedExecutor
         return SingleThreadedExecutor(context=context)
-    return LeanExecutor(context=context)
+    return PlainCallbackExecutor(context=context)
 
 
 def take_and_run(subscription) -> bool:
@@ -56,13 +56,13 @@ def take_and_run(subscription) -> bool:
         result = subscription.callback(*taken)
     if inspect.iscoroutine(result):
         result.close()
-        raise AsyncCallbackError('LeanExecutor runs plain callbacks only; use rclpy.executors.SingleThreadedExecutor '
+        raise AsyncCallbackError('PlainCallbackExecutor runs plain callbacks only; use rclpy.executors.SingleThreadedExecutor '
                                  'for coroutine callbacks')
     return True
 
 
 class BatchedSubscriptions:
-    """Subscriptions read in batches: :class:`LeanExecutor` does not wake for them, and a
+    """Subscriptions read in batches: :class:`PlainCallbackExecutor` does not wake for them, and a
     timer of ``period`` wall seconds takes every queued message and runs its callback.
     For an observer that must see every message but not at once (the run's monitor): a
     wake-up costs more than taking and reading a message. Under another executor the
@@ -106,11 +106,11 @@ def _run(coroutine_function: Optional[Callable]) -> None:
     except StopIteration:
         return
     coroutine.close()
-    raise AsyncCallbackError('LeanExecutor runs plain callbacks only; use rclpy.executors.SingleThreadedExecutor '
+    raise AsyncCallbackError('PlainCallbackExecutor runs plain callbacks only; use rclpy.executors.SingleThreadedExecutor '
                              'for coroutine callbacks')
 
 
-class LeanExecutor(Executor):
+class PlainCallbackExecutor(Executor):
     """Runs the callbacks of its nodes in the thread that calls :meth:`spin`.
 
     The entities and their handles are gathered once and kept until the nodes' entities
@@ -148,7 +148,7 @@ class LeanExecutor(Executor):
         self.spin_once(timeout_sec)
 
     def spin_until_future_complete(self, future, timeout_sec: Optional[float] = None) -> None:
-        raise NotImplementedError('LeanExecutor runs plain callbacks only; futures need SingleThreadedExecutor')
+        raise NotImplementedError('PlainCallbackExecutor runs plain callbacks only; futures need SingleThreadedExecutor')
 
     def shutdown(self, timeout_sec: Optional[float] = None) -> bool:
         done = super().shutdown(timeout_sec)  # wakes a thread blocked in wait()

@@ -16,15 +16,20 @@ from typing import Iterable
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
-from fsmc_dynamics.executor import BatchedSubscriptions
-from fsmc_dynamics.lockstep import PER_TICK_TOPICS
-from fsmc_dynamics.ros_common import (CLOCK_QOS, DIAGNOSTICS_QOS, LOCKSTEP_QOS, OBSERVER_BATCH_PERIOD, REALTIME_QOS,
-                                     lean_subscription)
+from fleet_common.executor import BatchedSubscriptions
+from fleet_common.lockstep import PER_TICK_TOPICS
+from fleet_common.ros_common import (
+    CLOCK_QOS,
+    DIAGNOSTICS_QOS,
+    LOCKSTEP_QOS,
+    OBSERVER_BATCH_PERIOD,
+    REALTIME_QOS,
+    handlerless_subscription,
+)
 
 VEHICLE_TOPICS = {'odom': 'nav_msgs/msg/Odometry', 'odom_throttle': 'nav_msgs/msg/Odometry',
                   'cmd_wrench': 'geometry_msgs/msg/WrenchStamped',
@@ -89,7 +94,7 @@ class BagRecorder:
         for topic, msgtype in self.types.items():
             qos = CLOCK_QOS if topic == '/clock' else DIAGNOSTICS_QOS if topic == '/diagnostics' else data_qos
             message_class = self._message_class(msgtype)
-            batch.add(lean_subscription(self.node, message_class, topic, lambda raw, t=topic: self.on_message(t, raw),
+            batch.add(handlerless_subscription(self.node, message_class, topic, lambda raw, t=topic: self.on_message(t, raw),
                                         qos, raw=True))
 
     @staticmethod

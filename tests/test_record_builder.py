@@ -1,12 +1,12 @@
-"""RecordBuilder bookkeeping the orchestrator acts on (fleet_bringup.collect)."""
+"""RecordBuilder bookkeeping the orchestrator acts on (fleet_bringup.record_builder)."""
 import numpy as np
 
-from fleet_bringup.collect import RecordBuilder
-from fleet_bringup.record import CONTROLLER_STATE_FIELDS
-from fsmc_controller.fsmc import CONTROLLER_STATE_MESSAGE_FIELDS
+from fleet_bringup.record_builder import RecordBuilder
+from fleet_bringup.run_record import CONTROLLER_STATE_FIELDS
 from fleet_bringup.scenario import load_scenario
-from fsmc_dynamics.frames import odometry_from_state, odometry_values
-from fsmc_dynamics.messages import odometry_message, pose_message
+from fleet_common.messages import odometry_message, pose_message
+from fleet_common.state_odometry import odometry_from_state, odometry_values
+from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
 from fsmc_dynamics.model import initial_state
 
 SCENARIO = load_scenario('paper_formation', 1.0)  # h = 2 ms, a planner tick every 10 ticks

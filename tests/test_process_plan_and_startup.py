@@ -4,11 +4,11 @@ import time
 
 import pytest
 
-from fleet_bringup import orchestrator
-from fleet_bringup.orchestrator import group_nodes, plan_processes, vehicle_cpus
+from fleet_bringup import startup
+from fleet_bringup.process_plan import group_nodes, plan_processes, vehicle_cpus
 from fleet_bringup.scenario import load_scenario
-from fsmc_dynamics import apply_cpu_affinity
-from fsmc_dynamics.validation import ConfigError
+from fleet_common.process_setup import apply_cpu_affinity
+from fleet_common.validation import ConfigError
 
 NODES = ['/uav0/dynamics', '/uav0/controller', '/uav1/dynamics', '/uav1/controller', '/uav2/dynamics',
          '/uav2/controller', '/planner']
@@ -77,10 +77,10 @@ class GraphWithPeer:
 
 @pytest.mark.parametrize('appears_after', [0.2, None])
 def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatch, capsys):
-    monkeypatch.setattr(orchestrator, 'PEER_MONITOR_WAIT', 2.0)
+    monkeypatch.setattr(startup, 'PEER_MONITOR_WAIT', 2.0)
     graph = GraphWithPeer(appears_after)
     started = time.monotonic()
-    orchestrator._wait_for_peer_monitor(graph, [], load_scenario('paper_formation', 1.0), [], {'/clock': 1}, [])
+    startup.wait_for_peer_monitor(graph, [], load_scenario('paper_formation', 1.0), [], {'/clock': 1}, [])
     waited = time.monotonic() - started
     assert graph.asked[0] == {'/clock': 1, '/uav0/odom': 1, '/uav0/cmd_wrench': 1}
     warning = capsys.readouterr().err
@@ -105,7 +105,7 @@ class MonitorsOfTwoOrchestrators:
 
     def get_node_names_and_namespaces(self):
         if self.announces_at is not None and time.monotonic() >= self.announces_at:
-            self.ready.add(f'{orchestrator.OBSERVERS_MATCHED}otherhost:42')
+            self.ready.add(f'{startup.OBSERVERS_MATCHED}otherhost:42')
         return [('fleet_monitor', '/'), ('fleet_monitor', '/'), ('planner', '/')]
 
     def create_publisher(self, msg_type, topic, qos):
@@ -120,12 +120,12 @@ class MonitorsOfTwoOrchestrators:
 
 @pytest.mark.parametrize('announces_after', [0.2, None])
 def test_only_announces_its_observers_and_waits_for_the_other_orchestrators(announces_after, monkeypatch, capsys):
-    monkeypatch.setattr(orchestrator, 'PEER_MONITOR_WAIT', 2.0)
+    monkeypatch.setattr(startup, 'PEER_MONITOR_WAIT', 2.0)
     monitor = MonitorsOfTwoOrchestrators(announces_after)
     started = time.monotonic()
-    orchestrator._wait_for_peer_observers(monitor, [])
+    startup.wait_for_peer_observers(monitor, [])
     waited = time.monotonic() - started
-    assert monitor.sent == [('/fleet/ready', f'{orchestrator.OBSERVERS_MATCHED}{os.uname().nodename}:{os.getpid()}')]
+    assert monitor.sent == [('/fleet/ready', f'{startup.OBSERVERS_MATCHED}{os.uname().nodename}:{os.getpid()}')]
     warning = capsys.readouterr().err
     if announces_after is None:
         assert waited >= 2.0 and '1 of 2 orchestrators announced their observers matched' in warning

@@ -1,0 +1,110 @@
+"""A run in flight: every child polled (a death fails the run, or restarts the node
+with ``--restart``, resumed where the fleet stopped), the lockstep's progress watched
+against ``timeouts.step``, and in-flight messages drained at the end."""
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from .node_params import params_file_text
+from .process_lifecycle import Interrupted, RunFailed, log_tail, start, write_pids
+from .process_plan import NodeProcess, RunOptions
+from .scenario import Scenario
+
+
+def check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str, str], monitor) -> None:
+    for node in nodes:
+        code = node.process.poll()
+        if code is None:
+            continue
+        if options.restart:
+            node.restarts += 1
+            extra = resume_arguments(node, monitor, options.out / 'params') if options.mode == 'lockstep' else []
+            print(f'fleet: {node.name} (pid {node.pid}) exited with {code}; restarting', file=sys.stderr, flush=True)
+            start(node, env, append=True, extra_args=extra)
+            write_pids(nodes, options.out)
+            continue
+        raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
+
+
+def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
+    """Lockstep: a restarted dynamics node carries on from the last odometry the fleet saw
+    (its tick and state), a restarted planner from the first planner tick a vehicle has
+    no reference for (:meth:`RecordBuilder.planner_resume`), so the clock resumes where it
+    stopped instead of at t = 0."""
+    extra: list[str] = []
+    for name in node.name.split(','):
+        parts = name.strip('/').split('/')
+        if parts == ['planner']:
+            resume = monitor.builder.planner_resume()
+            if resume is not None:
+                tick, states = resume
+                values: dict = {'resume_tick': int(tick)}
+                if states:
+                    values['resume_states'] = yaml.safe_dump(
+                        {v: [float(x) for x in s] for v, s in states.items()}, default_flow_style=True).strip()
+                path = params_dir / 'planner_resume.yaml'
+                path.write_text(params_file_text(name, values))
+                extra += ['--params-file', str(path)]
+            continue
+        if len(parts) != 2 or parts[1] != 'dynamics':
+            continue
+        last = monitor.builder.last_odometry(parts[0])
+        if last is None or last[0] == 0:
+            continue
+        path = params_dir / f'{parts[0]}_dynamics_resume.yaml'
+        path.write_text(params_file_text(name, {'resume_tick': int(last[0]),
+                                                'resume_state': [float(v) for v in last[1]]}))
+        extra += ['--params-file', str(path)]
+    return extra
+
+
+def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupted, env, started) -> None:
+    from tqdm import tqdm
+    total = monitor.ticks
+    h = scenario.sample_time
+    bar = tqdm(total=round(total * h, 3), unit='sim s', disable=not options.progress, file=sys.stderr,
+               bar_format='{l_bar}{bar}| {n:.2f}/{total:.2f} sim s [{elapsed}<{remaining}{postfix}]')
+    monitor.last_progress_wall = time.monotonic()
+    try:
+        while True:
+            if interrupted:
+                raise Interrupted(interrupted[0])
+            check_processes(nodes, options, env, monitor)
+            done = monitor.completed_ticks()
+            elapsed = time.monotonic() - started
+            bar.n = round(max(done, 0) * h, 3)
+            bar.set_postfix_str(f'RTF {done * h / max(elapsed, 1e-9):.2f}', refresh=True)
+            if options.mode == 'lockstep' and done >= total:
+                return
+            if options.mode == 'realtime' and elapsed >= scenario.duration:
+                return
+            stalled = time.monotonic() - monitor.last_progress_wall
+            # a restarted node needs a few seconds to start and catch up
+            limit = scenario.timeouts.step * (3.0 if options.restart else 1.0)
+            if options.mode == 'lockstep' and stalled > limit:
+                raise RunFailed(f'lockstep stalled at t = {max(done, 0) * h:.3f} s: no answer for {stalled:.1f} s '
+                                f'from {monitor.lagging()}')
+            time.sleep(0.1)
+    finally:
+        bar.close()
+
+
+def drain(monitor, recorder, quiet: float = 0.3, limit: float = 3.0) -> None:
+    """Let in-flight messages land: wait until no count changes for ``quiet`` seconds."""
+    deadline = time.monotonic() + limit
+
+    def snapshot():
+        return (sum(monitor.counts.values()), sum(recorder.counts.values()) if recorder else 0)
+
+    last, since = snapshot(), time.monotonic()
+    while time.monotonic() < deadline:
+        time.sleep(0.05)
+        now = snapshot()
+        if now != last:
+            last, since = now, time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            return

@@ -1,0 +1,177 @@
+"""Configuration of the controller: the FSMC gains per axis (Table 1 / Table 2), the PD
+gains of the position loop and everything else the controller needs besides the vehicle
+model, each validated at construction with an error naming the key and the value."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+from fleet_common.validation import ConfigError
+
+from .fractional import (
+    validate_alpha,
+)
+
+AXES = ('z', 'phi', 'theta', 'psi')
+
+
+def _gain_array(name: str, value: Any, positive: bool = True) -> np.ndarray:
+    array = np.atleast_1d(np.asarray(value, dtype=float))
+    bad = ~np.isfinite(array) | ((array <= 0.0) if positive else (array < 0.0))
+    if np.any(bad):
+        raise ConfigError(f'{name}: must be {"> 0" if positive else ">= 0"} and finite, '
+                          f'got {array[bad][0]!r}')
+    return array
+
+
+@dataclass(frozen=True)
+class FsmcGains:
+    """lambda, rho, k per axis (z, phi, theta, psi), the common order alpha and eps.
+
+    Defaults are the paper's Table 1 (alpha is swept there; 0.5 is our default). Each
+    value may be a scalar or an array with one entry per batch member.
+    """
+
+    lambda_z: Any = 7.0
+    lambda_phi: Any = 1.0
+    lambda_theta: Any = 1.0
+    lambda_psi: Any = 7.0
+    rho_z: Any = 1.0
+    rho_phi: Any = 1.0
+    rho_theta: Any = 1.0
+    rho_psi: Any = 1.0
+    k_z: Any = 10.0
+    k_phi: Any = 1.5
+    k_theta: Any = 1.5
+    k_psi: Any = 10.0
+    alpha: Any = 0.5
+    eps: float = 0.005
+
+    def __post_init__(self) -> None:
+        for item in fields(self):
+            if item.name == 'alpha':
+                validate_alpha(self.alpha)
+            else:
+                _gain_array(item.name, getattr(self, item.name))
+
+    def per_axis(self, prefix: str) -> np.ndarray:
+        """(…, 4) array of ``prefix`` gains for z, phi, theta, psi."""
+        return np.stack(np.broadcast_arrays(*(np.asarray(getattr(self, f'{prefix}_{a}'), dtype=float)
+                                              for a in AXES)), axis=-1)
+
+
+@dataclass(frozen=True)
+class PdGains:
+    """x-y PD loop gains of Eqs. 38-39 (Table 1 defaults)."""
+
+    kp_x: Any = 30.0
+    kd_x: Any = 5.0
+    kp_y: Any = 30.0
+    kd_y: Any = 5.0
+
+    def __post_init__(self) -> None:
+        for item in fields(self):
+            _gain_array(item.name, getattr(self, item.name), positive=False)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything the controller needs besides the vehicle model.
+
+    ``reference_bandwidth`` (rad/s) of the critically damped reference low-pass filters
+    for (x, y, z, psi); ``attitude_filter_bandwidth`` of the theta_d / phi_d
+    differentiator; ``max_tilt`` bounds theta_d and phi_d (rad).
+    """
+
+    sample_time: float = 0.001
+    fsmc: FsmcGains = field(default_factory=FsmcGains)
+    pd: PdGains = field(default_factory=PdGains)
+    reference_bandwidth: tuple[float, float, float, float] = (3.0, 3.0, 3.0, 3.0)
+    reference_damping: float = 1.0
+    attitude_filter_bandwidth: float = 50.0
+    attitude_filter_damping: float = 1.0
+    max_tilt: float = 0.6
+    fractional_method: str = 'oustaloup'
+    oustaloup_order: int = 5
+    oustaloup_band: tuple[float, float] = (1e-3, 1e3)
+    gl_memory: int | None = 2000
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.sample_time, (int, float)) and 0.0 < self.sample_time <= 0.1):
+            raise ConfigError(f'sample_time: must be in (0, 0.1] s, got {self.sample_time!r}')
+        if len(tuple(self.reference_bandwidth)) != 4:
+            raise ConfigError(f'reference_bandwidth: expected 4 values (x, y, z, psi), '
+                              f'got {self.reference_bandwidth!r}')
+        for i, value in enumerate(self.reference_bandwidth):
+            _gain_array(f'reference_bandwidth[{i}]', value)
+        for name in ('reference_damping', 'attitude_filter_bandwidth', 'attitude_filter_damping'):
+            _gain_array(name, getattr(self, name))
+        if not 0.0 < self.max_tilt < 1.5:
+            raise ConfigError(f'max_tilt: must be in (0, 1.5) rad, got {self.max_tilt!r}')
+        if self.fractional_method not in ('oustaloup', 'grunwald_letnikov'):
+            raise ConfigError(f"fractional_method: expected 'oustaloup' or 'grunwald_letnikov', "
+                              f'got {self.fractional_method!r}')
+
+    @classmethod
+    def from_dict(cls, spec: Mapping[str, Any] | None, where: str = 'controller') -> 'ControllerConfig':
+        """Build from a scenario/params mapping; unknown keys are refused by name."""
+        spec = dict(spec or {})
+        known = {item.name for item in fields(cls)}
+        unknown = set(spec) - known
+        if unknown:
+            raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed {sorted(known)}')
+        try:
+            if 'fsmc' in spec:
+                spec['fsmc'] = _sub(FsmcGains, spec['fsmc'], f'{where}.fsmc')
+            if 'pd' in spec:
+                spec['pd'] = _sub(PdGains, spec['pd'], f'{where}.pd')
+            for key in ('reference_bandwidth', 'oustaloup_band'):
+                if key in spec:
+                    spec[key] = tuple(spec[key])
+            return cls(**spec)
+        except ConfigError as error:
+            message = str(error)
+            raise ConfigError(message if message.startswith(where) else f'{where}.{message}') from None
+        except TypeError as error:
+            raise ConfigError(f'{where}: {error}') from None
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for item in fields(self):
+            value = getattr(self, item.name)
+            if isinstance(value, (FsmcGains, PdGains)):
+                value = {f.name: _plain(getattr(value, f.name)) for f in fields(value)}
+            elif isinstance(value, tuple):
+                value = [float(v) for v in value]
+            out[item.name] = value
+        return out
+
+    def with_gains(self, **overrides: Any) -> 'ControllerConfig':
+        """Copy with FSMC/PD gains replaced by name (``lambda_z=...``, ``kp_x=...``)."""
+        fsmc_names = {f.name for f in fields(FsmcGains)}
+        fsmc = {k: v for k, v in overrides.items() if k in fsmc_names}
+        pd = {k: v for k, v in overrides.items() if k not in fsmc_names}
+        unknown = set(pd) - {f.name for f in fields(PdGains)}
+        if unknown:
+            raise ConfigError(f'gains: unknown gene(s) {sorted(unknown)}')
+        return replace(self, fsmc=replace(self.fsmc, **fsmc), pd=replace(self.pd, **pd))
+
+
+def _plain(value: Any) -> Any:
+    array = np.asarray(value)
+    return float(array) if array.ndim == 0 else array.tolist()
+
+
+def _sub(kind, spec: Any, where: str):
+    if not isinstance(spec, Mapping):
+        raise ConfigError(f'{where}: expected a mapping, got {spec!r}')
+    known = {item.name for item in fields(kind)}
+    unknown = set(spec) - known
+    if unknown:
+        raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed {sorted(known)}')
+    try:
+        return kind(**spec)
+    except ConfigError as error:
+        raise ConfigError(f'{where}.{error}') from None
