@@ -9,7 +9,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: setup test demo bench soak clean
+.PHONY: setup check test demo bench soak clean
 
 setup: $(STAMP)
 
@@ -22,7 +22,13 @@ $(STAMP): requirements.txt $(foreach p,$(PACKAGES),$(p)/setup.py $(p)/package.xm
 	$(BIN)/python -m fleet_bringup.warmup
 	touch $(STAMP)
 
+# the fast layer: the linter, then the tests that neither start processes nor join a ROS graph
+check: setup
+	$(BIN)/ruff check src tests
+	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=300 -m "not ros"
+
 test: setup
+	$(BIN)/ruff check src tests
 	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900
 
 demo: setup

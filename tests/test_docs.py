@@ -1,7 +1,8 @@
-"""The README's pointers stay true: every function its equation table names can be
-imported, every file its layout lists exists and every module is listed, every test its
-failure table cites is defined, every file it links to is there, and every `fleet`
-command it shows parses. A rename that forgets the README fails here."""
+"""The documentation's pointers stay true: every function the equation table names can
+be imported, every file the layout lists exists and every module is listed, every test
+the failure table cites is defined, every file a document links to is there, and every
+`fleet` command the README shows parses. A rename that forgets the docs fails here; so
+does a README past 15 KB or a document that narrates how the project was built."""
 from __future__ import annotations
 
 import ast
@@ -15,14 +16,18 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 README = (REPO / 'README.md').read_text()
-PACKAGES = ('fsmc_dynamics', 'fsmc_controller', 'formation_planner', 'fleet_bringup')
+DOCS = REPO / 'docs'
+ARCHITECTURE = (DOCS / 'architecture.md').read_text()
+FAILURES = (DOCS / 'failure-behaviour.md').read_text()
+PACKAGES = ('fleet_common', 'fsmc_dynamics', 'fsmc_controller', 'formation_planner', 'fleet_bringup')
+DOCUMENTS = [REPO / 'README.md', *sorted(DOCS.glob('*.md'))]
 
 
-def section(title: str) -> str:
-    """The README's text under the heading `## title`, up to the next such heading."""
-    start = README.index(f'\n## {title}\n')
-    end = README.find('\n## ', start + 1)
-    return README[start:end if end >= 0 else None]
+def section(title: str, text: str = README) -> str:
+    """The text under the heading `## title`, up to the next such heading."""
+    start = text.index(f'\n## {title}\n')
+    end = text.find('\n## ', start + 1)
+    return text[start:end if end >= 0 else None]
 
 
 def table_rows(text: str) -> list[list[str]]:
@@ -33,7 +38,7 @@ def table_rows(text: str) -> list[list[str]]:
 
 def import_longest_module(dotted: str) -> tuple[ModuleType, list[str]] | None:
     """The deepest module of the project's packages on `dotted` (a full path, or one
-    relative to a package: `fsmc.sliding_surface`), and the names left over after it."""
+    relative to a package: `law.sliding_surface`), and the names left over after it."""
     parts = dotted.split('.')
     for prefix in ('',) + tuple(package + '.' for package in PACKAGES):
         for cut in range(len(parts), 0, -1):
@@ -72,7 +77,7 @@ def resolve(name: str, context: ModuleType | None) -> tuple[object, ModuleType |
     raise AttributeError(f'{name!r} is not in {context.__name__} nor in any of its classes')
 
 
-EQUATION_ROWS = table_rows(section('Equations and where they live'))
+EQUATION_ROWS = table_rows(section('Equations and where they live', ARCHITECTURE))
 
 
 @pytest.mark.parametrize('row', EQUATION_ROWS, ids=[row[0] for row in EQUATION_ROWS])
@@ -88,8 +93,8 @@ def test_every_function_of_the_equation_table_exists(row):
 def test_resolve_refuses_a_name_that_is_not_there():
     # the check above must be able to fail
     with pytest.raises(AttributeError):
-        resolve('fsmc.no_such_equation', None)
-    module = importlib.import_module('fsmc_controller.fsmc')
+        resolve('law.no_such_equation', None)
+    module = importlib.import_module('fsmc_controller.law')
     with pytest.raises(AttributeError):
         resolve('no_such_equation', module)
     assert resolve('sliding_surface', module)[0] is module.sliding_surface
@@ -97,7 +102,7 @@ def test_resolve_refuses_a_name_that_is_not_there():
 
 def layout_files() -> list[tuple[str, str]]:
     """Every file the layout block lists, with the folder whose line lists it."""
-    block = section('Layout').split('```')[1]
+    block = section('Packages and modules', ARCHITECTURE).split('```')[1]
     files, folder = [], ''
     for line in block.splitlines():
         first = line.split(' ', 1)[0]
@@ -119,7 +124,7 @@ def test_every_file_of_the_layout_exists():
     files = layout_files()
     assert len(files) > 30
     missing = [folder + name for folder, name in files if not listed_file_exists(folder, name)]
-    assert not missing, f'listed in the README layout, not in the repository: {missing}'
+    assert not missing, f'listed in the layout of docs/architecture.md, not in the repository: {missing}'
     assert not listed_file_exists('src/fsmc_dynamics/', 'no_such_module.py')
 
 
@@ -129,7 +134,7 @@ def test_every_module_is_in_the_layout():
                if path.name != '__init__.py' and path.parent.name == path.parents[1].name]
     assert len(modules) > 30
     unlisted = [str(path.relative_to(REPO)) for path in modules if path.name not in listed]
-    assert not unlisted, f'modules the README layout does not list: {unlisted}'
+    assert not unlisted, f'modules the layout of docs/architecture.md does not list: {unlisted}'
 
 
 def defined_tests(path: Path) -> set[str]:
@@ -139,7 +144,7 @@ def defined_tests(path: Path) -> set[str]:
 
 def test_every_test_the_failure_table_cites_is_defined():
     cited = []
-    for row in table_rows(section('Failure behaviour')):
+    for row in table_rows(FAILURES):
         cited += re.findall(r'`(test_\w+\.py)(?:::(test_\w+))?', row[-1])
     assert len(cited) > 20
     missing = []
@@ -147,14 +152,45 @@ def test_every_test_the_failure_table_cites_is_defined():
         path = REPO / 'tests' / file
         if not path.exists() or (function and function not in defined_tests(path)):
             missing.append(f'{file}::{function}' if function else file)
-    assert not missing, f'cited in the README failure table, not defined: {missing}'
+    assert not missing, f'cited in docs/failure-behaviour.md, not defined: {missing}'
 
 
-def test_every_linked_file_exists():
-    links = re.findall(r'\]\(([^)#]+)(?:#[^)]*)?\)', README)
-    assert 'docs/performance.md' in links
-    missing = [link for link in links if not link.startswith('http') and not (REPO / link).exists()]
-    assert not missing, f'linked from the README, not in the repository: {missing}'
+@pytest.mark.parametrize('document', DOCUMENTS, ids=[d.name for d in DOCUMENTS])
+def test_every_linked_file_exists(document):
+    links = re.findall(r'\]\(([^)#]+)(?:#[^)]*)?\)', document.read_text())
+    missing = [link for link in links if not link.startswith('http') and not (document.parent / link).exists()]
+    assert not missing, f'linked from {document.name}, not in the repository: {missing}'
+
+
+def test_the_readme_links_every_document_and_stays_a_five_minute_read():
+    assert len(README.encode()) <= 15_000, f'README.md is {len(README.encode())} bytes'
+    links = set(re.findall(r'\]\(([^)#]+)', README))
+    assert {f'docs/{d.name}' for d in DOCS.glob('*.md')} <= links
+
+
+# How a project narrates its own making: rounds of work, issue numbers, incidents. The
+# docs and the code say what is, in the present tense; `git log` holds the history.
+NARRATION = re.compile(r'\bsessions? \d|\bthis session\b|\(#\d+\)|\bissue #?\d|\bthe issue\b|\bused to\b|'
+                       r'\bwas seen\b|\bwere seen\b|\bseen once\b|\bfresh-clone run\b|\bround \d', re.IGNORECASE)
+
+
+def product_files() -> list[Path]:
+    files = DOCUMENTS + sorted(REPO.glob('src/*/*/*.py')) + sorted(REPO.glob('src/*/*/*/*.yaml'))
+    return files + [REPO / 'Makefile', REPO / 'ruff.toml', *sorted((REPO / 'tests').glob('*.py'))]
+
+
+def test_no_file_of_the_product_narrates_its_development():
+    found = []
+    for path in product_files():
+        if path.name == 'test_docs.py':
+            continue
+        for number, line in enumerate(path.read_text().splitlines(), 1):
+            if NARRATION.search(line):
+                found.append(f'{path.relative_to(REPO)}:{number}: {line.strip()}')
+    assert not found, 'narration (say what is, in the present tense):\n' + '\n'.join(found)
+    # the check can fail
+    assert NARRATION.search('measured in session 12') and NARRATION.search('see (#7)')
+    assert not NARRATION.search('nodes run in sessions of their own')
 
 
 def readme_fleet_commands() -> list[list[str]]:

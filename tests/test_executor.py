@@ -10,9 +10,8 @@ from rcl_interfaces.srv import GetParameters
 from rclpy.executors import SingleThreadedExecutor
 from std_msgs.msg import Int32
 
-from conftest import pid_alive
 from fleet_common.executor import BatchedSubscriptions, PlainCallbackExecutor
-from helpers import BIN, wait_until
+from helpers import BIN, pid_alive, wait_until
 
 
 @pytest.fixture
@@ -91,7 +90,7 @@ def cpu_seconds(pid: int) -> float:
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM])
 def test_a_node_process_idles_and_stops_on_a_signal(sig, ros_env, processes):
-    """The EventsExecutor was seen to ignore SIGTERM and spin at full CPU: this one does neither."""
+    """rclpy's EventsExecutor ignores SIGTERM and spins at full CPU on these hosts: this one does neither."""
     process = processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-p', 'wait_for_start:=true'], ros_env)
     deadline = time.monotonic() + 60
     lines = []

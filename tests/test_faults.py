@@ -3,8 +3,7 @@ import json
 import signal
 import time
 
-from conftest import pid_alive
-from helpers import BIN, signal_and_time_the_stop
+from helpers import BIN, pid_alive, signal_and_time_the_stop
 
 
 def test_sigterm_stops_the_run_with_143(tmp_path, ros_env, processes):

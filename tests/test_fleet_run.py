@@ -10,12 +10,11 @@ import pytest
 import yaml
 from nav_msgs.msg import Odometry
 
-from conftest import pid_alive
 from fleet_bringup.offline import simulate
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fleet_common.ros_common import REALTIME_QOS
-from helpers import BIN, RosProbe, fleet, metrics, wait_until
+from helpers import BIN, RosProbe, fleet, metrics, pid_alive, wait_until
 
 
 def run_pids(out):
@@ -136,7 +135,7 @@ def test_bad_scenario_refused_before_anything_starts(tmp_path, ros_env, processe
     bad = write_variant(tmp_path, 'paper_formation', {'controller.fsmc.alpha': 1.3})
     code, out = fleet(['run', bad, '--out', tmp_path / 'run'], ros_env, processes)
     assert code == 2
-    assert 'controller.fsmc.alpha' in out and '1.3' in out
+    assert 'controller.fsmc.alpha: must be in (0, 1), got 1.3' in out, out
     assert not (tmp_path / 'run').exists()
 
 

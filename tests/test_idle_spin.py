@@ -8,9 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from conftest import pid_alive
 from fleet_bringup import idle_spin
-from helpers import wait_until
+from helpers import pid_alive, wait_until
 
 CPU = sorted(os.sched_getaffinity(0))[-1]
 

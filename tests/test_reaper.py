@@ -2,7 +2,7 @@
 import os
 import time
 
-from conftest import Processes, pid_alive
+from helpers import Processes, pid_alive
 
 
 def test_reaper_ends_and_reports_processes_left_behind():

@@ -125,7 +125,7 @@ def test_record_from_a_running_graph(recorded, tmp_path, ros_env, processes):
 
 
 def test_ctrl_c_finalizes_the_bag_and_reaps_every_node(tmp_path, ros_env, processes):
-    from conftest import pid_alive
+    from helpers import pid_alive
     out = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
                                '--record'], ros_env)

@@ -53,27 +53,29 @@ def mutate(path, value):
     return spec
 
 
-@pytest.mark.parametrize('path, value, fragment', [
-    (('vehicle_model', 'mass'), 0, 'vehicle_model.mass'),
-    (('vehicle_model', 'mass'), 'heavy', 'vehicle_model.mass'),
-    (('controller', 'fsmc', 'alpha'), 1.5, 'controller.fsmc.alpha'),
+@pytest.mark.parametrize('path, value, message', [
+    (('vehicle_model', 'mass'), 0, 'vehicle_model.mass: must be > 0, got 0.0'),
+    (('vehicle_model', 'mass'), 'heavy', "vehicle_model.mass: expected a number, got 'heavy'"),
+    (('controller', 'fsmc', 'alpha'), 1.5, 'controller.fsmc.alpha: must be in (0, 1), got 1.5'),
+    (('controller', 'pd', 'kp_x'), -3.0, 'controller.pd.kp_x: must be >= 0 and finite, got -3.0'),
     (('vehicles', 0, 'role'), 'follower', 'exactly one vehicle must have role leader'),
     (('vehicles', 1, 'name'), 'uav2', 'duplicate vehicle name'),
     (('vehicles', 1, 'name'), 'uav-1', 'vehicles[1].name'),
     (('formation', 'spacing'), 2.0, 'formation.spacing'),
-    (('formation', 'radius'), -1.0, 'formation.radius'),
-    (('formation', 'radious'), 1.0, 'radious'),
+    (('formation', 'radius'), -1.0, 'formation.radius: must be > 0, got -1.0'),
+    (('formation', 'radious'), 1.0, "formation: unknown key(s) ['radious'], allowed ['damping', 'heading_weight',"),
     (('sample_tim',), 0.001, 'sample_tim'),
-    (('duration',), -5, 'duration'),
-    (('planner_period',), 0.0213, 'planner_period'),
+    (('duration',), -5, 'duration: must be > 0, got -5.0'),
+    (('planner_period',), 0.0213, 'planner_period: must be a whole multiple of sample_time 0.002, got 0.0213'),
     (('mission',), KeyError, 'mission'),
-    (('vehicles', 0, 'initial_position'), [0, 0], 'vehicles[0].initial_position'),
-    (('vehicles', 2, 'perturbation'), {'x': {'offset': 'a'}}, 'vehicles[2].perturbation.x.offset'),
+    (('vehicles', 0, 'initial_position'), [0, 0], 'vehicles[0].initial_position: expected 3 numbers, got [0, 0]'),
+    (('vehicles', 2, 'perturbation'), {'x': {'offset': 'a'}},
+     "vehicles[2].perturbation.x.offset: expected a number, got 'a'"),
 ])
-def test_bad_values_are_refused_naming_key_and_value(path, value, fragment):
+def test_bad_values_are_refused_naming_key_value_and_allowed_range(path, value, message):
     with pytest.raises(ConfigError) as error:
         parse_scenario(mutate(path, value))
-    assert fragment in str(error.value)
+    assert message in str(error.value)
 
 
 def test_unknown_scenario_name_lists_shipped():

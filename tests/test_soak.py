@@ -13,10 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from conftest import pid_alive
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario
-from helpers import BIN, bag_counts, published_counts
+from helpers import BIN, bag_counts, pid_alive, published_counts
 
 SOAK_SECONDS = float(os.environ.get('FLEET_SOAK_SECONDS', '30'))
 RSS_GROWTH_LIMIT_MB = 20.0

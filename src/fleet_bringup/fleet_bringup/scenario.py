@@ -14,7 +14,7 @@ from typing import Any, Mapping
 import yaml
 
 from fleet_common.timing import SimClock
-from fleet_common.validation import ConfigError, require_finite, require_positive, require_vector
+from fleet_common.validation import ConfigError, dataclass_from, require_finite, require_mapping, require_positive, require_vector
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import FormationParams
 from fsmc_controller.config import ControllerConfig
@@ -27,9 +27,7 @@ TOP_LEVEL_KEYS = {'name', 'description', 'duration', 'sample_time', 'planner_per
                   'vehicle_model', 'controller', 'vehicles', 'mission', 'formation', 'timeouts',
                   'sweep_defaults'}
 VEHICLE_KEYS = {'name', 'role', 'initial_position', 'initial_yaw', 'perturbation'}
-FORMATION_KEYS = {'radius', 'spacing', 'sensing_range', 'k_a', 'k_r', 'damping', 'max_speed',
-                  'max_acceleration', 'heading_weight', 'plane'}
-TIMEOUT_KEYS = {'step', 'startup', 'stale_odometry', 'command'}
+FORMATION_KEYS = {item.name for item in fields(FormationParams)}
 
 
 @dataclass(frozen=True)
@@ -155,29 +153,8 @@ def set_dotted(spec: dict[str, Any], key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def _check_keys(where: str, mapping: Any, allowed: set[str]) -> Mapping[str, Any]:
-    if not isinstance(mapping, Mapping):
-        raise ConfigError(f'{where}: expected a mapping, got {mapping!r}')
-    unknown = set(mapping) - allowed
-    if unknown:
-        raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed {sorted(allowed)}')
-    return mapping
-
-
-def _dataclass_from(kind, where: str, spec: Any):
-    allowed = {item.name for item in fields(kind)}
-    spec = dict(_check_keys(where, spec or {}, allowed))
-    for key, value in spec.items():
-        if isinstance(value, list):
-            spec[key] = tuple(value)
-    try:
-        return kind(**spec)
-    except ConfigError as error:
-        raise ConfigError(f'{where}.{error}') from None
-
-
 def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
-    _check_keys('scenario', spec, TOP_LEVEL_KEYS)
+    require_mapping('scenario', spec, TOP_LEVEL_KEYS)
     name = spec.get('name', 'scenario')
     if not isinstance(name, str) or not name:
         raise ConfigError(f'name: expected a non-empty string, got {name!r}')
@@ -185,11 +162,11 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
     sample_time = require_positive('sample_time', spec.get('sample_time', 0.001))
     planner_period = require_positive('planner_period', spec.get('planner_period', sample_time))
     clock = SimClock.from_seconds(sample_time, planner_period)
-    model = _dataclass_from(QuadrotorParams, 'vehicle_model', spec.get('vehicle_model'))
+    model = dataclass_from(QuadrotorParams, 'vehicle_model', spec.get('vehicle_model'))
     controller_spec = dict(spec.get('controller') or {})
     controller_spec['sample_time'] = sample_time
     controller = ControllerConfig.from_dict(controller_spec)
-    timeouts = _dataclass_from(Timeouts, 'timeouts', spec.get('timeouts'))
+    timeouts = dataclass_from(Timeouts, 'timeouts', spec.get('timeouts'))
     for item in fields(Timeouts):
         require_positive(f'timeouts.{item.name}', getattr(timeouts, item.name))
 
@@ -199,7 +176,7 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
     vehicles = []
     for i, item in enumerate(raw_vehicles):
         where = f'vehicles[{i}]'
-        _check_keys(where, item, VEHICLE_KEYS)
+        require_mapping(where, item, VEHICLE_KEYS)
         vehicle_name = item.get('name')
         if not isinstance(vehicle_name, str) or not NAME_PATTERN.match(vehicle_name):
             raise ConfigError(f'{where}.name: expected a ROS name ([A-Za-z][A-Za-z0-9_]*), got {vehicle_name!r}')
@@ -227,7 +204,7 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
     followers = [v for v in vehicles if v.role == 'follower']
     formation = None
     if followers:
-        formation_spec = dict(_check_keys('formation', spec.get('formation'), FORMATION_KEYS))
+        formation_spec = dict(require_mapping('formation', spec.get('formation'), FORMATION_KEYS))
         try:
             formation = FormationParams.from_counts(len(followers), **formation_spec)
         except ConfigError as error:
@@ -236,7 +213,7 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
         except TypeError as error:
             raise ConfigError(f'formation: {error}') from None
     elif spec.get('formation') is not None:
-        _check_keys('formation', spec.get('formation'), FORMATION_KEYS)
+        require_mapping('formation', spec.get('formation'), FORMATION_KEYS)
 
     return Scenario(name=name, description=str(spec.get('description', '')), duration=duration,
                     clock=clock, model=model, controller=controller, vehicles=tuple(vehicles),

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from fleet_common.validation import ConfigError
+from fleet_common.validation import ConfigError, require_mapping
 from fsmc_controller import ga
 from fsmc_controller.config import FsmcGains
 from fsmc_controller.fsmc import FsmcController
@@ -94,10 +94,7 @@ def load_tuning(path: str | None) -> tuple[dict[str, tuple[float, float]], dict[
     """Genes with bounds and fixed gains; the paper's 13 genes and k = (2, 5, 5, 10) by default."""
     if path is None:
         return dict(ga.PAPER_GENES), dict(ga.PAPER_FIXED)
-    spec = yaml.safe_load(Path(path).read_text()) or {}
-    unknown = set(spec) - {'genes', 'fixed'}
-    if unknown:
-        raise ConfigError(f'tuning: unknown key(s) {sorted(unknown)}, allowed [fixed, genes]')
+    spec = require_mapping('tuning', yaml.safe_load(Path(path).read_text()) or {}, ('genes', 'fixed'))
     genes = {}
     for name, bounds in (spec.get('genes') or {}).items():
         if name not in FSMC_GENES | {'kp_x', 'kd_x', 'kp_y', 'kd_y'}:

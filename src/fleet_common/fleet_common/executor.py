@@ -8,8 +8,8 @@ nodes' entities and runs every ready callback from it directly, with rclpy's own
 functions. Shutdown is rclpy's: SIGINT/SIGTERM trigger the signal guard condition and
 shut the context down, which ends ``spin``.
 
-rclpy's experimental EventsExecutor would be faster still, but was seen here to
-ignore SIGTERM and spin at full CPU. ``FLEET_EXECUTOR=rclpy`` selects rclpy's
+rclpy's experimental EventsExecutor would be faster still, but on this project's hosts it
+ignores SIGTERM and spins at full CPU. ``FLEET_EXECUTOR=rclpy`` selects rclpy's
 SingleThreadedExecutor instead (the baseline of ``make bench``).
 """
 from __future__ import annotations

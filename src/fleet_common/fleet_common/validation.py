@@ -2,7 +2,10 @@
 from __future__ import annotations
 
 import math
-from typing import Iterable
+from dataclasses import fields
+from typing import Any, Iterable, Mapping, TypeVar
+
+T = TypeVar('T')
 
 
 class ConfigError(ValueError):
@@ -57,3 +60,30 @@ def require_vector(name: str, value: Iterable[float], length: int) -> tuple[floa
     if len(values) != length:
         raise ConfigError(f'{name}: expected {length} numbers, got {list(values)!r}')
     return tuple(require_finite(f'{name}[{i}]', v) for i, v in enumerate(values))
+
+
+def require_mapping(where: str, value: Any, allowed: Iterable[str]) -> Mapping[str, Any]:
+    """``value`` as a mapping whose keys all are in ``allowed``; otherwise an error that
+    names the place, the unknown keys and the allowed ones."""
+    if not isinstance(value, Mapping):
+        raise ConfigError(f'{where}: expected a mapping, got {value!r}')
+    allowed = set(allowed)
+    unknown = set(value) - allowed
+    if unknown:
+        raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed {sorted(allowed)}')
+    return value
+
+
+def dataclass_from(kind: type[T], where: str, spec: Mapping[str, Any] | None) -> T:
+    """An instance of the dataclass ``kind`` from a scenario or params mapping: unknown
+    keys refused by name, lists passed as tuples, and a validation error of the
+    dataclass prefixed with ``where`` (``vehicle_model.mass: ...``)."""
+    values = {key: tuple(value) if isinstance(value, list) else value
+              for key, value in require_mapping(where, spec or {}, (item.name for item in fields(kind))).items()}
+    try:
+        return kind(**values)
+    except ConfigError as error:
+        message = str(error)
+        raise ConfigError(message if message.startswith(f'{where}.') else f'{where}.{message}') from None
+    except TypeError as error:  # a value of the wrong kind for the dataclass
+        raise ConfigError(f'{where}: {error}') from None

@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from fleet_common.jit import kernel
-from fleet_common.validation import ConfigError, require_finite, require_non_negative, require_vector
+from fleet_common.validation import ConfigError, require_finite, require_mapping, require_non_negative, require_vector
 
 AXES = ('x', 'y', 'z', 'psi')
 
@@ -80,22 +80,14 @@ class LeaderMission:
 
     @classmethod
     def from_dict(cls, spec: Mapping[str, Any], where: str = 'mission') -> 'LeaderMission':
-        if not isinstance(spec, Mapping):
-            raise ConfigError(f'{where}: expected a mapping, got {spec!r}')
-        unknown = set(spec) - {'waypoints', 'sines'}
-        if unknown:
-            raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed [sines, waypoints]')
+        require_mapping(where, spec, ('waypoints', 'sines'))
         waypoints = []
         raw_waypoints = spec.get('waypoints')
         if not isinstance(raw_waypoints, list) or not raw_waypoints:
             raise ConfigError(f'{where}.waypoints: expected a non-empty list, got {raw_waypoints!r}')
         for i, item in enumerate(raw_waypoints):
             key = f'{where}.waypoints[{i}]'
-            if not isinstance(item, Mapping):
-                raise ConfigError(f'{key}: expected a mapping, got {item!r}')
-            unknown = set(item) - {'time', 'position', 'yaw'}
-            if unknown:
-                raise ConfigError(f'{key}: unknown key(s) {sorted(unknown)}, allowed [position, time, yaw]')
+            require_mapping(key, item, ('time', 'position', 'yaw'))
             if 'time' not in item or 'position' not in item:
                 raise ConfigError(f'{key}: needs time and position')
             waypoints.append(Waypoint(require_non_negative(f'{key}.time', item['time']),
@@ -104,11 +96,7 @@ class LeaderMission:
         sines = []
         for i, item in enumerate(spec.get('sines') or []):
             key = f'{where}.sines[{i}]'
-            if not isinstance(item, Mapping):
-                raise ConfigError(f'{key}: expected a mapping, got {item!r}')
-            unknown = set(item) - {'axis', 'amplitude', 'omega', 'start'}
-            if unknown:
-                raise ConfigError(f'{key}: unknown key(s) {sorted(unknown)}')
+            require_mapping(key, item, ('axis', 'amplitude', 'omega', 'start'))
             if item.get('axis') not in AXES:
                 raise ConfigError(f'{key}.axis: expected one of {list(AXES)}, got {item.get("axis")!r}')
             sines.append(SineTerm(item['axis'], require_finite(f'{key}.amplitude', item.get('amplitude', 0.0)),

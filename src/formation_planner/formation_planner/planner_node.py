@@ -19,6 +19,7 @@ prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any
 
 import math
 import time
+from dataclasses import MISSING, fields
 
 import numpy as np
 import yaml
@@ -53,9 +54,9 @@ from .fleet_planner import FleetPlanner
 from .mission import LeaderMission
 from .potential_field import FormationParams
 
-FORMATION_DEFAULTS = {'radius': 1.5, 'spacing': 0.0, 'sensing_range': 10.0, 'k_a': 0.5, 'k_r': 0.5,
-                      'damping': 1.4, 'max_speed': 1.0, 'max_acceleration': 1.0, 'heading_weight': 1.0,
-                      'plane': '3d'}
+# the paper's R; spacing 0 means "from R by Eq. 47"; the rest are FormationParams' own
+FORMATION_DEFAULTS = {'radius': 1.5, 'spacing': 0.0,
+                      **{item.name: item.default for item in fields(FormationParams) if item.default is not MISSING}}
 
 
 class PlannerNode(Node):

@@ -8,7 +8,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from fleet_common.validation import ConfigError
+from fleet_common.validation import ConfigError, dataclass_from, require_mapping
 
 from .fractional import (
     validate_alpha,
@@ -22,7 +22,7 @@ def _gain_array(name: str, value: Any, positive: bool = True) -> np.ndarray:
     bad = ~np.isfinite(array) | ((array <= 0.0) if positive else (array < 0.0))
     if np.any(bad):
         raise ConfigError(f'{name}: must be {"> 0" if positive else ">= 0"} and finite, '
-                          f'got {array[bad][0]!r}')
+                          f'got {float(array[bad][0])!r}')
     return array
 
 
@@ -117,25 +117,12 @@ class ControllerConfig:
     @classmethod
     def from_dict(cls, spec: Mapping[str, Any] | None, where: str = 'controller') -> 'ControllerConfig':
         """Build from a scenario/params mapping; unknown keys are refused by name."""
-        spec = dict(spec or {})
-        known = {item.name for item in fields(cls)}
-        unknown = set(spec) - known
-        if unknown:
-            raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed {sorted(known)}')
-        try:
-            if 'fsmc' in spec:
-                spec['fsmc'] = _sub(FsmcGains, spec['fsmc'], f'{where}.fsmc')
-            if 'pd' in spec:
-                spec['pd'] = _sub(PdGains, spec['pd'], f'{where}.pd')
-            for key in ('reference_bandwidth', 'oustaloup_band'):
-                if key in spec:
-                    spec[key] = tuple(spec[key])
-            return cls(**spec)
-        except ConfigError as error:
-            message = str(error)
-            raise ConfigError(message if message.startswith(where) else f'{where}.{message}') from None
-        except TypeError as error:
-            raise ConfigError(f'{where}: {error}') from None
+        spec = dict(require_mapping(where, spec or {}, (item.name for item in fields(cls))))
+        if 'fsmc' in spec:
+            spec['fsmc'] = dataclass_from(FsmcGains, f'{where}.fsmc', spec['fsmc'])
+        if 'pd' in spec:
+            spec['pd'] = dataclass_from(PdGains, f'{where}.pd', spec['pd'])
+        return dataclass_from(cls, where, spec)
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -162,16 +149,3 @@ class ControllerConfig:
 def _plain(value: Any) -> Any:
     array = np.asarray(value)
     return float(array) if array.ndim == 0 else array.tolist()
-
-
-def _sub(kind, spec: Any, where: str):
-    if not isinstance(spec, Mapping):
-        raise ConfigError(f'{where}: expected a mapping, got {spec!r}')
-    known = {item.name for item in fields(kind)}
-    unknown = set(spec) - known
-    if unknown:
-        raise ConfigError(f'{where}: unknown key(s) {sorted(unknown)}, allowed {sorted(known)}')
-    try:
-        return kind(**spec)
-    except ConfigError as error:
-        raise ConfigError(f'{where}.{error}') from None

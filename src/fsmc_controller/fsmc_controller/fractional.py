@@ -32,7 +32,7 @@ def validate_alpha(alpha: float | np.ndarray, name: str = 'alpha') -> np.ndarray
     values = np.atleast_1d(np.asarray(alpha, dtype=float))
     bad = ~np.isfinite(values) | (values <= 0.0) | (values >= 1.0)
     if np.any(bad):
-        raise ConfigError(f'{name}: must be in (0, 1), got {values[bad][0]!r}')
+        raise ConfigError(f'{name}: must be in (0, 1), got {float(values[bad][0])!r}')
     return values
 
 

@@ -12,7 +12,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from fleet_common.jit import kernel
-from fleet_common.validation import ConfigError, require_finite, require_non_negative, require_positive
+from fleet_common.validation import ConfigError, dataclass_from, require_finite, require_non_negative, require_positive
 
 AXES = ('x', 'y', 'z', 'phi', 'theta', 'psi')
 TERM_COLUMNS = ('axis', 'offset', 'amplitude', 'period', 'start')  # a row of a term table
@@ -97,7 +97,6 @@ class Perturbation:
         if not isinstance(spec, Mapping):
             raise ConfigError(f'{where}: expected a mapping of axis -> term, got {spec!r}')
         terms: dict[str, tuple[PerturbationTerm, ...]] = {}
-        allowed = {'offset', 'amplitude', 'period', 'start'}
         for axis, value in spec.items():
             if axis not in AXES:
                 raise ConfigError(f'{where}.{axis}: unknown axis, expected one of {list(AXES)}')
@@ -105,15 +104,7 @@ class Perturbation:
             built = []
             for i, item in enumerate(items):
                 key = f'{where}.{axis}' + (f'[{i}]' if isinstance(value, list) else '')
-                if not isinstance(item, Mapping):
-                    raise ConfigError(f'{key}: expected a mapping, got {item!r}')
-                unknown = set(item) - allowed
-                if unknown:
-                    raise ConfigError(f'{key}: unknown key(s) {sorted(unknown)}, allowed {sorted(allowed)}')
-                try:
-                    built.append(PerturbationTerm(**item))
-                except ConfigError as error:
-                    raise ConfigError(f'{key}.{error}') from None
+                built.append(dataclass_from(PerturbationTerm, key, item))
             terms[axis] = tuple(built)
         return cls(terms)
 
