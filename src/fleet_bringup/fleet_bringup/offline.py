@@ -13,6 +13,7 @@ message; step 2 is the planner's Python, once per planner period.
 from __future__ import annotations
 
 import time
+from collections import namedtuple
 from typing import Callable
 
 import numpy as np
@@ -21,10 +22,10 @@ from fleet_common.jit import kernel
 from fleet_common.state_odometry import measured_state_into
 from fleet_common.timing import SimClock
 from formation_planner.fleet_planner import FleetPlanner
-from fsmc_controller.batch_kernel import CONTROLLER_SCRATCH, controller_member_step
+from fsmc_controller.batch_kernel import controller_member_step, make_step_scratch
 from fsmc_controller.fsmc import FsmcController
 from fsmc_controller.law import CONTROLLER_STATE_FIELDS
-from fsmc_dynamics.model import RK4_SCRATCH_ROWS, Quadrotor, initial_state, model_constants, rk4_kernel
+from fsmc_dynamics.model import RK4_SCRATCH_ROWS, Quadrotor, initial_state, rk4_kernel
 
 from .metrics import left_the_envelope
 from .run_record import RunRecord, VehicleRecord
@@ -55,27 +56,31 @@ def tick_times(clock: SimClock, ticks: int) -> np.ndarray:
     return (np.arange(ticks, dtype=np.int64) * clock.sample_time_ns) / 1e9
 
 
+RecordArrays = namedtuple('RecordArrays', 'state command controller')
+RecordArrays.__doc__ = """Per member and tick (B, ticks, ...): the measured state (12), the command
+(4) and the ``CONTROLLER_STATE_FIELDS`` row; empty (B, 0, ...) arrays record nothing."""
+
+
 @kernel
-def simulate_ticks(times, first, stop, h, states, terms, substeps, constants, low, high, references, measure,
-                   park, starts, diverged, iae, record_state, record_command, record_controller,
-                   initialised, ref_value, ref_rate, ref_ad, ref_bd, ref_bandwidth, ref_damping, att_value, att_rate,
-                   att_ad, att_bd, att_bandwidth, att_damping, lam, rho, k, kp, kd, eps, max_tilt, model, u_low,
-                   u_high, safe, method, frac_a, frac_b, frac_c, frac_d, frac_e, frac_f):
-    """Ticks [first, stop) of a batch of closed loops; member b at tick k flies
-    ``references[b % len(references), k]`` (one row serves a batch of GA candidates).
+def simulate_ticks(times, first, stop, h, fleet, references, measure, park, starts, diverged, iae, records,
+                   controller):
+    """Ticks [first, stop) of a batch of closed loops: the vehicles ``fleet`` (a
+    ``ModelArrays``) flown by ``controller`` (a ``ControllerArrays``); member b at tick k
+    flies ``references[b % len(references), k]`` (one row serves a batch of GA candidates).
 
     ``measure``: controllers see the odometry round trip of the state (as in the
     distributed run). ``iae`` accumulates h (|e_x| + |e_y| + |e_z|) (Eq. 12). With
     ``park`` a member that has left the track for good (``metrics.left_the_envelope``)
-    is flagged in ``diverged`` and parked at its start state. Records are written when
-    ``record_state`` has room for the ticks (pass empty arrays to skip them).
+    is flagged in ``diverged`` and parked at its start state (``starts``). ``records``
+    (``RecordArrays``) are written when they have room for the ticks.
     """
+    states = fleet.state
     batch = states.shape[0]
     measured, numbers = np.empty((batch, 12)), np.empty(13)
-    commands, diag = np.empty((batch, 4)), np.empty((batch, record_controller.shape[2]))
+    commands, diag = np.empty((batch, 4)), np.empty((batch, records.controller.shape[2]))
     applied, held = np.empty(4), np.empty((batch, 4))
-    scratch, work = np.empty((RK4_SCRATCH_ROWS, 12)), np.empty(CONTROLLER_SCRATCH)
-    record = record_state.shape[1] >= stop
+    rk4_scratch, scratch = np.empty((RK4_SCRATCH_ROWS, 12)), make_step_scratch()
+    record = records.state.shape[1] >= stop
     for tick in range(first, stop):
         t = times[tick]
         for b in range(batch):
@@ -84,18 +89,15 @@ def simulate_ticks(times, first, stop, h, states, terms, substeps, constants, lo
                 measured_state_into(states[b], numbers, measured[b])
             else:
                 measured[b, :] = states[b]
-            controller_member_step(b, measured, held, initialised, ref_value, ref_rate, ref_ad, ref_bd,
-                                   ref_bandwidth, ref_damping, att_value, att_rate, att_ad, att_bd, att_bandwidth,
-                                   att_damping, lam, rho, k, kp, kd, eps, max_tilt, model, u_low, u_high, safe,
-                                   method, frac_a, frac_b, frac_c, frac_d, frac_e, frac_f, commands, diag, work)
+            controller_member_step(b, measured, held, controller, commands, diag, scratch)
             iae[b] += h * (abs(diag[b, 0]) + abs(diag[b, 1]) + abs(diag[b, 2]))
             if record:
-                record_state[b, tick] = measured[b]
-                record_command[b, tick] = commands[b]
-                record_controller[b, tick] = diag[b]
+                records.state[b, tick] = measured[b]
+                records.command[b, tick] = commands[b]
+                records.controller[b, tick] = diag[b]
             for j in range(4):
-                applied[j] = min(max(commands[b, j], low[j]), high[j])
-            rk4_kernel(states[b], applied, terms[b], t, h, substeps, constants, scratch)
+                applied[j] = min(max(commands[b, j], fleet.low[j]), fleet.high[j])
+            rk4_kernel(states[b], applied, fleet.terms[b], t, h, fleet.substeps, fleet.constants, rk4_scratch)
             if park and left_the_envelope(states[b], diag[b]):
                 diverged[b] = True
                 states[b, :] = starts[b]
@@ -106,19 +108,16 @@ def run_ticks(fleet: Quadrotor, controller: FsmcController, times: np.ndarray, h
               measure: bool = True, park: bool = False, starts: np.ndarray | None = None,
               diverged: np.ndarray | None = None) -> None:
     """:func:`simulate_ticks` on a fleet and its batched controller (their arrays move on);
-    ``references`` is (B or 1, ticks, 4)."""
+    ``references`` is (B or 1, ticks, 4); ``records`` (state, command, controller) arrays."""
     batch = fleet.state.shape[0]
     if records is None:
         records = (np.empty((batch, 0, 12)), np.empty((batch, 0, 4)),
                    np.empty((batch, 0, len(CONTROLLER_STATE_FIELDS))))
     controller.reserve(stop - first)
-    low, high = fleet.params.input_limits
-    simulate_ticks(times, first, stop, h, fleet.state,
-                   fleet.terms, fleet.substeps, model_constants(fleet.params), low, high,
-                   references, measure, park,
+    simulate_ticks(times, first, stop, h, fleet.kernel_arrays(), references, measure, park,
                    fleet.state.copy() if starts is None else starts,
-                   np.zeros(batch, dtype=bool) if diverged is None else diverged, iae, *records,
-                   *controller.kernel_arguments())
+                   np.zeros(batch, dtype=bool) if diverged is None else diverged, iae, RecordArrays(*records),
+                   controller.kernel_arguments())
 
 
 def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = None) -> RunRecord:

@@ -14,11 +14,20 @@ The equations are in :mod:`fsmc_controller.law`, the configuration in
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from fsmc_dynamics.model import QuadrotorParams, model_constants
 
-from .batch_kernel import controller_step_kernel
+from .batch_kernel import (
+    ControllerArrays,
+    FilterArrays,
+    FractionalArrays,
+    GainArrays,
+    LimitArrays,
+    controller_step_kernel,
+    make_step_scratch,
+)
 from .config import ControllerConfig
 from .filters import SecondOrderFilter
 from .fractional import (
@@ -26,7 +35,7 @@ from .fractional import (
     OUSTALOUP,
     make_fractional_derivative,
 )
-from .law import CONTROLLER_STATE_FIELDS, DIAGNOSTIC_FIELDS, SAFE_MODE_COLUMN, SATURATED_START, WORK_SIZE, law_inputs, law_outputs
+from .law import CONTROLLER_STATE_FIELDS, DIAGNOSTIC_FIELDS, SAFE_MODE_COLUMN, SATURATED_START, law_inputs, law_outputs
 
 
 def diagnostics_dict(rows: np.ndarray) -> dict[str, np.ndarray]:
@@ -82,42 +91,59 @@ class FsmcController:
         self.initialised = np.zeros(batch, dtype=bool)
         self._kernel_key: tuple = ()
         self._kernel_args: tuple = ()
+        self._compiled_step = None  # controller_step_kernel for these argument types
         self._constants = model_constants(params)
         self._u_low, self._u_high = params.input_limits
         self._safe = params.safe_input
         self.last_diagnostics = np.zeros((batch, len(CONTROLLER_STATE_FIELDS)))
 
-    def kernel_arguments(self) -> tuple:
-        """Everything :func:`controller_member_step` needs after (b, states, references);
-        built again only when one of the state arrays was replaced (it costs as much as
-        the control law)."""
+    def kernel_arguments(self) -> ControllerArrays:
+        """The ``ControllerArrays`` the compiled step works on (views of this controller's
+        arrays, which move on in place); built again only when one of the state arrays was
+        replaced (it costs as much as the control law)."""
         ref = self.reference_filter.kernel_arrays()
         att = self.attitude_filter.kernel_arrays()
         fractional = self.fractional.kernel_arrays()
         key = tuple(map(id, (*ref, *att, *fractional, self.initialised)))
         if key != self._kernel_key:
             self._kernel_key, self._kernel_args = key, self._build_kernel_arguments(ref, att)
+            self._compiled_step = None
         return self._kernel_args
 
-    def _build_kernel_arguments(self, ref: tuple, att: tuple) -> tuple:
+    def _run_step_kernel(self, states: np.ndarray, references: np.ndarray, commands: np.ndarray) -> None:
+        """``controller_step_kernel`` on this controller's arrays. The compiled function is
+        looked up once per argument types and called directly: numba's dispatcher types a
+        nested namedtuple in Python on every call, which costs as much as the step itself
+        (a controller node's step 11 us -> 21 us; ``make bench`` and tests/test_fsmc.py
+        guard it). ``states``, ``references`` and ``commands`` are C-contiguous float64 (B, n)."""
+        arrays = self.kernel_arguments()
+        if self._compiled_step is None:
+            types = tuple(numba.typeof(a) for a in (states, references, arrays, commands, self.last_diagnostics))
+            self._compiled_step = controller_step_kernel.compile(types)
+        self._compiled_step(states, references, arrays, commands, self.last_diagnostics)
+
+    def _build_kernel_arguments(self, ref: tuple, att: tuple) -> ControllerArrays:
         batch = self.batch
         by_member = [(batch, 4), (batch, 4), (batch, 4, 2, 2), (batch, 4, 2), (batch, 4), (batch, 4)]
-        ref = [array.reshape(shape) for array, shape in zip(ref, by_member)]
-        att = [array.reshape((batch, 2) + shape[2:]) for array, shape in zip(att, by_member)]
-        unused = np.zeros((batch, 8, 1))
+        reference = FilterArrays(*(array.reshape(shape) for array, shape in zip(ref, by_member)))
+        attitude = FilterArrays(*(array.reshape((batch, 2) + shape[2:]) for array, shape in zip(att, by_member)))
+        unused, unused_scalars = np.zeros((batch, 8, 1)), np.zeros((batch, 8))
         if self._method == GRUNWALD_LETNIKOV:
             history, weights, scale, count = self.fractional.kernel_arrays()
-            fractional = (history.reshape(batch, 8, -1), weights.reshape(batch, 8, -1), unused, unused,
-                          scale.reshape(batch, 8), count.reshape(batch, 8))
+            fractional = FractionalArrays(self._method, unused, unused, unused, unused, unused_scalars,
+                                          history.reshape(batch, 8, -1), weights.reshape(batch, 8, -1),
+                                          scale.reshape(batch, 8), count.reshape(batch, 8))
         else:
             state, decay, gain_in, residues, feedthrough = self.fractional.kernel_arrays()
             n = state.shape[1]
-            fractional = (state.reshape(batch, 8, n), decay.reshape(batch, 8, n), gain_in.reshape(batch, 8, n),
-                          residues.reshape(batch, 8, n), feedthrough.reshape(batch, 8),
-                          np.zeros((batch, 8), dtype=np.int64))
-        return (self.initialised, *ref, *att, self._lambda, self._rho, self._k, self._kp, self._kd, self._eps,
-                float(self.config.max_tilt), self._constants, self._u_low, self._u_high, self._safe, self._method,
-                *fractional)
+            fractional = FractionalArrays(self._method, state.reshape(batch, 8, n), decay.reshape(batch, 8, n),
+                                          gain_in.reshape(batch, 8, n), residues.reshape(batch, 8, n),
+                                          feedthrough.reshape(batch, 8), unused, unused, unused_scalars,
+                                          np.zeros((batch, 8), dtype=np.int64))
+        gains = GainArrays(self._lambda, self._rho, self._k, self._kp, self._kd, self._eps,
+                           float(self.config.max_tilt))
+        limits = LimitArrays(self._constants, self._u_low, self._u_high, self._safe)
+        return ControllerArrays(self.initialised, reference, attitude, gains, limits, fractional)
 
     def reserve(self, samples: int) -> None:
         """Make room for ``samples`` more samples (full-memory Grunwald-Letnikov grows)."""
@@ -126,14 +152,14 @@ class FsmcController:
 
     def step(self, state: np.ndarray, reference: np.ndarray, t: float = 0.0):
         single = np.ndim(state) == 1
-        states = np.ascontiguousarray(np.atleast_2d(np.asarray(state, dtype=float)))
-        references = np.ascontiguousarray(np.atleast_2d(np.asarray(reference, dtype=float)))
+        states = np.atleast_2d(np.array(state, dtype=float))  # fresh, C-contiguous, writable
+        references = np.atleast_2d(np.array(reference, dtype=float))
         if states.shape != (self.batch, 12) or references.shape != (self.batch, 4):
             raise ValueError(f'step: expected state ({self.batch}, 12) and reference ({self.batch}, 4), '
                              f'got {states.shape} and {references.shape}')
         self.reserve(1)
         commands = np.empty((self.batch, 4))
-        controller_step_kernel(states, references, *self.kernel_arguments(), commands, self.last_diagnostics)
+        self._run_step_kernel(states, references, commands)
         diag = diagnostics_dict(self.last_diagnostics)
         if single:
             return commands[0], {key: value[0] for key, value in diag.items()}
@@ -145,26 +171,20 @@ class FsmcController:
         ``last_diagnostics``). Same numbers as :meth:`step` (test)."""
         if self.batch != 1:
             raise ValueError(f'step_row: a controller of one vehicle, this one has {self.batch}')
-        states = np.asarray(state, dtype=float).reshape(1, 12)
-        references = np.asarray(reference, dtype=float).reshape(1, 4)
+        states = np.array(state, dtype=float).reshape(1, 12)  # fresh, C-contiguous, writable
+        references = np.array(reference, dtype=float).reshape(1, 4)
         self.reserve(1)
         commands = np.empty((1, 4))
-        controller_step_kernel(states, references, *self.kernel_arguments(), commands, self.last_diagnostics)
+        self._run_step_kernel(states, references, commands)
         return commands[0], self.last_diagnostics[0]
 
     def law(self, state: np.ndarray, reference: np.ndarray, fractional) -> tuple[np.ndarray, np.ndarray]:
-        """The raw command and raw attitude reference of a single member with D^alpha from
+        """The raw command and raw attitude reference of member 0 with D^alpha from
         ``fractional.step`` (the continuous reference plugs its ODE-owned filter in here);
         nothing of this controller moves on."""
-        ref_value, ref_rate, _, _, ref_bandwidth, ref_damping = self.reference_filter.kernel_arrays()
-        att_value, att_rate, _, _, att_bandwidth, att_damping = self.attitude_filter.kernel_arrays()
+        arrays, scratch = self.kernel_arguments(), make_step_scratch()
         state = np.ascontiguousarray(state, dtype=float)
-        channels, work = np.empty(8), np.empty(WORK_SIZE)
-        law_inputs(state, np.ascontiguousarray(reference, dtype=float), ref_value, ref_rate, ref_bandwidth,
-                   ref_damping, att_value, att_rate, channels, work)
-        frac = np.ascontiguousarray(fractional.step(channels), dtype=float)
-        u_raw, attitude_raw, diag = np.empty(4), np.empty(2), np.empty(len(CONTROLLER_STATE_FIELDS))
-        law_outputs(state, frac, channels, work, ref_value, att_value, att_rate, att_bandwidth, att_damping,
-                    self._lambda[0], self._rho[0], self._k[0], self._kp[0], self._kd[0], self._eps,
-                    float(self.config.max_tilt), self._constants, u_raw, attitude_raw, diag, np.empty(4))
-        return u_raw, attitude_raw
+        law_inputs(0, state, np.ascontiguousarray(reference, dtype=float), arrays, scratch)
+        scratch.frac[:] = fractional.step(scratch.channels.copy())
+        law_outputs(0, state, arrays, scratch, np.empty(len(CONTROLLER_STATE_FIELDS)))
+        return scratch.u_raw.copy(), scratch.attitude_raw.copy()

@@ -1,7 +1,8 @@
 """The control law of Section III-A, one compiled function per equation (scalars or
 arrays), and the two kernels that string them together for one sample of one member:
 :func:`law_inputs` (reference filters' outputs, errors: Eqs. 14-15, 37, 41) and
-:func:`law_outputs` (surfaces, u1, theta_d / phi_d, u2-u4: Eqs. 16, 32-33, 38-44).
+:func:`law_outputs` (surfaces, u1, theta_d / phi_d, u2-u4: Eqs. 16, 32-33, 38-44). Both
+work on the named groups of arrays of :mod:`fsmc_controller.batch_kernel`.
 """
 from __future__ import annotations
 
@@ -80,21 +81,25 @@ CONTROLLER_STATE_MESSAGE_FIELDS = CONTROLLER_STATE_FIELDS + STATE_FIELDS + INPUT
 
 SATURATED_START = len(DIAGNOSTIC_FIELDS)  # columns of the four saturation flags
 SAFE_MODE_COLUMN = len(CONTROLLER_STATE_FIELDS) - 1
-WORK_SIZE = 10  # law_inputs -> law_outputs: e_pos (3), e_vel (3), reference accelerations (4)
 
 
 @kernel
-def law_inputs(state, reference, ref_value, ref_rate, ref_bandwidth, ref_damping, att_value, att_rate,
-               channels, work):
-    """Steps 1-2 of a sample for one member: errors (Eqs. 14-15, 37, 41) into ``channels``
-    (e, e' per axis z, phi, theta, psi, interleaved: the D^alpha inputs) and ``work``."""
+def law_inputs(b, state, reference, arrays, scratch):
+    """Steps 1-2 of a sample for member ``b`` of ``arrays`` (a ``ControllerArrays``):
+    the errors (Eqs. 14-15, 37, 41) into ``scratch.e_pos`` and ``scratch.e_vel``, the
+    reference accelerations into ``scratch.ref_acc`` (x, y, z, psi) and the D^alpha
+    inputs into ``scratch.channels`` (e, e' per axis z, phi, theta, psi, interleaved)."""
+    ref, att = arrays.reference, arrays.attitude
+    ref_value, ref_rate = ref.value[b], ref.rate[b]
+    e_pos, e_vel, ref_acc, channels = scratch.e_pos, scratch.e_vel, scratch.ref_acc, scratch.channels
     for i in range(3):
-        work[i] = state[i] - ref_value[i]  # e_x, e_y, e_z (Eqs. 14, 37)
-        work[3 + i] = state[6 + i] - ref_rate[i]
+        e_pos[i] = state[i] - ref_value[i]  # e_x, e_y, e_z (Eqs. 14, 37)
+        e_vel[i] = state[6 + i] - ref_rate[i]
     for i in range(4):
-        work[6 + i] = second_order_acceleration(ref_bandwidth[i], ref_damping[i], ref_value[i], ref_rate[i],
-                                                reference[i])
-    channels[0], channels[1] = work[2], work[5]
+        ref_acc[i] = second_order_acceleration(ref.bandwidth[b, i], ref.damping[b, i], ref_value[i], ref_rate[i],
+                                               reference[i])
+    att_value, att_rate = att.value[b], att.rate[b]
+    channels[0], channels[1] = e_pos[2], e_vel[2]
     channels[2], channels[3] = state[3] - att_value[0], state[9] - att_rate[0]
     channels[4], channels[5] = state[4] - att_value[1], state[10] - att_rate[1]
     channels[6] = (state[5] - ref_value[3] + math.pi) % (2.0 * math.pi) - math.pi  # Eq. 41, wrapped
@@ -102,39 +107,45 @@ def law_inputs(state, reference, ref_value, ref_rate, ref_bandwidth, ref_damping
 
 
 @kernel
-def law_outputs(state, frac, channels, work, ref_value, att_value, att_rate, att_bandwidth, att_damping,
-                lam, rho, k, kp, kd, eps, max_tilt, constants, u_raw, attitude_raw, diag, s):
-    """Steps 3-5 for one member: surfaces, u1 (Eqs. 16, 32-33), theta_d / phi_d (Eqs.
-    38-39), u2-u4 (Eqs. 40, 42-44); fills the raw command, the raw attitude reference and
-    the first ``len(DIAGNOSTIC_FIELDS)`` diagnostics."""
-    mass, gravity = constants[0], constants[4]  # s (4,) receives the sliding surfaces
+def law_outputs(b, state, arrays, scratch, diag):
+    """Steps 3-5 for member ``b``, from ``scratch`` as :func:`law_inputs` and the
+    fractional operator (``scratch.frac``: D^alpha of each channel) left it: surfaces
+    into ``scratch.surfaces``, u1 (Eqs. 16, 32-33), theta_d / phi_d (Eqs. 38-39) into
+    ``scratch.attitude_raw``, u2-u4 (Eqs. 40, 42-44) into ``scratch.u_raw``, and the
+    first ``len(DIAGNOSTIC_FIELDS)`` values of ``diag``."""
+    gains, constants, att = arrays.gains, arrays.limits.constants, arrays.attitude
+    lam, rho, k, kp, kd, eps = gains.lam[b], gains.rho[b], gains.k[b], gains.kp[b], gains.kd[b], gains.eps
+    frac, channels, s, u_raw = scratch.frac, scratch.channels, scratch.surfaces, scratch.u_raw
+    e_pos, e_vel, ref_acc, attitude_raw = scratch.e_pos, scratch.e_vel, scratch.ref_acc, scratch.attitude_raw
+    mass, gravity = constants[0], constants[4]
     for a in range(4):
         s[a] = sliding_surface(channels[2 * a + 1], frac[2 * a], channels[2 * a], lam[a], rho[a])
-    p_z = altitude_virtual_control(work[8], frac[1], channels[1], s[0], lam[0], rho[0], k[0], eps)
+    p_z = altitude_virtual_control(ref_acc[2], frac[1], channels[1], s[0], lam[0], rho[0], k[0], eps)
     u_raw[0] = thrust_command(p_z, state[3], state[4], mass, gravity)
     vertical = max(p_z + gravity, MIN_VERTICAL_ACCELERATION)
     # PD loop in the heading frame; with psi = 0 these are exactly Eqs. 38-39
     c_psi, s_psi = math.cos(state[5]), math.sin(state[5])
-    ax = pd_acceleration(work[6], work[0], work[3], kp[0], kd[0])
-    ay = pd_acceleration(work[7], work[1], work[4], kp[1], kd[1])
+    ax = pd_acceleration(ref_acc[0], e_pos[0], e_vel[0], kp[0], kd[0])
+    ay = pd_acceleration(ref_acc[1], e_pos[1], e_vel[1], kp[1], kd[1])
     theta_d_raw = tilt_reference(c_psi * ax + s_psi * ay, vertical)  # Eq. 38
     phi_d_raw = -tilt_reference(-s_psi * ax + c_psi * ay, vertical)  # Eq. 39
-    attitude_raw[0] = min(max(phi_d_raw, -max_tilt), max_tilt)
-    attitude_raw[1] = min(max(theta_d_raw, -max_tilt), max_tilt)
+    attitude_raw[0] = min(max(phi_d_raw, -gains.max_tilt), gains.max_tilt)
+    attitude_raw[1] = min(max(theta_d_raw, -gains.max_tilt), gains.max_tilt)
     for i in range(3):
         if i < 2:
-            angle_acc = second_order_acceleration(att_bandwidth[i], att_damping[i], att_value[i], att_rate[i],
-                                                  attitude_raw[i])
+            angle_acc = second_order_acceleration(att.bandwidth[b, i], att.damping[b, i], att.value[b, i],
+                                                  att.rate[b, i], attitude_raw[i])
         else:
-            angle_acc = work[9]
+            angle_acc = ref_acc[3]
         a = i + 1
         u_raw[a] = attitude_torque(constants[1 + i], angle_acc, frac[2 * a + 1], channels[2 * a + 1], s[a],
                                    lam[a], rho[a], k[a], eps)  # Eqs. 42-44
     # DIAGNOSTIC_FIELDS order
-    diag[0], diag[1], diag[2] = work[0], work[1], work[2]
+    diag[0], diag[1], diag[2] = e_pos[0], e_pos[1], e_pos[2]
     diag[3], diag[4], diag[5] = channels[2], channels[4], channels[6]
+    ref_value = arrays.reference.value[b]
     for a in range(4):
         diag[6 + a] = s[a]
         diag[10 + a] = ref_value[a]
         diag[16 + a] = u_raw[a]
-    diag[14], diag[15] = att_value[0], att_value[1]
+    diag[14], diag[15] = att.value[b, 0], att.value[b, 1]

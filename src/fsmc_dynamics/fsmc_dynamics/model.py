@@ -12,6 +12,7 @@ keep that exactly so results compare with the paper.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -216,6 +217,17 @@ class Quadrotor:
                        self._constants, applied)
         self.applied_input = applied.reshape(self.state.shape[:-1] + (4,))
         return self.state
+
+    def kernel_arrays(self) -> 'ModelArrays':
+        """The batch as the compiled loops take it; ``state`` moves on in place."""
+        return ModelArrays(self.state.reshape(-1, STATE_SIZE), self.terms, self.substeps, self._constants,
+                           self._low, self._high)
+
+
+ModelArrays = namedtuple('ModelArrays', 'state terms substeps constants low high')
+ModelArrays.__doc__ = """A batch of vehicles for a compiled loop: state (B, 12), the perturbation
+tables per row (``perturbation_tables``), RK4 substeps per sample, [m, Ixx, Iyy, Izz, g]
+(``model_constants``) and the input saturation low, high (4,)."""
 
 
 def initial_state(position: tuple[float, float, float], yaw: float = 0.0) -> np.ndarray:
