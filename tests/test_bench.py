@@ -13,7 +13,7 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     results = json.loads((tmp_path / 'results.json').read_text())
     for key in ('offline_single_rtf', 'ga_candidates_per_s', 'ga_candidates_per_s_one_at_a_time', 'ga_batch_speedup',
                 'lockstep_formation_rtf', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'cpu_s_per_process',
-                'lockstep_rtf_by_followers', 'lockstep_formation_rtf_rclpy_executor', 'lean_executor_speedup',
+                'lockstep_rtf_by_followers', 'lockstep_formation_rtf_rclpy_executor', 'plain_executor_speedup',
                 'cpu_s_per_sim_s', 'lockstep_formation_rtf_unpinned', 'cpu_affinity_speedup',
                 'lockstep_formation_rtf_cpu_spin', 'cpu_idle_spin_speedup', 'idle_spin_cpu_s_per_sim_s',
                 'cpu_s_per_sim_s_cpu_spin', 'lockstep_formation_rtf_fastdds_defaults', 'dds_profile_speedup',

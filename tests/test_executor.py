@@ -21,8 +21,8 @@ def context(rclpy_context):
 
 def test_callbacks_timers_and_parameter_services_run(context):
     received, ticks = [], []
-    node = rclpy.create_node('lean_a', context=context)
-    other = rclpy.create_node('lean_b', context=context)
+    node = rclpy.create_node('plain_a', context=context)
+    other = rclpy.create_node('plain_b', context=context)
     node.declare_parameter('gain', 2.5)
     other.create_subscription(Int32, 'numbers', lambda m: received.append(m.data), 10)
     node.create_timer(0.01, lambda: ticks.append(1))
@@ -32,9 +32,9 @@ def test_callbacks_timers_and_parameter_services_run(context):
     executor.add_node(other)
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
-    # a client on rclpy's own executor talks to the lean one's parameter service
-    client_node = rclpy.create_node('lean_client', context=context)
-    client = client_node.create_client(GetParameters, '/lean_a/get_parameters')
+    # a client on rclpy's own executor talks to the plain one's parameter service
+    client_node = rclpy.create_node('plain_client', context=context)
+    client = client_node.create_client(GetParameters, '/plain_a/get_parameters')
     client_executor = SingleThreadedExecutor(context=context)
     client_executor.add_node(client_node)
     try:
@@ -58,7 +58,7 @@ def test_callbacks_timers_and_parameter_services_run(context):
 
 
 def test_shutdown_from_another_thread_ends_a_spin_once_loop(context):
-    node = rclpy.create_node('lean_loop', context=context)
+    node = rclpy.create_node('plain_loop', context=context)
     executor = PlainCallbackExecutor(context=context)
     executor.add_node(node)
     calls = []

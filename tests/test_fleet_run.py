@@ -1,6 +1,7 @@
 """End-to-end: `fleet run` starts real node processes on an isolated domain."""
 import json
 import os
+import re
 import signal
 import threading
 import time
@@ -338,3 +339,18 @@ def test_fleet_readers_best_effort_writers_and_record_readers_reliable(tmp_path,
     assert complete, (seen, written)
     assert all(kinds == {'RELIABLE'} for kinds in written.values()), written
     assert process.returncode == 130, output
+
+
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_a_falling_vehicle_fails_the_run_named_while_it_falls(mode, tmp_path, ros_env, processes):
+    """Rotors that cannot lift the vehicle (at most 10 N against m g = 13.7 N): every
+    vehicle falls from its start, and the run says so as it happens, exit 1."""
+    path = write_variant(tmp_path, 'paper_formation', {'vehicle_model': {'thrust_limits': [0.0, 10.0]}})
+    out = tmp_path / 'run'
+    code, output = fleet(['run', path, '--duration', '20', '--mode', mode, '--out', out, '--quiet'], ros_env,
+                         processes)
+    assert code == 1, output
+    assert re.search(r'run failed: uav\d fell \(z = -\d+\.\d\d m, started at 0\.00 m\) at t = \d+\.\d\d s', output), output
+    failed_at = float(re.search(r'fell .* at t = (\d+\.\d+) s', output).group(1))
+    assert failed_at < 3.0  # 0.5 m below the start after about 0.9 s of falling at 3 m/s^2
+    assert_all_reaped(out)

@@ -9,6 +9,7 @@ from fleet_bringup.metrics import (
     integral_absolute_error,
     ring_neighbours,
     step_response,
+    vehicle_lost,
 )
 from fleet_bringup.run_record import VehicleRecord
 from fsmc_controller.law import CONTROLLER_STATE_FIELDS
@@ -90,3 +91,21 @@ def test_divergence_is_leaving_the_track_not_only_passing_1_km():
     missing = calm.copy()
     missing[10:20] = np.nan  # missed samples are no evidence either way
     assert not diverged(record_with(missing))
+
+
+def test_a_vehicle_is_lost_when_it_falls_below_its_start_and_reference_or_flips():
+    state = np.zeros(12)
+    state[2] = 4.4
+    assert vehicle_lost(state, start_height=5.0) is not None  # 0.6 m below its start, no reference
+    state[2] = 4.4
+    assert vehicle_lost(state, start_height=5.0, reference_height=1.0) is None  # descending as asked
+    state[2] = 0.6
+    assert vehicle_lost(state, start_height=5.0, reference_height=1.0) is None  # 0.4 m below its reference
+    state[2] = 0.4
+    assert vehicle_lost(state, start_height=5.0, reference_height=1.0).startswith('fell (z = 0.40 m')
+    state[2] = 0.45
+    assert vehicle_lost(state, start_height=0.0) is None
+    state[2] = -0.6
+    assert vehicle_lost(state, start_height=0.0, reference_height=3.0).startswith('fell (z = -0.60 m')
+    state[2], state[3] = 1.0, FLIP_LIMIT + 0.1
+    assert 'left the flight envelope' in vehicle_lost(state, start_height=0.0)

@@ -1,5 +1,6 @@
 """Recording a live fleet, bag tools, reports from bags, and an independent MCAP reader."""
 import json
+import os
 import re
 import signal
 import time
@@ -185,7 +186,7 @@ def test_recorder_progress_counts_every_recorded_per_tick_topic(tmp_path, rclpy_
 
 
 def test_recording_some_topics_only_does_not_hold_the_fleet_back(tmp_path, ros_env, processes):
-    """A bag without controller_state (once a stall: the recorder said it held nothing)."""
+    """A bag without controller_state: the recorder holds none of the per-tick topics, so it never holds the planner back."""
     out = tmp_path / 'run'
     code, output = fleet(['run', 'paper_formation', '--duration', '1', '--out', out, '--quiet', '--record',
                           '--topics', '/uav0/odom,/clock'], ros_env, processes)
@@ -193,3 +194,93 @@ def test_recording_some_topics_only_does_not_hold_the_fleet_back(tmp_path, ros_e
     counts = bag_counts(out / 'bag')
     assert sorted(counts) == ['/clock', '/uav0/odom']
     assert counts['/uav0/odom'] == published_counts(out / 'logs')['/uav0/odom']
+
+
+def synthetic_odometry(stamp_ns: int) -> bytes:
+    from rclpy.serialization import serialize_message
+
+    from fleet_common.messages import stamp_msg
+    message = Odometry()
+    message.header.stamp = stamp_msg(stamp_ns)
+    message.pose.pose.position.x = float(stamp_ns % 7)  # some content to compress
+    return serialize_message(message)
+
+
+@pytest.mark.parametrize('compression, chunk_compression', [('zstd', 'zstd'), ('none', '')])
+def test_recorder_compresses_chunks_and_records_each_stamp_once(compression, chunk_compression, tmp_path,
+                                                                 rclpy_context):
+    from fleet_bringup.bag_recorder import BagRecorder
+    from fleet_bringup.bags import stamp_defects
+    from fleet_bringup.scenario import load_scenario
+
+    recorder = BagRecorder(tmp_path / 'bag', context=rclpy_context, topics=['/uav0/odom'],
+                           scenario=load_scenario('paper_formation', 1.0), compression=compression)
+    try:
+        for tick in range(500):
+            recorder.on_message('/uav0/odom', synthetic_odometry(tick * 2_000_000))
+            if tick % 100 == 0:  # a stalled tick's resends: the same message again
+                for _ in range(3):
+                    recorder.on_message('/uav0/odom', synthetic_odometry(tick * 2_000_000))
+    finally:
+        recorder.close()
+    assert recorder.counts == {'/uav0/odom': 500} and recorder.repeats == {'/uav0/odom': 15}
+    with open(tmp_path / 'bag' / 'bag.mcap', 'rb') as handle:
+        summary = make_reader(handle).get_summary()
+    assert summary.chunk_indexes and {c.compression for c in summary.chunk_indexes} == {chunk_compression}
+    assert summary.statistics.message_count == 500
+    assert stamp_defects(tmp_path / 'bag') == {}
+
+
+def test_bag_info_reports_duplicates_and_gaps(tmp_path, ros_env, processes):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from fleet_bringup.bag_recorder import TYPESTORE
+    from fleet_bringup.scenario import load_scenario
+
+    bag = tmp_path / 'bag'
+    writer = Writer(bag, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+    writer.set_custom_data('fleet.scenario', yaml.safe_dump(load_scenario('paper_formation', 1.0).to_dict()))
+    writer.set_custom_data('fleet.mode', 'lockstep')
+    writer.open()
+    odom = writer.add_connection('/uav1/odom', 'nav_msgs/msg/Odometry', typestore=TYPESTORE)
+    for tick in (0, 1, 2, 2, 3, 5, 6):  # tick 2 twice, tick 4 missing
+        writer.write(odom, tick * 2_000_000, synthetic_odometry(tick * 2_000_000))
+    writer.close()
+    code, output = fleet(['bag', 'info', bag], ros_env, processes)
+    assert code == 0, output
+    assert 'Stamps:            /uav1/odom: 1 duplicates, 1 gaps' in output, output
+
+
+def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, processes):
+    """A controller stopped for 1.2 s in a recorded run: its dynamics node re-sends the
+    odometry of the waiting tick every 0.25 s and the planner its references every 0.5 s.
+    The bag holds every tick once (no duplicates, no gaps) and exactly what the nodes
+    published, their repeats counted apart."""
+    out = tmp_path / 'run'
+    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out', str(out),
+                               '--quiet', '--record'], ros_env)
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        logs = list((out / 'logs').glob('*.log')) if (out / 'logs').exists() else []
+        if logs and (out / 'bag').exists() and any(p.stat().st_size > 0 for p in (out / 'bag').glob('*.mcap')):
+            break
+        time.sleep(0.2)
+    time.sleep(1.0)
+    victim = json.loads((out / 'pids.json').read_text())['/uav1/controller']
+    os.kill(victim, signal.SIGSTOP)
+    time.sleep(1.2)
+    os.kill(victim, signal.SIGCONT)
+    output, _ = process.communicate(timeout=180)
+    assert process.returncode == 0, output
+    repeated = {}
+    for log in (out / 'logs').glob('*.log'):
+        for line in log.read_text().splitlines():
+            if line.startswith('fleet-repeated '):
+                repeated.update(json.loads(line[len('fleet-repeated '):]))
+    assert repeated.get('/uav1/odom', 0) >= 3, repeated  # the resends happened
+    published, in_bag = published_counts(out / 'logs'), bag_counts(out / 'bag')
+    for topic in ('/uav1/odom', '/uav1/cmd_wrench', '/uav1/controller_state', '/uav1/reference_pose', '/clock'):
+        assert in_bag[topic] == published[topic], topic
+    from fleet_bringup.bags import stamp_defects
+    assert stamp_defects(out / 'bag') == {}
+    assert 'lockstep repeats not recorded twice' in output

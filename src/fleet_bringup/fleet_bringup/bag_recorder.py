@@ -4,12 +4,17 @@ Subscriptions are raw (serialized CDR bytes straight from DDS, never deserialize
 the recorder costs little and stores exactly what was sent. Each topic's connection is
 added when its first message arrives, with the QoS its publishers offer. The log time
 of a message is its header stamp (all fleet messages are stamped; ``/clock`` carries
-its time at the same place), i.e. simulated time in lockstep. ``close()`` finalizes
-``metadata.yaml``; the orchestrator calls it on every exit path, Ctrl-C included.
+its time at the same place), i.e. simulated time in lockstep. In lockstep each topic
+has one writer, whose stamps only grow, so a message stamped no later than the topic's
+last one is a repeat (a resend after a stall, an answer repeated): the fleet's own
+recorder counts it in ``repeats`` instead of recording it twice (``/diagnostics``, with
+many writers, is kept whole; ``fleet record`` of any graph keeps every message).
+MCAP chunks are zstd-compressed by default, as rosbag2's MCAP storage does
+(``compression='none'`` writes them plain). ``close()`` finalizes ``metadata.yaml``;
+the orchestrator calls it on every exit path, Ctrl-C included.
 """
 from __future__ import annotations
 
-import struct
 import threading
 from pathlib import Path
 from typing import Iterable
@@ -17,7 +22,7 @@ from typing import Iterable
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
 
 from fleet_common.executor import BatchedSubscriptions
@@ -30,6 +35,10 @@ from fleet_common.ros_common import (
     REALTIME_QOS,
     handlerless_subscription,
 )
+from fleet_common.validation import ConfigError
+from fleet_common.wire import raw_stamp_ns
+
+from .process_plan import RECORD_COMPRESSIONS
 
 VEHICLE_TOPICS = {'odom': 'nav_msgs/msg/Odometry', 'odom_throttle': 'nav_msgs/msg/Odometry',
                   'cmd_wrench': 'geometry_msgs/msg/WrenchStamped',
@@ -46,10 +55,7 @@ def fleet_topics(vehicles: Iterable[str]) -> dict[str, str]:
     return topics
 
 
-def stamp_of(raw: bytes) -> int:
-    """Header stamp (or Clock time) in ns from CDR bytes: 4-byte encapsulation, int32 sec, uint32 nanosec."""
-    sec, nanosec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
-    return sec * 1_000_000_000 + nanosec
+UNDEDUPLICATED_TOPICS = {'/diagnostics'}
 
 
 def _duration(value) -> QosTime:
@@ -67,7 +73,10 @@ def rosbags_qos(profile: QoSProfile) -> Qos:
 
 class BagRecorder:
     def __init__(self, path: Path, context=None, topics: list[str] | None = None, mode: str = 'lockstep',
-                 scenario=None, types: dict[str, str] | None = None) -> None:
+                 scenario=None, types: dict[str, str] | None = None, compression: str = 'zstd') -> None:
+        if compression not in RECORD_COMPRESSIONS:
+            raise ConfigError(f'--record-compression: expected one of {list(RECORD_COMPRESSIONS)}, '
+                              f'got {compression!r}')
         available = dict(types or {})
         if scenario is not None:
             available.update(fleet_topics(v.name for v in scenario.vehicles))
@@ -78,6 +87,8 @@ class BagRecorder:
         self.types = {t: available[t] for t in chosen}
         self.node = Node('fleet_recorder', context=context)
         self.writer = Writer(path, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+        if compression == 'zstd':  # chunk compression, as rosbag2's MCAP storage (metadata says none)
+            self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         if scenario is not None:
             import yaml
             self.writer.set_custom_data('fleet.scenario', yaml.safe_dump(scenario.to_dict()))
@@ -85,6 +96,11 @@ class BagRecorder:
         self.writer.open()
         self.connections = {}
         self.counts: dict[str, int] = {}
+        self.repeats: dict[str, int] = {}
+        # the fleet's own lockstep bag; realtime stamps are wall clock, and `fleet record` of
+        # any graph keeps everything, as `ros2 bag record` does
+        self.deduplicate = scenario is not None and mode == 'lockstep'
+        self.newest_stamp: dict[str, int] = {}  # per topic
         # newest stamp of each recorded per-tick vehicle topic (lockstep.PER_TICK_TOPICS)
         self.last_stamp = {t: -1 for t in self.types if t.rsplit('/', 1)[-1] in PER_TICK_TOPICS and t.count('/') == 2}
         self.lock = threading.Lock()
@@ -113,7 +129,12 @@ class BagRecorder:
                 connection = self.writer.add_connection(topic, self.types[topic], typestore=TYPESTORE,
                                                         offered_qos_profiles=offered)
                 self.connections[topic] = connection
-            stamp = stamp_of(raw)
+            stamp = raw_stamp_ns(raw)
+            if self.deduplicate and topic not in UNDEDUPLICATED_TOPICS:
+                if stamp <= self.newest_stamp.get(topic, -1):
+                    self.repeats[topic] = self.repeats.get(topic, 0) + 1
+                    return
+                self.newest_stamp[topic] = stamp
             self.writer.write(connection, stamp, raw)
             self.counts[topic] = self.counts.get(topic, 0) + 1
             if topic in self.last_stamp:

@@ -16,6 +16,8 @@ from rosbags.rosbag2 import Reader
 
 from fleet_common.validation import ConfigError
 
+from .process_plan import RECORD_COMPRESSIONS
+
 
 def _metadata(bag: Path) -> dict:
     path = Path(bag) / 'metadata.yaml'
@@ -52,6 +54,50 @@ def bag_info(bag: Path) -> str:
             else:
                 lines.append(prefix + line)
     return '\n'.join(lines)
+
+
+PER_TICK = {'odom', 'cmd_wrench', 'controller_state', 'rotor_speeds'}
+PER_PLANNER_TICK = {'odom_throttle', 'reference_pose', 'clock'}
+
+
+def expected_spacing(meta: dict) -> dict[str, int]:
+    """Stamp spacing (ns) of each topic of a lockstep fleet bag, from its scenario; empty
+    for other bags (their topics have no fixed spacing)."""
+    custom = meta.get('custom_data') or {}
+    if custom.get('fleet.mode', 'lockstep') != 'lockstep' or 'fleet.scenario' not in custom:
+        return {}
+    from .scenario import parse_scenario
+    clock = parse_scenario(yaml.safe_load(custom['fleet.scenario'])).clock
+    spacing = {}
+    for topic in (t['topic_metadata']['name'] for t in meta['topics_with_message_count']):
+        name = topic.rsplit('/', 1)[-1]
+        if name in PER_TICK:
+            spacing[topic] = clock.sample_time_ns
+        elif name in PER_PLANNER_TICK:
+            spacing[topic] = clock.sample_time_ns * clock.planner_period_ticks
+    return spacing
+
+
+def stamp_defects(bag: Path) -> dict[str, dict[str, int]]:
+    """Per topic, messages whose stamp repeats the one before (``duplicates``) and, in a
+    lockstep fleet bag, steps longer than the topic's spacing (``gaps``: ticks missing).
+    ``/diagnostics`` (many writers, wall-clock stamps) is not checked."""
+    spacing = expected_spacing(_metadata(bag))
+    last: dict[str, int] = {}
+    defects: dict[str, dict[str, int]] = {}
+    with Reader(bag) as reader:
+        connections = [c for c in reader.connections if c.topic != '/diagnostics']
+        for connection, stamp, _ in reader.messages(connections=connections):
+            topic = connection.topic
+            previous = last.get(topic)
+            if previous is not None:
+                found = defects.setdefault(topic, {'duplicates': 0, 'gaps': 0})
+                if stamp == previous:
+                    found['duplicates'] += 1
+                elif topic in spacing and stamp - previous > spacing[topic]:
+                    found['gaps'] += 1
+            last[topic] = stamp
+    return {topic: found for topic, found in defects.items() if found['duplicates'] or found['gaps']}
 
 
 def message_class(msgtype: str):
@@ -138,6 +184,11 @@ def report_from_bag(bag: Path, out: Path) -> dict:
 def cmd_bag(args: argparse.Namespace) -> int:
     if args.bag_command == 'info':
         print(bag_info(Path(args.bag)))
+        defects = stamp_defects(Path(args.bag))
+        if not defects:
+            print('Stamps:            no duplicates, no gaps')
+        for topic, found in sorted(defects.items()):
+            print(f"Stamps:            {topic}: {found['duplicates']} duplicates, {found['gaps']} gaps")
         return 0
     return play(Path(args.bag), args.rate, args.topics.split(',') if args.topics else None, args.wait_for_subscribers)
 
@@ -178,7 +229,8 @@ def cmd_record(args: argparse.Namespace) -> int:
         print(f'fleet record: unknown topic(s) {missing}; seen: {sorted(types)}', file=sys.stderr)
         rclpy.try_shutdown(context=context)
         return 1
-    recorder = BagRecorder(Path(args.out), context=context, topics=args.topics or None, types=types)
+    recorder = BagRecorder(Path(args.out), context=context, topics=args.topics or None, types=types,
+                           compression=args.record_compression)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder.node)
     started = time.monotonic()
@@ -215,6 +267,8 @@ def add_parsers(sub) -> None:
     record.add_argument('--duration', type=float, help='stop after this many seconds')
     record.add_argument('--discovery', type=float, default=10.0,
                         help='seconds to wait for the topics to appear (default 10)')
+    record.add_argument('--record-compression', choices=RECORD_COMPRESSIONS, default='zstd',
+                        help="the bag's MCAP chunks: zstd (default) or none")
     record.set_defaults(func=cmd_record)
 
     report = sub.add_parser('report', help='metrics.json and figures recomputed from a bag alone')

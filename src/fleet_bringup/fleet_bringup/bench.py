@@ -174,7 +174,7 @@ def main(argv=None) -> int:
     results['lockstep_layouts'] = layouts
     # the same run on rclpy's SingleThreadedExecutor, side by side
     results['lockstep_formation_rtf_rclpy_executor'] = median['formation_rclpy_executor']['realtime_factor']
-    results['lean_executor_speedup'] = (results['lockstep_formation_rtf']
+    results['plain_executor_speedup'] = (results['lockstep_formation_rtf']
                                         / results['lockstep_formation_rtf_rclpy_executor'])
     # the same run with the scheduler placing every process, side by side
     results['lockstep_formation_rtf_unpinned'] = median['formation_unpinned']['realtime_factor']
@@ -207,7 +207,7 @@ def main(argv=None) -> int:
     rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'], '2 cores: 1.0x needs <= 2')]
     rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}") for k, v in layouts.items()]
     rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
-              f"PlainCallbackExecutor {results['lean_executor_speedup']:.2f}x faster")]
+              f"PlainCallbackExecutor {results['plain_executor_speedup']:.2f}x faster")]
     rows += [('per-node, --cpu-affinity none rtf', results['lockstep_formation_rtf_unpinned'],
               f"pinned {results['cpu_affinity_speedup']:.2f}x faster")]
     rows += [('per-node, --cpu-idle spin rtf', results['lockstep_formation_rtf_cpu_spin'],

@@ -117,6 +117,23 @@ def first_left_the_envelope(states, errors) -> int:
     return -1
 
 
+FALL_DEPTH = 0.5  # m below both its start and its reference: there is no ground model
+
+
+def vehicle_lost(state: np.ndarray, start_height: float, reference_height: float | None = None) -> str | None:
+    """Why a vehicle in flight is lost for good, judged at once from its state and the
+    height it was asked for, or None: it fell (``FALL_DEPTH`` below both where it started
+    and its reference: a falling vehicle goes through the ground, which the model does
+    not have), flipped past 90 degrees, or its state is not finite or beyond
+    ``DIVERGENCE_LIMIT`` (:func:`left_the_envelope`)."""
+    floor = start_height if reference_height is None else min(start_height, reference_height)
+    if state[2] < floor - FALL_DEPTH:
+        return f'fell (z = {state[2]:.2f} m, started at {start_height:.2f} m)'
+    if left_the_envelope(state, np.zeros(3)):
+        return f'left the flight envelope (roll {state[3]:.2f} rad, pitch {state[4]:.2f} rad)'
+    return None
+
+
 def diverged(record: VehicleRecord) -> bool:
     """The vehicle left the track for good at some sample (:func:`left_the_envelope`)."""
     kept = np.isfinite(record.time)

@@ -20,7 +20,6 @@ import threading
 import time
 from pathlib import Path
 
-from fleet_common.ros_common import drop_qos_event_handlers, use_fleet_dds_profile
 from fleet_common.validation import ConfigError
 
 from .idle_spin import CHOICES as IDLE_CHOICES
@@ -38,7 +37,7 @@ from .process_lifecycle import (
     write_json,
     write_pids,
 )
-from .process_plan import AFFINITIES, LAYOUTS, RunOptions, plan_processes
+from .process_plan import AFFINITIES, LAYOUTS, RECORD_COMPRESSIONS, RunOptions, plan_processes
 from .scenario import load_scenario
 from .startup import publish_start, wait_for_graph, wait_for_peer_monitor, wait_for_peer_observers, wait_for_ready
 from .supervision import drain, supervise
@@ -62,6 +61,7 @@ def run_fleet(options: RunOptions) -> int:
 
 
 def _run_on_domain(options: RunOptions, domain: int) -> int:
+    from fleet_common.ros_common import use_fleet_dds_profile
     use_fleet_dds_profile()  # this process's writers (/fleet/start, /fleet/ack) and, inherited, the nodes'
     if options.cpu_idle not in IDLE_CHOICES:
         raise ConfigError(f'--cpu-idle: expected one of {list(IDLE_CHOICES)}, got {options.cpu_idle!r}')
@@ -103,6 +103,7 @@ class FleetRun:
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.monitor = FleetMonitor(self.scenario, options.mode, context=self.context)
         self.executor = make_executor(self.context)
+        from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(self.monitor)  # as every node does (ros_common.run_nodes)
         self.executor.add_node(self.monitor)
         self.spinner = threading.Thread(target=_spin, args=(self.executor, self.context), daemon=True)
@@ -150,7 +151,9 @@ class FleetRun:
         from .bag_recorder import BagRecorder
         self.recorder = recorder = BagRecorder(self.out / 'bag', context=self.context,
                                                topics=self.options.record_topics, mode=self.options.mode,
-                                               scenario=self.scenario)
+                                               scenario=self.scenario,
+                                               compression=self.options.record_compression)
+        from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(recorder.node)
         self.executor.add_node(recorder.node)
         if recorder.progress_ns() is not None:
@@ -207,7 +210,9 @@ class FleetRun:
         else:
             (out / 'metrics.json').write_text(json.dumps({'run': summary}, indent=2))
         if self.recorder is not None:
-            print(f'fleet: bag written to {out / "bag"} ({sum(self.recorder.counts.values())} messages)')
+            repeats = sum(self.recorder.repeats.values())
+            print(f'fleet: bag written to {out / "bag"} ({sum(self.recorder.counts.values())} messages'
+                  + (f'; {repeats} lockstep repeats not recorded twice' if repeats else '') + ')')
         if self.failure:
             print(f'fleet: run failed: {self.failure.splitlines()[0]}', file=sys.stderr)
         else:
@@ -239,8 +244,13 @@ def add_run_parser(sub) -> None:
                           'from halting between ticks (faster lockstep per-node runs on some VMs, slower with '
                           '--record; see README)')
     run.add_argument('--restart', action='store_true', help='restart a node that dies instead of failing')
+    run.add_argument('--allow-publisher', action='append', default=[], metavar='NODE',
+                     help='admit an outside node (e.g. /my_steering) as a publisher on the fleet\'s input topics; '
+                          'any other ends the run (repeatable)')
     run.add_argument('--record', action='store_true', help='record a rosbag2 (MCAP) bag in OUT/bag')
     run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
+    run.add_argument('--record-compression', choices=RECORD_COMPRESSIONS, default='zstd',
+                     help="the bag's MCAP chunks: zstd (default, as rosbag2's MCAP storage) or none")
     run.add_argument('--quiet', action='store_true', help='no progress bar')
     run.set_defaults(func=cmd_run)
 
@@ -255,5 +265,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                          only=args.only.split(',') if args.only else None, progress=not args.quiet,
                          restart=args.restart, record=args.record, layout=args.processes,
                          affinity=args.cpu_affinity, cpu_idle=args.cpu_idle,
-                         record_topics=args.topics.split(',') if args.topics else None)
+                         record_topics=args.topics.split(',') if args.topics else None,
+                         record_compression=args.record_compression, allowed_publishers=args.allow_publisher)
     return run_fleet(options)

@@ -38,6 +38,7 @@ def executable(name: str) -> str:
     return str(local) if local.exists() else name
 
 
+RECORD_COMPRESSIONS = ('zstd', 'none')  # a bag's MCAP chunks (bag_recorder)
 LAYOUTS = ('per-node', 'per-vehicle', 'single')
 
 
@@ -132,6 +133,8 @@ class RunOptions:
     restart: bool = False
     record: bool = False
     record_topics: list[str] | None = None
+    record_compression: str = 'zstd'  # the bag's MCAP chunks: zstd or none
+    allowed_publishers: list[str] = field(default_factory=list)  # outside nodes admitted on input topics
     layout: str = 'per-node'
     affinity: str = 'vehicle'
     cpu_idle: str = IDLE_DEFAULT  # 'spin': keep idle CPUs awake (fleet_bringup.idle_spin)

@@ -34,6 +34,7 @@ class RecordBuilder:
         self.ticks = scenario.clock.ticks_for(scenario.duration) if ticks is None else ticks
         self.records = {v.name: VehicleRecord.empty(v.name, v.role, self.ticks) for v in scenario.vehicles}
         self.references: dict[str, dict[int, np.ndarray]] = {v.name: {} for v in scenario.vehicles}
+        self.latest_reference: dict[str, np.ndarray] = {}  # newest (x, y, z, psi) received, per vehicle
         self.progress = {v.name: dict.fromkeys(PER_TICK_TOPICS, -1) for v in scenario.vehicles}
         self.counts: dict[str, int] = {}
         self.answered_at = np.full((len(scenario.vehicles), self.ticks), np.nan)
@@ -61,7 +62,7 @@ class RecordBuilder:
         self.add_odometry(vehicle, stamp_ns_of(msg.header.stamp), odometry_values(odometry_fields(msg)))
 
     def add_odometry(self, vehicle: str, stamp_ns: int, numbers) -> None:
-        """Odometry as its 13 numbers (``frames.ODOMETRY_FIELD_NAMES`` order)."""
+        """Odometry as its 13 numbers (``state_odometry.ODOMETRY_FIELD_NAMES`` order)."""
         tick = self._tick(vehicle, 'odom', stamp_ns)
         if tick is None:
             return
@@ -112,7 +113,9 @@ class RecordBuilder:
             tick = None if self.first_stamp_ns is None else \
                 max(0, (stamp_ns - self.first_stamp_ns) // self.clock_model.sample_time_ns)
         if tick is not None:
-            self.references[vehicle][tick] = pose_reference(msg)
+            reference = pose_reference(msg)
+            self.references[vehicle][tick] = reference
+            self.latest_reference[vehicle] = reference
 
     def on_message(self, topic: str, msg) -> None:
         """Dispatch by topic name ``/<vehicle>/<kind>``; other topics are ignored."""

@@ -62,8 +62,48 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
     return extra
 
 
+GRAPH_CHECK_PERIOD = 0.5  # s between looks for foreign publishers and for lost vehicles
+
+
+def check_publishers(monitor, expected: dict[str, set[str]], options: RunOptions, reporter) -> None:
+    """A publisher the fleet did not start on one of its input topics ends the run: it
+    is reported on /diagnostics (ERROR) and raised, naming the node and the topic."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from .graph_guard import foreign_publishers
+    found = foreign_publishers(monitor, expected, options.allowed_publishers)
+    if not found:
+        return
+    named = ', '.join(f'{node} on {topic}' for topic, node in found)
+    reporter.report('foreign_publisher', f'publishers the fleet did not start: {named}',
+                    level=DiagnosticStatus.ERROR, values={'publishers': named})
+    raise RunFailed(f'foreign publisher(s) on the fleet\'s input topics: {named} (admit an intended one with '
+                    f'--allow-publisher NODE)')
+
+
+def check_vehicles(monitor, scenario: Scenario) -> None:
+    """A vehicle that is lost for good (``metrics.vehicle_lost``) ends the run, named,
+    while it happens, not after the report."""
+    from .metrics import vehicle_lost
+    for vehicle in scenario.vehicles:
+        last = monitor.builder.last_odometry(vehicle.name)
+        if last is None:
+            continue
+        tick, state = last
+        reference = monitor.builder.latest_reference.get(vehicle.name)
+        reason = vehicle_lost(state, vehicle.initial_position[2], None if reference is None else float(reference[2]))
+        if reason is not None:
+            raise RunFailed(f'{vehicle.name} {reason} at t = {tick * scenario.sample_time:.2f} s')
+
+
 def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupted, env, started) -> None:
     from tqdm import tqdm
+
+    from fleet_common.ros_common import DiagnosticsReporter
+
+    from .graph_guard import expected_publishers
+    expected = expected_publishers(v.name for v in scenario.vehicles)
+    reporter, graph_checked = DiagnosticsReporter(monitor), 0.0
     total = monitor.ticks
     h = scenario.sample_time
     bar = tqdm(total=round(total * h, 3), unit='sim s', disable=not options.progress, file=sys.stderr,
@@ -74,6 +114,10 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
             if interrupted:
                 raise Interrupted(interrupted[0])
             check_processes(nodes, options, env, monitor)
+            if time.monotonic() - graph_checked >= GRAPH_CHECK_PERIOD:
+                check_publishers(monitor, expected, options, reporter)
+                check_vehicles(monitor, scenario)
+                graph_checked = time.monotonic()
             done = monitor.completed_ticks()
             elapsed = time.monotonic() - started
             bar.n = round(max(done, 0) * h, 3)

@@ -15,6 +15,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import String
 
 from .validation import ConfigError
+from .wire import raw_stamp_ns
 
 # Lockstep traffic must not lose a sample: reliable, deep enough for a planner period
 # of bursts. Realtime traffic would rather drop than queue.
@@ -51,35 +52,57 @@ DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=His
 
 
 PUBLISHED: dict[str, int] = {}  # messages this process published, per resolved topic
+REPEATED: dict[str, int] = {}  # lockstep repeats of the message before, per topic
 
 
 class CountingPublisher:
     """Wraps a publisher and counts what it sends (logged at shutdown, so a test can
-    check that a bag holds exactly what was published)."""
+    check that a bag holds exactly what was published). A serialized message stamped no
+    later than the newest sent before is a lockstep repeat (a resend, or an answer
+    repeated): counted apart, in ``REPEATED``, since a bag holds each tick's message once
+    (the rule of ``fleet_bringup.bag_recorder``)."""
 
-    def __init__(self, publisher) -> None:
+    def __init__(self, publisher, lockstep: bool) -> None:
         self.publisher = publisher
         self.topic = publisher.topic_name
+        self.lockstep = lockstep  # realtime stamps are wall clock: every message is new
+        self.last_stamp: int | None = None
         PUBLISHED.setdefault(self.topic, 0)
 
     def publish(self, msg) -> None:
         self.publisher.publish(msg)
+        stamp = message_stamp_ns(msg) if self.lockstep else None
+        if stamp is not None:
+            if self.last_stamp is not None and stamp <= self.last_stamp:
+                REPEATED[self.topic] = REPEATED.get(self.topic, 0) + 1
+                return
+            self.last_stamp = stamp
         PUBLISHED[self.topic] += 1
 
     def get_subscription_count(self) -> int:
         return self.publisher.get_subscription_count()
 
 
-def counted_publisher(node: Node, msg_type, topic: str, qos: QoSProfile) -> CountingPublisher:
+def message_stamp_ns(msg) -> int | None:
+    """The stamp of a message as published (serialized bytes, or a message with a header
+    or a Clock), None for one without."""
+    if isinstance(msg, (bytes, bytearray, memoryview)):
+        return raw_stamp_ns(msg)
+    stamp = getattr(getattr(msg, 'header', None), 'stamp', None) or getattr(msg, 'clock', None)
+    return None if stamp is None else stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+def counted_publisher(node: Node, msg_type, topic: str, qos: QoSProfile, lockstep: bool) -> CountingPublisher:
     """A counted publisher without QoS-event handlers: each handler is one more entity
     the executor rebuilds into its wait set on every wake-up (a measured hot spot)."""
     return CountingPublisher(node.create_publisher(
-        msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)))
+        msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)), lockstep)
 
 
 def log_published_counts() -> None:
     import sys
     print('fleet-published ' + json.dumps(PUBLISHED, sort_keys=True), file=sys.stderr, flush=True)
+    print('fleet-repeated ' + json.dumps(REPEATED, sort_keys=True), file=sys.stderr, flush=True)
 
 
 def handlerless_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):

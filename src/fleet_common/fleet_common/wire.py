@@ -18,6 +18,7 @@ deserializer, so a message from another source is still read and checked in full
 """
 from __future__ import annotations
 
+import struct
 from functools import lru_cache
 from typing import Any, Callable, NamedTuple, Sequence
 
@@ -41,6 +42,13 @@ from .timing import NS_PER_S, split_stamp
 
 _SEC_SENTINEL = 0x5A3C1E27
 _NANOSEC_SENTINEL = 0x2B4D6F18
+
+
+def raw_stamp_ns(raw: bytes | memoryview) -> int:
+    """The header stamp (or a Clock's time, at the same place) in ns of a serialized
+    message: 4-byte CDR encapsulation, then int32 sec and uint32 nanosec."""
+    sec, nanosec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
+    return sec * NS_PER_S + nanosec
 
 
 def _sentinels(count: int) -> np.ndarray:
@@ -202,7 +210,7 @@ class WireReader:
 
 
 def odometry_reader(child_frame: str) -> WireReader:
-    """Raw ``<ns>/odom``: values are the 13 numbers of ``frames.ODOMETRY_FIELD_NAMES``."""
+    """Raw ``<ns>/odom``: values are the 13 numbers of ``state_odometry.ODOMETRY_FIELD_NAMES``."""
     return WireReader(odometry_layout(child_frame), lambda msg: odometry_values(odometry_fields(msg)))
 
 
@@ -213,7 +221,7 @@ class WrongFrame(ValueError):
 def odometry_state(odometry: Received, child_frame: str) -> np.ndarray:
     """The state an odometry read by :func:`odometry_reader` measures. Raises
     :class:`WrongFrame` unless it is world -> ``child_frame``, and
-    ``frames.InvalidMeasurement`` for numbers that are no state (non-finite, say)."""
+    ``state_odometry.InvalidMeasurement`` for numbers that are no state (non-finite, say)."""
     msg = odometry.message
     if msg is not None and (msg.header.frame_id != 'world' or msg.child_frame_id != child_frame):
         raise WrongFrame(f'odometry in frames {msg.header.frame_id!r} -> {msg.child_frame_id!r}, '

@@ -113,9 +113,9 @@ class PlannerNode(Node):
         self.diagnostics = DiagnosticsReporter(self)
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
-        self.reference_pubs = {v: counted_publisher(self, PoseStamped, f'/{v}/reference_pose', qos)
+        self.reference_pubs = {v: counted_publisher(self, PoseStamped, f'/{v}/reference_pose', qos, self.mode == 'lockstep')
                                for v in self.vehicles}
-        self.clock_pub = counted_publisher(self, ClockMsg, '/clock', CLOCK_QOS)
+        self.clock_pub = counted_publisher(self, ClockMsg, '/clock', CLOCK_QOS, self.mode == 'lockstep')
         # sent pre-serialized (see fleet_common.wire): building and converting a
         # PoseStamped per vehicle was most of a planner tick, on the fleet's barrier
         self.reference_wire = pose_layout()

@@ -98,13 +98,13 @@ class DynamicsNode(Node):
         self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
-        self.odom_pub = counted_publisher(self, Odometry, 'odom', qos)
+        self.odom_pub = counted_publisher(self, Odometry, 'odom', qos, self.mode == 'lockstep')
         self.odom_wire = odometry_layout(self.child_frame)  # sent pre-serialized: see wire.py
         # the planner reads one odometry in M: on its own topic the other M-1 are neither
         # delivered to it nor wake it
-        self.throttle_pub = counted_publisher(self, Odometry, 'odom_throttle', qos)
+        self.throttle_pub = counted_publisher(self, Odometry, 'odom_throttle', qos, self.mode == 'lockstep')
         self.published_states = 0  # realtime: odom_throttle carries every M-th
-        self.rotor_pub = counted_publisher(self, JointState, 'rotor_speeds', qos)
+        self.rotor_pub = counted_publisher(self, JointState, 'rotor_speeds', qos, self.mode == 'lockstep')
         self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
         handlerless_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, reader_qos_for(self.mode), raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)

@@ -1,0 +1,47 @@
+"""Who may publish on the fleet's input topics, and who else does (a shared ROS graph).
+
+Every topic a fleet node reads has an expected set of publishers, the fleet's own nodes:
+a vehicle's odometry its dynamics node, its command its controller, its reference and
+``/clock`` the planner, ``/fleet/start`` and ``/fleet/ack`` the orchestrators' monitors,
+``/fleet/ready`` any of them. Another node publishing there (a stranger on the same
+domain, or a user's node by mistake) is found from the graph (the publishers' node
+names, as discovery reports them), unless ``fleet run --allow-publisher NODE`` admits
+it. What this cannot see: a process that takes a fleet node's own name and namespace.
+"""
+from __future__ import annotations
+
+from typing import Iterable
+
+MONITOR = '/fleet_monitor'
+
+
+def expected_publishers(vehicles: Iterable[str]) -> dict[str, set[str]]:
+    """Fully qualified node names allowed to publish on each input topic of the fleet."""
+    vehicles = list(vehicles)
+    expected: dict[str, set[str]] = {}
+    for v in vehicles:
+        expected[f'/{v}/odom'] = expected[f'/{v}/odom_throttle'] = {f'/{v}/dynamics'}
+        expected[f'/{v}/cmd_wrench'] = {f'/{v}/controller'}
+        expected[f'/{v}/reference_pose'] = {'/planner'}
+    expected['/clock'] = {'/planner'}
+    expected['/fleet/start'] = expected['/fleet/ack'] = {MONITOR}
+    expected['/fleet/ready'] = ({MONITOR, '/planner'} | {f'/{v}/dynamics' for v in vehicles}
+                                | {f'/{v}/controller' for v in vehicles})
+    return expected
+
+
+def qualified(namespace: str, name: str) -> str:
+    return f'{namespace.rstrip("/")}/{name}'
+
+
+def foreign_publishers(node, expected: dict[str, set[str]], allowed: Iterable[str] = ()) -> list[tuple[str, str]]:
+    """(topic, node) for every publisher ``node``'s graph shows on an input topic that is
+    neither expected there nor in ``allowed`` (names with or without the leading /)."""
+    admitted = {name if name.startswith('/') else f'/{name}' for name in allowed}
+    found = []
+    for topic, names in expected.items():
+        for info in node.get_publishers_info_by_topic(topic):
+            publisher = qualified(info.node_namespace, info.node_name)
+            if publisher not in names and publisher not in admitted:
+                found.append((topic, publisher))
+    return sorted(set(found))
