@@ -15,7 +15,7 @@ from fleet_bringup.offline import simulate
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fleet_common.ros_common import REALTIME_QOS
-from helpers import BIN, RosProbe, fleet, metrics, pid_alive, wait_until
+from helpers import BIN, RosProbe, fleet, leader_alone, metrics, pid_alive, wait_until
 
 
 def run_pids(out):
@@ -211,15 +211,9 @@ def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, pr
 def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, ros_env, processes):
     """Realtime, the leader alone on a 1.5 m vertical step, its controller stopped for 0.2 s
     in the climb: the dynamics applies the safe input after ``timeouts.command`` and the
-    vehicle flies on. Four vehicles' 500 Hz loops need more CPU than two cores give rclpy,
-    and the paper's first waypoint saturates the torques, where a stall of 0.1 s flips the
-    vehicle (see README, Time)."""
-    spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
-    spec.update(name='leader_realtime', vehicles=spec['vehicles'][:1],
-                mission={'waypoints': [{'time': 0.0, 'position': [-1.0, 0.0, 1.5]}]})
-    del spec['formation']
-    path = tmp_path / 'leader_realtime.yaml'
-    path.write_text(yaml.safe_dump(spec))
+    vehicle flies on. On the paper's first waypoint, which saturates the torques, a stall of
+    0.1 s flips the vehicle (docs/protocol.md, Realtime)."""
+    path = leader_alone(tmp_path)
     out = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', '--duration', '5',
                                '--out', str(out), '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)

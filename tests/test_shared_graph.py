@@ -3,18 +3,15 @@ topics is found from the graph and ends the run, named; one admitted with
 ``--allow-publisher`` is not. The expected publishers themselves are a pure table."""
 import threading
 import time
-from pathlib import Path
 
 import pytest
-import yaml
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 
 from fleet_bringup.graph_guard import expected_publishers
-from fleet_bringup.scenario import resolve_scenario_path
 from fleet_common.messages import pose_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, LOCKSTEP_QOS
-from helpers import BIN, RosProbe, fleet
+from helpers import BIN, RosProbe, fleet, leader_alone
 
 
 def test_every_input_topic_has_the_fleets_own_publishers_only():
@@ -43,18 +40,6 @@ def wait_for_line(lines, fragment: str, timeout: float) -> float | None:
             return hit
         time.sleep(0.05)
     return None
-
-
-def leader_alone(tmp_path) -> Path:
-    """The paper formation's leader alone on a 1.5 m climb: what a 2-core host flies in
-    realtime every time (four vehicles' 500 Hz loops need more; docs/protocol.md)."""
-    spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
-    spec.update(name='leader_alone', vehicles=spec['vehicles'][:1],
-                mission={'waypoints': [{'time': 0.0, 'position': [-1.0, 0.0, 1.5]}]})
-    del spec['formation']
-    path = tmp_path / 'leader_alone.yaml'
-    path.write_text(yaml.safe_dump(spec))
-    return path
 
 
 @pytest.mark.parametrize('mode, vehicle', [('lockstep', 'uav1'), ('realtime', 'uav0')])

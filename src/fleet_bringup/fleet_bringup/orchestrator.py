@@ -106,7 +106,9 @@ class FleetRun:
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(self.monitor)  # as every node does (ros_common.run_nodes)
         self.executor.add_node(self.monitor)
-        self.spinner = threading.Thread(target=_spin, args=(self.executor, self.context), daemon=True)
+        self.stop_spinning = threading.Event()
+        self.spinner = threading.Thread(target=_spin, args=(self.executor, self.context, self.stop_spinning),
+                                        daemon=True)
         self.spinner.start()
         self.recorder = None
         self.exit_code, self.failure = 0, None
@@ -186,10 +188,11 @@ class FleetRun:
             drain(self.monitor, self.recorder, limit=1.0)
         if self.recorder is not None:
             self.recorder.close(self.wall)
+        self.stop_spinning.set()
+        self.spinner.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
         self.monitor.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        self.spinner.join(timeout=2.0)
         for sig, handler in self.previous_handlers.items():
             signal.signal(sig, handler)
 
@@ -219,9 +222,11 @@ class FleetRun:
             print(f'fleet: done, report in {out}/metrics.json')
 
 
-def _spin(executor, context) -> None:
+def _spin(executor, context, stop: threading.Event) -> None:
+    """The observers' executor thread, until ``stop``: a node cannot be destroyed while an
+    executor keeps taking its handle (rclpy's own spins on after ``shutdown``)."""
     with contextlib.suppress(Exception):
-        while context.ok():
+        while context.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
 
 

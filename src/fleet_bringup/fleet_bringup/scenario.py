@@ -13,7 +13,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from fleet_common.timing import SimClock
+from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_SAMPLE_TIME, DEFAULT_STALE_ODOMETRY, DEFAULT_STEP_TIMEOUT, SimClock
 from fleet_common.validation import ConfigError, dataclass_from, require_finite, require_mapping, require_positive, require_vector
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import FormationParams
@@ -46,10 +46,10 @@ class Timeouts:
     the planner stops counting a silent vehicle (realtime mode), ``command`` after which a
     dynamics node with no fresh command applies the safe input (realtime mode)."""
 
-    step: float = 5.0
+    step: float = DEFAULT_STEP_TIMEOUT
     startup: float = 60.0
-    stale_odometry: float = 1.0
-    command: float = 0.05
+    stale_odometry: float = DEFAULT_STALE_ODOMETRY
+    command: float = DEFAULT_COMMAND_TIMEOUT
 
 
 @dataclass(frozen=True)
@@ -159,7 +159,7 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
     if not isinstance(name, str) or not name:
         raise ConfigError(f'name: expected a non-empty string, got {name!r}')
     duration = require_positive('duration', spec.get('duration', 0.0))
-    sample_time = require_positive('sample_time', spec.get('sample_time', 0.001))
+    sample_time = require_positive('sample_time', spec.get('sample_time', DEFAULT_SAMPLE_TIME))
     planner_period = require_positive('planner_period', spec.get('planner_period', sample_time))
     clock = SimClock.from_seconds(sample_time, planner_period)
     model = dataclass_from(QuadrotorParams, 'vehicle_model', spec.get('vehicle_model'))

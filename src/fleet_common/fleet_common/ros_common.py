@@ -146,7 +146,10 @@ class DiagnosticsReporter:
         self._period = period
         self._last: dict[str, float] = {}
         self.counts: dict[str, int] = {}
-        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        # without QoS-event handlers, as every fleet endpoint (see counted_publisher): one made
+        # after drop_qos_event_handlers would keep a waitable in the executor
+        self._pub = node.create_publisher(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS,
+                                          event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
 
     def report(self, kind: str, message: str, level: bytes = DiagnosticStatus.WARN,
                values: dict[str, Any] | None = None) -> None:

@@ -13,6 +13,14 @@ from .validation import ConfigError
 
 NS_PER_S = 1_000_000_000
 
+# defaults the nodes (run alone) and the scenario file share, declared once here
+DEFAULT_SAMPLE_TIME = 0.001  # s
+DEFAULT_PLANNER_PERIOD = 0.02  # s
+DEFAULT_MAX_STAMP_AGE = 0.5  # s: realtime, a stamp further than this from the receiver's clock is not trusted
+DEFAULT_STEP_TIMEOUT = 5.0  # s: lockstep, a tick not completed within this stops the run
+DEFAULT_STALE_ODOMETRY = 1.0  # s: realtime, the planner drops a vehicle whose odometry is older
+DEFAULT_COMMAND_TIMEOUT = 0.05  # s: realtime, a dynamics node without a fresh command applies the safe input
+
 
 @dataclass(frozen=True)
 class SimClock:

@@ -47,7 +47,14 @@ from fleet_common.ros_common import (
     with_depth,
 )
 from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
-from fleet_common.timing import SimClock
+from fleet_common.timing import (
+    DEFAULT_MAX_STAMP_AGE,
+    DEFAULT_PLANNER_PERIOD,
+    DEFAULT_SAMPLE_TIME,
+    DEFAULT_STALE_ODOMETRY,
+    DEFAULT_STEP_TIMEOUT,
+    SimClock,
+)
 from fleet_common.wire import Received, WrongFrame, odometry_reader, odometry_state, pose_layout
 
 from .fleet_planner import FleetPlanner
@@ -66,14 +73,14 @@ class PlannerNode(Node):
         self.leader = self.declare_parameter('leader', self.vehicles[0]).value
         mission = LeaderMission.from_dict(yaml.safe_load(self.declare_parameter(
             'mission', '{waypoints: [{time: 0, position: [0, 0, 1]}]}').value))
-        sample_time = self.declare_parameter('sample_time', 0.001).value
-        planner_period = self.declare_parameter('planner_period', 0.02).value
+        sample_time = self.declare_parameter('sample_time', DEFAULT_SAMPLE_TIME).value
+        planner_period = self.declare_parameter('planner_period', DEFAULT_PLANNER_PERIOD).value
         duration = self.declare_parameter('duration', 0.0).value
         self.mode = self.declare_parameter('mode', 'lockstep').value
-        self.step_timeout = self.declare_parameter('step_timeout', 5.0).value
-        self.stale_odometry = self.declare_parameter('stale_odometry', 1.0).value
+        self.step_timeout = self.declare_parameter('step_timeout', DEFAULT_STEP_TIMEOUT).value
+        self.stale_odometry = self.declare_parameter('stale_odometry', DEFAULT_STALE_ODOMETRY).value
         # realtime: odometry stamped further than this from our clock is not trusted (s)
-        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
+        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', DEFAULT_MAX_STAMP_AGE).value * 1e9)
         self.last_stamp_ns: dict[str, int] = {}
         self.repeats = BurstMeter(limit=40)  # each dynamics node re-sends at most at 4 Hz
         # lockstep under `fleet run`: do not run ahead of the observers (monitor, recorder)

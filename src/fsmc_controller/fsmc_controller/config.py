@@ -8,6 +8,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from fleet_common.timing import DEFAULT_SAMPLE_TIME
 from fleet_common.validation import ConfigError, dataclass_from, require_mapping
 
 from .fractional import (
@@ -85,7 +86,7 @@ class ControllerConfig:
     differentiator; ``max_tilt`` bounds theta_d and phi_d (rad).
     """
 
-    sample_time: float = 0.001
+    sample_time: float = DEFAULT_SAMPLE_TIME
     fsmc: FsmcGains = field(default_factory=FsmcGains)
     pd: PdGains = field(default_factory=PdGains)
     reference_bandwidth: tuple[float, float, float, float] = (3.0, 3.0, 3.0, 3.0)

@@ -33,7 +33,7 @@ from fleet_common.ros_common import (
     run_node,
 )
 from fleet_common.state_odometry import InvalidMeasurement
-from fleet_common.timing import SimClock
+from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
 from fleet_common.wire import (
     Received,
     WrongFrame,
@@ -72,11 +72,11 @@ class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
         model = declare_model(self)
-        sample_time = self.declare_parameter('sample_time', 0.001).value
-        planner_period = self.declare_parameter('planner_period', 0.02).value
+        sample_time = self.declare_parameter('sample_time', DEFAULT_SAMPLE_TIME).value
+        planner_period = self.declare_parameter('planner_period', DEFAULT_PLANNER_PERIOD).value
         self.mode = self.declare_parameter('mode', 'lockstep').value
         # realtime: odometry stamped further than this from our clock is not trusted (s)
-        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
+        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', DEFAULT_MAX_STAMP_AGE).value * 1e9)
         # under `fleet run`: publish nothing before /fleet/start and every endpoint matched
         wait_for_start = self.declare_parameter('wait_for_start', False).value
         config = declare_controller_config(self, sample_time)

@@ -41,7 +41,7 @@ from fleet_common.ros_common import (
     run_node,
 )
 from fleet_common.state_odometry import odometry_array
-from fleet_common.timing import SimClock
+from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
 from fleet_common.wire import Received, odometry_layout, wrench_reader
 
 from .mixer import rotor_speeds_from_wrench
@@ -59,15 +59,15 @@ class DynamicsNode(Node):
         position = self.declare_parameter('initial_position', [0.0, 0.0, 0.0]).value
         yaw = self.declare_parameter('initial_yaw', 0.0).value
         perturbation = Perturbation.from_dict(yaml.safe_load(self.declare_parameter('perturbation', '{}').value))
-        sample_time = self.declare_parameter('sample_time', 0.001).value
-        planner_period = self.declare_parameter('planner_period', 0.02).value
+        sample_time = self.declare_parameter('sample_time', DEFAULT_SAMPLE_TIME).value
+        planner_period = self.declare_parameter('planner_period', DEFAULT_PLANNER_PERIOD).value
         duration = self.declare_parameter('duration', 0.0).value
         self.mode = self.declare_parameter('mode', 'lockstep').value
         # realtime: commands stamped further than this from our clock are not applied (s)
-        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', 0.5).value * 1e9)
+        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', DEFAULT_MAX_STAMP_AGE).value * 1e9)
         # realtime: a command held longer than this is replaced by the safe input (wall s);
         # holding a saturated torque through a controller stall flips the vehicle
-        self.command_timeout = self.declare_parameter('command_timeout', 0.05).value
+        self.command_timeout = self.declare_parameter('command_timeout', DEFAULT_COMMAND_TIMEOUT).value
         resend_period = self.declare_parameter('resend_period', 0.25).value
         substeps = self.declare_parameter('substeps', 1).value
         # under `fleet run` the first odometry waits until every subscriber is matched
