@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Iterable
 
 MONITOR = '/fleet_monitor'
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # what rmw reports before a writer's node is discovered
 
 
 def expected_publishers(vehicles: Iterable[str]) -> dict[str, set[str]]:
@@ -41,6 +42,8 @@ def foreign_publishers(node, expected: dict[str, set[str]], allowed: Iterable[st
     found = []
     for topic, names in expected.items():
         for info in node.get_publishers_info_by_topic(topic):
+            if info.node_name == UNKNOWN_NODE:  # discovery has the writer, not yet its node: next look
+                continue
             publisher = qualified(info.node_namespace, info.node_name)
             if publisher not in names and publisher not in admitted:
                 found.append((topic, publisher))
