@@ -140,6 +140,22 @@ def wait_until(condition, timeout: float = 10.0) -> bool:
     return bool(condition())
 
 
+def assert_equals_offline(out, scenario, tolerance=1e-9) -> None:
+    """A `fleet run`'s trajectory.npz is the offline simulation's, position and command."""
+    import numpy as np
+
+    from fleet_bringup.offline import simulate
+    from fleet_bringup.run_record import RunRecord
+    distributed = RunRecord.load(Path(out) / 'trajectory.npz')
+    offline = simulate(scenario)
+    assert set(distributed.vehicles) == set(offline.vehicles)
+    for name, vehicle in offline.vehicles.items():
+        other = distributed.vehicles[name]
+        assert other.state.shape == vehicle.state.shape, name
+        assert np.max(np.abs(other.state[:, 0:3] - vehicle.state[:, 0:3])) <= tolerance, name
+        assert np.max(np.abs(other.command - vehicle.command)) <= tolerance, name
+
+
 def metrics(out_dir: Path) -> dict:
     return json.loads((Path(out_dir) / 'metrics.json').read_text())
 

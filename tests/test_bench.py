@@ -26,9 +26,12 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert results['cpu_s_per_sim_s'] > 0
     # two interleaved runs of each lockstep configuration, the median (lower) one reported
     runs = results['lockstep_rtf_runs']
+    splits = {'split_one_host', 'split_two_hosts'}  # quick: one run each, and no lossy link
     assert set(runs) == {'formation_per-node', 'formation_rclpy_executor', 'formation_unpinned',
-                         'formation_cpu_spin', 'formation_fastdds_defaults', 'followers_3'}
-    assert all(len(values) == 2 for values in runs.values())
+                         'formation_cpu_spin', 'formation_fastdds_defaults', 'followers_3'} | splits
+    assert all(len(values) == (1 if name in splits else 2) for name, values in runs.items())
+    assert results['split_two_hosts'] == 'measured'
+    assert results['split_rtf']['split_two_hosts_vs_one_host'] == runs['split_two_hosts'][0] / runs['split_one_host'][0]
     assert results['lockstep_formation_rtf'] == min(runs['formation_per-node'])
     assert results['lockstep_rtf_by_followers']['3'] == min(runs['followers_3'])
     assert results['lockstep_formation_rtf_unpinned'] == min(runs['formation_unpinned'])

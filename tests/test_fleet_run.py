@@ -15,7 +15,7 @@ from fleet_bringup.offline import simulate
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fleet_common.ros_common import REALTIME_QOS
-from helpers import BIN, RosProbe, fleet, leader_alone, metrics, pid_alive, wait_until
+from helpers import BIN, RosProbe, assert_equals_offline, fleet, leader_alone, metrics, pid_alive, wait_until
 
 
 def run_pids(out):
@@ -29,17 +29,6 @@ def assert_all_reaped(out):
     alive = {cpu: pid for cpu, pid in (json.loads(spinners.read_text()) if spinners.exists() else {}).items()
              if pid_alive(pid)}
     assert not alive, f'--cpu-idle spin helpers survived the run: {alive}'
-
-
-def assert_equals_offline(out, scenario, tolerance=1e-9):
-    distributed = RunRecord.load(out / 'trajectory.npz')
-    offline = simulate(scenario)
-    assert set(distributed.vehicles) == set(offline.vehicles)
-    for name, vehicle in offline.vehicles.items():
-        other = distributed.vehicles[name]
-        assert other.state.shape == vehicle.state.shape, name
-        assert np.max(np.abs(other.state[:, 0:3] - vehicle.state[:, 0:3])) <= tolerance, name
-        assert np.max(np.abs(other.command - vehicle.command)) <= tolerance, name
 
 
 @pytest.mark.parametrize('cpu_idle, duration', [('sleep', 10.0), ('spin', 2.0)])

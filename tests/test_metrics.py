@@ -109,3 +109,25 @@ def test_a_vehicle_is_lost_when_it_falls_below_its_start_and_reference_or_flips(
     assert vehicle_lost(state, start_height=0.0, reference_height=3.0).startswith('fell (z = -0.60 m')
     state[2], state[3] = 1.0, FLIP_LIMIT + 0.1
     assert 'left the flight envelope' in vehicle_lost(state, start_height=0.0)
+
+
+def test_formation_metrics_of_one_follower_which_has_no_neighbours(tmp_path):
+    import yaml
+
+    from fleet_bringup.metrics import run_metrics
+    from fleet_bringup.run_record import RunRecord
+    from fleet_bringup.scenario import load_scenario, resolve_scenario_path
+    spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
+    spec.update(vehicles=spec['vehicles'][:2], duration=1.0)
+    (tmp_path / 'pair.yaml').write_text(yaml.safe_dump(spec))
+    scenario = load_scenario(str(tmp_path / 'pair.yaml'))
+    n = 100
+    leader = record_with(np.zeros((n, 3)))
+    follower = record_with(np.zeros((n, 3)))
+    follower.name, follower.role = 'uav1', 'follower'
+    follower.state[:, 0] = np.linspace(2.5, 1.6, n)  # |r - R| from 1.0 m to 0.1 m
+    metrics = run_metrics(RunRecord('pair', 0.01, {'uav0': leader, 'uav1': follower}), scenario)
+    assert metrics['max_final_leader_distance_error'] == pytest.approx(0.1)
+    assert metrics['pairs'] == {} and metrics['max_final_pair_distance_error'] == 0.0
+    assert metrics['settle_time_R'] is None  # never inside the 5 cm band
+    assert metrics['hold_end_errors'][-1]['max_leader_distance_error'] == pytest.approx(0.1)

@@ -12,7 +12,11 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   ``--cpu-idle spin`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``),
   and per-node on Fast DDS's own defaults (``FLEET_DDS_PROFILE=fastdds``; ratio = the gain of
   the fleet's profile, ``fleet_common/fastdds_profile.xml``);
-* ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio).
+* ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio);
+* ``split_rtf``: the paper formation split over two ``fleet run --only`` on this host, and
+  (when network namespaces can be made: root, iproute2) across two namespaces over UDP
+  without and with 2 % packet loss (``fleet_bringup.two_hosts``; ratios to the one-host
+  split).
 Each lockstep configuration runs ``--repeats`` times, interleaved with the others; the
 median run is reported and every run's real-time factor is kept (``lockstep_rtf_runs``).
 """
@@ -23,6 +27,7 @@ from fleet_common.process_setup import prepare_process
 prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -33,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+
+SPLIT_LOSS = 0.02  # packets dropped on the two-host link, each way
 
 
 def offline_single(duration: float) -> dict:
@@ -136,7 +143,18 @@ def main(argv=None) -> int:
     duration = 1.0 if args.quick else args.lockstep_duration
     layout_names = ('per-node',) if args.quick else ('per-node', 'per-vehicle', 'single')
     counts = (3,) if args.quick else (3, 6, 12)
-    with tempfile.TemporaryDirectory() as tmp:
+    from domain_coordinator import domain_id
+
+    from .two_hosts import TwoHosts, split_fleet_run, unavailable_reason
+    namespaces_missing = unavailable_reason()
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        link = None if namespaces_missing else stack.enter_context(TwoHosts())
+        domain = stack.enter_context(domain_id())
+        splits = {'split_one_host': (None, 0.0)}
+        if link is not None:
+            splits['split_two_hosts'] = (link, 0.0)
+            if not args.quick:
+                splits['split_two_hosts_loss'] = (link, SPLIT_LOSS)
         # every configuration once per round, rounds interleaved: this machine's speed
         # drifts, and the median of runs spread over the whole bench is what is reported
         configs = {f'formation_{layout}': ('paper_formation', layout, None, 'vehicle', None)
@@ -155,6 +173,11 @@ def main(argv=None) -> int:
             for name, (scenario, layout, environment, affinity, cpu_idle) in configs.items():
                 runs[name].append(fleet_run(scenario, duration, out / name / f'run{round_index}', layout, environment,
                                             affinity, cpu_idle))
+            for name, (hosts, loss) in splits.items():
+                if args.quick and round_index > 0:
+                    break  # quick: one run of each split (two fleet runs each)
+                runs.setdefault(name, []).append(split_fleet_run(duration, out / name / f'run{round_index}', domain,
+                                                                 hosts, loss)[0])
     median = {name: median_run(found) for name, found in runs.items()}
     rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
     layouts = {}
@@ -197,6 +220,11 @@ def main(argv=None) -> int:
     base = by_followers[min(by_followers)]
     results['lockstep_cost_per_vehicle_ratio'] = {
         n: (base / rtf) / ((n + 1) / (min(by_followers) + 1)) for n, rtf in by_followers.items()}
+    results['split_rtf'] = {name: median[name]['realtime_factor'] for name in splits}
+    results['split_two_hosts'] = namespaces_missing or 'measured'
+    for name in splits:
+        results['split_rtf'][f'{name}_vs_one_host'] = median[name]['realtime_factor'] / results['split_rtf'][
+            'split_one_host']
     (out / 'results.json').write_text(json.dumps(results, indent=2, default=str) + '\n')
     rows = [('offline_single_rtf', results['offline_single_rtf'], 'x real time (goal >= 100)'),
             ('ga_candidates_per_s (batch)', results['ga_candidates_per_s'],
@@ -220,6 +248,10 @@ def main(argv=None) -> int:
              for n, v in by_followers.items()]
     rows += [(f'{name} runs', min(values), f'to {max(values):.3g} ({len(values)} runs)')
              for name, values in rtf_runs.items() if len(values) > 1]
+    rows += [(f'{name} rtf', results['split_rtf'][name],
+              f"{results['split_rtf'][name + '_vs_one_host']:.2f}x the one-host split") for name in splits]
+    if namespaces_missing:
+        rows += [('split over two namespaces', float('nan'), f'not measured: {namespaces_missing}')]
     for name, value, note in rows:
         print(f'{name:34s} {value:10.4g}  {note}')
     print(f'results in {out}/results.json')

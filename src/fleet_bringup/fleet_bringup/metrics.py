@@ -225,7 +225,9 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
     steps = [t for t in scenario.mission.step_times() if t < time[-1]]
     first_end = steps[0] if steps else time[-1] + 1.0
     r_errors = (leader_distance - formation.radius).T
-    d_errors = np.stack([pair_distance[p] - formation.spacing for p in pairs], axis=1)
+    # one follower has no neighbours: no pair error (as max_final_pair_distance_error)
+    d_errors = np.stack([pair_distance[p] - formation.spacing for p in pairs], axis=1) if pairs \
+        else np.zeros((time.size, 1))
     metrics['settle_time_R'] = _settle_time(time, r_errors, 0.0, first_end)
     metrics['settle_time_d'] = _settle_time(time, d_errors, 0.0, first_end)
     bounds = steps + [time[-1] + 1.0]

@@ -10,7 +10,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from fleet_common.process_setup import CPU_AFFINITY_VARIABLE
+from fleet_common.process_setup import CPU_AFFINITY_VARIABLE, PARENT_PID_VARIABLE
 
 from .process_plan import NodeProcess
 
@@ -32,6 +32,7 @@ def child_environment(domain: int) -> dict[str, str]:
     env['ROS_DOMAIN_ID'] = str(domain)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env['PYTHONUNBUFFERED'] = '1'
+    env[PARENT_PID_VARIABLE] = str(os.getpid())  # the nodes end with this process (process_setup)
     return env
 
 

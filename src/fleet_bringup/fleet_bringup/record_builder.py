@@ -41,9 +41,13 @@ class RecordBuilder:
         self._row = {v.name: i for i, v in enumerate(scenario.vehicles)}
         self.first_stamp_ns: int | None = None
         self.last_progress_wall = time.monotonic()
+        # when a message of each source last arrived (monotonic s): a vehicle's odometry or
+        # controller state, the planner's references; how lost contact is seen
+        self.heard_at: dict[str, float] = {}
 
     def _tick(self, vehicle: str, topic: str, stamp_ns: int) -> int | None:
         self.counts[f'/{vehicle}/{topic}'] = self.counts.get(f'/{vehicle}/{topic}', 0) + 1
+        self.heard_at[vehicle] = time.monotonic()
         if self.mode == 'lockstep':
             tick = self.clock_model.tick_of(stamp_ns)
         else:  # wall-clock stamps: bin them on the tick grid from the first one seen
@@ -106,6 +110,7 @@ class RecordBuilder:
 
     def on_reference(self, vehicle: str, msg) -> None:
         self.counts[f'/{vehicle}/reference_pose'] = self.counts.get(f'/{vehicle}/reference_pose', 0) + 1
+        self.heard_at['planner'] = time.monotonic()
         stamp_ns = stamp_ns_of(msg.header.stamp)
         if self.mode == 'lockstep':
             tick = self.clock_model.tick_of(stamp_ns)

@@ -1,6 +1,7 @@
 """A run in flight: every child polled (a death fails the run, or restarts the node
 with ``--restart``, resumed where the fleet stopped), the lockstep's progress watched
-against ``timeouts.step``, and in-flight messages drained at the end."""
+against ``timeouts.step``, the other orchestrators' vehicles (``--only``) heard from
+within it, and in-flight messages drained at the end."""
 from __future__ import annotations
 
 import sys
@@ -96,6 +97,33 @@ def check_vehicles(monitor, scenario: Scenario) -> None:
             raise RunFailed(f'{vehicle.name} {reason} at t = {tick * scenario.sample_time:.2f} s')
 
 
+def remote_peers(scenario: Scenario, nodes: list[NodeProcess]) -> list[str]:
+    """The planner and the vehicles none of whose nodes this orchestrator started: with
+    ``--only`` they run under another one, maybe on another host."""
+    here = {name.strip('/').split('/')[0] for node in nodes for name in node.name.split(',')}
+    return [peer for peer in ('planner', *(v.name for v in scenario.vehicles)) if peer not in here]
+
+
+def silent_peers(heard_at: dict[str, float], peers: list[str], now: float, since: float, limit: float) -> list[str]:
+    """Peers nothing has been heard from for more than ``limit`` seconds (counted from
+    ``since`` for one never heard)."""
+    return [peer for peer in peers if now - heard_at.get(peer, since) > limit]
+
+
+def lost_contact(peers: list[str], graph_nodes: set[str], t: float, silent_for: float) -> RunFailed:
+    """The failure that names them: those whose nodes left the ROS graph (their host ended
+    them) if any, else all of ``peers``."""
+    gone = [p for p in peers if not any(n == f'/{p}' or n.startswith(f'/{p}/') for n in graph_nodes)]
+    named = gone or peers
+    how = 'their nodes left the ROS graph' if gone else 'their nodes are still in the graph but silent'
+    return RunFailed(f'lost contact with {", ".join(named)} at t = {t:.2f} s: nothing heard for {silent_for:.1f} s, '
+                     f'{how} (they run under another fleet run)')
+
+
+def graph_node_names(node) -> set[str]:
+    return {(ns.rstrip('/') + '/' + name) for name, ns in node.get_node_names_and_namespaces()}
+
+
 def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupted, env, started) -> None:
     from tqdm import tqdm
 
@@ -104,6 +132,9 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
     from .graph_guard import expected_publishers
     expected = expected_publishers(v.name for v in scenario.vehicles)
     reporter, graph_checked = DiagnosticsReporter(monitor), 0.0
+    remote = remote_peers(scenario, nodes)
+    # a restarted node needs a few seconds to start and catch up
+    limit = scenario.timeouts.step * (3.0 if options.restart else 1.0)
     total = monitor.ticks
     h = scenario.sample_time
     bar = tqdm(total=round(total * h, 3), unit='sim s', disable=not options.progress, file=sys.stderr,
@@ -118,6 +149,9 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
                 check_publishers(monitor, expected, options, reporter)
                 check_vehicles(monitor, scenario)
                 graph_checked = time.monotonic()
+                silent = silent_peers(monitor.builder.heard_at, remote, graph_checked, started, limit)
+                if options.mode == 'realtime' and silent:
+                    raise lost_contact(silent, graph_node_names(monitor), graph_checked - started, limit)
             done = monitor.completed_ticks()
             elapsed = time.monotonic() - started
             bar.n = round(max(done, 0) * h, 3)
@@ -127,8 +161,8 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
             if options.mode == 'realtime' and elapsed >= scenario.duration:
                 return
             stalled = time.monotonic() - monitor.last_progress_wall
-            # a restarted node needs a few seconds to start and catch up
-            limit = scenario.timeouts.step * (3.0 if options.restart else 1.0)
+            if options.mode == 'lockstep' and stalled > limit and remote:
+                raise lost_contact(remote, graph_node_names(monitor), max(done, 0) * h, stalled)
             if options.mode == 'lockstep' and stalled > limit:
                 raise RunFailed(f'lockstep stalled at t = {max(done, 0) * h:.3f} s: no answer for {stalled:.1f} s '
                                 f'from {monitor.lagging()}')

@@ -7,13 +7,20 @@
 * ``fleet run --cpu-affinity vehicle`` pins a node process through ``FLEET_CPU_AFFINITY``
   (a CPU list); affinity is per thread on Linux and a new thread inherits its creator's,
   so it is applied before any thread starts.
+* A node started by ``fleet run`` (``FLEET_PARENT_PID`` set) asks the kernel for SIGTERM
+  when its orchestrator dies, by SIGKILL too, so it shuts down as on Ctrl-C instead of
+  flying on as an orphan.
 """
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
 from typing import MutableMapping
 
 CPU_AFFINITY_VARIABLE = 'FLEET_CPU_AFFINITY'
+PARENT_PID_VARIABLE = 'FLEET_PARENT_PID'
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
 
 
 def apply_cpu_affinity(environ: MutableMapping[str, str] | None = None) -> set[int] | None:
@@ -33,8 +40,28 @@ def apply_cpu_affinity(environ: MutableMapping[str, str] | None = None) -> set[i
     return cpus
 
 
+def stop_with_parent(environ: MutableMapping[str, str] | None = None) -> bool:
+    """SIGTERM to this process when the process ``FLEET_PARENT_PID`` names dies (Linux
+    ``PR_SET_PDEATHSIG``); at once if it is gone already. False if the variable is unset."""
+    text = (os.environ if environ is None else environ).get(PARENT_PID_VARIABLE, '').strip()
+    if not text:
+        return False
+    try:
+        parent = int(text)
+    except ValueError:
+        raise ValueError(f'{PARENT_PID_VARIABLE}: expected a process id, got {text!r}') from None
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), 'prctl(PR_SET_PDEATHSIG) failed')
+    if os.getppid() != parent:  # it died before the request was in place
+        os.kill(os.getpid(), signal.SIGTERM)
+    return True
+
+
 def prepare_process(environ: MutableMapping[str, str] | None = None) -> set[int] | None:
-    """One OpenBLAS thread and the CPU affinity asked for; returns the CPUs pinned to."""
+    """One OpenBLAS thread, an end with the orchestrator, and the CPU affinity asked for;
+    returns the CPUs pinned to."""
     environ = os.environ if environ is None else environ
     environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+    stop_with_parent(environ)
     return apply_cpu_affinity(environ)

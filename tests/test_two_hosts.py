@@ -1,0 +1,184 @@
+"""One fleet over two hosts: two network namespaces joined by a veth pair
+(fleet_bringup.two_hosts), DDS over UDP on that pair only, one `fleet run --only` on
+each side, as two machines would run it (docs/multi-host.md)."""
+from __future__ import annotations
+
+import json
+import re
+import signal
+import subprocess
+import threading
+import time
+
+import numpy as np
+import pytest
+import yaml
+
+from fleet_bringup.run_record import RunRecord
+from fleet_bringup.scenario import load_scenario, resolve_scenario_path
+from fleet_bringup.two_hosts import SPLIT, TwoHosts, split_fleet_run
+from helpers import BIN, assert_equals_offline, metrics, pid_alive, wait_until
+
+SIDE_A, SIDE_B = SPLIT
+LOST_B_FROM_A = 'lost contact with uav2, uav3 at t = '
+
+
+@pytest.fixture
+def link():
+    hosts = TwoHosts()
+    with hosts:
+        yield hosts
+
+
+class Side:
+    """One host's `fleet run`, its output read line by line with arrival times."""
+
+    def __init__(self, processes, host, peer, env, args, out) -> None:
+        self.out = out
+        self.process = processes.start(host.command([BIN / 'fleet', *args, '--out', out]), host.environment(env, peer))
+        self.lines: list[tuple[float, str]] = []
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            self.lines.append((time.monotonic(), line))
+
+    def finish(self, timeout: float = 420.0) -> tuple[int, str]:
+        try:
+            self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f'{self.out}: not finished in {timeout} s; output:\n{self.output}') from None
+        self.reader.join(timeout=10)
+        return self.process.returncode, self.output
+
+    @property
+    def output(self) -> str:
+        return ''.join(line for _, line in self.lines)
+
+    def first_line_with(self, text: str) -> float | None:
+        return next((at for at, line in self.lines if text in line), None)
+
+    def node_pids(self) -> list[int]:
+        return list(json.loads((self.out / 'pids.json').read_text()).values())
+
+    def wait_until_flying(self, timeout: float = 240.0) -> None:
+        """Every node up (its log says so), and then the start handshake's time."""
+        def up() -> bool:
+            logs = list((self.out / 'logs').glob('*.log')) if (self.out / 'logs').exists() else []
+            return (self.out / 'pids.json').exists() and len(logs) == len(self.node_pids()) and \
+                all(' up: ' in log.read_text() for log in logs)
+        assert wait_until(up, timeout), self.output
+        time.sleep(5.0)
+
+
+def start_both(processes, link, env, tmp_path, args) -> tuple[Side, Side]:
+    common = ['run', *map(str, args), '--quiet', '--domain-id', env['ROS_DOMAIN_ID']]
+    return (Side(processes, link.a, link.b, env, [*common, '--only', SIDE_A], tmp_path / 'a'),
+            Side(processes, link.b, link.a, env, [*common, '--only', SIDE_B], tmp_path / 'b'))
+
+
+def link_counters(host) -> dict[str, int]:
+    result = subprocess.run(['ip', '-n', host.namespace, '-s', '-j', 'link', 'show', 'dev', host.device],
+                            capture_output=True, text=True, check=True)
+    stats = json.loads(result.stdout)[0]['stats64']
+    return {'tx_bytes': stats['tx']['bytes'], 'tx_packets': stats['tx']['packets']}
+
+
+def only_the_pair_and_loopback(host) -> bool:
+    """The namespace's addresses: loopback, and on the pair its address (and the
+    pair's IPv6 link-local one)."""
+    result = subprocess.run(['ip', '-n', host.namespace, '-j', 'addr'], capture_output=True, text=True, check=True)
+    links = {link['ifname']: {a['local'] for a in link.get('addr_info', [])} for link in json.loads(result.stdout)}
+    pair = {a for a in links.pop(host.device, set()) if not a.startswith('fe80:')}
+    return set(links) == {'lo'} and links['lo'] <= {'127.0.0.1', '::1'} and pair == {host.address}
+
+
+@pytest.mark.parametrize('loss', [0.0, 0.02])
+def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, ros_env):
+    assert only_the_pair_and_loopback(link.a) and only_the_pair_and_loopback(link.b)
+    duration = 3.0
+    sides = split_fleet_run(duration, tmp_path, int(ros_env['ROS_DOMAIN_ID']), link, loss)  # both exit 0
+    scenario = load_scenario('paper_formation', duration=duration)
+    for side, result in zip('ab', sides):
+        assert_equals_offline(tmp_path / side, scenario)
+        assert result['run']['failure'] is None
+    counters = [link_counters(host) for host in (link.a, link.b)]
+    # the fleet's traffic crossed the link both ways: no shared memory between the sides
+    assert min(c['tx_bytes'] for c in counters) > 1_000_000, counters
+    sent = sum(c['tx_packets'] for c in counters)
+    dropped = link.dropped_packets()
+    if loss:  # the drops happened, at about the rate asked for (binomial over >10^4 packets)
+        assert 0.5 * loss < dropped / (sent + dropped) < 1.5 * loss, (dropped, sent)
+    else:
+        assert dropped == 0
+
+
+def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link, tmp_path, ros_env, processes):
+    side_a, side_b = start_both(processes, link, ros_env, tmp_path, ['paper_formation', '--duration', 60])
+    side_a.wait_until_flying()
+    side_b.wait_until_flying(timeout=30)
+    b_nodes = side_b.node_pids()
+    killed = time.monotonic()
+    side_b.process.send_signal(signal.SIGKILL)
+    # its nodes end with it (PR_SET_PDEATHSIG): no orphan flies on
+    assert wait_until(lambda: not any(pid_alive(pid) for pid in b_nodes), timeout=10.0), b_nodes
+    code, output = side_a.finish(timeout=180)
+    assert code == 1, output
+    named_at = side_a.first_line_with(LOST_B_FROM_A)
+    assert named_at is not None, output
+    step_timeout = load_scenario('paper_formation').timeouts.step
+    assert named_at - killed < step_timeout + 2.0, (named_at - killed, output)
+    t = float(re.search(LOST_B_FROM_A + r'([0-9.]+) s', output).group(1))
+    assert t > 0.1  # in flight, not at start-up
+    result = metrics(side_a.out)
+    assert result['run']['failure'].startswith(LOST_B_FROM_A)
+    assert 'their nodes left the ROS graph' in result['run']['failure']
+    assert (side_a.out / 'figures').is_dir()  # the report, of the flight up to the loss
+    record = RunRecord.load(side_a.out / 'trajectory.npz')
+    assert record.vehicles['uav0'].time.size == pytest.approx(t / 0.002, abs=60)
+    side_b.finish(timeout=10)
+
+
+def leader_and_follower(tmp_path) -> str:
+    """The paper formation's leader and one follower on a gentle climb: what two realtime
+    vehicles fly on the two cores both namespaces share (helpers.leader_alone)."""
+    spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
+    spec.update(name='leader_and_follower', vehicles=spec['vehicles'][:3:2],
+                mission={'waypoints': [{'time': 0.0, 'position': [-1.0, 0.0, 1.5]}]})
+    path = tmp_path / 'leader_and_follower.yaml'
+    path.write_text(yaml.safe_dump(spec))
+    return str(path)
+
+
+def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_path, ros_env, processes):
+    scenario_path = leader_and_follower(tmp_path)
+    common = ['run', scenario_path, '--mode', 'realtime', '--duration', '60', '--quiet',
+              '--domain-id', ros_env['ROS_DOMAIN_ID']]
+    side_a = Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,uav0'], tmp_path / 'a')
+    side_b = Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / 'b')
+    side_a.wait_until_flying()
+    side_b.wait_until_flying(timeout=30)
+    time.sleep(10.0)  # in flight: take-off to 1.5 m and the follower's formation
+    cut = time.monotonic()
+    link.cut()
+    outputs = {}
+    for side, lost in ((side_a, 'lost contact with uav2 at t = '), (side_b, 'lost contact with planner, uav0 at t = ')):
+        code, outputs[side.out.name] = side.finish(timeout=180)
+        assert code == 1, outputs
+        named_at = side.first_line_with(lost)
+        assert named_at is not None, outputs
+        assert named_at - cut < load_scenario(scenario_path).timeouts.step + 2.0, (named_at - cut, outputs)
+        assert metrics(side.out)['run']['failure'].startswith(lost)
+    # before the cut (timeouts.step before it was named) both vehicles flew, and the
+    # follower kept its distance R to the leader
+    scenario = load_scenario(scenario_path)
+    named_t = float(re.search(r'lost contact with uav2 at t = ([0-9.]+) s', outputs['a']).group(1))
+    h = scenario.sample_time
+    flying = slice(round(5.0 / h), round((named_t - scenario.timeouts.step - 0.5) / h))
+    assert flying.stop - flying.start > round(3.0 / h), named_t
+    record = RunRecord.load(side_a.out / 'trajectory.npz')
+    leader, follower = record.vehicles['uav0'].state[flying], record.vehicles['uav2'].state[flying]
+    assert np.nanmin(leader[:, 2]) > 0.5 and np.nanmin(follower[:, 2]) > 0.5
+    distance = np.linalg.norm(leader[:, :2] - follower[:, :2], axis=1)
+    assert np.nanmax(np.abs(distance[-round(2.0 / h):] - scenario.formation.radius)) < 0.3, distance[-round(2.0 / h):]
