@@ -132,6 +132,51 @@ def fleet(args, env, processes, timeout=600):
     return process.returncode, out
 
 
+class OutputReader:
+    """A started process's output, read line by line as it comes (so no pipe fills),
+    with each line's arrival time."""
+
+    def __init__(self, process: subprocess.Popen) -> None:
+        self.process = process
+        self.lines: list[tuple[float, str]] = []
+        self.reader = threading.Thread(target=self._read, daemon=True)
+        self.reader.start()
+
+    def _read(self) -> None:
+        for line in self.process.stdout:
+            self.lines.append((time.monotonic(), line))
+
+    @property
+    def output(self) -> str:
+        return ''.join(line for _, line in self.lines)
+
+    def first(self, text: str) -> float | None:
+        """When the first line containing ``text`` arrived, if one did."""
+        return next((at for at, line in self.lines if text in line), None)
+
+    def wait_for(self, text: str, timeout: float = 240.0) -> float:
+        deadline = time.monotonic() + timeout
+        while self.first(text) is None:
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                self.reader.join(timeout=5)
+                if self.first(text) is None:
+                    raise AssertionError(f'no line with {text!r}; output:\n{self.output}')
+            time.sleep(0.05)
+        return self.first(text)
+
+    def wait_until_flying(self, timeout: float = 240.0) -> float:
+        """Until `fleet run` says its start-up is over (orchestrator.FLYING)."""
+        return self.wait_for('fleet: flying:', timeout)
+
+    def finish(self, timeout: float = 420.0) -> tuple[int, str]:
+        try:
+            self.process.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f'not finished in {timeout} s; output:\n{self.output}') from None
+        self.reader.join(timeout=10)
+        return self.process.returncode, self.output
+
+
 def wait_until(condition, timeout: float = 10.0) -> bool:
     """Poll ``condition`` until it holds or ``timeout`` seconds pass; its last value."""
     deadline = time.monotonic() + timeout

@@ -3,7 +3,6 @@ import json
 import os
 import re
 import signal
-import threading
 import time
 
 import numpy as np
@@ -15,7 +14,7 @@ from fleet_bringup.offline import simulate
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fleet_common.ros_common import REALTIME_QOS
-from helpers import BIN, RosProbe, assert_equals_offline, fleet, leader_alone, metrics, pid_alive, wait_until
+from helpers import BIN, OutputReader, RosProbe, assert_equals_offline, fleet, leader_alone, metrics, pid_alive, wait_until
 
 
 def run_pids(out):
@@ -133,25 +132,20 @@ def test_killed_node_is_detected_and_named(tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
                                str(out_dir), '--quiet'], ros_env)
-    lines: list[tuple[float, str]] = []
-    reader = threading.Thread(target=lambda: lines.extend((time.monotonic(), line) for line in process.stdout),
-                              daemon=True)
-    reader.start()
-    wait_for_running(out_dir, 'uav2_controller.log')
-    time.sleep(2.0)
+    reader = OutputReader(process)
+    reader.wait_until_flying()
+    time.sleep(1.0)
     victim = run_pids(out_dir)['/uav2/controller']
     os.kill(victim, signal.SIGKILL)
     killed_at = time.monotonic()
-    process.wait(timeout=60)
-    reader.join(timeout=10)
-    output = ''.join(line for _, line in lines)
-    assert process.returncode == 1, output
-    named = [t for t, line in lines if '/uav2/controller' in line and 'exited with code -9' in line]
+    code, output = reader.finish(timeout=60)
+    assert code == 1, output
+    named = [t for t, line in reader.lines if '/uav2/controller' in line and 'exited with code -9' in line]
     assert named, output
     # named within 1 s of the kill (the orchestrator polls its children every 0.1 s),
     # before the report: the metrics line comes after it
     assert named[0] - killed_at < 1.0, named[0] - killed_at
-    report = [t for t, line in lines if line.startswith('{')]
+    report = [t for t, line in reader.lines if line.startswith('{')]
     assert not report or report[0] >= named[0]
     assert_all_reaped(out_dir)
 
@@ -170,29 +164,20 @@ def test_a_fleet_not_up_within_the_startup_timeout_fails_named(tmp_path, ros_env
     assert_all_reaped(out)
 
 
-def wait_for_running(out_dir, node_log, timeout=60):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        log = out_dir / 'logs' / node_log
-        if (out_dir / 'pids.json').exists() and log.exists() and ' up: ' in log.read_text():
-            return
-        time.sleep(0.2)
-    raise AssertionError(f'{node_log} never came up')
-
-
 def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
                                str(out_dir), '--quiet'], ros_env)
-    wait_for_running(out_dir, 'uav1_dynamics.log')
-    time.sleep(3.0)
+    reader = OutputReader(process)
+    reader.wait_until_flying()
+    time.sleep(1.0)
     victim = run_pids(out_dir)['/uav1/dynamics']
     os.kill(victim, signal.SIGSTOP)  # alive but silent
     try:
-        output, _ = process.communicate(timeout=60)
+        code, output = reader.finish(timeout=60)
     finally:
         os.kill(victim, signal.SIGCONT) if pid_alive(victim) else None
-    assert process.returncode == 1, output
+    assert code == 1, output
     assert 'lockstep stalled' in output and '/uav1/dynamics' in output
     assert_all_reaped(out_dir)
 
@@ -254,8 +239,9 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out',
                                str(out_dir), '--quiet', '--restart'], ros_env)
-    wait_for_running(out_dir, victim.strip('/').replace('/', '_') + '.log')
-    time.sleep(3.0)
+    reader = OutputReader(process)
+    reader.wait_until_flying()
+    time.sleep(1.0)
     first = run_pids(out_dir)[victim]
     # --cpu-affinity vehicle (the default): uav2's two processes on its CPU, every thread
     allowed = sorted(os.sched_getaffinity(0))
@@ -270,8 +256,8 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
     while os.sched_getaffinity(restarted) != expected and time.monotonic() < deadline:
         time.sleep(0.05)  # it pins itself as it imports fsmc_dynamics, before any thread starts
     assert os.sched_getaffinity(restarted) == expected  # the restarted one too
-    output, _ = process.communicate(timeout=300)
-    assert process.returncode == 0, output
+    code, output = reader.finish(timeout=300)
+    assert code == 0, output
     assert 'restarting' in output
     result = metrics(out_dir)
     assert result['run']['restarts'] == {victim: 1}
@@ -335,5 +321,8 @@ def test_a_falling_vehicle_fails_the_run_named_while_it_falls(mode, tmp_path, ro
     assert code == 1, output
     assert re.search(r'run failed: uav\d fell \(z = -\d+\.\d\d m, started at 0\.00 m\) at t = \d+\.\d\d s', output), output
     failed_at = float(re.search(r'fell .* at t = (\d+\.\d+) s', output).group(1))
-    assert failed_at < 3.0  # 0.5 m below the start after about 0.9 s of falling at 3 m/s^2
+    # 0.5 m below the start after about 0.9 s of falling at 3 m/s^2: at 2.3 s of simulated
+    # time in lockstep; in realtime t is wall time since the start, and the fall begins with
+    # the first command, which waits for the planner's first reference (later on a busy host)
+    assert failed_at < (3.0 if mode == 'lockstep' else 8.0), failed_at
     assert_all_reaped(out)

@@ -1,5 +1,6 @@
 """RecordBuilder bookkeeping the orchestrator acts on (fleet_bringup.record_builder)."""
 import numpy as np
+import pytest
 
 from fleet_bringup.record_builder import RecordBuilder
 from fleet_bringup.run_record import CONTROLLER_STATE_FIELDS
@@ -120,3 +121,23 @@ def test_a_restarted_dynamics_resumes_from_the_newest_tick_seen_on_odom_or_contr
     builder.add_odometry(name, clock.stamp_ns(3), odometry_values(odometry_from_state(initial_state((3.0, 0, 1)))))
     tick, state = builder.last_odometry(name)
     assert tick == 3 and np.allclose(state[:3], [3.0, 0.0, 1.0])
+
+
+def test_when_each_source_was_last_heard_from():
+    import time
+    scenario = load_scenario('paper_formation', duration=1.0)
+    numbers = odometry_values(odometry_from_state(initial_state((0.0, 0.0, 1.0))))
+    lockstep = RecordBuilder(scenario, 'lockstep')
+    before = time.monotonic()
+    lockstep.add_odometry('uav2', scenario.clock.stamp_ns(3), numbers)  # simulation time: the arrival counts
+    assert before <= lockstep.heard_at['uav2'] <= time.monotonic()
+    assert 'planner' not in lockstep.heard_at
+    realtime = RecordBuilder(scenario, 'realtime')
+    sent = time.time() - 2.0  # a message sent 2 s ago, read late: it counts as 2 s old
+    realtime.add_odometry('uav2', round(sent * 1e9), numbers)
+    assert realtime.heard_at['uav2'] == pytest.approx(time.monotonic() - 2.0, abs=0.05)
+    realtime.on_reference('uav2', pose_message(np.array([0.0, 0.0, 1.0, 0.0]), round(time.time() * 1e9)))
+    assert realtime.heard_at['planner'] == pytest.approx(time.monotonic(), abs=0.05)
+    # an older message read after a newer one does not move the time back
+    realtime.add_odometry('uav2', round((sent - 5.0) * 1e9), numbers)
+    assert realtime.heard_at['uav2'] == pytest.approx(time.monotonic() - 2.0, abs=0.05)

@@ -7,7 +7,6 @@ import json
 import re
 import signal
 import subprocess
-import threading
 import time
 
 import numpy as np
@@ -17,7 +16,7 @@ import yaml
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fleet_bringup.two_hosts import SPLIT, TwoHosts, split_fleet_run
-from helpers import BIN, assert_equals_offline, metrics, pid_alive, wait_until
+from helpers import BIN, OutputReader, assert_equals_offline, metrics, pid_alive, wait_until
 
 SIDE_A, SIDE_B = SPLIT
 LOST_B_FROM_A = 'lost contact with uav2, uav3 at t = '
@@ -30,46 +29,16 @@ def link():
         yield hosts
 
 
-class Side:
-    """One host's `fleet run`, its output read line by line with arrival times."""
+class Side(OutputReader):
+    """One host's `fleet run`."""
 
     def __init__(self, processes, host, peer, env, args, out) -> None:
         self.out = out
-        self.process = processes.start(host.command([BIN / 'fleet', *args, '--out', out]), host.environment(env, peer))
-        self.lines: list[tuple[float, str]] = []
-        self.reader = threading.Thread(target=self._read, daemon=True)
-        self.reader.start()
-
-    def _read(self) -> None:
-        for line in self.process.stdout:
-            self.lines.append((time.monotonic(), line))
-
-    def finish(self, timeout: float = 420.0) -> tuple[int, str]:
-        try:
-            self.process.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            raise AssertionError(f'{self.out}: not finished in {timeout} s; output:\n{self.output}') from None
-        self.reader.join(timeout=10)
-        return self.process.returncode, self.output
-
-    @property
-    def output(self) -> str:
-        return ''.join(line for _, line in self.lines)
-
-    def first_line_with(self, text: str) -> float | None:
-        return next((at for at, line in self.lines if text in line), None)
+        super().__init__(processes.start(host.command([BIN / 'fleet', *args, '--out', out]),
+                                         host.environment(env, peer)))
 
     def node_pids(self) -> list[int]:
         return list(json.loads((self.out / 'pids.json').read_text()).values())
-
-    def wait_until_flying(self, timeout: float = 240.0) -> None:
-        """Every node up (its log says so), and then the start handshake's time."""
-        def up() -> bool:
-            logs = list((self.out / 'logs').glob('*.log')) if (self.out / 'logs').exists() else []
-            return (self.out / 'pids.json').exists() and len(logs) == len(self.node_pids()) and \
-                all(' up: ' in log.read_text() for log in logs)
-        assert wait_until(up, timeout), self.output
-        time.sleep(5.0)
 
 
 def start_both(processes, link, env, tmp_path, args) -> tuple[Side, Side]:
@@ -118,6 +87,7 @@ def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link,
     side_a, side_b = start_both(processes, link, ros_env, tmp_path, ['paper_formation', '--duration', 60])
     side_a.wait_until_flying()
     side_b.wait_until_flying(timeout=30)
+    time.sleep(1.0)
     b_nodes = side_b.node_pids()
     killed = time.monotonic()
     side_b.process.send_signal(signal.SIGKILL)
@@ -125,7 +95,7 @@ def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link,
     assert wait_until(lambda: not any(pid_alive(pid) for pid in b_nodes), timeout=10.0), b_nodes
     code, output = side_a.finish(timeout=180)
     assert code == 1, output
-    named_at = side_a.first_line_with(LOST_B_FROM_A)
+    named_at = side_a.first(LOST_B_FROM_A)
     assert named_at is not None, output
     step_timeout = load_scenario('paper_formation').timeouts.step
     assert named_at - killed < step_timeout + 2.0, (named_at - killed, output)
@@ -159,14 +129,14 @@ def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_pa
     side_b = Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / 'b')
     side_a.wait_until_flying()
     side_b.wait_until_flying(timeout=30)
-    time.sleep(10.0)  # in flight: take-off to 1.5 m and the follower's formation
+    time.sleep(12.0)  # in flight: take-off to 1.5 m and the follower's formation
     cut = time.monotonic()
     link.cut()
     outputs = {}
     for side, lost in ((side_a, 'lost contact with uav2 at t = '), (side_b, 'lost contact with planner, uav0 at t = ')):
         code, outputs[side.out.name] = side.finish(timeout=180)
         assert code == 1, outputs
-        named_at = side.first_line_with(lost)
+        named_at = side.first(lost)
         assert named_at is not None, outputs
         assert named_at - cut < load_scenario(scenario_path).timeouts.step + 2.0, (named_at - cut, outputs)
         assert metrics(side.out)['run']['failure'].startswith(lost)
@@ -179,6 +149,10 @@ def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_pa
     assert flying.stop - flying.start > round(3.0 / h), named_t
     record = RunRecord.load(side_a.out / 'trajectory.npz')
     leader, follower = record.vehicles['uav0'].state[flying], record.vehicles['uav2'].state[flying]
-    assert np.nanmin(leader[:, 2]) > 0.5 and np.nanmin(follower[:, 2]) > 0.5
-    distance = np.linalg.norm(leader[:, :2] - follower[:, :2], axis=1)
-    assert np.nanmax(np.abs(distance[-round(2.0 / h):] - scenario.formation.radius)) < 0.3, distance[-round(2.0 / h):]
+    # realtime: the monitor bins wall-stamped samples on the tick grid and keeps what it got
+    both = np.isfinite(leader[:, 0]) & np.isfinite(follower[:, 0])
+    assert both.sum() > 100, both.sum()
+    assert np.min(leader[both, 2]) > 0.5 and np.min(follower[both, 2]) > 0.5
+    distance = np.linalg.norm(leader[both, :2] - follower[both, :2], axis=1)
+    last = distance[-max(both.sum() // 4, 1):]  # the last quarter of the samples before the cut
+    assert np.max(np.abs(last - scenario.formation.radius)) < 0.3, last

@@ -148,7 +148,9 @@ def main(argv=None) -> int:
     from .two_hosts import TwoHosts, split_fleet_run, unavailable_reason
     namespaces_missing = unavailable_reason()
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
-        link = None if namespaces_missing else stack.enter_context(TwoHosts())
+        link = None if namespaces_missing else TwoHosts()
+        if link is not None:
+            stack.enter_context(link)
         domain = stack.enter_context(domain_id())
         splits = {'split_one_host': (None, 0.0)}
         if link is not None:

@@ -28,15 +28,14 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import ctypes
 import os
-import signal
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-PR_SET_PDEATHSIG = 1  # linux/prctl.h
+from fleet_common.process_setup import end_with_parent
+
 CHOICES = ('spin', 'sleep')
 # an opt-in: it gained in lockstep per-node runs here, and lost with --record (0.21-0.22x
 # vs 0.36-0.49x) and in the composed layouts (docs/performance.md)
@@ -52,7 +51,7 @@ def spin(cpu: int, parent: int, lifetime: float) -> None:
     with contextlib.suppress(OSError):
         Path('/proc/self/autogroup').write_text('19')
     with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        end_with_parent(parent)
     deadline = time.monotonic() + lifetime
     while os.getppid() == parent and time.monotonic() < deadline:
         for _ in range(20000):  # a few milliseconds between the checks

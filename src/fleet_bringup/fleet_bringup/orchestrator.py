@@ -18,6 +18,7 @@ import subprocess
 import sys
 import threading
 import time
+import traceback
 from pathlib import Path
 
 from fleet_common.validation import ConfigError
@@ -41,6 +42,8 @@ from .process_plan import AFFINITIES, LAYOUTS, RECORD_COMPRESSIONS, RunOptions, 
 from .scenario import load_scenario
 from .startup import publish_start, wait_for_graph, wait_for_peer_monitor, wait_for_peer_observers, wait_for_ready
 from .supervision import drain, supervise
+
+FLYING = 'fleet: flying:'  # the line that says the start-up is over
 
 
 def run_fleet(options: RunOptions) -> int:
@@ -167,6 +170,7 @@ class FleetRun:
         self.started = time.monotonic()
         self.cpu_at_start = cpu_by_process(self.nodes)
         self.spin_at_start = [cpu_seconds(p.pid) for p in self.spinners]
+        print(f'{FLYING} every node ready, {self.scenario.duration:g} s in {self.options.mode}', flush=True)
         supervise(self.monitor, self.nodes, self.scenario, self.options, self.interrupted, self.env, self.started)
 
     def shut_down(self) -> None:
@@ -224,10 +228,14 @@ class FleetRun:
 
 def _spin(executor, context, stop: threading.Event) -> None:
     """The observers' executor thread, until ``stop``: a node cannot be destroyed while an
-    executor keeps taking its handle (rclpy's own spins on after ``shutdown``)."""
-    with contextlib.suppress(Exception):
+    executor keeps taking its handle (rclpy's own spins on after ``shutdown``). An error
+    in an observer's callback is printed at once: the run cannot be supervised without them."""
+    try:
         while context.ok() and not stop.is_set():
             executor.spin_once(timeout_sec=0.1)
+    except Exception:
+        if context.ok() and not stop.is_set():
+            print('fleet: the monitor/recorder thread failed:\n' + traceback.format_exc(), file=sys.stderr, flush=True)
 
 
 def add_run_parser(sub) -> None:

@@ -41,13 +41,23 @@ class RecordBuilder:
         self._row = {v.name: i for i, v in enumerate(scenario.vehicles)}
         self.first_stamp_ns: int | None = None
         self.last_progress_wall = time.monotonic()
-        # when a message of each source last arrived (monotonic s): a vehicle's odometry or
-        # controller state, the planner's references; how lost contact is seen
+        # when the newest message of each source was sent (monotonic s of this process): a
+        # vehicle's odometry or controller state, the planner's references; how lost contact is seen
         self.heard_at: dict[str, float] = {}
+
+    def heard(self, source: str, stamp_ns: int) -> None:
+        """Note a message of ``source``. Realtime stamps are the sender's wall clock (the
+        hosts' clocks agree, docs/multi-host.md): the message was sent its age ago, which
+        counts a backlog this process reads late as old. Lockstep stamps are simulation
+        time: the arrival counts."""
+        now = time.monotonic()
+        if self.mode == 'realtime':
+            now -= min(max(time.time() - stamp_ns * 1e-9, 0.0), 60.0)
+        self.heard_at[source] = max(now, self.heard_at.get(source, now))
 
     def _tick(self, vehicle: str, topic: str, stamp_ns: int) -> int | None:
         self.counts[f'/{vehicle}/{topic}'] = self.counts.get(f'/{vehicle}/{topic}', 0) + 1
-        self.heard_at[vehicle] = time.monotonic()
+        self.heard(vehicle, stamp_ns)
         if self.mode == 'lockstep':
             tick = self.clock_model.tick_of(stamp_ns)
         else:  # wall-clock stamps: bin them on the tick grid from the first one seen
@@ -110,8 +120,8 @@ class RecordBuilder:
 
     def on_reference(self, vehicle: str, msg) -> None:
         self.counts[f'/{vehicle}/reference_pose'] = self.counts.get(f'/{vehicle}/reference_pose', 0) + 1
-        self.heard_at['planner'] = time.monotonic()
         stamp_ns = stamp_ns_of(msg.header.stamp)
+        self.heard('planner', stamp_ns)
         if self.mode == 'lockstep':
             tick = self.clock_model.tick_of(stamp_ns)
         else:

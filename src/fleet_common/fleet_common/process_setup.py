@@ -40,9 +40,19 @@ def apply_cpu_affinity(environ: MutableMapping[str, str] | None = None) -> set[i
     return cpus
 
 
+def end_with_parent(parent: int) -> None:
+    """SIGTERM to this process when its parent dies (Linux ``PR_SET_PDEATHSIG``), and at
+    once if ``parent`` is no longer its parent (it died before the request was in place)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+        raise OSError(ctypes.get_errno(), 'prctl(PR_SET_PDEATHSIG) failed')
+    if os.getppid() != parent:
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
 def stop_with_parent(environ: MutableMapping[str, str] | None = None) -> bool:
-    """SIGTERM to this process when the process ``FLEET_PARENT_PID`` names dies (Linux
-    ``PR_SET_PDEATHSIG``); at once if it is gone already. False if the variable is unset."""
+    """:func:`end_with_parent` for the process ``FLEET_PARENT_PID`` names; False if the
+    variable is unset."""
     text = (os.environ if environ is None else environ).get(PARENT_PID_VARIABLE, '').strip()
     if not text:
         return False
@@ -50,11 +60,7 @@ def stop_with_parent(environ: MutableMapping[str, str] | None = None) -> bool:
         parent = int(text)
     except ValueError:
         raise ValueError(f'{PARENT_PID_VARIABLE}: expected a process id, got {text!r}') from None
-    libc = ctypes.CDLL(None, use_errno=True)
-    if libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
-        raise OSError(ctypes.get_errno(), 'prctl(PR_SET_PDEATHSIG) failed')
-    if os.getppid() != parent:  # it died before the request was in place
-        os.kill(os.getpid(), signal.SIGTERM)
+    end_with_parent(parent)
     return True
 
 

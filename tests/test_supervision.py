@@ -1,0 +1,79 @@
+"""Supervision of a run (pure parts): the peers another orchestrator runs, when they
+count as lost and how they are named; a node process ending with its orchestrator."""
+import os
+import signal
+import subprocess
+import sys
+
+import pytest
+
+from fleet_bringup.process_plan import NodeProcess
+from fleet_bringup.scenario import load_scenario
+from fleet_bringup.supervision import lost_contact, remote_peers, silent_peers
+from fleet_common.process_setup import PARENT_PID_VARIABLE, stop_with_parent
+from helpers import pid_alive, wait_until
+
+
+def nodes(*names):
+    return [NodeProcess(name, [], None) for name in names]
+
+
+def test_remote_peers_are_the_planner_and_vehicles_with_no_node_here():
+    scenario = load_scenario('paper_formation')
+    assert remote_peers(scenario, nodes('/planner', '/uav0/dynamics', '/uav0/controller', '/uav1/dynamics',
+                                        '/uav1/controller')) == ['uav2', 'uav3']
+    assert remote_peers(scenario, nodes('/uav2/dynamics,/uav2/controller', '/uav3/controller')) == \
+        ['planner', 'uav0', 'uav1']
+    # one node of a vehicle here is enough: its other node is still heard from
+    everything = nodes('/planner', *(f'/uav{i}/{kind}' for i in range(4) for kind in ('dynamics', 'controller')))
+    assert remote_peers(scenario, everything) == []
+
+
+def test_a_peer_is_silent_after_the_limit_counted_from_the_start_if_never_heard():
+    heard = {'uav2': 100.0, 'planner': 104.0}
+    assert silent_peers(heard, ['uav2', 'planner', 'uav3'], now=105.5, since=101.0, limit=5.0) == ['uav2']
+    assert silent_peers(heard, ['uav2', 'planner', 'uav3'], now=106.5, since=101.0, limit=5.0) == ['uav2', 'uav3']
+    assert silent_peers(heard, ['planner'], now=109.0, since=101.0, limit=5.0) == []
+
+
+def test_lost_contact_names_the_peers_whose_nodes_left_the_graph_or_all_of_them():
+    graph = {'/planner', '/uav0/dynamics', '/uav0/controller', '/uav3/dynamics', '/fleet_monitor'}
+    failure = str(lost_contact(['uav2', 'uav3'], graph, t=12.345, silent_for=5.04))
+    assert failure == ('lost contact with uav2 at t = 12.35 s: nothing heard for 5.0 s, their nodes left the ROS '
+                       'graph (they run under another fleet run)')
+    failure = str(lost_contact(['uav2', 'uav3'], graph | {'/uav2/controller'}, t=3.0, silent_for=5.0))
+    assert failure.startswith('lost contact with uav2, uav3 at t = 3.00 s')
+    assert 'still in the graph but silent' in failure
+
+
+CHILD = ('import sys\nfrom fleet_common.process_setup import prepare_process\nprepare_process()\n'
+         'print("ready", flush=True)\nimport time\ntime.sleep(60)\n')
+PARENT = ('import os, subprocess, sys, time\n'
+          f'env = dict(os.environ, {PARENT_PID_VARIABLE}=str(os.getpid()))\n'
+          'child = subprocess.Popen([sys.executable, "-c", sys.argv[1]], env=env, stdout=subprocess.PIPE, text=True)\n'
+          'child.stdout.readline()\nprint(child.pid, flush=True)\ntime.sleep(60)\n')
+
+
+@pytest.mark.ros  # starts processes
+def test_a_node_process_ends_when_its_orchestrator_is_killed():
+    parent = subprocess.Popen([sys.executable, '-c', PARENT, CHILD], stdout=subprocess.PIPE, text=True,
+                              start_new_session=True)
+    child = None
+    try:
+        child = int(parent.stdout.readline())
+        assert pid_alive(child)
+        parent.kill()
+        parent.wait(timeout=10)
+        assert wait_until(lambda: not pid_alive(child), 10), 'the node outlived its orchestrator'
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+        if child is not None and pid_alive(child):
+            os.kill(child, signal.SIGKILL)
+
+
+def test_parent_pid_variable_is_checked():
+    assert stop_with_parent({}) is False
+    with pytest.raises(ValueError, match=f'{PARENT_PID_VARIABLE}: expected a process id, got \'abc\''):
+        stop_with_parent({PARENT_PID_VARIABLE: 'abc'})
