@@ -9,6 +9,7 @@ import argparse
 import csv
 import json
 import os
+import signal
 import sys
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -155,6 +156,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as error:
         print(f'fleet: error: {error}', file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    except KeyboardInterrupt:  # Ctrl-C where no command handles it (fleet run does): no traceback
+        print('fleet: interrupted', file=sys.stderr)
+        return 128 + signal.SIGINT
 
 
 if __name__ == '__main__':

@@ -70,18 +70,42 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
         raise ConfigError(f'--cpu-idle: expected one of {list(IDLE_CHOICES)}, got {options.cpu_idle!r}')
     run = FleetRun(options, domain)
     try:
-        run.bring_up()
-        run.fly()
-    except RunFailed as error:
-        run.exit_code, run.failure = 1, str(error)
-        # said the moment it is known, before the fleet is stopped and the report written
-        print(f'fleet: run failed: {run.failure}', file=sys.stderr, flush=True)
-    except Interrupted as error:
-        run.exit_code, run.failure = error.exit_code, f'interrupted by {error}'
+        try:
+            run.bring_up()
+            run.fly()
+        except RunFailed as error:
+            run.exit_code, run.failure = 1, str(error)
+            # said the moment it is known, before the fleet is stopped and the report written
+            print(f'fleet: run failed: {run.failure}', file=sys.stderr, flush=True)
+        except Interrupted as error:
+            run.exit_code, run.failure = error.exit_code, f'interrupted by {error} during {run.stage}'
+        finally:
+            run.shut_down()
+        run.report()
     finally:
-        run.shut_down()
-    run.report()
+        run.restore_signal_handlers()
+    if run.interrupted and run.exit_code == 0:  # a signal after the flight: still said by the exit code
+        run.exit_code = 128 + run.interrupted[0]
     return run.exit_code
+
+
+# Stages of a run, in order; FLEET_INTERRUPT_AT=STAGE:SIGNAL[,...] makes `fleet run` send
+# itself SIGNAL (INT or TERM) as it enters STAGE: how the suite interrupts each stage
+# deterministically, the signal still arriving asynchronously through the kernel.
+STAGES = ('start-up', 'flight', 'drain', 'stop', 'bag', 'report', 'figures')
+INTERRUPT_AT_VARIABLE = 'FLEET_INTERRUPT_AT'
+
+
+def interrupts_at(text: str) -> list[tuple[str, signal.Signals]]:
+    """Parse ``FLEET_INTERRUPT_AT``; a bad item is named."""
+    found = []
+    for item in filter(None, (part.strip() for part in text.split(','))):
+        stage, _, name = item.partition(':')
+        if stage not in STAGES or name not in ('INT', 'TERM'):
+            raise ConfigError(f'{INTERRUPT_AT_VARIABLE}: expected STAGE:INT or STAGE:TERM with STAGE one of '
+                              f'{list(STAGES)}, got {item!r}')
+        found.append((stage, signal.Signals[f'SIG{name}']))
+    return found
 
 
 class FleetRun:
@@ -100,8 +124,13 @@ class FleetRun:
                                     options.affinity)
         self.env = child_environment(domain)
         self.interrupted: list[int] = []
-        self.previous_handlers = {s: signal.signal(s, lambda signum, frame: self.interrupted.append(signum))
-                                  for s in (signal.SIGINT, signal.SIGTERM)}
+        self.stage = STAGES[0]
+        self.planned_interrupts = interrupts_at(os.environ.get(INTERRUPT_AT_VARIABLE, ''))
+        # a signal only notes itself: each stage looks at the list when it may stop
+        # (start-up and flight stop at once; stopping the fleet and closing the bag always
+        # finish; a second signal skips the figures)
+        self.interrupted_during: str | None = None  # the stage the first signal came in
+        self.previous_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.monitor = FleetMonitor(self.scenario, options.mode, context=self.context)
@@ -125,8 +154,25 @@ class FleetRun:
         self.spin_run = 0.0
         self.codes: dict[str, int | None] = {}
 
+    def _on_signal(self, signum: int, frame) -> None:
+        if not self.interrupted:
+            self.interrupted_during = self.stage
+        self.interrupted.append(signum)
+
+    def enter(self, stage: str) -> None:
+        self.stage = stage
+        for planned, sig in self.planned_interrupts:
+            if planned == stage:
+                os.kill(os.getpid(), sig)
+                time.sleep(0.05)  # delivered to the main thread's handler before going on
+
+    def restore_signal_handlers(self) -> None:
+        for sig, handler in self.previous_handlers.items():
+            signal.signal(sig, handler)
+
     def bring_up(self) -> None:
         """Observers, node processes, and the start-up handshake (startup.py)."""
+        self.enter('start-up')
         options, out, monitor = self.options, self.out, self.monitor
         if options.cpu_idle == 'spin':
             cpus = sorted(os.sched_getaffinity(0))
@@ -167,6 +213,7 @@ class FleetRun:
 
     def fly(self) -> None:
         """From the start to the end of the scenario, supervised (supervision.py)."""
+        self.enter('flight')
         self.started = time.monotonic()
         self.cpu_at_start = cpu_by_process(self.nodes)
         self.spin_at_start = [cpu_seconds(p.pid) for p in self.spinners]
@@ -185,24 +232,28 @@ class FleetRun:
         self.spin_run = sum(end - begin for begin, end in zip(self.spin_at_start, ends)
                             if begin is not None and end is not None)
         if self.failure is None:  # the fleet is idle at its last tick: let in-flight messages land
-            drain(self.monitor, self.recorder)
+            self.enter('drain')
+            drain(self.monitor, self.recorder, interrupted=self.interrupted)
+        self.enter('stop')
         self.codes = stop_all(self.nodes)  # interrupted or failed: stop the children first
         stop_spinners(self.spinners)
         if self.failure is not None:
             drain(self.monitor, self.recorder, limit=1.0)
         if self.recorder is not None:
+            self.enter('bag')
             self.recorder.close(self.wall)
         self.stop_spinning.set()
         self.spinner.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
         self.monitor.destroy_node()
         rclpy.try_shutdown(context=self.context)
-        for sig, handler in self.previous_handlers.items():
-            signal.signal(sig, handler)
 
     def report(self) -> None:
         """metrics.json and the figures (report.py), and the run's last lines."""
         from .report import write_report
+        self.enter('report')
+        if self.interrupted and self.failure is None:  # the flight was over: the report is still written
+            self.failure = f'interrupted by {signal.Signals(self.interrupted[0]).name} during {self.interrupted_during}'
         options, nodes, out = self.options, self.nodes, self.out
         record = self.monitor.build_record(self.wall)
         summary = {'exit_codes': self.codes, 'domain_id': self.domain, 'failure': self.failure,
@@ -211,7 +262,15 @@ class FleetRun:
                    'cpu_affinity': {n.name: list(n.cpus) for n in nodes if n.cpus is not None},
                    'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts}}
         if record.leader.time.size > 1:
-            metrics = write_report(record, self.scenario, out, extra={'run': summary, **options.extra})
+            def figures_wanted() -> bool:
+                self.enter('figures')
+                return len(self.interrupted) < 2
+
+            metrics = write_report(record, self.scenario, out, extra={'run': summary, **options.extra},
+                                   figures_wanted=figures_wanted)
+            if len(self.interrupted) >= 2:
+                print('fleet: second interrupt: figures skipped (metrics.json and trajectory.npz written)',
+                      file=sys.stderr, flush=True)
             print(json.dumps({k: metrics.get(k) for k in ('iae', 'max_final_leader_distance_error',
                                                            'max_final_pair_distance_error', 'realtime_factor')}))
         else:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from .figures import formation_figures, single_vehicle_figures
 from .metrics import run_metrics
@@ -11,8 +11,10 @@ from .run_record import RunRecord
 from .scenario import Scenario
 
 
-def write_report(record: RunRecord, scenario: Scenario, out: Path,
-                 extra: dict[str, Any] | None = None) -> dict[str, Any]:
+def write_report(record: RunRecord, scenario: Scenario, out: Path, extra: dict[str, Any] | None = None,
+                 figures_wanted: Callable[[], bool] = lambda: True) -> dict[str, Any]:
+    """metrics.json and trajectory.npz, then the figures, each group only while
+    ``figures_wanted()`` (an interrupted `fleet run` skips what is left)."""
     out.mkdir(parents=True, exist_ok=True)
     metrics = run_metrics(record, scenario)
     if extra:
@@ -20,8 +22,9 @@ def write_report(record: RunRecord, scenario: Scenario, out: Path,
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2, sort_keys=True) + '\n')
     record.save(out / 'trajectory.npz')
     figures = out / 'figures'
-    if record.followers and scenario.formation is not None:
+    if record.followers and scenario.formation is not None and figures_wanted():
         formation_figures(record, scenario.formation.radius, scenario.formation.spacing, figures,
                           scenario.mission.step_times())
-    single_vehicle_figures({record.leader.name: record.leader}, figures / record.leader.name)
+    if figures_wanted():
+        single_vehicle_figures({record.leader.name: record.leader}, figures / record.leader.name)
     return metrics

@@ -171,15 +171,16 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
         bar.close()
 
 
-def drain(monitor, recorder, quiet: float = 0.3, limit: float = 3.0) -> None:
-    """Let in-flight messages land: wait until no count changes for ``quiet`` seconds."""
+def drain(monitor, recorder, quiet: float = 0.3, limit: float = 3.0, interrupted=()) -> None:
+    """Let in-flight messages land: wait until no count changes for ``quiet`` seconds
+    (or a signal comes)."""
     deadline = time.monotonic() + limit
 
     def snapshot():
         return (sum(monitor.counts.values()), sum(recorder.counts.values()) if recorder else 0)
 
     last, since = snapshot(), time.monotonic()
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline and not interrupted:
         time.sleep(0.05)
         now = snapshot()
         if now != last:
