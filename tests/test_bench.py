@@ -39,6 +39,9 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert results['cpu_idle_spin_speedup'] == min(runs['formation_cpu_spin']) / results['lockstep_formation_rtf']
     assert results['idle_spin_cpu_s_per_sim_s'] > 0  # the side-by-side runs spun
     assert results['dds_profile_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_fastdds_defaults'])
+    realtime = results['realtime_formation']['loop_timing']
+    assert set(realtime) == {'dynamics', 'controller', 'planner'}
+    assert realtime['dynamics']['runs'] > 100 and realtime['dynamics']['interval_p99_ms'] > 0.0
     assert 'offline_single_rtf' in output
 
 

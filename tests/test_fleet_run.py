@@ -213,6 +213,16 @@ def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, 
     assert np.min(valid[-100:, 2]) > 1.3 and np.max(valid[:, 2]) < 2.0, valid[-1]  # flies on at its waypoint
     assert 0.3 < metrics(out)['realtime_factor'] < 1.5  # wall-clock paced, not lockstep-fast
     assert metrics(out)['run']['cpu_idle'] == 'sleep'  # the default
+    # each loop's timing: the 0.2 s stop is the controller's longest interval between
+    # steps (a missed deadline); the dynamics applies no command older than
+    # timeouts.command (50 ms: the safe input instead)
+    timing = metrics(out)['run']['loop_timing']
+    assert set(timing) == {'/planner', '/uav0/dynamics', '/uav0/controller'}
+    controller, dynamics = timing['/uav0/controller'], timing['/uav0/dynamics']
+    assert controller['interval_ms']['max'] >= 190.0 and controller['deadline_misses'] >= 1, controller
+    assert 0.0 < dynamics['input_age_ms']['max'] <= 50.0, dynamics
+    assert dynamics['period_ms'] == 2.0 and 1.0 < dynamics['interval_ms']['p50'] < 4.0, dynamics
+    assert dynamics['runs'] > 1000 and timing['/planner']['period_ms'] == 20.0
     assert_all_reaped(out)
 
 

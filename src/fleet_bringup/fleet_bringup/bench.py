@@ -13,6 +13,9 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   and per-node on Fast DDS's own defaults (``FLEET_DDS_PROFILE=fastdds``; ratio = the gain of
   the fleet's profile, ``fleet_common/fastdds_profile.xml``);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio);
+* ``realtime_formation``: the paper formation once in realtime: each loop's timing (the
+  worst vehicle's p99 interval, missed deadlines, p99 input age per node kind) and
+  whether it flew;
 * ``split_rtf``: the paper formation split over two ``fleet run --only`` on this host, and
   (when network namespaces can be made: root, iproute2) across two namespaces over UDP
   without and with 2 % packet loss (``fleet_bringup.two_hosts``; ratios to the one-host
@@ -92,15 +95,31 @@ def ga_throughput(duration: float, population: int) -> dict:
 
 def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node',
               environment: dict[str, str] | None = None, affinity: str = 'vehicle',
-              cpu_idle: str | None = None) -> dict:
+              cpu_idle: str | None = None, mode: str = 'lockstep') -> dict:
     """One ``fleet run``; ``environment``: variables set for it (``FLEET_EXECUTOR``, say);
-    ``cpu_idle`` None: the CLI's default."""
+    ``cpu_idle`` None: the CLI's default. A realtime run may fail (a vehicle lost): its
+    metrics say why; a lockstep one must not."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', **(environment or {}))
     fleet = str(Path(sys.executable).parent / 'fleet')
     idle = ['--cpu-idle', cpu_idle] if cpu_idle else []
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
-                    '--processes', layout, '--cpu-affinity', affinity, *idle], env=env, check=True, stdout=subprocess.DEVNULL)
+                    '--processes', layout, '--cpu-affinity', affinity, '--mode', mode, *idle], env=env,
+                   check=mode == 'lockstep', stdout=subprocess.DEVNULL)
     return json.loads((out / 'metrics.json').read_text())
+
+
+def realtime_timing(metrics: dict) -> dict:
+    """A realtime run's loop timing by node kind: the worst of its vehicles' p99 interval,
+    missed deadlines and p99 input age (fleet_common.loop_timing)."""
+    kinds: dict[str, dict] = {}
+    for node, timing in metrics['run'].get('loop_timing', {}).items():
+        kind = node.rsplit('/', 1)[-1]
+        worst = kinds.setdefault(kind, {'interval_p99_ms': 0.0, 'deadline_misses': 0, 'runs': 0, 'input_age_p99_ms': 0.0})
+        worst['interval_p99_ms'] = max(worst['interval_p99_ms'], (timing['interval_ms'] or {}).get('p99', 0.0))
+        worst['input_age_p99_ms'] = max(worst['input_age_p99_ms'], (timing['input_age_ms'] or {}).get('p99', 0.0))
+        worst['deadline_misses'] = max(worst['deadline_misses'], timing['deadline_misses'])
+        worst['runs'] = max(worst['runs'], timing['runs'])
+    return kinds
 
 
 def cpu_per_sim_s(metrics: dict) -> float:
@@ -180,6 +199,9 @@ def main(argv=None) -> int:
                     break  # quick: one run of each split (two fleet runs each)
                 runs.setdefault(name, []).append(split_fleet_run(duration, out / name / f'run{round_index}', domain,
                                                                  hosts, loss)[0])
+        # the paper formation in realtime once: how each loop keeps time (and whether it flew)
+        realtime = fleet_run('paper_formation', duration, out / 'realtime_formation', mode='realtime')
+    results['realtime_formation'] = {'failure': realtime['run']['failure'], 'loop_timing': realtime_timing(realtime)}
     median = {name: median_run(found) for name, found in runs.items()}
     rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
     layouts = {}
@@ -254,6 +276,10 @@ def main(argv=None) -> int:
               f"{results['split_rtf'][name + '_vs_one_host']:.2f}x the one-host split") for name in splits]
     if namespaces_missing:
         rows += [('split over two namespaces', float('nan'), f'not measured: {namespaces_missing}')]
+    rows += [(f'realtime {kind} interval p99 [ms]', t['interval_p99_ms'],
+              f"missed {t['deadline_misses']} of {t['runs']}; input age p99 {t['input_age_p99_ms']:.1f} ms")
+             for kind, t in results['realtime_formation']['loop_timing'].items()]
+    rows += [('realtime formation', float('nan'), results['realtime_formation']['failure'] or 'flew')]
     for name, value, note in rows:
         print(f'{name:34s} {value:10.4g}  {note}')
     print(f'results in {out}/results.json')

@@ -33,6 +33,7 @@ from .process_lifecycle import (
     child_environment,
     cpu_by_process,
     cpu_seconds,
+    logged_loop_timing,
     start,
     stop_all,
     write_json,
@@ -261,6 +262,8 @@ class FleetRun:
                    'cpu_idle': options.cpu_idle, 'idle_spin_cpu_s_run': round(self.spin_run, 3),
                    'cpu_affinity': {n.name: list(n.cpus) for n in nodes if n.cpus is not None},
                    'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts}}
+        if options.mode == 'realtime':
+            summary['loop_timing'] = logged_loop_timing(nodes)
         if record.leader.time.size > 1:
             def figures_wanted() -> bool:
                 self.enter('figures')

@@ -92,6 +92,16 @@ def log_tail(node: NodeProcess, lines: int = 15) -> str:
     return '\n'.join(text[-lines:])
 
 
+def logged_loop_timing(nodes: list[NodeProcess]) -> dict[str, dict]:
+    """The realtime loops' timing each node logged at shutdown (``fleet_common.loop_timing``)."""
+    from fleet_common.loop_timing import timing_from_log
+    found: dict[str, dict] = {}
+    for node in nodes:
+        with contextlib.suppress(OSError):
+            found.update(timing_from_log(node.log_path.read_text(errors='replace')))
+    return found
+
+
 def write_pids(nodes: list[NodeProcess], out: Path) -> None:
     """pids.json: every node process of the run by name (restarts update it; the
     ``--cpu-idle spin`` helpers are in idle_spin_pids.json)."""

@@ -103,6 +103,10 @@ def log_published_counts() -> None:
     import sys
     print('fleet-published ' + json.dumps(PUBLISHED, sort_keys=True), file=sys.stderr, flush=True)
     print('fleet-repeated ' + json.dumps(REPEATED, sort_keys=True), file=sys.stderr, flush=True)
+    from .loop_timing import timing_log_line
+    line = timing_log_line()
+    if line is not None:  # realtime loops only
+        print(line, file=sys.stderr, flush=True)
 
 
 def handlerless_subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):

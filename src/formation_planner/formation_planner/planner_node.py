@@ -31,6 +31,7 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fleet_common.lockstep import BurstMeter, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
+from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import pose_numbers, stamp_msg, stamp_ns_of
 from fleet_common.ros_common import (
     ACK_QOS,
@@ -149,6 +150,8 @@ class PlannerNode(Node):
         if self.mode == 'lockstep':
             self.create_timer(0.5, self.watchdog, clock=steady)
         else:
+            # its timer's intervals and the age (since arrival) of the oldest odometry it plans on
+            self.timing = loop_timing(self.get_fully_qualified_name(), planner_period)
             self.create_timer(planner_period, self.realtime_step, clock=steady)
         self.get_logger().info(f'planner up: {self.mode}, leader {self.leader}, followers {followers}')
 
@@ -259,6 +262,10 @@ class PlannerNode(Node):
                                         f'{now - received:.2f} s; not counted')
         if not valid.get(self.leader, False) and not self.planner.last:
             return  # nothing to plan around yet
+        self.timing.ran(now)
+        ages = [now - self.latest[v][0] for v in self.vehicles if valid[v]]
+        if ages:
+            self.timing.used(max(ages))
         references = self.planner.update(now - self._started, poses, valid)
         self.publish(self.get_clock().now().nanoseconds, references, clock=False)
 

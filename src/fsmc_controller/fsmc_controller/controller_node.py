@@ -22,6 +22,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from fleet_common.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
+from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import reference_from_pose_numbers
 from fleet_common.ros_common import (
     DiagnosticsReporter,
@@ -89,6 +90,8 @@ class ControllerNode(Node):
         self.last_stamp_ns: int | None = None
         self.last_accepted = -1e9  # monotonic time of the last odometry accepted (realtime)
         self.odometry_spacing = StampSpacing()
+        # realtime: the intervals between its steps and the age of the odometry each used
+        self.timing = loop_timing(self.get_fully_qualified_name(), sample_time) if self.mode == 'realtime' else None
         self.latest_reference: np.ndarray | None = None
         self.safe_command = model.safe_input
         namespace = self.get_namespace().strip('/')
@@ -165,8 +168,8 @@ class ControllerNode(Node):
                                     f'(last answered tick {self.lockstep.last_tick})')
 
     def on_realtime_odometry(self, odometry: Received, stamp: int) -> None:
-        verdict = realtime_stamp_verdict(stamp, self.last_stamp_ns, self.get_clock().now().nanoseconds,
-                                         self.max_stamp_age_ns)
+        now_ns = self.get_clock().now().nanoseconds
+        verdict = realtime_stamp_verdict(stamp, self.last_stamp_ns, now_ns, self.max_stamp_age_ns)
         if verdict == 'ok':
             spacing = self.odometry_spacing.add(stamp)
             if spacing is not None and spacing < self.clock_model.sample_time_ns / 2:
@@ -184,6 +187,8 @@ class ControllerNode(Node):
             return
         state = self.measure(odometry)
         if state is not None:
+            self.timing.ran(time.monotonic())
+            self.timing.used((now_ns - stamp) * 1e-9)
             self.publish(stamp, *self.controller.step_row(state, self.latest_reference), state)
         else:
             self.publish(stamp, self.safe_command, None, None)

@@ -30,6 +30,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from fleet_common.lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
+from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import rotor_speeds_message
 from fleet_common.ros_common import (
     DiagnosticsReporter,
@@ -116,6 +117,9 @@ class DynamicsNode(Node):
             if self.gate.open:
                 self.publish_state()
         else:
+            # its timer's intervals and the age of each command it applies (stamped with
+            # the odometry it answers: the whole loop's delay)
+            self.timing = loop_timing(self.get_fully_qualified_name(), sample_time)
             self.create_timer(sample_time, self.realtime_step, clock=steady)
         self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
 
@@ -202,16 +206,20 @@ class DynamicsNode(Node):
     def realtime_step(self) -> None:
         if not self.gate.open:
             return
+        self.timing.ran(time.monotonic())
         if self.commanded:
             command = self.command
             silent = time.monotonic() - self.last_command_wall
+            now_ns = self.get_clock().now().nanoseconds
             if silent > self.command_timeout:
                 command = self.safe_input
                 self.diagnostics.report('command_timeout', f'no fresh cmd_wrench for {silent:.3f} s '
                                         f'(command_timeout {self.command_timeout} s); applying the safe input '
                                         '(hover thrust, no torque)')
+            else:
+                self.timing.used((now_ns - self.last_command_ns) * 1e-9)
             h = self.clock_model.sample_time
-            self.vehicle.advance(self.get_clock().now().nanoseconds * 1e-9, h, command)
+            self.vehicle.advance(now_ns * 1e-9, h, command)
         self.publish_state()
 
 

@@ -1,0 +1,82 @@
+"""How well a realtime loop keeps time: the interval between its runs against its
+period, and the age of the input it acted on (its receive time minus the input's
+stamp, the sender's wall clock).
+
+Each realtime node keeps one :class:`LoopTiming` per loop in ``LOOP_TIMING``; they are
+logged as one ``fleet-timing {json}`` line at shutdown (``ros_common.run_nodes``), and
+``fleet run`` puts them in metrics.json (``run.loop_timing``). Pure: no rclpy.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+DEADLINE_FACTOR = 1.5  # an interval longer than this many periods is a missed deadline
+CAPACITY = 1 << 18  # samples kept per series (9 minutes at 500 Hz); later ones are counted, not kept
+TIMING_LOG_PREFIX = 'fleet-timing '
+
+
+class LoopTiming:
+    def __init__(self, period_s: float) -> None:
+        if not period_s > 0.0:
+            raise ValueError(f'period_s: must be > 0, got {period_s!r}')
+        self.period_s = period_s
+        self.intervals = np.empty(CAPACITY)
+        self.ages = np.empty(CAPACITY)
+        self.runs = self.aged = self.misses = 0
+        self.last_run: float | None = None
+
+    def ran(self, now_s: float) -> None:
+        """The loop ran at ``now_s`` (a monotonic clock)."""
+        if self.last_run is not None:
+            interval = now_s - self.last_run
+            if self.runs - 1 < CAPACITY:
+                self.intervals[self.runs - 1] = interval
+            self.misses += interval > DEADLINE_FACTOR * self.period_s
+        self.last_run = now_s
+        self.runs += 1
+
+    def used(self, age_s: float) -> None:
+        """The input acted on was ``age_s`` old."""
+        if self.aged < CAPACITY:
+            self.ages[self.aged] = age_s
+        self.aged += 1
+
+    def summary(self) -> dict:
+        """Milliseconds: interval and input age p50 / p99 / max, and the missed deadlines."""
+        def stats(values: np.ndarray) -> dict | None:
+            if values.size == 0:
+                return None
+            p50, p99 = np.percentile(values, [50.0, 99.0]) * 1e3
+            return {'p50': round(float(p50), 3), 'p99': round(float(p99), 3),
+                    'max': round(float(values.max()) * 1e3, 3)}
+        return {'period_ms': self.period_s * 1e3, 'runs': self.runs,
+                'interval_ms': stats(self.intervals[:min(max(self.runs - 1, 0), CAPACITY)]),
+                'deadline_misses': int(self.misses), 'input_age_ms': stats(self.ages[:min(self.aged, CAPACITY)])}
+
+
+LOOP_TIMING: dict[str, LoopTiming] = {}  # this process's realtime loops, by node and loop
+
+
+def loop_timing(name: str, period_s: float) -> LoopTiming:
+    """The process-wide :class:`LoopTiming` named ``name`` (made on first use)."""
+    if name not in LOOP_TIMING:
+        LOOP_TIMING[name] = LoopTiming(period_s)
+    return LOOP_TIMING[name]
+
+
+def timing_log_line() -> str | None:
+    """The ``fleet-timing`` line of this process's loops, None if it has none."""
+    if not LOOP_TIMING:
+        return None
+    return TIMING_LOG_PREFIX + json.dumps({name: t.summary() for name, t in sorted(LOOP_TIMING.items())})
+
+
+def timing_from_log(text: str) -> dict[str, dict]:
+    """Every loop's summary a node log holds (its ``fleet-timing`` lines)."""
+    found: dict[str, dict] = {}
+    for line in text.splitlines():
+        if line.startswith(TIMING_LOG_PREFIX):
+            found.update(json.loads(line[len(TIMING_LOG_PREFIX):]))
+    return found
