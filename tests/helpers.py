@@ -274,13 +274,14 @@ def recorded_run(tmp_path_factory, name: str, duration: float) -> Path:
     return out
 
 
-def published_counts(log_dir: Path) -> dict[str, int]:
-    """What the nodes say they published (their ``fleet-published`` log line at shutdown)."""
+def published_counts(log_dir: Path, line_kind: str = 'fleet-published') -> dict[str, int]:
+    """What the nodes say they published (their ``fleet-published`` log line at shutdown;
+    ``fleet-repeated``: how many of those were lockstep resends)."""
     counts: dict[str, int] = {}
     for log in Path(log_dir).glob('*.log'):
         for line in log.read_text().splitlines():
-            if line.startswith('fleet-published '):
-                counts.update(json.loads(line[len('fleet-published '):]))
+            if line.startswith(line_kind + ' '):
+                counts.update(json.loads(line[len(line_kind) + 1:]))
     return counts
 
 

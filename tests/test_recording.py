@@ -79,9 +79,12 @@ def test_report_from_bag_equals_run_metrics(recorded, tmp_path, ros_env, process
         if key not in WALL_KEYS | {'message_counts'}:
             assert replayed[key] == value, key
     # what each observer saw: the monitor reads no commands, and odometry best effort (it
-    # may miss one); the topics it reads reliably agree with the bag
+    # may miss one); the topics it reads reliably agree with the bag, which holds each
+    # message of a tick once: the live count less the lockstep resends the nodes logged
     reliable = {t: n for t, n in live['message_counts'].items() if t.endswith(('/controller_state', '/reference_pose'))}
-    assert len(reliable) == 8 and all(replayed['message_counts'][t] == n for t, n in reliable.items())
+    repeated = published_counts(recorded / 'logs', 'fleet-repeated')
+    assert len(reliable) == 8
+    assert {t: replayed['message_counts'][t] for t in reliable} == {t: n - repeated.get(t, 0) for t, n in reliable.items()}
     assert all(t in replayed['message_counts'] for t in live['message_counts'])
     assert (tmp_path / 'figures' / 'formation_paths.png').exists()
 
