@@ -177,6 +177,28 @@ class OutputReader:
         return self.process.returncode, self.output
 
 
+def child_ends_with_killed_parent(parent_args: list[str], ready=lambda pid: True, timeout: float = 10.0) -> bool:
+    """Start ``python PARENT_ARGS`` (it prints its child's PID as its first line), wait
+    until ``ready(child)``, SIGKILL the parent; True if the child is gone within
+    ``timeout``. Both are ended whatever happens."""
+    parent = subprocess.Popen([sys.executable, *parent_args], stdout=subprocess.PIPE, text=True,
+                              start_new_session=True)
+    child = None
+    try:
+        child = int(parent.stdout.readline())
+        assert wait_until(lambda: ready(child), timeout), f'child {child} never got ready'
+        parent.kill()
+        parent.wait(timeout=10)
+        return wait_until(lambda: not pid_alive(child), timeout)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+            parent.wait()
+        parent.stdout.close()
+        if child is not None and pid_alive(child):
+            os.kill(child, signal.SIGKILL)
+
+
 def wait_until(condition, timeout: float = 10.0) -> bool:
     """Poll ``condition`` until it holds or ``timeout`` seconds pass; its last value."""
     deadline = time.monotonic() + timeout

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from fleet_bringup import idle_spin
-from helpers import pid_alive, wait_until
+from helpers import child_ends_with_killed_parent, pid_alive, wait_until
 
 CPU = sorted(os.sched_getaffinity(0))[-1]
 
@@ -61,23 +61,11 @@ def test_spinner_gives_its_cpu_to_any_other_process():
 
 
 def test_spinner_ends_when_its_parent_is_killed():
-    parent = subprocess.Popen([sys.executable, '-c', 'import sys, time\n'
-                               'from fleet_bringup.idle_spin import start_spinners\n'
-                               f'print(start_spinners([{CPU}])[0].pid, flush=True)\n'
-                               'time.sleep(600)'], stdout=subprocess.PIPE, text=True, start_new_session=True)
-    spinner = None
-    try:
-        spinner = int(parent.stdout.readline())
-        assert wait_until(lambda: spinner_ready(spinner), 10)
-        parent.kill()
-        parent.wait(timeout=10)
-        assert wait_until(lambda: not pid_alive(spinner), 10), 'spinner outlived its parent'
-    finally:
-        if parent.poll() is None:
-            parent.kill()
-            parent.wait()
-        if spinner is not None and pid_alive(spinner):
-            os.kill(spinner, signal.SIGKILL)
+    parent = ['-c', 'import sys, time\n'
+              'from fleet_bringup.idle_spin import start_spinners\n'
+              f'print(start_spinners([{CPU}])[0].pid, flush=True)\n'
+              'time.sleep(600)']
+    assert child_ends_with_killed_parent(parent, ready=spinner_ready), 'spinner outlived its parent'
 
 
 def test_spinner_ends_after_its_lifetime():

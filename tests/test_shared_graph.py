@@ -1,7 +1,6 @@
 """A shared ROS graph: a node the fleet did not start publishing on one of its input
 topics is found from the graph and ends the run, named; one admitted with
 ``--allow-publisher`` is not. The expected publishers themselves are a pure table."""
-import threading
 import time
 
 import pytest
@@ -11,7 +10,7 @@ from geometry_msgs.msg import PoseStamped
 from fleet_bringup.graph_guard import expected_publishers
 from fleet_common.messages import pose_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, LOCKSTEP_QOS
-from helpers import BIN, RosProbe, fleet, leader_alone
+from helpers import BIN, OutputReader, RosProbe, fleet, leader_alone
 
 
 def test_every_input_topic_has_the_fleets_own_publishers_only():
@@ -23,57 +22,36 @@ def test_every_input_topic_has_the_fleets_own_publishers_only():
     assert '/uav1/controller' in expected['/fleet/ready'] and '/stranger' not in expected['/fleet/ready']
 
 
-def start_and_watch(args, ros_env, processes):
-    """A `fleet run` whose output lines are kept with their arrival time."""
-    process = processes.start([str(BIN / 'fleet'), *map(str, args)], ros_env)
-    lines: list[tuple[float, str]] = []
-    threading.Thread(target=lambda: lines.extend((time.monotonic(), line) for line in process.stdout),
-                     daemon=True).start()
-    return process, lines
-
-
-def wait_for_line(lines, fragment: str, timeout: float) -> float | None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        hit = next((t for t, line in list(lines) if fragment in line), None)
-        if hit is not None:
-            return hit
-        time.sleep(0.05)
-    return None
-
-
 @pytest.mark.parametrize('mode, vehicle', [('lockstep', 'uav1'), ('realtime', 'uav0')])
 def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, tmp_path, ros_env, processes):
     import rclpy
     scenario = 'paper_formation' if mode == 'lockstep' else leader_alone(tmp_path)
     topic = f'/{vehicle}/reference_pose'
-    process, lines = start_and_watch(['run', scenario, '--duration', '60', '--mode', mode, '--out',
-                                      tmp_path / 'run', '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']],
-                                     ros_env, processes)
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode', mode,
+                                        '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
+                                        ros_env['ROS_DOMAIN_ID']], ros_env))
     probe = RosProbe(ros_env)
     try:
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        assert wait_for_line(lines, 'fleet: started', 120), ''.join(line for _, line in lines)
+        run.wait_for('fleet: started', 120)
         assert probe.spin_until(lambda: probe.node.count_publishers(topic) >= 1, 120)
         time.sleep(2.0)  # flying
-        assert process.poll() is None, ''.join(line for _, line in lines)
+        assert run.process.poll() is None, run.output
         stranger = rclpy.create_node('stranger', context=probe.context)
         probe.executor.add_node(stranger)
         publisher = stranger.create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
         appeared = time.monotonic()
         publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
-        named = wait_for_line(lines, f'/stranger on {topic}', 30)
-        assert named is not None, ''.join(line for _, line in lines)
+        named = run.wait_for(f'/stranger on {topic}', 30)
         print(f"foreign publisher named after {named - appeared:.2f} s")
         assert named - appeared < 8.0, named - appeared  # graph checked every 0.5 s; discovery decides (docs)
         assert probe.spin_until(lambda: any(
             s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR and '/stranger' in s.message
             for d in diagnostics for s in d.status), 10)
-        process.wait(timeout=60)
     finally:
         probe.close()
-    output = ''.join(line for _, line in lines)
-    assert process.returncode == 1, output
+    code, output = run.finish(timeout=60)
+    assert code == 1, output
     assert 'run failed: foreign publisher' in output
 
 

@@ -1,9 +1,5 @@
 """Supervision of a run (pure parts): the peers another orchestrator runs, when they
 count as lost and how they are named; a node process ending with its orchestrator."""
-import os
-import signal
-import subprocess
-import sys
 
 import pytest
 
@@ -11,7 +7,7 @@ from fleet_bringup.process_plan import NodeProcess
 from fleet_bringup.scenario import load_scenario
 from fleet_bringup.supervision import lost_contact, remote_peers, silent_peers
 from fleet_common.process_setup import PARENT_PID_VARIABLE, stop_with_parent
-from helpers import pid_alive, wait_until
+from helpers import child_ends_with_killed_parent, pid_alive
 
 
 def nodes(*names):
@@ -56,21 +52,7 @@ PARENT = ('import os, subprocess, sys, time\n'
 
 @pytest.mark.ros  # starts processes
 def test_a_node_process_ends_when_its_orchestrator_is_killed():
-    parent = subprocess.Popen([sys.executable, '-c', PARENT, CHILD], stdout=subprocess.PIPE, text=True,
-                              start_new_session=True)
-    child = None
-    try:
-        child = int(parent.stdout.readline())
-        assert pid_alive(child)
-        parent.kill()
-        parent.wait(timeout=10)
-        assert wait_until(lambda: not pid_alive(child), 10), 'the node outlived its orchestrator'
-    finally:
-        if parent.poll() is None:
-            parent.kill()
-            parent.wait()
-        if child is not None and pid_alive(child):
-            os.kill(child, signal.SIGKILL)
+    assert child_ends_with_killed_parent(['-c', PARENT, CHILD], ready=pid_alive), 'the node outlived its orchestrator'
 
 
 def test_parent_pid_variable_is_checked():
