@@ -39,8 +39,8 @@ def test_lockstep_run_equals_offline_simulation(cpu_idle, duration, tmp_path, ro
     assert_all_reaped(tmp_path)
     assert_equals_offline(tmp_path, load_scenario('paper_formation', duration=duration))
     result = metrics(tmp_path)
-    for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error', 'settle_time_R',
-                'settle_time_d', 'relocation_times', 'min_pair_distance', 'iae', 'wall_time_s', 'realtime_factor'):
+    for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error', 'holds',
+                'min_pair_distance', 'iae', 'wall_time_s', 'realtime_factor'):
         assert key in result
     assert result['run']['failure'] is None
     assert result['run']['cpu_idle'] == cpu_idle
@@ -89,9 +89,15 @@ def write_variant(tmp_path, base, changes, name='variant'):
 
 
 def test_neighbour_outside_sensing_range_is_ignored(tmp_path, ros_env, processes):
-    # followers 1 m apart start well inside d = 2.6 m: with D = 0.5 m they do not repel
-    small_range = write_variant(tmp_path, 'paper_formation', {'formation.sensing_range': 0.5})
-    no_repulsion = write_variant(tmp_path, 'paper_formation', {'formation.k_r': 0.0}, 'no_repulsion')
+    # followers 1 m apart start well inside d = 2.6 m: with D = 0.5 m they do not repel. The
+    # field acts on the measured poses here (the vehicles stay > 0.5 m apart for 2 s);
+    # on the reference points they would flow within D in 0.2 s.
+    measured = {'formation.reference': 'second_order', 'formation.field_at': 'measured',
+                'formation.leader_feedforward': False, 'formation.tracking_integral': 0.0,
+                'formation.k_a': 2.0, 'formation.k_r': 4.0}
+    small_range = write_variant(tmp_path, 'paper_formation', {**measured, 'formation.sensing_range': 0.5})
+    no_repulsion = write_variant(tmp_path, 'paper_formation', {**measured, 'formation.k_r': 0.0}, 'no_repulsion')
+    sensing = write_variant(tmp_path, 'paper_formation', measured, 'sensing')
     code, out = fleet(['run', small_range, '--duration', '2', '--out', tmp_path / 'run', '--quiet',
                        '--processes', 'single'], ros_env, processes)
     assert code == 0, out
@@ -99,7 +105,7 @@ def test_neighbour_outside_sensing_range_is_ignored(tmp_path, ros_env, processes
     assert_equals_offline(tmp_path / 'run', scenario)
     distributed = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
     ignored = simulate(load_scenario(no_repulsion, duration=2.0))
-    sensed = simulate(load_scenario('paper_formation', duration=2.0))
+    sensed = simulate(load_scenario(sensing, duration=2.0))
     for name in ('uav1', 'uav2'):
         assert np.array_equal(distributed.vehicles[name].state, ignored.vehicles[name].state)
         assert not np.array_equal(distributed.vehicles[name].state, sensed.vehicles[name].state)

@@ -129,5 +129,27 @@ def test_formation_metrics_of_one_follower_which_has_no_neighbours(tmp_path):
     metrics = run_metrics(RunRecord('pair', 0.01, {'uav0': leader, 'uav1': follower}), scenario)
     assert metrics['max_final_leader_distance_error'] == pytest.approx(0.1)
     assert metrics['pairs'] == {} and metrics['max_final_pair_distance_error'] == 0.0
-    assert metrics['settle_time_R'] is None  # never inside the 5 cm band
-    assert metrics['hold_end_errors'][-1]['max_leader_distance_error'] == pytest.approx(0.1)
+    assert metrics['holds'][0]['time_to_R'] is None  # never inside the 5 cm band
+    assert metrics['holds'][-1]['end_leader_distance_error'] == pytest.approx(0.1)
+    assert metrics['holds'][0]['min_pair_distance'] is None and metrics['min_pair_distance'] is None
+
+
+def test_zero_crossings_count_ringing_not_noise():
+    from fleet_bringup.metrics import zero_crossings
+    assert zero_crossings([0.5, -0.3, 0.2, -0.1, 0.0]) == 3
+    assert zero_crossings([0.004, -0.004, 0.003, -0.002]) == 0  # inside the 1 cm hysteresis
+    assert zero_crossings([0.5, 0.005, -0.005, 0.3]) == 0  # dips into the hysteresis and back
+    assert zero_crossings([0.5, 0.0, -0.02]) == 1
+
+
+def test_hold_metrics_by_hand():
+    from fleet_bringup.metrics import hold_metrics
+    time = np.arange(10) * 1.0
+    r_errors = np.array([0.0, 0.0, 0.5, -0.2, 0.1, 0.02, 0.0, 0.0, 0.03, 0.01])[:, None]
+    d_errors = np.array([0.0, 0.0, 0.1, 0.06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])[:, None]
+    pairs = np.array([2.0, 2.0, 1.5, 1.8, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0])[:, None]
+    hold = hold_metrics(time, r_errors, d_errors, pairs, ['uav1'], 2.0, 10.0)
+    assert hold['time_to_R'] == 3.0 and hold['time_to_d'] == 2.0 and hold['settle_time'] == 3.0
+    assert hold['crossings'] == {'uav1': 2} and hold['peak_excursion'] == {'uav1': 0.5}
+    assert hold['min_pair_distance'] == 1.5
+    assert hold['end_leader_distance_error'] == pytest.approx(0.01) and hold['end_pair_distance_error'] == 0.0

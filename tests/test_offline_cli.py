@@ -72,8 +72,8 @@ def test_formation_metrics_keys(name):
     from fleet_bringup.metrics import run_metrics
     scenario = load_scenario(name, duration=2.0)
     result = run_metrics(simulate(scenario), scenario)
-    for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error', 'settle_time_R',
-                'settle_time_d', 'relocation_times', 'min_pair_distance', 'iae', 'wall_time_s',
+    for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error', 'holds',
+                'min_pair_distance', 'iae', 'wall_time_s',
                 'realtime_factor', 'followers', 'pairs'):
         assert key in result
     assert len(result['followers']) == len(scenario.followers)

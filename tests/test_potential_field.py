@@ -76,7 +76,9 @@ def test_damping_term_opposes_velocity():
 
 
 def test_planner_respects_speed_and_acceleration_limits():
-    params = FormationParams(radius=1.5, spacing=2.598, k_a=50.0, max_speed=0.5, max_acceleration=2.0)
+    params = FormationParams(radius=1.5, spacing=2.598, k_a=50.0, max_speed=0.5, max_acceleration=2.0,
+                             reference='second_order', field_at='measured', leader_feedforward=False,
+                             tracking_integral=0.0)
     planner = FormationPlanner(params, 1, period=0.02)
     poses = np.array([[10.0, 0.0, 0.0, 0.0]])
     previous = planner.update(poses, np.zeros(4)).copy()
@@ -105,3 +107,73 @@ def test_inconsistent_radius_and_spacing_are_refused():
         FormationParams.from_counts(3, radius=1.5, spacing=2.0)
     params = FormationParams.from_counts(3, radius=1.5)
     assert params.spacing == pytest.approx(2 * 1.5 * math.sin(math.pi / 3))
+
+
+def _single(**options) -> FormationPlanner:
+    values = dict(radius=1.5, spacing=2.598, k_a=2.0, max_speed=10.0, tracking_integral=0.0)
+    values.update(options)
+    return FormationPlanner(FormationParams(**values), 1, period=0.02)
+
+
+def test_gradient_flow_moves_the_point_by_the_force_times_the_period():
+    planner = _single(reference='gradient_flow', field_at='measured', leader_feedforward=False)
+    poses = np.array([[3.5, 0.0, 0.0, 0.0]])  # r = 3.5, R = 1.5: F = -k_a (r - R) = -4 along x
+    planner.update(poses, np.zeros(4))
+    reference = planner.update(poses, np.zeros(4))
+    # first tick from rest at the measured pose, then one more: two steps of F T each
+    assert np.allclose(reference[0], [3.5 - 2 * 4.0 * 0.02, 0.0, 0.0, 0.0])
+
+
+def test_gradient_flow_speed_is_clipped():
+    planner = _single(reference='gradient_flow', field_at='measured', leader_feedforward=False, max_speed=0.5)
+    poses = np.array([[10.0, 0.0, 0.0, 0.0]])
+    first = planner.update(poses, np.zeros(4)).copy()
+    second = planner.update(poses, np.zeros(4))
+    assert np.linalg.norm(second - first) / 0.02 == pytest.approx(0.5)
+
+
+def test_field_at_the_reference_points_ignores_where_the_vehicle_is():
+    planner = _single(reference='gradient_flow', field_at='reference', leader_feedforward=False)
+    start = np.array([[3.5, 0.0, 0.0, 0.0]])
+    planner.update(start, np.zeros(4))
+    elsewhere = planner.update(start + [[0.0, 1.0, 0.0, 0.0]], np.zeros(4)).copy()
+    planner = _single(reference='gradient_flow', field_at='reference', leader_feedforward=False)
+    planner.update(start, np.zeros(4))
+    assert np.allclose(planner.update(start, np.zeros(4)), elsewhere)
+    # the point follows its own gradient flow: r - R decays by (1 - k_a T) per period
+    for _ in range(50):
+        reference = planner.update(start, np.zeros(4))
+    assert reference[0, 0] - 1.5 == pytest.approx(2.0 * (1 - 2.0 * 0.02) ** 52)
+
+
+def test_leader_feedforward_translates_a_settled_point_with_the_leader():
+    planner = _single(reference='gradient_flow', field_at='reference', leader_feedforward=True)
+    on_circle = np.array([[1.5, 0.0, 0.0, 0.0]])
+    planner.update(on_circle, np.zeros(4))
+    step = np.array([0.3, -0.2, 0.1, 0.0])
+    reference = planner.update(on_circle, step)
+    assert np.allclose(reference[0], on_circle[0] + step)
+
+
+def test_tracking_integral_learns_a_steady_offset_inside_its_window_only():
+    planner = _single(reference='gradient_flow', field_at='reference', leader_feedforward=False,
+                      tracking_integral=2.0)
+    on_circle = np.array([[1.5, 0.0, 0.0, 0.0]])
+    planner.update(on_circle, np.zeros(4))
+    lagging = on_circle - [[0.0, 0.02, 0.0, 0.0]]  # 2 cm short of the reference in y
+    reference = planner.update(lagging, np.zeros(4))
+    assert np.allclose(reference[0], on_circle[0] + [0.0, 0.02 * 0.02 / 2.0, 0.0, 0.0])
+    far = on_circle - [[0.0, 0.5, 0.0, 0.0]]  # a transient, beyond TRACKING_INTEGRAL_WINDOW
+    assert np.allclose(planner.update(far, np.zeros(4)), reference)
+
+
+@pytest.mark.parametrize('key, value, message', [
+    ('reference', 'third_order', "reference: expected one of ['second_order', 'gradient_flow'], got 'third_order'"),
+    ('field_at', 'leader', "field_at: expected one of ['measured', 'reference'], got 'leader'"),
+    ('leader_feedforward', 'yes', "leader_feedforward: expected true or false, got 'yes'"),
+    ('tracking_integral', -1.0, 'tracking_integral'),
+])
+def test_bad_reference_options_are_refused_by_name(key, value, message):
+    with pytest.raises(ConfigError) as error:
+        FormationParams(radius=1.5, spacing=2.598, **{key: value})
+    assert message in str(error.value)

@@ -63,7 +63,7 @@ def mutate(path, value):
     (('vehicles', 1, 'name'), 'uav-1', 'vehicles[1].name'),
     (('formation', 'spacing'), 2.0, 'formation.spacing'),
     (('formation', 'radius'), -1.0, 'formation.radius: must be > 0, got -1.0'),
-    (('formation', 'radious'), 1.0, "formation: unknown key(s) ['radious'], allowed ['damping', 'heading_weight',"),
+    (('formation', 'radious'), 1.0, "formation: unknown key(s) ['radious'], allowed ['damping', 'field_at', 'heading_weight',"),
     (('sample_tim',), 0.001, 'sample_tim'),
     (('duration',), -5, 'duration: must be > 0, got -5.0'),
     (('planner_period',), 0.0213, 'planner_period: must be a whole multiple of sample_time 0.002, got 0.0213'),

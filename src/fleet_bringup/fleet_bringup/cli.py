@@ -133,9 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
     scenarios = sub.add_parser('scenarios', help='list the shipped scenarios')
     scenarios.set_defaults(func=cmd_scenarios)
 
-    from . import bags, orchestrator, topic_tools, tuning
+    from . import bags, formation_study, orchestrator, topic_tools, tuning
     orchestrator.add_run_parser(sub)
     tuning.add_tune_parser(sub)
+    formation_study.add_parser(sub)
     bags.add_parsers(sub)
     topic_tools.add_parser(sub)
     return parser

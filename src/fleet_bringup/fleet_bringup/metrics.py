@@ -23,6 +23,7 @@ from .run_record import RunRecord, VehicleRecord
 from .scenario import Scenario
 
 FORMATION_BAND = 0.05
+CROSSING_HYSTERESIS = 0.01  # m: a zero crossing of r - R counts from 1 cm on either side
 SETTLING_BAND = 0.02
 
 
@@ -223,32 +224,49 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
     metrics['max_final_pair_distance_error'] = max(
         (v['final_distance_error'] for v in metrics['pairs'].values() if v['neighbours']), default=0.0)
     steps = [t for t in scenario.mission.step_times() if t < time[-1]]
-    first_end = steps[0] if steps else time[-1] + 1.0
     r_errors = (leader_distance - formation.radius).T
     # one follower has no neighbours: no pair error (as max_final_pair_distance_error)
     d_errors = np.stack([pair_distance[p] - formation.spacing for p in pairs], axis=1) if pairs \
         else np.zeros((time.size, 1))
-    metrics['settle_time_R'] = _settle_time(time, r_errors, 0.0, first_end)
-    metrics['settle_time_d'] = _settle_time(time, d_errors, 0.0, first_end)
-    bounds = steps + [time[-1] + 1.0]
-    metrics['relocation_times'] = [
-        {'leader_step_time': float(t0), 'time_to_R': _settle_time(time, r_errors, t0, t1),
-         'time_to_d': _settle_time(time, d_errors, t0, t1)}
-        for t0, t1 in zip(bounds[:-1], bounds[1:])]
+    all_distances = np.stack([pair_distance[p] for p in all_pairs], axis=1) if all_pairs \
+        else np.zeros((time.size, 0))
     metrics['min_pair_distance'] = float(min(np.min(d) for d in pair_distance.values())) if all_pairs else None
-    metrics['hold_end_errors'] = _hold_end_errors(time, r_errors, d_errors, steps)
+    bounds = [0.0] + steps + [float(time[-1]) + 1e-9]
+    metrics['holds'] = [hold_metrics(time, r_errors, d_errors, all_distances, names, t0, t1)
+                        for t0, t1 in zip(bounds[:-1], bounds[1:])]
     return metrics
 
 
-def _hold_end_errors(time, r_errors, d_errors, steps) -> list[dict[str, float]]:
-    """Worst |r - R| and |r_ij - d| just before each leader step and at the end."""
-    ends = [t for t in steps if t > 0.0] + [float(time[-1]) + 1e-9]
-    out = []
-    for t_end in ends:
-        index = max(int(np.searchsorted(time, t_end)) - 1, 0)
-        out.append({'time': float(time[index]), 'max_leader_distance_error': float(np.max(np.abs(r_errors[index]))),
-                    'max_pair_distance_error': float(np.max(np.abs(d_errors[index])))})
-    return out
+def zero_crossings(errors: np.ndarray, hysteresis: float = CROSSING_HYSTERESIS) -> int:
+    """Sign changes of ``errors`` that go from beyond +hysteresis to beyond -hysteresis
+    or back: ringing, without counting the noise of a settled error around zero."""
+    crossings, side = 0, 0
+    for value in np.asarray(errors, dtype=float):
+        now = 1 if value > hysteresis else (-1 if value < -hysteresis else 0)
+        if now and side and now != side:
+            crossings += 1
+        side = now or side
+    return crossings
+
+
+def hold_metrics(time: np.ndarray, r_errors: np.ndarray, d_errors: np.ndarray, pair_distances: np.ndarray,
+                 names: list[str], t0: float, t1: float) -> dict[str, Any]:
+    """One hold [t0, t1) between leader steps: settle times into the band (followers'
+    |r - R|, neighbours' |r_ij - d|, both), zero crossings of r - R and the peak |r - R|
+    per follower, the closest pair and the errors at the hold's last sample."""
+    window = (time >= t0) & (time < t1)
+    time_to_R, time_to_d = _settle_time(time, r_errors, t0, t1), _settle_time(time, d_errors, t0, t1)
+    last = max(int(np.searchsorted(time, t1)) - 1, 0)
+    return {
+        'start': float(t0), 'end': float(min(t1, time[-1])),
+        'time_to_R': time_to_R, 'time_to_d': time_to_d,
+        'settle_time': None if time_to_R is None or time_to_d is None else max(time_to_R, time_to_d),
+        'crossings': {name: zero_crossings(r_errors[window, i]) for i, name in enumerate(names)},
+        'peak_excursion': {name: float(np.max(np.abs(r_errors[window, i]))) for i, name in enumerate(names)},
+        'min_pair_distance': float(np.min(pair_distances[window])) if pair_distances.size else None,
+        'end_leader_distance_error': float(np.max(np.abs(r_errors[last]))),
+        'end_pair_distance_error': float(np.max(np.abs(d_errors[last]))),
+    }
 
 
 def run_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:

@@ -61,9 +61,9 @@ def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
                'step_timeout': scenario.timeouts.step, 'stale_odometry': scenario.timeouts.stale_odometry,
                'wait_for_observers': True, 'wait_for_start': True}
     if scenario.formation is not None:
-        planner.update({f'formation.{item.name}': getattr(scenario.formation, item.name)
-                        if isinstance(getattr(scenario.formation, item.name), str)
-                        else float(getattr(scenario.formation, item.name)) for item in fields(scenario.formation)})
+        values = {item.name: getattr(scenario.formation, item.name) for item in fields(scenario.formation)}
+        planner.update({f'formation.{name}': value if isinstance(value, (str, bool)) else float(value)
+                        for name, value in values.items()})
     nodes['/planner'] = planner
     return nodes
 

@@ -66,29 +66,56 @@ def damping_action(velocity: np.ndarray, damping: float) -> np.ndarray:
     return -damping * np.asarray(velocity, dtype=float)
 
 
+REFERENCE_METHODS = ('second_order', 'gradient_flow')
+FIELD_POINTS = ('measured', 'reference')
+TRACKING_INTEGRAL_WINDOW = 0.05  # m: the tracking integral learns steady offsets, not transients
+
+
 @dataclass(frozen=True)
 class FormationParams:
-    """Formation geometry and gains; R and d follow Eq. 47 from n when one is missing.
+    """Formation geometry, the field's gains and how its force becomes each follower's
+    reference; R and d follow Eq. 47 from n when one is missing.
 
-    ``k_a`` [1/s^2] and ``k_r`` [1/s^2] scale the forces, which act as accelerations of
-    each follower's reference point; ``damping`` [1/s] is the c of Da = -c v; speed and
-    acceleration limits shape the reference so the inner loop can follow it.
+    ``reference`` turns the force F of Eq. 50 into a moving reference point per follower:
+    ``'gradient_flow'`` makes F the point's velocity (k_a, k_r in 1/s; the damping term
+    is not used), ``'second_order'`` makes F its acceleration (k_a, k_r in 1/s^2, Da =
+    -``damping`` v, clipped to ``max_acceleration``); both clip the velocity to
+    ``max_speed``. ``field_at`` is where F is evaluated: at the followers' ``'measured'``
+    poses (the inner loops' lag then sits inside the field's loop) or at the
+    ``'reference'`` points themselves. ``leader_feedforward`` moves every point with the
+    leader's measured displacement since the last planner tick, so a leader step
+    translates the formation instead of reshaping it. ``tracking_integral`` [s] (0 = off)
+    integrates each follower's reference-minus-measured error while it is inside
+    ``TRACKING_INTEGRAL_WINDOW`` and adds it to the reference, removing the inner loop's
+    steady offset under a constant disturbance. The defaults are the best of the
+    measured comparison (docs/formation-control.md).
     """
 
     radius: float
     spacing: float
     sensing_range: float = 10.0
-    k_a: float = 0.5
-    k_r: float = 0.5
-    damping: float = 1.4
-    max_speed: float = 1.0
-    max_acceleration: float = 1.0
+    k_a: float = 4.0
+    k_r: float = 8.0
+    damping: float = 2.8
+    max_speed: float = 1.5
+    max_acceleration: float = 2.0
     heading_weight: float = 1.0
     plane: str = '3d'
+    reference: str = 'gradient_flow'
+    field_at: str = 'reference'
+    leader_feedforward: bool = True
+    tracking_integral: float = 1.0
 
     def __post_init__(self) -> None:
         if self.plane not in ('3d', 'horizontal'):
             raise ConfigError(f"plane: expected '3d' or 'horizontal', got {self.plane!r}")
+        if self.reference not in REFERENCE_METHODS:
+            raise ConfigError(f'reference: expected one of {list(REFERENCE_METHODS)}, got {self.reference!r}')
+        if self.field_at not in FIELD_POINTS:
+            raise ConfigError(f'field_at: expected one of {list(FIELD_POINTS)}, got {self.field_at!r}')
+        require_non_negative('tracking_integral', self.tracking_integral)
+        if not isinstance(self.leader_feedforward, bool):
+            raise ConfigError(f'leader_feedforward: expected true or false, got {self.leader_feedforward!r}')
         require_positive('radius', self.radius)
         require_positive('spacing', self.spacing)
         require_positive('sensing_range', self.sensing_range)
@@ -148,11 +175,10 @@ def formation_force(index: int, poses: np.ndarray, leader_pose: np.ndarray, velo
 class FormationPlanner:
     """Turns the field into a reference pose per follower, every planner period T.
 
-    Each follower has a reference point (position + yaw) with a velocity. Every period
-    the force of Eq. 50, evaluated at the measured poses, is the reference point's
-    acceleration, clipped to ``max_acceleration``; the velocity is clipped to
-    ``max_speed`` and integrated (semi-implicit Euler). The point starts at the
-    follower's first measured pose, at rest.
+    Each follower has a reference point (position + yaw) that starts at its first
+    measured pose, at rest, and moves each period by the field (as ``params.reference``
+    says, semi-implicit Euler), the leader's displacement (``leader_feedforward``) and
+    the tracking integral; see :class:`FormationParams`.
     """
 
     def __init__(self, params: FormationParams, followers: int, period: float) -> None:
@@ -161,6 +187,7 @@ class FormationPlanner:
         self.period = period
         self.reference = np.zeros((followers, 4))
         self.velocity = np.zeros((followers, 4))
+        self.bias = np.zeros((followers, 4))
         self.initialised = False
 
     def update(self, follower_poses: np.ndarray, leader_pose: np.ndarray,
@@ -170,20 +197,36 @@ class FormationPlanner:
         poses = np.asarray(follower_poses, dtype=float)
         count = poses.shape[0]
         valid = np.ones(count, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+        leader_pose = np.asarray(leader_pose, dtype=float)
         if not self.initialised:
             self.reference = poses.copy()
+            self.last_leader = leader_pose.copy()
             self.initialised = True
+        leader_step = leader_pose - self.last_leader if self.params.leader_feedforward else np.zeros(4)
+        self.last_leader = leader_pose.copy()
         members = np.flatnonzero(valid)
+        self.reference[members] += leader_step  # before the field, which then sees the translated points
+        field_poses = (self.reference if self.params.field_at == 'reference' else poses)[members]  # one snapshot
+        second_order = self.params.reference == 'second_order'
         for i in members:
             local = int(np.searchsorted(members, i))
-            force = formation_force(local, poses[members], leader_pose, self.velocity[i], self.params)
-            norm = float(np.linalg.norm(force))
-            if norm > self.params.max_acceleration:
-                force = force * (self.params.max_acceleration / norm)
-            velocity = self.velocity[i] + force * self.period
+            damped = self.velocity[i] if second_order else np.zeros(4)
+            force = formation_force(local, field_poses, leader_pose, damped, self.params)
+            if second_order:
+                norm = float(np.linalg.norm(force))
+                if norm > self.params.max_acceleration:
+                    force = force * (self.params.max_acceleration / norm)
+                velocity = self.velocity[i] + force * self.period
+            else:
+                velocity = force
             speed = float(np.linalg.norm(velocity))
             if speed > self.params.max_speed:
                 velocity = velocity * (self.params.max_speed / speed)
             self.velocity[i] = velocity
             self.reference[i] = self.reference[i] + velocity * self.period
-        return self.reference.copy()
+            if self.params.tracking_integral > 0.0:
+                error = self.reference[i] - poses[i]
+                error[3] = math.remainder(error[3], math.tau)
+                if np.linalg.norm(error) < TRACKING_INTEGRAL_WINDOW:
+                    self.bias[i] += error * (self.period / self.params.tracking_integral)
+        return self.reference + self.bias

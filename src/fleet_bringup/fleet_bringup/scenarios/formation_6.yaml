@@ -4,7 +4,7 @@
 # ~13 s to relocate after each move). Sample time 2 ms: with Table 2's k the sampled
 # boundary layers stay bounded (README, "Time"), and it halves the lockstep traffic.
 name: formation_6
-description: Leader + 6 followers on a hexagon (R = d = 1.5 m by Eq. 47), same mission and gains
+description: Leader + 6 followers on a hexagon (R = d = 1.5 m by Eq. 47), same mission and gains; level field (plane horizontal, an extension)
 duration: 120.0
 sample_time: 0.002
 planner_period: 0.02
@@ -33,9 +33,12 @@ mission:
 formation:
   radius: 1.5            # R; d follows from Eq. 47
   sensing_range: 10.0    # D
-  plane: horizontal      # field on (x, y, psi), altitude held to the leader's (README, Section IV)
-  k_a: 2.0               # the paper gives no k_a, k_r or damping: chosen by the sweep in the README
-  k_r: 4.0
-  damping: 2.8
+  plane: horizontal      # extension: distances on (x, y, psi) and an altitude spring; on the
+                         # paper's 4-D distance six followers spread out in 3-D (docs/formation-control.md)
+  reference: gradient_flow  # the force is the reference point's velocity; the paper leaves this open
+  field_at: reference     # the field acts on the reference points, not the lagging measured poses
+  leader_feedforward: true  # the points move with the leader's measured displacement
+  tracking_integral: 1.0  # s: removes a follower's steady tracking offset (constant disturbance)
+  k_a: 4.0               # 1/s; the paper gives no k_a or k_r: from the comparison in docs/formation-control.md
+  k_r: 8.0
   max_speed: 1.5
-  max_acceleration: 2.0

@@ -30,9 +30,11 @@ mission:
 formation:
   radius: 1.5            # R; d follows from Eq. 47
   sensing_range: 10.0    # D
-  plane: horizontal      # field on (x, y, psi), altitude held to the leader's (README, Section IV)
-  k_a: 2.0               # the paper gives no k_a, k_r or damping: chosen by the sweep in the README
-  k_r: 4.0
-  damping: 2.8
+  plane: 3d              # the paper's field: distances on P = [x, y, z, psi] (Eqs. 55, 66)
+  reference: gradient_flow  # the force is the reference point's velocity; the paper leaves this open
+  field_at: reference     # the field acts on the reference points, not the lagging measured poses
+  leader_feedforward: true  # the points move with the leader's measured displacement
+  tracking_integral: 1.0  # s: removes a follower's steady tracking offset (constant disturbance)
+  k_a: 4.0               # 1/s; the paper gives no k_a or k_r: from the comparison in docs/formation-control.md
+  k_r: 8.0
   max_speed: 1.5
-  max_acceleration: 2.0
