@@ -81,7 +81,7 @@ def write_variant(tmp_path, base, changes, name='variant'):
         node = spec
         parts = key.split('.')
         for part in parts[:-1]:
-            node = node[part]
+            node = node.setdefault(part, {})
         node[parts[-1]] = value
     path = tmp_path / f'{name}.yaml'
     path.write_text(yaml.safe_dump(spec))
@@ -109,6 +109,19 @@ def test_neighbour_outside_sensing_range_is_ignored(tmp_path, ros_env, processes
     for name in ('uav1', 'uav2'):
         assert np.array_equal(distributed.vehicles[name].state, ignored.vehicles[name].state)
         assert not np.array_equal(distributed.vehicles[name].state, sensed.vehicles[name].state)
+
+
+def test_rotor_envelope_in_the_dynamics_nodes_equals_offline(tmp_path, ros_env, processes):
+    # the take-off thrust step already leaves the rotor envelope (t = 2 ms), so the runs differ
+    rotors = write_variant(tmp_path, 'paper_formation', {'vehicle_model.input_saturation': 'rotors'}, 'rotors')
+    code, out = fleet(['run', rotors, '--duration', '1.5', '--out', tmp_path / 'run', '--quiet',
+                       '--processes', 'single'], ros_env, processes)
+    assert code == 0, out
+    scenario = load_scenario(rotors, duration=1.5)
+    assert_equals_offline(tmp_path / 'run', scenario)
+    wrench = simulate(load_scenario('paper_formation', duration=1.5))
+    distributed = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
+    assert not np.array_equal(distributed.vehicles['uav1'].state, wrench.vehicles['uav1'].state)
 
 
 def test_leader_only_fleet_flies_its_mission(tmp_path, ros_env, processes):

@@ -41,3 +41,43 @@ def test_negative_squared_speed_is_clipped_and_flagged():
     # dropping rotor 4's negative share adds thrust and removes part of the roll torque
     assert realised[0] > 2.0 and realised[1] < 0.5
     assert realised[2] == pytest.approx(0.0, abs=1e-12) and realised[3] != pytest.approx(0.0, abs=1e-9)
+
+
+def test_rotor_envelope_leaves_a_feasible_wrench_alone():
+    from fsmc_dynamics.model import envelope_table, saturate_input
+    params = QuadrotorParams(input_saturation='rotors')
+    low, high = params.input_limits
+    command = np.array([13.734, 0.5, -0.4, 0.05])
+    applied = np.empty(4)
+    saturate_input(command, low, high, envelope_table(params), applied)
+    assert np.allclose(applied, command, rtol=1e-12, atol=1e-12)
+
+
+def test_rotor_envelope_is_what_the_clipped_rotors_produce():
+    from fsmc_dynamics.model import envelope_table, saturate_input
+    params = QuadrotorParams(input_saturation='rotors')
+    low, high = params.input_limits
+    command = np.array([13.734, 10.0, 0.0, 0.0])  # the paper's roll limit, at hover thrust
+    applied = np.empty(4)
+    saturate_input(command, low, high, envelope_table(params), applied)
+    squared = np.linalg.solve(mixer_matrix(params), command)
+    clipped = np.clip(squared, 0.0, params.rotor_speed_limit ** 2)
+    assert np.allclose(applied, mixer_matrix(params) @ clipped)
+    # rotor 4 stops, rotor 2 runs at the limit (7.5 N = 30 N / 4): u2 = arm * 7.5 N
+    assert applied[1] == pytest.approx(0.25 * 7.5)
+    assert params.rotor_speed_limit == pytest.approx(np.sqrt(30.0 / (4 * 8.55e-6)))
+
+
+def test_paper_wrench_saturation_clips_each_input_alone():
+    from fsmc_dynamics.model import envelope_table, saturate_input
+    params = QuadrotorParams()
+    low, high = params.input_limits
+    applied = np.empty(4)
+    saturate_input(np.array([40.0, 12.0, -3.0, -2.0]), low, high, envelope_table(params), applied)
+    assert np.array_equal(applied, [30.0, 10.0, -3.0, -1.0])
+
+
+def test_unknown_input_saturation_is_refused_by_name():
+    from fleet_common.validation import ConfigError
+    with pytest.raises(ConfigError, match=r"input_saturation: expected one of \['wrench', 'rotors'\], got 'motors'"):
+        QuadrotorParams(input_saturation='motors')

@@ -26,7 +26,7 @@ def test_paper_single_through_the_perturbation(tmp_path, ros_env, processes):
     result = metrics(tmp_path)
     for key in SINGLE_KEYS:
         assert result[key] is not None, key
-    assert not result['diverged'] and result['sample_time'] == 0.001
+    assert not result['diverged'] and result['sample_time'] == 0.0005
     assert result['max_abs_error_after_perturbation']['z'] < 0.01
     assert 0.5 < result['rise_time_z'] < 2.0
     for name in ('fig4_references', 'fig5_tracking', 'fig6_errors', 'fig7_control'):
@@ -39,7 +39,7 @@ def test_alpha_sweep_writes_table_and_overlays(tmp_path, ros_env, processes):
     assert code == 0, out
     rows = json.loads((tmp_path / 'sweep.json').read_text())
     assert [row['alpha'] for row in rows] == [0.3, 0.7]
-    assert rows[0]['rise_time_z'] != rows[1]['rise_time_z']
+    assert rows[0]['iae'] != rows[1]['iae']  # each row flew its own alpha
     with open(tmp_path / 'sweep.csv') as handle:
         assert len(list(csv.DictReader(handle))) == 2
     assert (tmp_path / 'figures' / 'fig5_tracking.png').exists()
@@ -77,3 +77,20 @@ def test_formation_metrics_keys(name):
                 'realtime_factor', 'followers', 'pairs'):
         assert key in result
     assert len(result['followers']) == len(scenario.followers)
+
+
+def test_shipped_single_vehicle_inputs_are_smooth():
+    """Fig. 7's smooth inputs: the shipped sample time keeps h k / eps below the sampled
+    boundary layer's bound 2 on every axis, and the control effort is within 1.5 times
+    that of a 0.25 ms run (at 1 ms, h k / eps = 2 and u1 chatters: 30 times the effort)."""
+    from fleet_bringup.metrics import run_metrics
+    shipped = load_scenario('paper_single')
+    gains = shipped.controller.fsmc
+    for k in (gains.k_z, gains.k_phi, gains.k_theta, gains.k_psi):
+        assert shipped.sample_time * k / gains.eps < 2.0
+    fine = load_scenario('paper_single', overrides={'sample_time': 0.00025})
+    coarse = load_scenario('paper_single', overrides={'sample_time': 0.001})
+    effort = {name: run_metrics(simulate(s), s)['control_effort']['total']
+              for name, s in (('shipped', shipped), ('fine', fine), ('coarse', coarse))}
+    assert effort['shipped'] <= 1.5 * effort['fine']
+    assert effort['coarse'] > 10 * effort['fine']  # the chatter this sample time avoids

@@ -96,8 +96,9 @@ def test_shipped_paper_ga_result_reproduces_its_cost():
     params = Path(fleet_bringup.__file__).parent / 'params' / 'paper_single_ga_200x50.yaml'
     meta = yaml.safe_load(params.read_text())['meta']
     assert meta['population'] == 200 and meta['generations'] == 50 and meta['evaluations'] == 10_000
-    scenario = load_scenario('paper_single', params_file=params)
+    # tuned at h = 1 ms (meta), before paper_single moved to 0.5 ms
+    scenario = load_scenario('paper_single', params_file=params, overrides={'sample_time': meta['sample_time']})
     iae = run_metrics(simulate(scenario), scenario)['iae']
     assert abs(iae - meta['best_iae']) <= 1e-12 * iae
-    table1 = load_scenario('paper_single', overrides={'controller.fsmc.alpha': 0.1})
+    table1 = load_scenario('paper_single', overrides={'controller.fsmc.alpha': 0.1, 'sample_time': meta['sample_time']})
     assert iae < run_metrics(simulate(table1), table1)['iae'] / 10  # far better than Table 1's best

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import matplotlib
 
@@ -10,7 +10,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .metrics import ring_neighbours  # noqa: E402
+from .metrics import FORMATION_BAND, ring_neighbours  # noqa: E402
 from .run_record import RunRecord, VehicleRecord  # noqa: E402
 
 AXES = ('x', 'y', 'z')
@@ -72,9 +72,25 @@ def single_vehicle_figures(records: Mapping[str, VehicleRecord], out: Path) -> l
     return paths
 
 
+def mark_holds(ax, holds: Sequence[Mapping], target: float, band: float, settle_key: str) -> None:
+    """Each leader step (dotted), the band around ``target`` (shaded) and the time each
+    hold's distances entered it for good (dashed, labelled; 'never' if they did not)."""
+    ax.axhspan(target - band, target + band, color='grey', alpha=0.2, lw=0, label=f'{band * 100:.0f} cm band')
+    for hold in holds:
+        if hold['start'] > 0.0:
+            ax.axvline(hold['start'], color='grey', ls=':', lw=0.8)
+        settle = hold[settle_key]
+        label = 'never' if settle is None else f'{settle:.1f} s'
+        if settle is not None:
+            ax.axvline(hold['start'] + settle, color='k', ls='--', lw=0.6)
+        ax.annotate(label, (hold['start'] + (settle or 0.0), 1.0), xycoords=('data', 'axes fraction'),
+                    xytext=(2, -10), textcoords='offset points', fontsize=7)
+
+
 def formation_figures(record: RunRecord, radius: float, spacing: float, out: Path,
-                      step_times: list[float] = ()) -> list[Path]:
-    """3-D and top views (Figures 10-16, 19), distance to the leader (17, 20), pairs (18, 21)."""
+                      holds: Sequence[Mapping] = (), band: float = FORMATION_BAND) -> list[Path]:
+    """3-D and top views (Figures 10-16, 19), distance to the leader (17, 20), pairs (18, 21);
+    ``holds`` (metrics.json's) mark the leader's steps, the band and the settle times."""
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     leader, followers = record.leader, record.followers
@@ -107,8 +123,7 @@ def formation_figures(record: RunRecord, radius: float, spacing: float, out: Pat
         for vehicle in followers:
             ax.plot(time, np.linalg.norm(vehicle.state[:, 0:3] - leader.state[:, 0:3], axis=1), label=vehicle.name)
         ax.axhline(radius, color='k', ls='--', lw=0.8, label=f'R = {radius:.3f} m')
-        for t in step_times:
-            ax.axvline(t, color='grey', ls=':', lw=0.6)
+        mark_holds(ax, holds, radius, band, 'time_to_R')
         ax.set_xlabel('t [s]')
         ax.set_ylabel('distance to leader [m]')
         ax.legend(loc='best', fontsize=8)
@@ -121,6 +136,7 @@ def formation_figures(record: RunRecord, radius: float, spacing: float, out: Pat
             ax.plot(time, np.linalg.norm(positions[i] - positions[j], axis=1),
                     label=f'{followers[i].name}-{followers[j].name}')
         ax.axhline(spacing, color='k', ls='--', lw=0.8, label=f'd = {spacing:.3f} m')
+        mark_holds(ax, holds, spacing, band, 'time_to_d')
         ax.set_xlabel('t [s]')
         ax.set_ylabel('neighbour distance [m]')
         ax.legend(loc='best', fontsize=8)

@@ -24,6 +24,8 @@ from .scenario import Scenario
 
 FORMATION_BAND = 0.05
 CROSSING_HYSTERESIS = 0.01  # m: a zero crossing of r - R counts from 1 cm on either side
+RINGING_PENALTY = 1.0  # formation_cost per extra crossing: about 1 m s of distance error
+PAIR_PENALTY = 100.0  # formation_cost per metre closer than the start spacing
 SETTLING_BAND = 0.02
 
 
@@ -231,10 +233,23 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
     all_distances = np.stack([pair_distance[p] for p in all_pairs], axis=1) if all_pairs \
         else np.zeros((time.size, 0))
     metrics['min_pair_distance'] = float(min(np.min(d) for d in pair_distance.values())) if all_pairs else None
+    step = float(time[1] - time[0]) if time.size > 1 else 0.0
+    metrics['distance_iae'] = float(step * (np.abs(r_errors).sum() + (np.abs(d_errors).sum() if pairs else 0.0)))
     bounds = [0.0] + steps + [float(time[-1]) + 1e-9]
     metrics['holds'] = [hold_metrics(time, r_errors, d_errors, all_distances, names, t0, t1)
                         for t0, t1 in zip(bounds[:-1], bounds[1:])]
     return metrics
+
+
+def formation_cost(metrics: dict[str, Any], min_pair: float = 1.0) -> float:
+    """``fleet tune``'s cost of a formation run: the IAE of the distance errors
+    (``distance_iae``: every follower's |r - R| and every neighbour pair's |r_ij - d|),
+    plus ``RINGING_PENALTY`` per zero crossing beyond 2 of one follower in one hold, plus
+    ``PAIR_PENALTY`` per metre any pair came closer than ``min_pair`` (the start spacing)."""
+    extra_crossings = sum(max(0, count - 2) for hold in metrics['holds'] for count in hold['crossings'].values())
+    closest = metrics['min_pair_distance']
+    too_close = max(0.0, min_pair - closest) if closest is not None else 0.0
+    return metrics['distance_iae'] + RINGING_PENALTY * extra_crossings + PAIR_PENALTY * too_close
 
 
 def zero_crossings(errors: np.ndarray, hysteresis: float = CROSSING_HYSTERESIS) -> int:

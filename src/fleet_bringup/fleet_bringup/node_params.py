@@ -17,7 +17,8 @@ def model_parameters(model: QuadrotorParams) -> dict[str, Any]:
     out = {}
     for item in fields(model):
         value = getattr(model, item.name)
-        out[f'model.{item.name}'] = [float(v) for v in value] if isinstance(value, tuple) else float(value)
+        out[f'model.{item.name}'] = ([float(v) for v in value] if isinstance(value, tuple)
+                                     else value if isinstance(value, str) else float(value))
     return out
 
 

@@ -25,7 +25,7 @@ from formation_planner.fleet_planner import FleetPlanner
 from fsmc_controller.batch_kernel import controller_member_step, make_step_scratch
 from fsmc_controller.fsmc import FsmcController
 from fsmc_controller.law import CONTROLLER_STATE_FIELDS
-from fsmc_dynamics.model import RK4_SCRATCH_ROWS, Quadrotor, initial_state, rk4_kernel
+from fsmc_dynamics.model import RK4_SCRATCH_ROWS, Quadrotor, initial_state, rk4_kernel, saturate_input
 
 from .metrics import left_the_envelope
 from .run_record import RunRecord, VehicleRecord
@@ -95,8 +95,7 @@ def simulate_ticks(times, first, stop, h, fleet, references, measure, park, star
                 records.state[b, tick] = measured[b]
                 records.command[b, tick] = commands[b]
                 records.controller[b, tick] = diag[b]
-            for j in range(4):
-                applied[j] = min(max(commands[b, j], fleet.low[j]), fleet.high[j])
+            saturate_input(commands[b], fleet.low, fleet.high, fleet.envelope, applied)
             rk4_kernel(states[b], applied, fleet.terms[b], t, h, fleet.substeps, fleet.constants, rk4_scratch)
             if park and left_the_envelope(states[b], diag[b]):
                 diverged[b] = True

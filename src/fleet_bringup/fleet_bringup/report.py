@@ -24,7 +24,7 @@ def write_report(record: RunRecord, scenario: Scenario, out: Path, extra: dict[s
     figures = out / 'figures'
     if record.followers and scenario.formation is not None and figures_wanted():
         formation_figures(record, scenario.formation.radius, scenario.formation.spacing, figures,
-                          scenario.mission.step_times())
+                          metrics['holds'])
     if figures_wanted():
         single_vehicle_figures({record.leader.name: record.leader}, figures / record.leader.name)
     return metrics

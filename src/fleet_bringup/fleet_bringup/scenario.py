@@ -128,14 +128,19 @@ def load_scenario(name_or_path: str | Path, duration: float | None = None,
 
 
 def apply_params_file(spec: dict[str, Any], params_file: str | Path) -> dict[str, Any]:
-    """Merge a params YAML ``{controller: {fsmc: {...}, pd: {...}}}`` into the scenario."""
+    """Merge a params YAML ``{controller: {fsmc: {...}, pd: {...}}, formation: {...}}`` into
+    the scenario (either mapping may be left out)."""
     try:
         params = yaml.safe_load(Path(params_file).read_text())
     except (OSError, yaml.YAMLError) as error:
         raise ConfigError(f'params: cannot read {str(params_file)!r}: {error}') from None
-    if not isinstance(params, dict) or set(params) - {'controller', 'meta'}:
-        raise ConfigError(f'params: {str(params_file)!r} must hold a "controller" mapping')
+    if not isinstance(params, dict) or set(params) - {'controller', 'formation', 'meta'}:
+        raise ConfigError(f'params: {str(params_file)!r} must hold a "controller" and/or "formation" mapping')
     spec = copy.deepcopy(spec)
+    if params.get('formation'):
+        if not isinstance(spec.get('formation'), dict):
+            raise ConfigError(f'params: {str(params_file)!r} sets formation gains, but the scenario has no formation')
+        spec['formation'].update(params['formation'])
     controller = spec.setdefault('controller', {})
     for section, values in (params.get('controller') or {}).items():
         if isinstance(values, dict):

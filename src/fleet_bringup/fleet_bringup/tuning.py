@@ -1,16 +1,22 @@
-"""``fleet tune``: GA (or scipy DE) tuning of the FSMC and PD gains, cost = IAE (Eq. 12).
+"""``fleet tune``: GA (or scipy DE) tuning of the FSMC and PD gains or of the formation field.
 
-The cost of a candidate is the leader's IAE over the scenario's mission (a formation
-scenario is tuned on its leader alone). A whole population is simulated at once by
-:func:`candidate_costs` (numpy arrays with one row per candidate), split over
-``--workers`` processes. A candidate that diverges or goes non-finite gets
-``DIVERGED_COST`` and never stops the run.
+Controller genes only (the default of a single-vehicle scenario): the cost of a
+candidate is the leader's IAE over the scenario's mission (Eq. 12), and a whole
+population is simulated at once by :func:`candidate_costs` (numpy arrays with one row
+per candidate). Any formation gene (the default of a formation scenario:
+``FORMATION_GENES``): each candidate flies the whole fleet offline and costs
+:func:`metrics.formation_cost` (distance-error IAE plus ringing and closest-pair
+penalties); controller genes in the same set then change the inner loop of every
+vehicle. Populations are split over ``--workers`` processes. A candidate that diverges
+or goes non-finite gets ``DIVERGED_COST`` and never stops the run.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
+import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -25,11 +31,18 @@ from fsmc_controller.config import FsmcGains
 from fsmc_controller.fsmc import FsmcController
 from fsmc_dynamics.model import Quadrotor, initial_state
 
-from .offline import run_ticks, tick_times
+from .metrics import formation_cost, run_metrics
+from .offline import run_ticks, simulate, tick_times
 from .scenario import Scenario, load_scenario
 
 DIVERGED_COST = 1e6
 FSMC_GENES = {f.name for f in FsmcGains.__dataclass_fields__.values()} - {'eps'}
+PD_GENES = {'kp_x', 'kd_x', 'kp_y', 'kd_y'}
+FORMATION_GENES = {  # name: (lower, upper), the field's gains and limits
+    'k_a': (0.5, 10.0), 'k_r': (0.5, 20.0), 'max_speed': (0.5, 3.0), 'tracking_integral': (0.2, 5.0),
+}
+FORMATION_NUMBERS = {'k_a', 'k_r', 'damping', 'max_speed', 'max_acceleration', 'tracking_integral',
+                     'heading_weight', 'sensing_range'}
 
 
 def candidate_costs(scenario: Scenario, gene_names: list[str], population: np.ndarray,
@@ -63,9 +76,34 @@ def candidate_costs(scenario: Scenario, gene_names: list[str], population: np.nd
     return np.minimum(iae, DIVERGED_COST)
 
 
+def formation_candidate_costs(scenario: Scenario, gene_names: list[str], population: np.ndarray,
+                              fixed: dict[str, float] | None = None) -> np.ndarray:
+    """:func:`metrics.formation_cost` of each row of ``population``: the whole fleet flown
+    offline with the row's formation keys and controller gains (``simulate``, as ``fleet
+    sim`` flies it)."""
+    costs = []
+    for row in np.atleast_2d(population):
+        values = {**dict(zip(gene_names, row.tolist())), **(fixed or {})}
+        formation = {k: v for k, v in values.items() if k in FORMATION_NUMBERS}
+        gains = {k: v for k, v in values.items() if k not in FORMATION_NUMBERS}
+        candidate = dataclasses.replace(scenario, formation=dataclasses.replace(scenario.formation, **formation),
+                                        controller=scenario.controller.with_gains(**gains) if gains
+                                        else scenario.controller)
+        metrics = run_metrics(simulate(candidate), candidate)
+        lost = any(f['diverged'] for f in metrics['followers'].values()) or metrics['leader']['diverged']
+        cost = DIVERGED_COST if lost else formation_cost(metrics)
+        costs.append(min(cost, DIVERGED_COST) if math.isfinite(cost) else DIVERGED_COST)
+    return np.array(costs)
+
+
+def tunes_formation(names) -> bool:
+    return any(name in FORMATION_NUMBERS for name in names)
+
+
 def _chunk_costs(job) -> np.ndarray:
     scenario_name, duration, params, names, rows, fixed = job
-    return candidate_costs(load_scenario(scenario_name, duration, params), names, rows, fixed)
+    costs = formation_candidate_costs if tunes_formation([*names, *fixed]) else candidate_costs
+    return costs(load_scenario(scenario_name, duration, params), names, rows, fixed)
 
 
 class Evaluator:
@@ -90,28 +128,40 @@ class Evaluator:
             self.pool.shutdown()
 
 
-def load_tuning(path: str | None) -> tuple[dict[str, tuple[float, float]], dict[str, float]]:
-    """Genes with bounds and fixed gains; the paper's 13 genes and k = (2, 5, 5, 10) by default."""
+def load_tuning(path: str | None, scenario: Scenario | None = None
+                ) -> tuple[dict[str, tuple[float, float]], dict[str, float]]:
+    """Genes with bounds and fixed values. By default a formation scenario tunes
+    ``FORMATION_GENES``, any other the paper's 13 genes with k = (2, 5, 5, 10)."""
     if path is None:
+        if scenario is not None and scenario.followers and scenario.formation is not None:
+            return dict(FORMATION_GENES), {}
         return dict(ga.PAPER_GENES), dict(ga.PAPER_FIXED)
     spec = require_mapping('tuning', yaml.safe_load(Path(path).read_text()) or {}, ('genes', 'fixed'))
     genes = {}
     for name, bounds in (spec.get('genes') or {}).items():
-        if name not in FSMC_GENES | {'kp_x', 'kd_x', 'kp_y', 'kd_y'}:
-            raise ConfigError(f'tuning.genes.{name}: not a controller gain')
+        if name not in FSMC_GENES | PD_GENES | FORMATION_NUMBERS:
+            raise ConfigError(f'tuning.genes.{name}: not a controller gain or a formation number')
         if not isinstance(bounds, list) or len(bounds) != 2:
             raise ConfigError(f'tuning.genes.{name}: expected [lower, upper], got {bounds!r}')
         genes[name] = (float(bounds[0]), float(bounds[1]))
     if not genes:
         raise ConfigError('tuning.genes: at least one gene is required')
+    if tunes_formation([*genes, *(spec.get('fixed') or {})]) and (
+            scenario is None or not scenario.followers or scenario.formation is None):
+        raise ConfigError('tuning.genes: formation numbers need a scenario with followers and a formation')
     return genes, {k: float(v) for k, v in (spec.get('fixed') or {}).items()}
 
 
 def params_document(names: list[str], values: np.ndarray, fixed: dict[str, float], meta: dict) -> dict:
-    fsmc, pd = {}, {}
+    """The params YAML that ``--params`` reads: controller gains and formation numbers."""
+    fsmc, pd, formation = {}, {}, {}
     for name, value in [*zip(names, values.tolist()), *fixed.items()]:
-        (fsmc if name in FSMC_GENES else pd)[name] = float(value)
-    return {'controller': {'fsmc': fsmc, 'pd': pd}, 'meta': meta}
+        target = fsmc if name in FSMC_GENES else (formation if name in FORMATION_NUMBERS else pd)
+        target[name] = float(value)
+    document = {'controller': {key: part for key, part in (('fsmc', fsmc), ('pd', pd)) if part}}
+    if formation:
+        document['formation'] = formation
+    return {**{k: v for k, v in document.items() if v}, 'meta': meta}
 
 
 def save_checkpoint(path: Path, state: ga.GaState, names: list[str]) -> None:
@@ -192,7 +242,7 @@ def _write_history(out: Path, history: list[dict[str, float]]) -> None:
     ax.semilogy([h['generation'] for h in history], [min(h['mean_cost'], DIVERGED_COST) for h in history],
                 '.--', label='mean')
     ax.set_xlabel('generation')
-    ax.set_ylabel('IAE (Eq. 12)')
+    ax.set_ylabel('cost: IAE (Eq. 12) or formation cost')
     ax.legend()
     fig.tight_layout()
     fig.savefig(out / 'convergence.png', dpi=110)
@@ -201,7 +251,7 @@ def _write_history(out: Path, history: list[dict[str, float]]) -> None:
 
 def cmd_tune(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, args.duration, args.params)
-    genes, fixed = load_tuning(args.tuning)
+    genes, fixed = load_tuning(args.tuning, scenario)
     names = list(genes)
     lower = np.array([genes[n][0] for n in names])
     upper = np.array([genes[n][1] for n in names])
@@ -217,17 +267,20 @@ def cmd_tune(args: argparse.Namespace) -> int:
     finally:
         evaluator.close()
     wall = time.perf_counter() - started
-    meta = {'scenario': scenario.name, 'optimizer': args.optimizer, 'best_iae': cost, 'evaluations': evaluations,
+    cost_name = 'best_formation_cost' if tunes_formation([*names, *fixed]) else 'best_iae'
+    meta = {'scenario': scenario.name, 'optimizer': args.optimizer, cost_name: cost, 'evaluations': evaluations,
             'wall_time_s': wall, 'population': args.population, 'generations': args.generations, 'seed': args.seed,
+            'sample_time': scenario.sample_time, 'duration': scenario.duration,
             'bounds': {n: [float(lower[i]), float(upper[i])] for i, n in enumerate(names)}}
     (out / 'best_params.yaml').write_text(yaml.safe_dump(params_document(names, best, fixed, meta), sort_keys=False))
-    print(json.dumps({'best_iae': cost, 'evaluations': evaluations, 'wall_time_s': round(wall, 2)}))
+    print(json.dumps({cost_name: cost, 'evaluations': evaluations, 'wall_time_s': round(wall, 2)}))
     print(f'best gains in {out}/best_params.yaml')
     return 0
 
 
 def add_tune_parser(sub) -> None:
-    tune = sub.add_parser('tune', help='tune the FSMC + PD gains with a GA (or DE), cost = IAE')
+    tune = sub.add_parser('tune', help='tune the FSMC + PD gains (cost IAE) or the formation field '
+                                       '(formation cost) with a GA or DE')
     tune.add_argument('scenario')
     tune.add_argument('--population', type=int, default=200)
     tune.add_argument('--generations', type=int, default=50)

@@ -4,9 +4,12 @@ F_i = k_F w_i^2, M_i = k_M w_i^2; rotors 1 and 3 lie on the body x axis, 2 and 4
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from .model import QuadrotorParams
+if TYPE_CHECKING:  # the model builds its rotor envelope from this mixer
+    from .model import QuadrotorParams
 
 
 def mixer_matrix(params: QuadrotorParams) -> np.ndarray:

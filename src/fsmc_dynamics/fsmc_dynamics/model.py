@@ -20,8 +20,9 @@ import numpy as np
 
 from fleet_common.jit import kernel
 from fleet_common.state_odometry import STATE_SIZE
-from fleet_common.validation import ConfigError, require_limits, require_positive
+from fleet_common.validation import ConfigError, require_limits, require_non_negative, require_positive
 
+from .mixer import mixer_matrix
 from .perturbation import Perturbation, perturbation_kernel, perturbation_tables
 
 X, Y, Z, PHI, THETA, PSI = range(6)
@@ -31,6 +32,7 @@ VELOCITY = slice(6, 9)
 ANGLE_RATES = slice(9, 12)
 STATE_FIELDS = ('x', 'y', 'z', 'phi', 'theta', 'psi', 'x_dot', 'y_dot', 'z_dot', 'phi_dot', 'theta_dot', 'psi_dot')
 INPUT_FIELDS = ('u1', 'u2', 'u3', 'u4')
+INPUT_SATURATIONS = ('wrench', 'rotors')
 
 
 @dataclass(frozen=True)
@@ -42,6 +44,14 @@ class QuadrotorParams:
     propellers: hover needs 633 rad/s per rotor (about 6000 rpm) and k_M/k_F = 16 mm.
     The paper does not bound u4; we use +-1 N m, well above the 0.4 N m that the
     yaw switching gain (I_zz k_psi) can ask for, so it only acts on wild commands.
+
+    ``input_saturation``: ``'wrench'`` (the paper's) clips each of u1..u4 to its limits;
+    ``'rotors'`` then also holds the wrench inside what four rotors can produce: the
+    mixer's squared rotor speeds are clipped to [0, ``max_rotor_speed``^2] and mixed
+    back. The paper's torque limits are far outside that envelope: at hover this rotor
+    set gives at most about 1.7 N m of roll or pitch torque and 0.22 N m of yaw torque.
+    ``max_rotor_speed`` 0 means the speed at which four rotors give ``thrust_limits``'
+    upper bound (937 rad/s here).
     """
 
     mass: float = 1.4
@@ -54,6 +64,8 @@ class QuadrotorParams:
     roll_torque_limits: tuple[float, float] = (-10.0, 10.0)
     pitch_torque_limits: tuple[float, float] = (-10.0, 10.0)
     yaw_torque_limits: tuple[float, float] = (-1.0, 1.0)
+    input_saturation: str = 'wrench'
+    max_rotor_speed: float = 0.0
 
     def __post_init__(self) -> None:
         require_positive('mass', self.mass)
@@ -72,6 +84,17 @@ class QuadrotorParams:
         if self.thrust_limits[0] < 0.0:
             raise ConfigError(f'thrust_limits: rotors cannot pull, lower limit must be >= 0, '
                               f'got {list(self.thrust_limits)!r}')
+        if self.input_saturation not in INPUT_SATURATIONS:
+            raise ConfigError(f'input_saturation: expected one of {list(INPUT_SATURATIONS)}, '
+                              f'got {self.input_saturation!r}')
+        require_non_negative('max_rotor_speed', self.max_rotor_speed)
+
+    @property
+    def rotor_speed_limit(self) -> float:
+        """[rad/s]: ``max_rotor_speed``, or the speed of four rotors giving the thrust limit."""
+        if self.max_rotor_speed > 0.0:
+            return self.max_rotor_speed
+        return math.sqrt(self.thrust_limits[1] / (4.0 * self.thrust_coefficient))
 
     @property
     def input_limits(self) -> tuple[np.ndarray, np.ndarray]:
@@ -165,15 +188,44 @@ def rk4_kernel(state: np.ndarray, u: np.ndarray, terms: np.ndarray, t: float, h:
             state[j] = state[j] + (step / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
 
 
+def envelope_table(params: QuadrotorParams) -> np.ndarray:
+    """What :func:`saturate_input` needs: [rotors? (0/1), max squared rotor speed, the
+    mixer matrix (16, row-major), its inverse (16)]."""
+    matrix = mixer_matrix(params)
+    return np.concatenate([[1.0 if params.input_saturation == 'rotors' else 0.0, params.rotor_speed_limit ** 2],
+                           matrix.ravel(), np.linalg.inv(matrix).ravel()])
+
+
+@kernel
+def saturate_input(command: np.ndarray, low: np.ndarray, high: np.ndarray, envelope: np.ndarray,
+                   applied: np.ndarray) -> None:
+    """``applied`` = ``command`` clipped to the wrench limits and, with the rotor
+    envelope on (``envelope_table``), to the squared rotor speeds [0, w_max^2]."""
+    for j in range(4):
+        applied[j] = min(max(command[j], low[j]), high[j])
+    if envelope[0] == 0.0:
+        return
+    squared = np.empty(4)
+    for i in range(4):
+        value = 0.0
+        for j in range(4):
+            value += envelope[18 + 4 * i + j] * applied[j]
+        squared[i] = min(max(value, 0.0), envelope[1])
+    for i in range(4):
+        value = 0.0
+        for j in range(4):
+            value += envelope[2 + 4 * i + j] * squared[j]
+        applied[i] = value
+
+
 @kernel
 def advance_kernel(states: np.ndarray, inputs: np.ndarray, low: np.ndarray, high: np.ndarray,
-                   terms: np.ndarray, t: float, h: float, substeps: int, constants: np.ndarray,
-                   applied: np.ndarray) -> None:
+                   envelope: np.ndarray, terms: np.ndarray, t: float, h: float, substeps: int,
+                   constants: np.ndarray, applied: np.ndarray) -> None:
     """Every row of ``states`` over [t, t + h] with its input saturated and held (ZOH)."""
     scratch = np.empty((RK4_SCRATCH_ROWS, states.shape[1]))
     for b in range(states.shape[0]):
-        for j in range(4):
-            applied[b, j] = min(max(inputs[b, j], low[j]), high[j])
+        saturate_input(inputs[b], low, high, envelope, applied[b])
         rk4_kernel(states[b], applied[b], terms[b], t, h, substeps, constants, scratch)
 
 
@@ -207,27 +259,29 @@ class Quadrotor:
         self.applied_input = np.zeros(self.state.shape[:-1] + (4,))
         self._constants = model_constants(self.params)
         self._low, self._high = self.params.input_limits
+        self._envelope = envelope_table(self.params)
 
     def advance(self, t: float, h: float, u: np.ndarray) -> np.ndarray:
         """Integrate from ``t`` to ``t + h`` holding the saturated input ``u``."""
         states = self.state.reshape(-1, STATE_SIZE)
         inputs = np.ascontiguousarray(np.broadcast_to(np.asarray(u, dtype=float), states.shape[:1] + (4,)))
         applied = np.empty_like(inputs)
-        advance_kernel(states, inputs, self._low, self._high, self.terms, float(t), float(h), self.substeps,
-                       self._constants, applied)
+        advance_kernel(states, inputs, self._low, self._high, self._envelope, self.terms, float(t), float(h),
+                       self.substeps, self._constants, applied)
         self.applied_input = applied.reshape(self.state.shape[:-1] + (4,))
         return self.state
 
     def kernel_arrays(self) -> 'ModelArrays':
         """The batch as the compiled loops take it; ``state`` moves on in place."""
         return ModelArrays(self.state.reshape(-1, STATE_SIZE), self.terms, self.substeps, self._constants,
-                           self._low, self._high)
+                           self._low, self._high, self._envelope)
 
 
-ModelArrays = namedtuple('ModelArrays', 'state terms substeps constants low high')
+ModelArrays = namedtuple('ModelArrays', 'state terms substeps constants low high envelope')
 ModelArrays.__doc__ = """A batch of vehicles for a compiled loop: state (B, 12), the perturbation
 tables per row (``perturbation_tables``), RK4 substeps per sample, [m, Ixx, Iyy, Izz, g]
-(``model_constants``) and the input saturation low, high (4,)."""
+(``model_constants``), the input saturation low, high (4,) and the rotor envelope
+(``envelope_table``)."""
 
 
 def initial_state(position: tuple[float, float, float], yaw: float = 0.0) -> np.ndarray:

@@ -29,6 +29,7 @@ meta:
   population: 200
   generations: 50
   seed: 0
+  sample_time: 0.001
   bounds:
     rho_z:
     - 1.0

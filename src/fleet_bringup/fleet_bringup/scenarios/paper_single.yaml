@@ -3,7 +3,8 @@
 name: paper_single
 description: Single-vehicle FSMC + PD experiment of Section III-B (Figures 4-7)
 duration: 50.0
-sample_time: 0.001        # 1 ms: stable through the perturbation; 2 ms diverges (README)
+sample_time: 0.0005       # 0.5 ms: h k / eps = 1 for k_z = k_psi = 10, eps = 0.005, below the sampled
+                          # boundary layer's bound 2; at 1 ms (= 2) u1 chatters (docs/reproducing-the-paper.md)
 # planner_period defaults to sample_time: the reference is sampled every control tick
 vehicle_model:
   mass: 1.4
