@@ -3,12 +3,15 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
-from fleet_bringup.metrics import run_metrics
+from fleet_bringup import tuning
+from fleet_bringup.metrics import formation_cost, run_metrics
 from fleet_bringup.offline import simulate
 from fleet_bringup.scenario import load_scenario
 from fleet_bringup.tuning import DIVERGED_COST, candidate_costs
+from fleet_common.validation import ConfigError
 from helpers import fleet
 
 SCENARIOS = Path(__file__).resolve().parents[1] / 'src' / 'fleet_bringup' / 'fleet_bringup' / 'scenarios'
@@ -102,3 +105,36 @@ def test_shipped_paper_ga_result_reproduces_its_cost():
     assert abs(iae - meta['best_iae']) <= 1e-12 * iae
     table1 = load_scenario('paper_single', overrides={'controller.fsmc.alpha': 0.1, 'sample_time': meta['sample_time']})
     assert iae < run_metrics(simulate(table1), table1)['iae'] / 10  # far better than Table 1's best
+
+
+def test_tune_a_formation_scenario_tunes_its_field(tmp_path, ros_env, processes):
+    code, out = fleet(['tune', 'paper_formation', '--duration', '25', '--population', '4', '--generations', '2',
+                       '--out', tmp_path, '--quiet'], ros_env, processes)
+    assert code == 0, out
+    document = yaml.safe_load((tmp_path / 'best_params.yaml').read_text())
+    assert set(document['formation']) == set(tuning.FORMATION_GENES) and 'controller' not in document
+    for name, (lower, upper) in tuning.FORMATION_GENES.items():
+        assert lower <= document['formation'][name] <= upper
+    scenario = load_scenario('paper_formation', duration=25.0, params_file=tmp_path / 'best_params.yaml')
+    cost = formation_cost(run_metrics(simulate(scenario), scenario))
+    assert abs(cost - document['meta']['best_formation_cost']) <= 1e-12 * cost  # the cost it reported
+
+
+def test_formation_genes_need_a_formation(tmp_path):
+    spec = tmp_path / 'tuning.yaml'
+    spec.write_text('genes: {k_a: [1, 5]}\n')
+    with pytest.raises(ConfigError, match='formation numbers need a scenario with followers'):
+        tuning.load_tuning(str(spec), load_scenario('paper_single'))
+
+
+def test_shipped_formation_ga_result_reproduces_its_cost():
+    """`fleet tune paper_formation` (20 x 10) was run once; its field flies to the cost it found."""
+    import fleet_bringup
+    params = Path(fleet_bringup.__file__).parent / 'params' / 'paper_formation_field_ga_20x10.yaml'
+    meta = yaml.safe_load(params.read_text())['meta']
+    assert meta['population'] == 20 and meta['generations'] == 10 and meta['evaluations'] == 200
+    tuned = load_scenario('paper_formation', params_file=params)
+    cost = formation_cost(run_metrics(simulate(tuned), tuned))
+    assert abs(cost - meta['best_formation_cost']) <= 1e-12 * cost
+    hand = load_scenario('paper_formation')
+    assert cost < formation_cost(run_metrics(simulate(hand), hand))
