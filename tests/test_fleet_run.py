@@ -4,6 +4,7 @@ import os
 import re
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -122,6 +123,20 @@ def test_rotor_envelope_in_the_dynamics_nodes_equals_offline(tmp_path, ros_env, 
     wrench = simulate(load_scenario('paper_formation', duration=1.5))
     distributed = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
     assert not np.array_equal(distributed.vehicles['uav1'].state, wrench.vehicles['uav1'].state)
+
+
+def test_tuned_formation_params_fly_in_the_distributed_run(tmp_path, ros_env, processes):
+    import fleet_bringup
+    params = Path(fleet_bringup.__file__).parent / 'params' / 'paper_formation_field_ga_20x10.yaml'
+    code, out = fleet(['run', 'paper_formation', '--params', params, '--duration', '2', '--out', tmp_path / 'run',
+                       '--quiet', '--processes', 'single'], ros_env, processes)
+    assert code == 0, out
+    tuned = load_scenario('paper_formation', duration=2.0, params_file=params)
+    assert tuned.formation.k_a == yaml.safe_load(params.read_text())['formation']['k_a']
+    assert_equals_offline(tmp_path / 'run', tuned)
+    hand = simulate(load_scenario('paper_formation', duration=2.0))
+    distributed = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
+    assert not np.array_equal(distributed.vehicles['uav1'].state, hand.vehicles['uav1'].state)
 
 
 def test_leader_only_fleet_flies_its_mission(tmp_path, ros_env, processes):
