@@ -1,9 +1,11 @@
 """``make bench``: speed figures, each with a ratio measured side by side in this run.
 
 Writes ``OUT/results.json`` and prints a table. Figures:
-* ``offline_single_rtf``: the 50 s paper_single scenario offline, simulated s per wall s;
+* ``offline_single_rtf``: the 50 s paper_single scenario offline at h = 1 ms (a fixed
+  workload: ``SINGLE_WORKLOAD``), simulated s per wall s;
 * ``ga_candidates_per_s``: batch evaluation of a population against one candidate at a
-  time (ratio = batch speed-up), and the projected wall time of the paper's GA;
+  time (ratio = batch speed-up), and the projected wall time of the paper's GA (same
+  workload);
 * ``lockstep_formation_rtf`` with tick latencies and CPU per process (during the run, the
   orchestrator's monitor included) for the distributed paper formation, in the per-node,
   per-vehicle and single-process layouts, and per-node on rclpy's SingleThreadedExecutor
@@ -43,6 +45,7 @@ import numpy as np
 import yaml
 
 SPLIT_LOSS = 0.02  # packets dropped on the two-host link, each way
+SINGLE_WORKLOAD = {'sample_time': 0.001}  # the single-vehicle workload of the figures, fixed across commits
 
 
 def offline_single(duration: float) -> dict:
@@ -50,9 +53,9 @@ def offline_single(duration: float) -> dict:
     from .offline import simulate
     from .scenario import load_scenario
     started = time.perf_counter()
-    simulate(load_scenario('paper_single', 0.01))
+    simulate(load_scenario('paper_single', 0.01, overrides=SINGLE_WORKLOAD))
     load = time.perf_counter() - started
-    scenario = load_scenario('paper_single', duration)
+    scenario = load_scenario('paper_single', duration, overrides=SINGLE_WORKLOAD)
     started = time.perf_counter()
     simulate(scenario)
     wall = time.perf_counter() - started
@@ -67,13 +70,14 @@ def ga_throughput(duration: float, population: int) -> dict:
 
     from .scenario import load_scenario
     from .tuning import Evaluator, candidate_costs
-    scenario = load_scenario('paper_single', duration)
+    scenario = load_scenario('paper_single', duration, overrides=SINGLE_WORKLOAD)
     names = list(ga_module.PAPER_GENES)
     rng = np.random.default_rng(0)
     lower = np.array([b[0] for b in ga_module.PAPER_GENES.values()])
     upper = np.array([b[1] for b in ga_module.PAPER_GENES.values()])
     candidates = rng.uniform(lower, upper, size=(population, len(names)))
-    evaluator = Evaluator('paper_single', duration, None, names, dict(ga_module.PAPER_FIXED), workers=2)
+    evaluator = Evaluator('paper_single', duration, None, names, dict(ga_module.PAPER_FIXED), workers=2,
+                          overrides=SINGLE_WORKLOAD)
     try:
         evaluator(candidates[:2])  # workers up, kernels loaded
         started = time.perf_counter()

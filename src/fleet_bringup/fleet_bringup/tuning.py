@@ -101,24 +101,24 @@ def tunes_formation(names) -> bool:
 
 
 def _chunk_costs(job) -> np.ndarray:
-    scenario_name, duration, params, names, rows, fixed = job
+    scenario_name, duration, params, overrides, names, rows, fixed = job
     costs = formation_candidate_costs if tunes_formation([*names, *fixed]) else candidate_costs
-    return costs(load_scenario(scenario_name, duration, params), names, rows, fixed)
+    return costs(load_scenario(scenario_name, duration, params, overrides), names, rows, fixed)
 
 
 class Evaluator:
     """Evaluates a population, split in ``workers`` chunks over processes."""
 
     def __init__(self, scenario_name: str, duration: float | None, params: str | None, names: list[str],
-                 fixed: dict[str, float], workers: int) -> None:
-        self.job = (scenario_name, duration, params, names, fixed)
+                 fixed: dict[str, float], workers: int, overrides: dict | None = None) -> None:
+        self.job = (scenario_name, duration, params, overrides, names, fixed)
         self.workers = max(1, workers)
         self.pool = ProcessPoolExecutor(self.workers) if self.workers > 1 else None
 
     def __call__(self, population: np.ndarray) -> np.ndarray:
-        name, duration, params, names, fixed = self.job
+        name, duration, params, overrides, names, fixed = self.job
         chunks = np.array_split(population, min(self.workers, population.shape[0]))
-        jobs = [(name, duration, params, names, chunk, fixed) for chunk in chunks if chunk.size]
+        jobs = [(name, duration, params, overrides, names, chunk, fixed) for chunk in chunks if chunk.size]
         if self.pool is None:
             return np.concatenate([_chunk_costs(job) for job in jobs])
         return np.concatenate(list(self.pool.map(_chunk_costs, jobs)))
