@@ -58,22 +58,33 @@ def _sim_one(job: tuple[str, float | None, str | None, dict[str, Any], str | Non
     return record, metrics
 
 
+def _changes_override(scenario, texts: Sequence[str]) -> dict[str, Any]:
+    """``--set`` options as a ``parameter_changes`` override (after the scenario's own)."""
+    from fleet_common.parameter_changes import parse_set_option
+    if not texts:
+        return {}
+    changes = [*scenario.parameter_changes, *(parse_set_option(text) for text in texts)]
+    return {'parameter_changes': [{'time': c.time, 'node': c.node, 'name': c.name, 'value': c.value}
+                                  for c in changes]}
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from .scenario import load_scenario
     out = Path(args.out)
     # validate everything before running anything
-    load_scenario(args.scenario, args.duration, args.params)
+    changes = _changes_override(load_scenario(args.scenario, args.duration, args.params), args.changes)
+    load_scenario(args.scenario, args.duration, args.params, changes)
     if not args.sweep:
-        _, metrics = _sim_one((args.scenario, args.duration, args.params, {}, str(out), not args.quiet))
+        _, metrics = _sim_one((args.scenario, args.duration, args.params, changes, str(out), not args.quiet))
         print(json.dumps({k: metrics[k] for k in ('iae', 'wall_time_s', 'realtime_factor') if k in metrics}))
         print(f'report written to {out}/metrics.json')
         return 0
     key, values = _parse_sweep(args.sweep)
     dotted = SWEEP_SHORTCUTS.get(key, key)
     for value in values:
-        load_scenario(args.scenario, args.duration, args.params, {dotted: value})
-    jobs = [(args.scenario, args.duration, args.params, {dotted: value}, str(out / f'{key}_{value:g}'), False)
-            for value in values]
+        load_scenario(args.scenario, args.duration, args.params, {**changes, dotted: value})
+    jobs = [(args.scenario, args.duration, args.params, {**changes, dotted: value}, str(out / f'{key}_{value:g}'),
+             False) for value in values]
     with ProcessPoolExecutor(max_workers=min(args.workers, len(jobs))) as pool:
         results = list(pool.map(_sim_one, jobs))
     rows = [_sweep_row(key, value, metrics) for value, (_, metrics) in zip(values, results)]
@@ -127,6 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--params', help='controller params YAML (e.g. a tuned best_params.yaml)')
     sim.add_argument('--sweep', help='KEY=V1,V2,...: one run per value (alpha, sample_time or a dotted key)')
     sim.add_argument('--workers', type=int, default=os.cpu_count() or 1, help='parallel runs for --sweep')
+    sim.add_argument('--set', action='append', default=[], metavar='T:NODE:NAME=VALUE', dest='changes',
+                     help='schedule a parameter change, as fleet run --set (repeatable)')
     sim.add_argument('--quiet', action='store_true', help='no progress bar')
     sim.set_defaults(func=cmd_sim)
 

@@ -23,8 +23,10 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def single_vehicle_figures(records: Mapping[str, VehicleRecord], out: Path) -> list[Path]:
-    """Figures 4-7 with one line per labelled record (one record, or one per alpha)."""
+def single_vehicle_figures(records: Mapping[str, VehicleRecord], out: Path,
+                           changes: Sequence[Mapping] = ()) -> list[Path]:
+    """Figures 4-7 with one line per labelled record (one record, or one per alpha);
+    ``changes`` (parameter changes) are marked on the tracking, error and input figures."""
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     first = next(iter(records.values()))
@@ -46,6 +48,7 @@ def single_vehicle_figures(records: Mapping[str, VehicleRecord], out: Path) -> l
         axes[i].set_ylabel(f'{axis} [m]')
     axes[0].legend(loc='best', fontsize=8)
     axes[-1].set_xlabel('t [s]')
+    mark_changes(axes, changes)
     fig.suptitle('Tracking (cf. Figure 5)')
     paths.append(_save(fig, out / 'fig5_tracking.png'))
 
@@ -56,6 +59,7 @@ def single_vehicle_figures(records: Mapping[str, VehicleRecord], out: Path) -> l
         axes[i].set_ylabel(f'e_{axis} [m]')
     axes[0].legend(loc='best', fontsize=8)
     axes[-1].set_xlabel('t [s]')
+    mark_changes(axes, changes)
     fig.suptitle('Tracking errors (cf. Figure 6)')
     paths.append(_save(fig, out / 'fig6_errors.png'))
 
@@ -67,9 +71,22 @@ def single_vehicle_figures(records: Mapping[str, VehicleRecord], out: Path) -> l
         axes[i].set_ylabel(f'u{i + 1} [{units[i]}]')
     axes[0].legend(loc='best', fontsize=8)
     axes[-1].set_xlabel('t [s]')
+    mark_changes(axes, changes)
     fig.suptitle('Control efforts (cf. Figure 7)')
     paths.append(_save(fig, out / 'fig7_control.png'))
     return paths
+
+
+def mark_changes(axes, changes: Sequence[Mapping]) -> None:
+    """Each parameter change (``parameter_changes`` of metrics.json) as a labelled line."""
+    for ax in np.atleast_1d(axes):
+        for change in changes:
+            ax.axvline(change['time'], color='C6', ls='-.', lw=0.8)
+    top = np.atleast_1d(axes)[0]
+    for change in changes:
+        top.annotate(f"{change['node']} {change['name']} = {change['new']:g}", (change['time'], 0.0),
+                     xycoords=('data', 'axes fraction'), xytext=(2, 2), textcoords='offset points',
+                     fontsize=6, color='C6', rotation=90)
 
 
 def mark_holds(ax, holds: Sequence[Mapping], target: float, band: float, settle_key: str) -> None:
@@ -88,9 +105,11 @@ def mark_holds(ax, holds: Sequence[Mapping], target: float, band: float, settle_
 
 
 def formation_figures(record: RunRecord, radius: float, spacing: float, out: Path,
-                      holds: Sequence[Mapping] = (), band: float = FORMATION_BAND) -> list[Path]:
+                      holds: Sequence[Mapping] = (), band: float = FORMATION_BAND,
+                      changes: Sequence[Mapping] = ()) -> list[Path]:
     """3-D and top views (Figures 10-16, 19), distance to the leader (17, 20), pairs (18, 21);
-    ``holds`` (metrics.json's) mark the leader's steps, the band and the settle times."""
+    ``holds`` (metrics.json's) mark the leader's steps, the band and the settle times,
+    ``changes`` the parameter changes."""
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     leader, followers = record.leader, record.followers
@@ -124,6 +143,7 @@ def formation_figures(record: RunRecord, radius: float, spacing: float, out: Pat
             ax.plot(time, np.linalg.norm(vehicle.state[:, 0:3] - leader.state[:, 0:3], axis=1), label=vehicle.name)
         ax.axhline(radius, color='k', ls='--', lw=0.8, label=f'R = {radius:.3f} m')
         mark_holds(ax, holds, radius, band, 'time_to_R')
+        mark_changes(ax, changes)
         ax.set_xlabel('t [s]')
         ax.set_ylabel('distance to leader [m]')
         ax.legend(loc='best', fontsize=8)
@@ -137,6 +157,7 @@ def formation_figures(record: RunRecord, radius: float, spacing: float, out: Pat
                     label=f'{followers[i].name}-{followers[j].name}')
         ax.axhline(spacing, color='k', ls='--', lw=0.8, label=f'd = {spacing:.3f} m')
         mark_holds(ax, holds, spacing, band, 'time_to_d')
+        mark_changes(ax, changes)
         ax.set_xlabel('t [s]')
         ax.set_ylabel('neighbour distance [m]')
         ax.legend(loc='best', fontsize=8)

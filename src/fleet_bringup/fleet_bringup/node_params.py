@@ -6,6 +6,7 @@ from typing import Any
 
 import yaml
 
+from fleet_common.parameter_changes import changes_for, schedule_text
 from fsmc_dynamics.model import QuadrotorParams
 
 from .scenario import Scenario
@@ -51,16 +52,19 @@ def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
             'perturbation': yaml.safe_dump(vehicle.perturbation.to_dict(), default_flow_style=True).strip(),
             'command_timeout': scenario.timeouts.command, 'planner_period': planner_period, 'wait_for_start': True,
         }
-        nodes[f'/{vehicle.name}/controller'] = {
+        controller = f'/{vehicle.name}/controller'
+        nodes[controller] = {
             **common, **model_parameters(scenario.model), **controller_parameters(scenario),
             'planner_period': planner_period, 'wait_for_start': True,
+            'parameter_changes': schedule_text(changes_for(controller, scenario.parameter_changes)),
         }
     mission = scenario.source['mission']
     planner = {**common, 'planner_period': planner_period, 'duration': scenario.duration,
                'vehicles': [v.name for v in scenario.vehicles], 'leader': scenario.leader.name,
                'mission': yaml.safe_dump(mission, default_flow_style=True).strip(),
                'step_timeout': scenario.timeouts.step, 'stale_odometry': scenario.timeouts.stale_odometry,
-               'wait_for_observers': True, 'wait_for_start': True}
+               'wait_for_observers': True, 'wait_for_start': True,
+               'parameter_changes': schedule_text(changes_for('/planner', scenario.parameter_changes))}
     if scenario.formation is not None:
         values = {item.name: getattr(scenario.formation, item.name) for item in fields(scenario.formation)}
         planner.update({f'formation.{name}': value if isinstance(value, (str, bool)) else float(value)

@@ -19,6 +19,8 @@ from typing import Callable
 import numpy as np
 
 from fleet_common.jit import kernel
+from fleet_common.parameter_changes import ChangeSchedule
+from fleet_common.parameter_changes import record as change_record
 from fleet_common.state_odometry import measured_state_into
 from fleet_common.timing import SimClock
 from formation_planner.fleet_planner import FleetPlanner
@@ -136,21 +138,25 @@ def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = N
     references = np.full((batch, ticks, 4), np.nan)
     iae = np.zeros(batch)
     period = clock.planner_period_ticks
+    changes = ParameterSchedule(scenario, planner, controller)
     started = time.perf_counter()
     if not scenario.followers:
-        # the leader's references depend on time only: plan them all, then fly in long stretches
+        # the leader's references depend on time only: plan them all, then fly in long
+        # stretches, split where a parameter changes
         planner_ticks = np.arange(ticks) // period * period
         references[0] = scenario.mission.references(times[planner_ticks])
-        for first in range(0, ticks, PROGRESS_TICKS):
-            stop = min(first + PROGRESS_TICKS, ticks)
+        bounds = sorted({*range(0, ticks, PROGRESS_TICKS), *changes.ticks(clock, ticks), ticks})
+        for first, stop in zip(bounds[:-1], bounds[1:]):
+            changes.apply(clock.time(first))
             run_ticks(fleet, controller, times, clock.sample_time, first, stop, references, iae,
                       (states, commands, controller_states))
-            if progress is not None:
+            if progress is not None and (stop % PROGRESS_TICKS == 0 or stop == ticks):
                 progress(stop, ticks)
     else:
         measured, numbers = np.empty(12), np.empty(13)
         for first in range(0, ticks, period):
             stop = min(first + period, ticks)
+            changes.apply(clock.time(first))
             poses = {}
             for i, name in enumerate(names):
                 measured_state_into(fleet.state[i], numbers, measured)
@@ -166,4 +172,40 @@ def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = N
                                      controller_states[i]) for i, v in enumerate(scenario.vehicles)}
     return RunRecord(scenario.name, clock.sample_time, records,
                      meta={'mode': 'offline', 'wall_time_s': wall, 'duration': ticks * clock.sample_time,
-                           'planner_period': period * clock.sample_time})
+                           'planner_period': period * clock.sample_time, 'parameter_changes': changes.applied})
+
+
+class ParameterSchedule:
+    """The scenario's parameter changes, applied as the nodes apply them: each at the
+    first planner tick at or after its time, before that tick's planning and control
+    (``fleet_common.parameter_changes``)."""
+
+    def __init__(self, scenario: Scenario, planner: FleetPlanner, controller: FsmcController) -> None:
+        self.schedule = ChangeSchedule(scenario.parameter_changes)
+        self.planner, self.controller = planner, controller
+        self.members = {f'/{v.name}/controller': i for i, v in enumerate(scenario.vehicles)}
+        self.configs = {node: scenario.controller for node in self.members}
+        self.applied: list[dict] = []
+
+    def ticks(self, clock: SimClock, ticks: int) -> list[int]:
+        """The ticks at which a change takes effect (planner ticks)."""
+        period = clock.planner_period_ticks
+        found = set()
+        for change in self.schedule.waiting:
+            k = -(-clock.ticks_for(change.time) // period) * period  # up to a planner tick
+            if clock.time(k) < change.time - 1e-9:
+                k += period
+            if k < ticks:
+                found.add(k)
+        return sorted(found)
+
+    def apply(self, t: float) -> None:
+        for change in self.schedule.due(t):
+            if change.node == '/planner':
+                old = self.planner.set_formation_parameter(change.name, change.value)
+            else:
+                config = self.configs[change.node]
+                old = config.parameter_value(change.name)
+                self.configs[change.node] = config = config.with_parameter(change.name, change.value)
+                self.controller.set_member_gains(self.members[change.node], config.fsmc, config.pd)
+            self.applied.append(change_record(change, old, t))

@@ -34,6 +34,7 @@ from .process_lifecycle import (
     cpu_by_process,
     cpu_seconds,
     logged_loop_timing,
+    logged_parameter_changes,
     start,
     stop_all,
     write_json,
@@ -257,6 +258,7 @@ class FleetRun:
             self.failure = f'interrupted by {signal.Signals(self.interrupted[0]).name} during {self.interrupted_during}'
         options, nodes, out = self.options, self.nodes, self.out
         record = self.monitor.build_record(self.wall)
+        record.meta['parameter_changes'] = logged_parameter_changes(nodes)
         summary = {'exit_codes': self.codes, 'domain_id': self.domain, 'failure': self.failure,
                    'mode': options.mode, 'cpu_s': self.cpu, 'cpu_s_run': self.cpu_run, 'layout': options.layout,
                    'cpu_idle': options.cpu_idle, 'idle_spin_cpu_s_run': round(self.spin_run, 3),
@@ -322,6 +324,9 @@ def add_run_parser(sub) -> None:
     run.add_argument('--allow-publisher', action='append', default=[], metavar='NODE',
                      help='admit an outside node (e.g. /my_steering) as a publisher on the fleet\'s input topics; '
                           'any other ends the run (repeatable)')
+    run.add_argument('--set', action='append', default=[], metavar='T:NODE:NAME=VALUE', dest='changes',
+                     help='schedule a parameter change, e.g. 10:/uav1/controller:fsmc.k_z=3 (at the first '
+                          'planner tick at or after T s; repeatable; as a scenario\'s parameter_changes)')
     run.add_argument('--record', action='store_true', help='record a rosbag2 (MCAP) bag in OUT/bag')
     run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
     run.add_argument('--record-compression', choices=RECORD_COMPRESSIONS, default='zstd',
@@ -331,7 +336,9 @@ def add_run_parser(sub) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from fleet_common.parameter_changes import parse_set_option
     scenario = load_scenario(args.scenario, args.duration, args.params)
+    scenario = scenario.with_parameter_changes([parse_set_option(text) for text in args.changes])
     if args.record and (Path(args.out) / 'bag').exists():
         raise ConfigError(f'--record: {Path(args.out) / "bag"} exists already; choose another --out or remove it')
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:

@@ -102,6 +102,16 @@ def logged_loop_timing(nodes: list[NodeProcess]) -> dict[str, dict]:
     return found
 
 
+def logged_parameter_changes(nodes: list[NodeProcess]) -> list[dict]:
+    """The parameter changes the nodes applied, as they logged them, in time order."""
+    from fleet_common.parameter_changes import changes_from_log
+    found: list[dict] = []
+    for node in nodes:
+        with contextlib.suppress(OSError):
+            found.extend(changes_from_log(node.log_path.read_text(errors='replace')))
+    return sorted(found, key=lambda c: (c['time'], c['node'], c['name']))
+
+
 def write_pids(nodes: list[NodeProcess], out: Path) -> None:
     """pids.json: every node process of the run by name (restarts update it; the
     ``--cpu-idle spin`` helpers are in idle_spin_pids.json)."""

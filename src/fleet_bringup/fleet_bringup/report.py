@@ -24,7 +24,8 @@ def write_report(record: RunRecord, scenario: Scenario, out: Path, extra: dict[s
     figures = out / 'figures'
     if record.followers and scenario.formation is not None and figures_wanted():
         formation_figures(record, scenario.formation.radius, scenario.formation.spacing, figures,
-                          metrics['holds'])
+                          metrics['holds'], changes=metrics['parameter_changes'])
     if figures_wanted():
-        single_vehicle_figures({record.leader.name: record.leader}, figures / record.leader.name)
+        leader_changes = [c for c in metrics['parameter_changes'] if c['node'] == f'/{record.leader.name}/controller']
+        single_vehicle_figures({record.leader.name: record.leader}, figures / record.leader.name, leader_changes)
     return metrics

@@ -6,17 +6,19 @@ Every error names the key, the value and what is allowed (:class:`ConfigError`).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import re
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 import yaml
 
+from fleet_common.parameter_changes import ParameterChange, changes_from_spec
 from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_SAMPLE_TIME, DEFAULT_STALE_ODOMETRY, DEFAULT_STEP_TIMEOUT, SimClock
 from fleet_common.validation import ConfigError, dataclass_from, require_finite, require_mapping, require_positive, require_vector
 from formation_planner.mission import LeaderMission
-from formation_planner.potential_field import FormationParams
+from formation_planner.potential_field import FormationParams, formation_with
 from fsmc_controller.config import ControllerConfig
 from fsmc_dynamics.model import QuadrotorParams
 from fsmc_dynamics.perturbation import Perturbation
@@ -25,7 +27,7 @@ SCENARIO_DIR = Path(__file__).parent / 'scenarios'
 NAME_PATTERN = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 TOP_LEVEL_KEYS = {'name', 'description', 'duration', 'sample_time', 'planner_period',
                   'vehicle_model', 'controller', 'vehicles', 'mission', 'formation', 'timeouts',
-                  'sweep_defaults'}
+                  'sweep_defaults', 'parameter_changes'}
 VEHICLE_KEYS = {'name', 'role', 'initial_position', 'initial_yaw', 'perturbation'}
 FORMATION_KEYS = {item.name for item in fields(FormationParams)}
 
@@ -65,6 +67,7 @@ class Scenario:
     formation: FormationParams | None
     timeouts: Timeouts
     source: Mapping[str, Any]
+    parameter_changes: tuple[ParameterChange, ...] = ()
 
     @property
     def sample_time(self) -> float:
@@ -86,6 +89,38 @@ class Scenario:
 
     def to_dict(self) -> dict[str, Any]:
         return copy.deepcopy(dict(self.source))
+
+    def with_parameter_changes(self, changes: Sequence[ParameterChange]) -> 'Scenario':
+        """This scenario with ``changes`` scheduled too (``fleet run --set``), each checked
+        as the scenario's own are."""
+        merged = tuple(sorted((*self.parameter_changes, *changes), key=lambda c: c.time))
+        check_parameter_changes(merged, self.vehicles, self.controller, self.formation)
+        return dataclasses.replace(self, parameter_changes=merged)
+
+
+def check_parameter_changes(changes: Sequence[ParameterChange], vehicles: Sequence[VehicleSpec],
+                            controller: ControllerConfig, formation: FormationParams | None) -> None:
+    """Each change names a node of the fleet that has that live parameter, and its value
+    is one that node accepts (applied in order, as the node will)."""
+    configs = {f'/{v.name}/controller': controller for v in vehicles}
+    followers = sum(1 for v in vehicles if v.role == 'follower')
+    for change in changes:
+        where = f'parameter_changes: {change.node} {change.name} at t = {change.time} s'
+        if change.node in configs:
+            try:
+                configs[change.node] = configs[change.node].with_parameter(change.name, change.value)
+            except ConfigError as error:
+                raise ConfigError(f'{where}: {error}') from None
+        elif change.node == '/planner' and formation is not None:
+            if not change.name.startswith('formation.'):
+                raise ConfigError(f'{where}: the planner changes only formation.* in flight')
+            try:
+                formation = formation_with(formation, followers, change.name.split('.', 1)[1], change.value)
+            except ConfigError as error:
+                raise ConfigError(f'{where}: {error}') from None
+        else:
+            known = sorted(configs) + (['/planner'] if formation is not None else [])
+            raise ConfigError(f'{where}: no such node with live parameters (known: {", ".join(known)})')
 
 
 def resolve_scenario_path(name_or_path: str | Path) -> Path:
@@ -220,6 +255,9 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
     elif spec.get('formation') is not None:
         require_mapping('formation', spec.get('formation'), FORMATION_KEYS)
 
+    parameter_changes = changes_from_spec(spec.get('parameter_changes'))
+    check_parameter_changes(parameter_changes, vehicles, controller, formation)
     return Scenario(name=name, description=str(spec.get('description', '')), duration=duration,
                     clock=clock, model=model, controller=controller, vehicles=tuple(vehicles),
-                    mission=mission, formation=formation, timeouts=timeouts, source=spec)
+                    mission=mission, formation=formation, timeouts=timeouts, source=spec,
+                    parameter_changes=parameter_changes)

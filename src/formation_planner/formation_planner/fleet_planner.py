@@ -8,8 +8,10 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from fleet_common.validation import ConfigError
+
 from .mission import LeaderMission
-from .potential_field import FormationParams, FormationPlanner
+from .potential_field import FormationParams, FormationPlanner, formation_with
 
 
 class FleetPlanner:
@@ -21,6 +23,16 @@ class FleetPlanner:
         self.formation = (FormationPlanner(formation, len(self.followers), period)
                           if self.followers and formation is not None else None)
         self.last = {}
+
+    def set_formation_parameter(self, name: str, value: float) -> float:
+        """``formation.NAME`` becomes ``value`` from the next update on (R and d keep Eq. 47);
+        returns the old value. ConfigError (nothing changed) for a bad name or value."""
+        if self.formation is None:
+            raise ConfigError(f'formation.{name}: this fleet has no followers, so no formation')
+        key = name.split('.', 1)[1] if name.startswith('formation.') else name
+        params = self.formation.params
+        self.formation.params = formation_with(params, len(self.followers), key, value)
+        return float(getattr(params, key))
 
     def update(self, t: float, poses: Mapping[str, np.ndarray],
                valid: Mapping[str, bool] | None = None) -> dict[str, np.ndarray]:

@@ -47,6 +47,7 @@ from fleet_common.ros_common import (
     run_node,
     with_depth,
 )
+from fleet_common.ros_parameters import LiveParameters, declare
 from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
 from fleet_common.timing import (
     DEFAULT_MAX_STAMP_AGE,
@@ -56,11 +57,12 @@ from fleet_common.timing import (
     DEFAULT_STEP_TIMEOUT,
     SimClock,
 )
+from fleet_common.validation import ConfigError
 from fleet_common.wire import Received, WrongFrame, odometry_reader, odometry_state, pose_layout
 
 from .fleet_planner import FleetPlanner
 from .mission import LeaderMission
-from .potential_field import FormationParams
+from .potential_field import FORMATION_DESCRIPTIONS, LIVE_FORMATION_RANGES, FormationParams, formation_with
 
 # the paper's R; spacing 0 means "from R by Eq. 47"; the rest are FormationParams' own
 FORMATION_DEFAULTS = {'radius': 1.5, 'spacing': 0.0,
@@ -70,25 +72,38 @@ FORMATION_DEFAULTS = {'radius': 1.5, 'spacing': 0.0,
 class PlannerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('planner', **kwargs)
-        self.vehicles = list(self.declare_parameter('vehicles', ['uav0']).value)
-        self.leader = self.declare_parameter('leader', self.vehicles[0]).value
-        mission = LeaderMission.from_dict(yaml.safe_load(self.declare_parameter(
-            'mission', '{waypoints: [{time: 0, position: [0, 0, 1]}]}').value))
-        sample_time = self.declare_parameter('sample_time', DEFAULT_SAMPLE_TIME).value
-        planner_period = self.declare_parameter('planner_period', DEFAULT_PLANNER_PERIOD).value
-        duration = self.declare_parameter('duration', 0.0).value
-        self.mode = self.declare_parameter('mode', 'lockstep').value
-        self.step_timeout = self.declare_parameter('step_timeout', DEFAULT_STEP_TIMEOUT).value
-        self.stale_odometry = self.declare_parameter('stale_odometry', DEFAULT_STALE_ODOMETRY).value
-        # realtime: odometry stamped further than this from our clock is not trusted (s)
-        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', DEFAULT_MAX_STAMP_AGE).value * 1e9)
+        self.vehicles = list(declare(self, 'vehicles', ['uav0'], 'every vehicle of the fleet (namespaces)'))
+        self.leader = declare(self, 'leader', self.vehicles[0], 'the vehicle that flies the mission')
+        mission = LeaderMission.from_dict(yaml.safe_load(declare(
+            self, 'mission', '{waypoints: [{time: 0, position: [0, 0, 1]}]}',
+            "the leader's mission, YAML in the scenario's format (waypoints, sines)")))
+        sample_time = declare(self, 'sample_time', DEFAULT_SAMPLE_TIME, 'control sample time h [s]',
+                              value_range=(0.0, 0.1))
+        planner_period = declare(self, 'planner_period', DEFAULT_PLANNER_PERIOD,
+                                 'planner period T [s], a multiple of h', value_range=(0.0, 10.0))
+        duration = declare(self, 'duration', 0.0, 'lockstep: stop after this much sim time [s], 0 = never')
+        self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (owns /clock) or 'realtime' (wall clock)")
+        self.step_timeout = declare(self, 'step_timeout', DEFAULT_STEP_TIMEOUT,
+                                    'lockstep: a tick waiting longer than this is reported stalled [s]')
+        self.stale_odometry = declare(self, 'stale_odometry', DEFAULT_STALE_ODOMETRY,
+                                      'realtime: odometry older than this does not count [s]')
+        self.max_stamp_age_ns = round(declare(
+            self, 'max_stamp_age', DEFAULT_MAX_STAMP_AGE,
+            'realtime: odometry stamped further than this from our clock is not trusted [s]') * 1e9)
         self.last_stamp_ns: dict[str, int] = {}
         self.repeats = BurstMeter(limit=40)  # each dynamics node re-sends at most at 4 Hz
         # lockstep under `fleet run`: do not run ahead of the observers (monitor, recorder)
-        wait_for_observers = self.declare_parameter('wait_for_observers', False).value
-        # under `fleet run`: publish nothing before /fleet/start and every endpoint matched
-        wait_for_start = self.declare_parameter('wait_for_start', False).value
-        values = {k: self.declare_parameter(f'formation.{k}', v).value for k, v in FORMATION_DEFAULTS.items()}
+        wait_for_observers = declare(self, 'wait_for_observers', False,
+                                     'lockstep under fleet run: wait for the monitor and recorder')
+        wait_for_start = declare(self, 'wait_for_start', False,
+                                 'under fleet run: publish nothing before /fleet/start and every endpoint matched')
+        values = {k: declare(self, f'formation.{k}', v, FORMATION_DESCRIPTIONS[k])
+                  for k, v in FORMATION_DEFAULTS.items() if k not in LIVE_FORMATION_RANGES}
+        self.live = LiveParameters(
+            self, {f'formation.{k}': (FORMATION_DEFAULTS[k], FORMATION_DESCRIPTIONS[k], limits)
+                   for k, limits in LIVE_FORMATION_RANGES.items()},
+            self.check_formation_parameter, self.planner_parameter)
+        values.update({name.split('.', 1)[1]: value for name, value in self.live.values.items()})
         if self.leader not in self.vehicles:
             raise ValueError(f'leader: {self.leader!r} is not in vehicles {self.vehicles}')
         followers = [v for v in self.vehicles if v != self.leader]
@@ -104,13 +119,14 @@ class PlannerNode(Node):
         ticks = self.clock_model.ticks_for(duration) if duration else 2 ** 62
         # a restarted planner collects the planner tick the fleet is waiting at; its
         # reference points restart at the followers' measured poses
-        resume_tick = self.declare_parameter('resume_tick', 0).value
+        resume_tick = declare(self, 'resume_tick', 0, 'a restarted planner: the planner tick to resume at')
         if resume_tick % self.clock_model.planner_period_ticks:
             raise ValueError(f'resume_tick: must be a planner tick, got {resume_tick!r}')
         self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks, tick=resume_tick)
         # the fleet's recorded states at resume_tick, when the planner died between its
         # publishes of that tick: the vehicles that got theirs have moved on
-        resume_states = yaml.safe_load(self.declare_parameter('resume_states', '{}').value) or {}
+        resume_states = yaml.safe_load(declare(self, 'resume_states', '{}', "a restarted planner: the fleet's "
+                                               'recorded states at resume_tick, YAML {vehicle: [12 values]}')) or {}
         for vehicle, state in resume_states.items():
             if vehicle not in self.vehicles or len(state) != 12 or not all(math.isfinite(v) for v in state):
                 raise ValueError(f'resume_states: expected 12 finite values for a vehicle of {self.vehicles}, '
@@ -213,8 +229,17 @@ class PlannerNode(Node):
             self.plan_pending = False
             self.plan_tick()
 
+    def check_formation_parameter(self, name: str, value: float) -> None:
+        if self.planner.formation is None:
+            raise ConfigError(f'{name}: this fleet has no followers, so no formation')
+        formation_with(self.planner.formation.params, len(self.planner.followers), name.split('.', 1)[1], value)
+
+    def planner_parameter(self, name: str, value: float) -> float:
+        return self.planner.set_formation_parameter(name, value)
+
     def plan_tick(self) -> None:
         tick = self.barrier.tick
+        self.live.apply_due(self.clock_model.time(tick))
         poses, valid = {}, {}
         for vehicle, odometry in self.barrier.poses.items():
             pose = self.pose_of(vehicle, odometry)
@@ -262,6 +287,7 @@ class PlannerNode(Node):
                                         f'{now - received:.2f} s; not counted')
         if not valid.get(self.leader, False) and not self.planner.last:
             return  # nothing to plan around yet
+        self.live.apply_due(now - self._started)
         self.timing.ran(now)
         ages = [now - self.latest[v][0] for v in self.vehicles if valid[v]]
         if ages:

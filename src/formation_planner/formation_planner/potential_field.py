@@ -5,6 +5,7 @@ heading difference exactly as Eqs. 55 and 66 define them.
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -142,6 +143,54 @@ class FormationParams:
                 raise ConfigError(f'formation.spacing: {spacing!r} is inconsistent with radius '
                                   f'{radius!r} and n = {followers} (Eq. 47 gives d = {expected:.4f})')
         return cls(radius=radius, spacing=spacing, **options)
+
+
+# the formation's numbers that may change in flight: (low, high, as text), read by the
+# planner's parameter descriptors and its refusals
+LIVE_FORMATION_RANGES: dict[str, tuple[float, float, str]] = {
+    'radius': (0.0, math.inf, '> 0'), 'spacing': (0.0, math.inf, '> 0'), 'sensing_range': (0.0, math.inf, '> 0'),
+    'k_a': (0.0, math.inf, '> 0'), 'k_r': (0.0, math.inf, '>= 0'), 'damping': (0.0, math.inf, '>= 0'),
+    'max_speed': (0.0, math.inf, '> 0'), 'max_acceleration': (0.0, math.inf, '> 0'),
+    'heading_weight': (0.0, math.inf, '>= 0'), 'tracking_integral': (0.0, math.inf, '>= 0 (0 = off)'),
+}
+FORMATION_DESCRIPTIONS: dict[str, str] = {
+    'radius': 'R, distance of each follower to the leader (Eq. 47) [m]; a change sets d by Eq. 47',
+    'spacing': 'd, distance between neighbouring followers (Eq. 47) [m]; a change sets R by Eq. 47',
+    'sensing_range': 'D, neighbours farther than this are ignored [m]',
+    'k_a': 'attractive gain k_a (Eqs. 48, 64) [1/s gradient flow, 1/s^2 second order]',
+    'k_r': 'repulsive gain k_r (Eqs. 49, 67) [1/s gradient flow, 1/s^2 second order]',
+    'damping': 'c of Da = -c v (Eq. 50), second-order references only [1/s]',
+    'max_speed': "speed limit of each follower's reference point [m/s]",
+    'max_acceleration': "acceleration limit of the reference point, second order only [m/s^2]",
+    'heading_weight': 'weight of the heading difference in the distances of Eqs. 55, 66 [m/rad]',
+    'tracking_integral': 'time constant of the tracking integral [s], 0 = off',
+    'plane': "'3d' (Eqs. 55, 66 on x, y, z, psi) or 'horizontal' (x, y, psi and an altitude spring)",
+    'reference': "how the force becomes the reference: 'gradient_flow' or 'second_order'",
+    'field_at': "where the field is evaluated: 'reference' points or 'measured' poses",
+    'leader_feedforward': "the points move with the leader's measured displacement",
+}
+
+
+def formation_with(params: FormationParams, followers: int, name: str, value: float) -> FormationParams:
+    """``params`` with one live number changed (R or d keep Eq. 47 by moving the other);
+    ConfigError naming it, the value and what is allowed if it is refused."""
+    if name not in LIVE_FORMATION_RANGES:
+        raise ConfigError(f'formation.{name}: not a number that can change in flight '
+                          f'(those are {", ".join(LIVE_FORMATION_RANGES)})')
+    try:
+        value = float(value)
+        if name == 'radius':
+            changes = {'radius': value, 'spacing': formation_spacing(value, followers) if followers >= 2
+                       else 2.0 * value}
+        elif name == 'spacing':
+            changes = {'spacing': value, 'radius': formation_radius(value, followers) if followers >= 2
+                       else value / 2.0}
+        else:
+            changes = {name: value}
+        return dataclasses.replace(params, **changes)
+    except (ConfigError, ValueError) as error:
+        raise ConfigError(f'formation.{name} = {value!r} refused: {error} '
+                          f'(allowed: {LIVE_FORMATION_RANGES[name][2]})') from None
 
 
 def formation_force(index: int, poses: np.ndarray, leader_pose: np.ndarray, velocity: np.ndarray,

@@ -27,7 +27,7 @@ C = 4 for the references (x, y, z, psi), 2 for the attitude differentiator (phi_
 
 GainArrays = namedtuple('GainArrays', 'lam rho k kp kd eps max_tilt')
 GainArrays.__doc__ = """The law's gains per member: lambda, rho, k (B, 4: z, phi, theta, psi),
-the PD gains kp, kd (B, 2: x, y), the boundary layer eps and the tilt limit max_tilt (rad)."""
+the PD gains kp, kd (B, 2: x, y), the boundary layer eps (B,) and the tilt limit max_tilt (rad)."""
 
 LimitArrays = namedtuple('LimitArrays', 'constants u_low u_high safe')
 LimitArrays.__doc__ = """Of the vehicle model: [m, Ixx, Iyy, Izz, g] (``model_constants``), the

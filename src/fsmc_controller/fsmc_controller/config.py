@@ -3,6 +3,7 @@ gains of the position loop and everything else the controller needs besides the 
 model, each validated at construction with an error naming the key and the value."""
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Mapping
 
@@ -145,6 +146,43 @@ class ControllerConfig:
         if unknown:
             raise ConfigError(f'gains: unknown gene(s) {sorted(unknown)}')
         return replace(self, fsmc=replace(self.fsmc, **fsmc), pd=replace(self.pd, **pd))
+
+    def parameter_value(self, name: str) -> float:
+        """The current value of a live parameter (``fsmc.k_z``)."""
+        section, key = name.split('.')
+        return float(np.asarray(getattr(getattr(self, section), key)))
+
+    def with_parameter(self, name: str, value: float) -> 'ControllerConfig':
+        """Copy with one live parameter (``fsmc.k_z``, ``pd.kp_x``: ``LIVE_PARAMETERS``)
+        changed; ConfigError naming it, the value and what is allowed if it is refused."""
+        if name not in LIVE_PARAMETERS:
+            raise ConfigError(f'{name}: not a parameter that can change in flight '
+                              f'(those are {", ".join(LIVE_PARAMETERS)})')
+        section, key = name.split('.')
+        try:
+            return self.with_gains(**{key: float(value)})
+        except ConfigError as error:
+            raise ConfigError(f'{name} = {value!r} refused: {error} (allowed: {PARAMETER_RANGES[name][2]})') from None
+
+
+# what a controller's gains mean, their unit and range: (low, high, as text); the
+# parameter descriptors and the refusals of a bad value both read them
+PARAMETER_RANGES: dict[str, tuple[float, float, str]] = {
+    **{f'fsmc.{p}_{a}': (0.0, math.inf, '> 0') for p in ('lambda', 'rho', 'k') for a in AXES},
+    'fsmc.alpha': (0.0, 1.0, '0 < alpha < 1'), 'fsmc.eps': (0.0, math.inf, '> 0'),
+    **{f'pd.{g}_{a}': (0.0, math.inf, '>= 0') for g in ('kp', 'kd') for a in ('x', 'y')},
+}
+PARAMETER_DESCRIPTIONS: dict[str, str] = {
+    **{f'fsmc.lambda_{a}': f'FSMC gain lambda of the fractional term of s_{a} (Eqs. 16, 40) [1]' for a in AXES},
+    **{f'fsmc.rho_{a}': f'FSMC gain rho of the error term of s_{a} (Eqs. 16, 40) [1]' for a in AXES},
+    **{f'fsmc.k_{a}': f'FSMC switching gain k_{a} (Eqs. 32-33, 42-44) [1/s^2]' for a in AXES},
+    'fsmc.alpha': 'fractional order alpha of D^alpha (Eq. 2) [1]; a change rebuilds the operator '
+                  '(Grunwald-Letnikov keeps its history, Oustaloup restarts from zero)',
+    'fsmc.eps': 'boundary layer eps of sgn(s) ~ s / (|s| + eps) [1]',
+    **{f'pd.kp_{a}': f'PD loop proportional gain on {a} (Eqs. 38-39) [1/s^2]' for a in ('x', 'y')},
+    **{f'pd.kd_{a}': f'PD loop derivative gain on {a} (Eqs. 38-39) [1/s]' for a in ('x', 'y')},
+}
+LIVE_PARAMETERS = tuple(PARAMETER_RANGES)
 
 
 def _plain(value: Any) -> Any:

@@ -33,6 +33,7 @@ from fleet_common.ros_common import (
     reader_qos_for,
     run_node,
 )
+from fleet_common.ros_parameters import LiveParameters, declare
 from fleet_common.state_odometry import InvalidMeasurement
 from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
 from fleet_common.wire import (
@@ -47,24 +48,36 @@ from fleet_common.wire import (
 from fsmc_dynamics.model import STATE_SIZE
 from fsmc_dynamics.model_parameters import declare_model
 
-from .config import ControllerConfig
+from .config import LIVE_PARAMETERS, PARAMETER_DESCRIPTIONS, PARAMETER_RANGES, ControllerConfig
 from .fsmc import FsmcController
 from .law import CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS, SAFE_MODE_COLUMN
 
+CONFIG_DESCRIPTIONS = {
+    'reference_bandwidth': 'bandwidth of the x, y, z, psi reference filters [rad/s]',
+    'reference_damping': 'damping ratio of the reference filters [1]',
+    'attitude_filter_bandwidth': 'bandwidth of the theta_d, phi_d filter and differentiator [rad/s]',
+    'attitude_filter_damping': 'damping ratio of the attitude filter [1]',
+    'max_tilt': 'limit of theta_d and phi_d [rad]',
+    'fractional_method': "D^alpha by 'oustaloup' or 'grunwald_letnikov'",
+    'oustaloup_order': 'Oustaloup order N (2N + 1 pole/zero pairs) [1]',
+    'oustaloup_band': 'Oustaloup band [w_b, w_h] [rad/s]',
+    'gl_memory': 'Grunwald-Letnikov memory [samples], 0 = full',
+}
+
 
 def declare_controller_config(node: Node, sample_time: float) -> ControllerConfig:
-    """Declare every ControllerConfig field as a parameter (nested as ``fsmc.lambda_z``)."""
+    """Declare every ControllerConfig field as a parameter (nested as ``fsmc.lambda_z``):
+    the gains live (``config.LIVE_PARAMETERS``, taken by :class:`LiveParameters`), the rest
+    read-only."""
     defaults = ControllerConfig(sample_time=sample_time).to_dict()
     spec: dict = {}
     for key, value in defaults.items():
-        if key == 'sample_time':
+        if key == 'sample_time' or isinstance(value, dict):
             continue
-        if isinstance(value, dict):
-            spec[key] = {sub: node.declare_parameter(f'{key}.{sub}', float(v)).value for sub, v in value.items()}
-        elif value is None:  # gl_memory: 0 means full memory
-            spec[key] = node.declare_parameter(key, 0).value or None
+        if value is None:  # gl_memory: 0 means full memory
+            spec[key] = declare(node, key, 0, CONFIG_DESCRIPTIONS[key]) or None
         else:
-            spec[key] = node.declare_parameter(key, value).value
+            spec[key] = declare(node, key, value, CONFIG_DESCRIPTIONS[key])
     spec['sample_time'] = sample_time
     return ControllerConfig.from_dict(spec)
 
@@ -73,14 +86,24 @@ class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
         model = declare_model(self)
-        sample_time = self.declare_parameter('sample_time', DEFAULT_SAMPLE_TIME).value
-        planner_period = self.declare_parameter('planner_period', DEFAULT_PLANNER_PERIOD).value
-        self.mode = self.declare_parameter('mode', 'lockstep').value
-        # realtime: odometry stamped further than this from our clock is not trusted (s)
-        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', DEFAULT_MAX_STAMP_AGE).value * 1e9)
-        # under `fleet run`: publish nothing before /fleet/start and every endpoint matched
-        wait_for_start = self.declare_parameter('wait_for_start', False).value
-        config = declare_controller_config(self, sample_time)
+        sample_time = declare(self, 'sample_time', DEFAULT_SAMPLE_TIME, 'control sample time h [s]',
+                              value_range=(0.0, 0.1))
+        planner_period = declare(self, 'planner_period', DEFAULT_PLANNER_PERIOD,
+                                 'period of the references [s], a multiple of h', value_range=(0.0, 10.0))
+        self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (on /clock ticks) or 'realtime' (wall clock)")
+        self.max_stamp_age_ns = round(declare(
+            self, 'max_stamp_age', DEFAULT_MAX_STAMP_AGE,
+            'realtime: odometry stamped further than this from our clock is not trusted [s]') * 1e9)
+        wait_for_start = declare(self, 'wait_for_start', False,
+                                 'under fleet run: publish nothing before /fleet/start and every endpoint matched')
+        self.config = config = declare_controller_config(self, sample_time)
+        # the gains, live: each change takes effect at the next planner tick (or as scheduled)
+        self.live = LiveParameters(
+            self, {name: (config.parameter_value(name), PARAMETER_DESCRIPTIONS[name], PARAMETER_RANGES[name])
+                   for name in LIVE_PARAMETERS},
+            lambda name, value: self.config.with_parameter(name, value), self.apply_parameter)
+        self.config = config = config.with_gains(**{name.split('.')[1]: value
+                                                    for name, value in self.live.values.items()})
         self.controller = FsmcController(model, config)
         # load the compiled kernels now, not on the first odometry (it would arrive late)
         FsmcController(model, config).step(np.zeros(12), np.zeros(4))
@@ -113,6 +136,13 @@ class ControllerNode(Node):
         self.reference_reader = pose_reader()
         handlerless_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos, raw=True)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
+
+    def apply_parameter(self, name: str, value: float) -> float:
+        """A live gain takes effect from the next step on; returns the old value."""
+        old = self.config.parameter_value(name)
+        self.config = self.config.with_parameter(name, value)
+        self.controller.set_member_gains(0, self.config.fsmc, self.config.pd)
+        return old
 
     def measure(self, odometry: Received) -> np.ndarray | None:
         try:
@@ -185,6 +215,7 @@ class ControllerNode(Node):
         self.last_accepted = time.monotonic()
         if self.latest_reference is None:
             return
+        self.live.apply_due(stamp * 1e-9)
         state = self.measure(odometry)
         if state is not None:
             self.timing.ran(time.monotonic())
@@ -195,6 +226,8 @@ class ControllerNode(Node):
 
     def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> None:
         stamp = self.clock_model.stamp_ns(tick)
+        if self.clock_model.is_planner_tick(tick):
+            self.live.apply_due(self.clock_model.time(tick))
         if state is None:  # bad measurement: answer with the documented safe command
             u, row = self.safe_command, None
         else:

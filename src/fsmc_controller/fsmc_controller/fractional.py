@@ -141,17 +141,29 @@ class OustaloupDerivative:
         self.sample_time = sample_time
         self.alpha = _per_channel(alpha, channels)
         n = 2 * order + 1
+        self.order, self.band = order, band
         self._decay = np.empty((channels, n))
         self._gain_in = np.empty((channels, n))
         self._residues = np.empty((channels, n))
         self._d = np.empty(channels)
         for value in np.unique(self.alpha):
-            poles, residues, feedthrough = oustaloup_modal(value, order, band)
-            decay = np.exp(-poles * sample_time)
-            rows = self.alpha == value
-            self._decay[rows], self._gain_in[rows] = decay, (1.0 - decay) / poles
-            self._residues[rows], self._d[rows] = residues, feedthrough
+            self._set_coefficients(self.alpha == value, value)
         self.state = np.zeros((channels, n))
+
+    def _set_coefficients(self, rows, alpha: float) -> None:
+        poles, residues, feedthrough = oustaloup_modal(alpha, self.order, self.band)
+        decay = np.exp(-poles * self.sample_time)
+        self._decay[rows], self._gain_in[rows] = decay, (1.0 - decay) / poles
+        self._residues[rows], self._d[rows] = residues, feedthrough
+
+    def set_alpha(self, rows, alpha: float) -> None:
+        """Channels ``rows`` take order ``alpha``: new coefficients (in place, so the
+        controller kernel's views stay valid) and their states cleared (they belong to
+        the old poles)."""
+        validate_alpha(alpha)
+        self.alpha[rows] = alpha
+        self._set_coefficients(rows, alpha)
+        self.state[rows] = 0.0
 
     def reset(self) -> None:
         self.state[:] = 0.0
@@ -220,6 +232,14 @@ class GrunwaldLetnikovDerivative:
     def reset(self) -> None:
         self._history[:] = 0.0
         self.count[:] = 0
+
+    def set_alpha(self, rows, alpha: float) -> None:
+        """Channels ``rows`` take order ``alpha``: new weights and scale in place; the
+        history (past inputs) stays, so the new operator sees the whole past."""
+        validate_alpha(alpha)
+        self.alpha[rows] = alpha
+        self._scale[rows] = self.sample_time ** -alpha
+        self._weights[rows] = grunwald_letnikov_weights(np.array([alpha]), self._capacity)[0]
 
     def reserve(self, samples: int) -> None:
         """Full memory: make room for ``samples`` more samples (a no-op with short memory)."""

@@ -28,7 +28,7 @@ from .batch_kernel import (
     controller_step_kernel,
     make_step_scratch,
 )
-from .config import ControllerConfig
+from .config import ControllerConfig, FsmcGains, PdGains
 from .filters import SecondOrderFilter
 from .fractional import (
     GRUNWALD_LETNIKOV,
@@ -71,7 +71,7 @@ class FsmcController:
         self._lambda = np.broadcast_to(gains.per_axis('lambda'), (batch, 4)).copy()
         self._rho = np.broadcast_to(gains.per_axis('rho'), (batch, 4)).copy()
         self._k = np.broadcast_to(gains.per_axis('k'), (batch, 4)).copy()
-        self._eps = float(gains.eps)
+        self._eps = np.full(batch, float(gains.eps))
         pd = config.pd
         self._kp = np.stack(np.broadcast_arrays(np.asarray(pd.kp_x, float), np.asarray(pd.kp_y, float)), -1)
         self._kd = np.stack(np.broadcast_arrays(np.asarray(pd.kd_x, float), np.asarray(pd.kd_y, float)), -1)
@@ -144,6 +144,25 @@ class FsmcController:
                            float(self.config.max_tilt))
         limits = LimitArrays(self._constants, self._u_low, self._u_high, self._safe)
         return ControllerArrays(self.initialised, reference, attitude, gains, limits, fractional)
+
+    def set_member_gains(self, member: int, fsmc: FsmcGains, pd: PdGains) -> None:
+        """Member ``member`` flies ``fsmc`` and ``pd`` (scalar gains) from its next step on.
+
+        lambda, rho, k, eps and the PD gains take effect at once; the filters keep their
+        state. A new alpha rebuilds that member's fractional operator for the new order:
+        Grunwald-Letnikov keeps its history (past inputs, valid for any order) and applies
+        the new weights to it; the Oustaloup filter's states belong to the old poles, so
+        they restart from zero, as at start-up (D^alpha of the current error then starts
+        with the t^-alpha transient of a step)."""
+        self._lambda[member] = fsmc.per_axis('lambda')
+        self._rho[member] = fsmc.per_axis('rho')
+        self._k[member] = fsmc.per_axis('k')
+        self._eps[member] = float(fsmc.eps)
+        self._kp[member] = (float(pd.kp_x), float(pd.kp_y))
+        self._kd[member] = (float(pd.kd_x), float(pd.kd_y))
+        rows = slice(8 * member, 8 * member + 8)  # its 8 channels: D^alpha e and e' of 4 axes
+        if np.any(self.fractional.alpha[rows] != float(fsmc.alpha)):
+            self.fractional.set_alpha(rows, float(fsmc.alpha))
 
     def reserve(self, samples: int) -> None:
         """Make room for ``samples`` more samples (full-memory Grunwald-Letnikov grows)."""

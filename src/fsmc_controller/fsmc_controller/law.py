@@ -114,7 +114,7 @@ def law_outputs(b, state, arrays, scratch, diag):
     ``scratch.attitude_raw``, u2-u4 (Eqs. 40, 42-44) into ``scratch.u_raw``, and the
     first ``len(DIAGNOSTIC_FIELDS)`` values of ``diag``."""
     gains, constants, att = arrays.gains, arrays.limits.constants, arrays.attitude
-    lam, rho, k, kp, kd, eps = gains.lam[b], gains.rho[b], gains.k[b], gains.kp[b], gains.kd[b], gains.eps
+    lam, rho, k, kp, kd, eps = gains.lam[b], gains.rho[b], gains.k[b], gains.kp[b], gains.kd[b], gains.eps[b]
     frac, channels, s, u_raw = scratch.frac, scratch.channels, scratch.surfaces, scratch.u_raw
     e_pos, e_vel, ref_acc, attitude_raw = scratch.e_pos, scratch.e_vel, scratch.ref_acc, scratch.attitude_raw
     mass, gravity = constants[0], constants[4]

@@ -41,6 +41,7 @@ from fleet_common.ros_common import (
     reader_qos_for,
     run_node,
 )
+from fleet_common.ros_parameters import declare
 from fleet_common.state_odometry import odometry_array
 from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
 from fleet_common.wire import Received, odometry_layout, wrench_reader
@@ -57,27 +58,34 @@ class DynamicsNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('dynamics', **kwargs)
         model = declare_model(self)
-        position = self.declare_parameter('initial_position', [0.0, 0.0, 0.0]).value
-        yaw = self.declare_parameter('initial_yaw', 0.0).value
-        perturbation = Perturbation.from_dict(yaml.safe_load(self.declare_parameter('perturbation', '{}').value))
-        sample_time = self.declare_parameter('sample_time', DEFAULT_SAMPLE_TIME).value
-        planner_period = self.declare_parameter('planner_period', DEFAULT_PLANNER_PERIOD).value
-        duration = self.declare_parameter('duration', 0.0).value
-        self.mode = self.declare_parameter('mode', 'lockstep').value
-        # realtime: commands stamped further than this from our clock are not applied (s)
-        self.max_stamp_age_ns = round(self.declare_parameter('max_stamp_age', DEFAULT_MAX_STAMP_AGE).value * 1e9)
-        # realtime: a command held longer than this is replaced by the safe input (wall s);
+        position = declare(self, 'initial_position', [0.0, 0.0, 0.0], 'start position (x, y, z) [m]')
+        yaw = declare(self, 'initial_yaw', 0.0, 'start heading psi [rad]')
+        perturbation = Perturbation.from_dict(yaml.safe_load(declare(
+            self, 'perturbation', '{}', "perturbation per axis (Eqs. 46, 68-69), YAML in the scenario's format")))
+        sample_time = declare(self, 'sample_time', DEFAULT_SAMPLE_TIME, 'integration step h [s]',
+                              value_range=(0.0, 0.1))
+        planner_period = declare(self, 'planner_period', DEFAULT_PLANNER_PERIOD,
+                                 'planner period T [s], a multiple of h', value_range=(0.0, 10.0))
+        duration = declare(self, 'duration', 0.0, 'lockstep: stop after this much sim time [s], 0 = never')
+        self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (on /clock ticks) or 'realtime' (wall clock)")
+        self.max_stamp_age_ns = round(declare(
+            self, 'max_stamp_age', DEFAULT_MAX_STAMP_AGE,
+            'realtime: commands stamped further than this from our clock are not applied [s]') * 1e9)
         # holding a saturated torque through a controller stall flips the vehicle
-        self.command_timeout = self.declare_parameter('command_timeout', DEFAULT_COMMAND_TIMEOUT).value
-        resend_period = self.declare_parameter('resend_period', 0.25).value
-        substeps = self.declare_parameter('substeps', 1).value
-        # under `fleet run` the first odometry waits until every subscriber is matched
-        wait_for_start = self.declare_parameter('wait_for_start', False).value
+        self.command_timeout = declare(self, 'command_timeout', DEFAULT_COMMAND_TIMEOUT,
+                                       'realtime: a command held longer than this is replaced by the safe input '
+                                       '[wall s]')
+        resend_period = declare(self, 'resend_period', 0.25, 'lockstep: odometry re-sent this often while '
+                                'waiting for a command [s]')
+        substeps = declare(self, 'substeps', 1, 'RK4 steps per sample [1]')
+        wait_for_start = declare(self, 'wait_for_start', False,
+                                 'under fleet run: the first odometry waits until every subscriber is matched')
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
 
-        resume_tick = self.declare_parameter('resume_tick', 0).value
-        resume_state = list(self.declare_parameter('resume_state', [0.0]).value)
+        resume_tick = declare(self, 'resume_tick', 0, 'a restarted dynamics node: the tick to resume at')
+        resume_state = list(declare(self, 'resume_state', [0.0], 'a restarted dynamics node: its state at '
+                                    'resume_tick (12 values)'))
         self.clock_model = SimClock.from_seconds(sample_time, planner_period)
         start = initial_state(tuple(position), yaw)
         if resume_tick:

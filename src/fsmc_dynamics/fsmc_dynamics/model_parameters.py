@@ -6,7 +6,19 @@ from dataclasses import fields
 
 from rclpy.node import Node
 
+from fleet_common.ros_parameters import declare
+
 from .model import QuadrotorParams
+
+MODEL_DESCRIPTIONS = {
+    'mass': 'vehicle mass m [kg]', 'inertia': 'inertia (Ixx, Iyy, Izz) [kg m^2]', 'gravity': 'g [m/s^2]',
+    'arm_length': 'rotor arm length [m]', 'thrust_coefficient': 'k_F, rotor thrust per squared speed [N s^2]',
+    'drag_coefficient': 'k_M, rotor drag torque per squared speed [N m s^2]',
+    'thrust_limits': 'u1 limits [N]', 'roll_torque_limits': 'u2 limits [N m]',
+    'pitch_torque_limits': 'u3 limits [N m]', 'yaw_torque_limits': 'u4 limits [N m]',
+    'input_saturation': "'wrench' (each input to its limits) or 'rotors' (and the rotor envelope)",
+    'max_rotor_speed': 'rotor speed limit for the rotor envelope [rad/s], 0 = from the thrust limit',
+}
 
 
 def declare_model(node: Node) -> QuadrotorParams:
@@ -16,7 +28,7 @@ def declare_model(node: Node) -> QuadrotorParams:
     values = {}
     for item in fields(QuadrotorParams):
         default = getattr(defaults, item.name)
-        value = node.declare_parameter(f'model.{item.name}',
-                                       list(default) if isinstance(default, tuple) else default).value
+        value = declare(node, f'model.{item.name}', list(default) if isinstance(default, tuple) else default,
+                        MODEL_DESCRIPTIONS[item.name])
         values[item.name] = tuple(float(v) for v in value) if isinstance(value, list) else value
     return QuadrotorParams(**values)
