@@ -146,12 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
     scenarios = sub.add_parser('scenarios', help='list the shipped scenarios')
     scenarios.set_defaults(func=cmd_scenarios)
 
-    from . import bags, formation_study, orchestrator, topic_tools, tuning
+    from . import bags, formation_study, graph_tools, orchestrator, topic_tools, tuning
     orchestrator.add_run_parser(sub)
     tuning.add_tune_parser(sub)
     formation_study.add_parser(sub)
     bags.add_parsers(sub)
     topic_tools.add_parser(sub)
+    graph_tools.add_parsers(sub)
     return parser
 
 
@@ -170,6 +171,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ConfigError as error:
         print(f'fleet: error: {error}', file=sys.stderr)
         return EXIT_CONFIG_ERROR
+    except BrokenPipeError:  # the reader went away (fleet param list | head): nothing more to say
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:  # Ctrl-C where no command handles it (fleet run does): no traceback
         print('fleet: interrupted', file=sys.stderr)
         return 128 + signal.SIGINT

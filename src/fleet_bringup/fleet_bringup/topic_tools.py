@@ -1,4 +1,4 @@
-"""``fleet topic list|info|echo|hz``: the ``ros2 topic`` verbs for a running fleet.
+"""``fleet topic list|info|echo|hz|bw|pub``: the ``ros2 topic`` verbs for a running fleet.
 
 They join the graph of ``--domain-id`` (or ROS_DOMAIN_ID) with LOCALHOST discovery,
 wait for discovery before answering, and exit 1 with a clear message for an unknown
@@ -229,10 +229,100 @@ def cmd_hz(args, client: GraphClient) -> int:
     return 0 if printed[0] else 1
 
 
+def cmd_bw(args, client: GraphClient) -> int:
+    """Bytes per second of the serialized messages, over the last ``--window`` messages."""
+    type_name = client.wait_for_topic(args.topic, args.discovery)
+    kind = message_class(type_name)
+    arrivals: deque[tuple[float, int]] = deque(maxlen=args.window)
+    last_print, printed = [time.monotonic()], [0]
+
+    def on_message(data: bytes) -> None:
+        arrivals.append((time.monotonic(), len(data)))
+        if time.monotonic() - last_print[0] >= 1.0:
+            last_print[0] = time.monotonic()
+            report()
+
+    def report() -> None:
+        if len(arrivals) < 2:
+            return
+        span = arrivals[-1][0] - arrivals[0][0]
+        sizes = [size for _, size in arrivals]
+        rate = sum(sizes[1:]) / span if span > 0 else 0.0
+        print(f'{_bytes(rate)}/s from {len(sizes)} messages\n\tMessage size mean: {_bytes(statistics.fmean(sizes))} '
+              f'min: {_bytes(min(sizes))} max: {_bytes(max(sizes))}', flush=True)
+        printed[0] += 1
+
+    client.node.create_subscription(kind, args.topic, on_message, client.qos_for(args.topic), raw=True)
+    _run_until(client, lambda: args.count is not None and printed[0] >= args.count, args.timeout)
+    if not printed[0]:
+        report()
+    return 0 if printed[0] else 1
+
+
+def _bytes(value: float) -> str:
+    for unit in ('B', 'KB', 'MB'):
+        if value < 1000.0 or unit == 'MB':
+            return f'{value:.2f} {unit}'
+        value /= 1000.0
+    return f'{value:.2f} MB'
+
+
+def fill_message(msg, data: Any, where: str = ''):
+    """Set the fields of ``msg`` from a mapping (nested messages as nested mappings);
+    an unknown field is refused by name."""
+    if not isinstance(data, dict):
+        raise TopicError(f'{where or "message"}: expected a mapping of fields, got {data!r}')
+    fields = msg.get_fields_and_field_types()
+    for name, value in data.items():
+        if name not in fields:
+            raise TopicError(f'{where}{name}: no such field (fields: {", ".join(fields)})')
+        current = getattr(msg, name)
+        if hasattr(current, 'get_fields_and_field_types'):
+            fill_message(current, value, f'{where}{name}.')
+        else:
+            try:
+                setattr(msg, name, float(value) if isinstance(current, float) and isinstance(value, int) else value)
+            except (TypeError, ValueError, AssertionError) as error:
+                raise TopicError(f'{where}{name}: cannot take {value!r}: {error}') from None
+    return msg
+
+
+def cmd_pub(args, client: GraphClient) -> int:
+    """Publish one message built from YAML ``--once``, or at ``--rate`` Hz (``--times`` or until Ctrl-C)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    kind = message_class(args.type)
+    try:
+        data = yaml.safe_load(args.values) if args.values else {}
+    except yaml.YAMLError as error:
+        raise TopicError(f'values: not valid YAML: {error}') from None
+    msg = fill_message(kind(), data or {})
+    publisher = client.node.create_publisher(kind, args.topic, QoSProfile(depth=10,
+                                                                          reliability=ReliabilityPolicy.RELIABLE))
+    deadline = time.monotonic() + args.wait_matching
+    while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
+        client.executor.spin_once(timeout_sec=0.05)
+    times = 1 if args.once else args.times
+    sent = 0
+    stop = []
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda s, f: stop.append(s))
+    next_time = time.monotonic()
+    while not stop and (times is None or sent < times):
+        publisher.publish(msg)
+        sent += 1
+        print(f'publishing #{sent}: {message_to_dict(msg)}', flush=True)
+        next_time += 1.0 / args.rate
+        while not stop and time.monotonic() < next_time and (times is None or sent < times):
+            client.executor.spin_once(timeout_sec=max(0.0, min(0.05, next_time - time.monotonic())))
+    client.executor.spin_once(timeout_sec=0.2)  # let the last one go out before the node goes
+    return 0
+
+
 def cmd_topic(args: argparse.Namespace) -> int:
     client = GraphClient(args.domain_id)
     try:
-        return {'list': cmd_list, 'info': cmd_info, 'echo': cmd_echo, 'hz': cmd_hz}[args.topic_command](args, client)
+        return {'list': cmd_list, 'info': cmd_info, 'echo': cmd_echo, 'hz': cmd_hz, 'bw': cmd_bw,
+                'pub': cmd_pub}[args.topic_command](args, client)
     except TopicError as error:
         print(f'fleet topic: {error}', file=sys.stderr)
         return 1
@@ -271,3 +361,18 @@ def add_parser(sub) -> None:
     hz.add_argument('--timeout', type=float, help='stop after S seconds')
     hz.add_argument('--count', type=int, help='stop after N reports')
     hz.add_argument('--discovery', type=float, default=5.0)
+    bw = common(topic_sub.add_parser('bw', help='bandwidth: bytes per second of the serialized messages'))
+    bw.add_argument('topic')
+    bw.add_argument('--window', type=int, default=100)
+    bw.add_argument('--timeout', type=float, help='stop after S seconds')
+    bw.add_argument('--count', type=int, help='stop after N reports')
+    bw.add_argument('--discovery', type=float, default=5.0)
+    pub = common(topic_sub.add_parser('pub', help='publish a message given as YAML (once or at a rate)'))
+    pub.add_argument('topic')
+    pub.add_argument('type', help='message type, e.g. geometry_msgs/msg/PoseStamped')
+    pub.add_argument('values', nargs='?', help="YAML mapping of fields, e.g. \"{pose: {position: {z: 2.0}}}\"")
+    pub.add_argument('--once', action='store_true', help='publish one message and exit')
+    pub.add_argument('-r', '--rate', type=float, default=1.0, help='messages per second (default 1)')
+    pub.add_argument('-t', '--times', type=int, help='publish this many messages, then exit')
+    pub.add_argument('--wait-matching', type=float, default=2.0,
+                     help='wait up to S s for a subscription before the first message')
