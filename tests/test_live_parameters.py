@@ -181,14 +181,27 @@ def test_node_parameters_are_described_live_ones_set_bad_ones_refused(executable
 
 def test_scheduled_changes_in_a_distributed_run_equal_offline(tmp_path, ros_env, processes):
     sets = ['1:/uav1/controller:fsmc.k_z=3', '1.5:/uav2/controller:fsmc.alpha=0.3', '2:/planner:formation.k_a=2']
-    code, out = fleet(['run', 'paper_formation', '--duration', '3', '--out', tmp_path, '--quiet',
+    code, out = fleet(['run', 'paper_formation', '--duration', '3', '--out', tmp_path, '--quiet', '--record',
                        *[item for text in sets for item in ('--set', text)]], ros_env, processes)
     assert code == 0, out
     scenario = load_scenario('paper_formation', duration=3.0).with_parameter_changes(
         [parse_set_option(text) for text in sets])
     assert_equals_offline(tmp_path, scenario, tolerance=0.0)
-    assert metrics(tmp_path)['parameter_changes'] == simulate(scenario).meta['parameter_changes']
+    offline = simulate(scenario).meta['parameter_changes']
+    assert metrics(tmp_path)['parameter_changes'] == offline
     assert (tmp_path / 'figures' / 'leader_distance.png').exists()
+    # the bag has them on /parameter_events and /diagnostics: `fleet report` finds the same
+    from rosbags.rosbag2 import Reader
+
+    from fleet_bringup.bag_recorder import TYPESTORE
+    with Reader(tmp_path / 'bag') as reader:
+        events = [c for c in reader.connections if c.topic == '/parameter_events']
+        changed = [(TYPESTORE.deserialize_cdr(raw, c.msgtype)) for c, _, raw in reader.messages(connections=events)]
+    names = {(e.node, p.name) for e in changed for p in e.changed_parameters}
+    assert {('/uav1/controller', 'fsmc.k_z'), ('/uav2/controller', 'fsmc.alpha'), ('/planner', 'formation.k_a')} <= names
+    code, out = fleet(['report', tmp_path / 'bag', '--out', tmp_path / 'again'], ros_env, processes)
+    assert code == 0, out
+    assert metrics(tmp_path / 'again')['parameter_changes'] == offline
 
 
 def test_a_live_change_is_applied_at_a_planner_tick_recorded_and_replayable(tmp_path, ros_env, processes):

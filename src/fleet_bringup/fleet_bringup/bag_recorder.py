@@ -21,6 +21,7 @@ from typing import Iterable
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from rclpy.qos import qos_profile_parameter_events as PARAMETER_EVENTS_QOS
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 from rosbags.typesys import Stores, get_typestore
@@ -44,7 +45,8 @@ VEHICLE_TOPICS = {'odom': 'nav_msgs/msg/Odometry', 'odom_throttle': 'nav_msgs/ms
                   'cmd_wrench': 'geometry_msgs/msg/WrenchStamped',
                   'reference_pose': 'geometry_msgs/msg/PoseStamped', 'rotor_speeds': 'sensor_msgs/msg/JointState',
                   'controller_state': 'sensor_msgs/msg/JointState'}
-GLOBAL_TOPICS = {'/clock': 'rosgraph_msgs/msg/Clock', '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray'}
+GLOBAL_TOPICS = {'/clock': 'rosgraph_msgs/msg/Clock', '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
+                 '/parameter_events': 'rcl_interfaces/msg/ParameterEvent'}
 INFINITE = QosTime(2147483647, 4294967295)
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
@@ -55,7 +57,7 @@ def fleet_topics(vehicles: Iterable[str]) -> dict[str, str]:
     return topics
 
 
-UNDEDUPLICATED_TOPICS = {'/diagnostics'}
+UNDEDUPLICATED_TOPICS = {'/diagnostics', '/parameter_events'}  # events, not one message per tick
 
 
 def _duration(value) -> QosTime:
@@ -108,7 +110,8 @@ class BagRecorder:
         data_qos = LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
         batch = BatchedSubscriptions(self.node, OBSERVER_BATCH_PERIOD)  # as the monitor: every message, in batches
         for topic, msgtype in self.types.items():
-            qos = CLOCK_QOS if topic == '/clock' else DIAGNOSTICS_QOS if topic == '/diagnostics' else data_qos
+            qos = (CLOCK_QOS if topic == '/clock' else DIAGNOSTICS_QOS if topic == '/diagnostics'
+                   else PARAMETER_EVENTS_QOS if topic == '/parameter_events' else data_qos)
             message_class = self._message_class(msgtype)
             batch.add(handlerless_subscription(self.node, message_class, topic, lambda raw, t=topic: self.on_message(t, raw),
                                         qos, raw=True))

@@ -81,12 +81,13 @@ def expected_spacing(meta: dict) -> dict[str, int]:
 def stamp_defects(bag: Path) -> dict[str, dict[str, int]]:
     """Per topic, messages whose stamp repeats the one before (``duplicates``) and, in a
     lockstep fleet bag, steps longer than the topic's spacing (``gaps``: ticks missing).
-    ``/diagnostics`` (many writers, wall-clock stamps) is not checked."""
+    ``/diagnostics`` and ``/parameter_events`` (many writers, events) are not checked."""
+    from .bag_recorder import UNDEDUPLICATED_TOPICS
     spacing = expected_spacing(_metadata(bag))
     last: dict[str, int] = {}
     defects: dict[str, dict[str, int]] = {}
     with Reader(bag) as reader:
-        connections = [c for c in reader.connections if c.topic != '/diagnostics']
+        connections = [c for c in reader.connections if c.topic not in UNDEDUPLICATED_TOPICS]
         for connection, stamp, _ in reader.messages(connections=connections):
             topic = connection.topic
             previous = last.get(topic)
@@ -161,6 +162,8 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
 
 def report_from_bag(bag: Path, out: Path) -> dict:
     """metrics.json and figures from the bag alone (scenario from its custom data)."""
+    from fleet_common.parameter_changes import change_from_status
+
     from .bag_recorder import TYPESTORE
     from .record_builder import RecordBuilder
     from .report import write_report
@@ -172,12 +175,20 @@ def report_from_bag(bag: Path, out: Path) -> dict:
     scenario = parse_scenario(yaml.safe_load(custom['fleet.scenario']))
     builder = RecordBuilder(scenario, custom.get('fleet.mode', 'lockstep'))
     wanted = {'odom', 'cmd_wrench', 'controller_state', 'reference_pose'}
+    changes = []
     with Reader(bag) as reader:
         connections = [c for c in reader.connections if c.topic.rsplit('/', 1)[-1] in wanted]
         for connection, _, raw in reader.messages(connections=connections):
             builder.on_message(connection.topic, TYPESTORE.deserialize_cdr(raw, connection.msgtype))
+        diagnostics = [c for c in reader.connections if c.topic == '/diagnostics']
+        for connection, _, raw in reader.messages(connections=diagnostics):  # the applied parameter changes
+            for status in TYPESTORE.deserialize_cdr(raw, connection.msgtype).status:
+                change = change_from_status(status.name, {v.key: v.value for v in status.values})
+                if change is not None:
+                    changes.append(change)
     wall = float(custom['fleet.wall_time_s']) if 'fleet.wall_time_s' in custom else None
     record = builder.build_record(wall)
+    record.meta['parameter_changes'] = sorted(changes, key=lambda c: (c['time'], c['node'], c['name']))
     return write_report(record, scenario, out)
 
 

@@ -24,6 +24,7 @@ import yaml
 from .validation import ConfigError, require_mapping
 
 PARAMETER_LOG_PREFIX = 'fleet-parameter '
+PARAMETER_CHANGE_KIND = 'parameter_change'  # the /diagnostics entry of an applied change: <node>: parameter_change
 
 
 @dataclass(frozen=True)
@@ -125,6 +126,19 @@ def changes_from_log(text: str) -> list[dict[str, Any]]:
             except json.JSONDecodeError:
                 continue
     return found
+
+
+def change_from_status(name: str, values: dict[str, str]) -> dict[str, Any] | None:
+    """The applied change a /diagnostics status announces (name ``<node>: parameter_change``,
+    values time, name, old, new), None for any other status."""
+    node, _, kind = name.rpartition(': ')
+    if kind != PARAMETER_CHANGE_KIND:
+        return None
+    try:
+        return {'time': float(values['time']), 'node': node, 'name': values['name'],
+                'old': float(values['old']), 'new': float(values['new'])}
+    except (KeyError, ValueError):
+        return None
 
 
 def record(change: ParameterChange, old: Any, t: float) -> dict[str, Any]:

@@ -163,6 +163,12 @@ class DiagnosticsReporter:
             return
         self._last[kind] = now
         self._node.get_logger().warning(f'{message} ({self.counts[kind]} so far)')
+        self.announce(kind, message, level, values)
+
+    def announce(self, kind: str, message: str, level: bytes = DiagnosticStatus.OK,
+                 values: dict[str, Any] | None = None) -> None:
+        """One /diagnostics entry, not rate-limited (an event each of which counts)."""
+        self.counts.setdefault(kind, 0)
         status = DiagnosticStatus(level=level, name=f'{self._node.get_fully_qualified_name()}: {kind}',
                                   message=message, hardware_id=self._node.get_namespace())
         status.values = [KeyValue(key='count', value=str(self.counts[kind]))] + [

@@ -6,7 +6,8 @@ standard services then refuse a set as read-only). :class:`LiveParameters` takes
 others through the standard parameter services (``ros2 param set``, ``fleet param
 set``): a bad value is refused with a reason naming the parameter, the value and the
 allowed range, and nothing changes; a good one takes effect at the node's next planner
-tick (``fleet_common.parameter_changes``), as do the node's scheduled changes.
+tick (``fleet_common.parameter_changes``), as do the node's scheduled changes. Each applied
+change is logged and announced on /diagnostics (``<node>: parameter_change``, level OK).
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParam
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from .parameter_changes import ChangeSchedule, log_line, schedule_from_text
+from .parameter_changes import PARAMETER_CHANGE_KIND, ChangeSchedule, log_line, schedule_from_text
 from .validation import ConfigError
 
 
@@ -38,8 +39,9 @@ class LiveParameters:
     value. Declares them, and ``schedule`` (a ``parameter_changes`` parameter, read-only)."""
 
     def __init__(self, node: Node, specs: Mapping[str, tuple[Any, str, tuple[float, float, str]]],
-                 validate: Callable[[str, float], None], apply: Callable[[str, float], float]) -> None:
-        self.node, self.validate, self.apply = node, validate, apply
+                 validate: Callable[[str, float], None], apply: Callable[[str, float], float],
+                 diagnostics=None) -> None:
+        self.node, self.validate, self.apply, self.diagnostics = node, validate, apply, diagnostics
         self.values = {name: declare(node, name, float(default), f'{text}; live, allowed {limits[2]}',
                                      read_only=False, value_range=limits[:2])
                        for name, (default, text, limits) in specs.items()}
@@ -83,4 +85,8 @@ class LiveParameters:
     def _apply(self, name: str, value: float, t: float) -> None:
         old = self.apply(name, value)
         self.values[name] = value
-        self.node.get_logger().info(log_line(t, self.node.get_fully_qualified_name(), name, old, value))
+        node = self.node.get_fully_qualified_name()
+        self.node.get_logger().info(log_line(t, node, name, old, value))
+        if self.diagnostics is not None:  # in the bag, so `fleet report` finds the change too
+            self.diagnostics.announce(PARAMETER_CHANGE_KIND, f'{name}: {old} -> {value} at t = {t} s',
+                                      values={'time': repr(t), 'name': name, 'old': repr(old), 'new': repr(value)})

@@ -135,6 +135,7 @@ class PlannerNode(Node):
             self.barrier.on_odometry(vehicle, stamp, Received(stamp, odometry_array(np.array(state, dtype=float)),
                                                               None))
         self.diagnostics = DiagnosticsReporter(self)
+        self.live.diagnostics = self.diagnostics  # applied changes announced there too
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
         self.reference_pubs = {v: counted_publisher(self, PoseStamped, f'/{v}/reference_pose', qos, self.mode == 'lockstep')

@@ -120,6 +120,7 @@ class ControllerNode(Node):
         namespace = self.get_namespace().strip('/')
         self.frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
+        self.live.diagnostics = self.diagnostics  # applied changes announced there too
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
         self.cmd_pub = counted_publisher(self, WrenchStamped, 'cmd_wrench', qos, self.mode == 'lockstep')
