@@ -177,3 +177,12 @@ def test_bad_reference_options_are_refused_by_name(key, value, message):
     with pytest.raises(ConfigError) as error:
         FormationParams(radius=1.5, spacing=2.598, **{key: value})
     assert message in str(error.value)
+
+
+def test_a_resumed_planner_takes_up_from_the_last_references_not_the_vehicles():
+    planner = _single(reference='gradient_flow', field_at='reference', leader_feedforward=True, max_speed=1.5)
+    last = np.array([[1.4, 0.3, 2.0, 0.0]])
+    planner.resume(last)
+    far = np.array([[0.0, -1.0, 0.5, 0.0]])  # the vehicle lags its reference by 2 m
+    reference = planner.update(far, np.array([0.0, 0.0, 2.0, 0.0]))
+    assert np.linalg.norm(reference[0] - last[0]) <= 1.5 * 0.02 + 1e-12  # one period of flow, no jump

@@ -167,6 +167,17 @@ class RecordBuilder:
                   if np.all(np.isfinite(record.state[resume]))}
         return resume, states
 
+    def references_before(self, tick: int) -> dict[str, np.ndarray]:
+        """Each vehicle's newest reference from a planner tick before ``tick``: where a
+        restarted planner's reference points take up, so a follower's reference does not
+        jump back to where the vehicle is."""
+        found = {}
+        for vehicle, references in self.references.items():
+            earlier = [k for k in references if k < tick]
+            if earlier:
+                found[vehicle] = np.asarray(references[max(earlier)], dtype=float).copy()
+        return found
+
     def completed_ticks(self) -> int:
         """Ticks for which every vehicle's controller has answered."""
         return 1 + min(p['controller_state'] for p in self.progress.values())

@@ -35,7 +35,7 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
     """Lockstep: a restarted dynamics node carries on from the last odometry the fleet saw
     (its tick and state), a restarted planner from the first planner tick a vehicle has
     no reference for (:meth:`RecordBuilder.planner_resume`), so the clock resumes where it
-    stopped instead of at t = 0."""
+    stopped instead of at t = 0, and with its followers' reference points where they were."""
     extra: list[str] = []
     for name in node.name.split(','):
         parts = name.strip('/').split('/')
@@ -47,6 +47,10 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
                 if states:
                     values['resume_states'] = yaml.safe_dump(
                         {v: [float(x) for x in s] for v, s in states.items()}, default_flow_style=True).strip()
+                references = monitor.builder.references_before(tick)
+                if references:
+                    values['resume_references'] = yaml.safe_dump(
+                        {v: [float(x) for x in r] for v, r in references.items()}, default_flow_style=True).strip()
                 path = params_dir / 'planner_resume.yaml'
                 path.write_text(params_file_text(name, values))
                 extra += ['--params-file', str(path)]

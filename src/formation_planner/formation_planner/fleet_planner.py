@@ -24,6 +24,11 @@ class FleetPlanner:
                           if self.followers and formation is not None else None)
         self.last = {}
 
+    def resume(self, references: Mapping[str, np.ndarray]) -> None:
+        """A restarted planner takes up from the references last published (by vehicle)."""
+        if self.formation is not None and all(name in references for name in self.followers):
+            self.formation.resume(np.array([references[name] for name in self.followers]))
+
     def set_formation_parameter(self, name: str, value: float) -> float:
         """``formation.NAME`` becomes ``value`` from the next update on (R and d keep Eq. 47);
         returns the old value. ConfigError (nothing changed) for a bad name or value."""

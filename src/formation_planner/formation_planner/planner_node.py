@@ -134,6 +134,11 @@ class PlannerNode(Node):
             stamp = self.clock_model.stamp_ns(resume_tick)
             self.barrier.on_odometry(vehicle, stamp, Received(stamp, odometry_array(np.array(state, dtype=float)),
                                                               None))
+        resume_references = yaml.safe_load(declare(
+            self, 'resume_references', '{}', 'a restarted planner: the references last published, YAML '
+            '{vehicle: [x, y, z, psi]}; its reference points take up from them')) or {}
+        if resume_references:
+            self.planner.resume({v: np.array(r, dtype=float) for v, r in resume_references.items()})
         self.diagnostics = DiagnosticsReporter(self)
         self.live.diagnostics = self.diagnostics  # applied changes announced there too
         self.gate = StartGate(self, wait_for_start)

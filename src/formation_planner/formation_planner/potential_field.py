@@ -237,7 +237,17 @@ class FormationPlanner:
         self.reference = np.zeros((followers, 4))
         self.velocity = np.zeros((followers, 4))
         self.bias = np.zeros((followers, 4))
+        self.last_leader: np.ndarray | None = None
         self.initialised = False
+
+    def resume(self, references: np.ndarray) -> None:
+        """Take up from ``references`` (n, 4), the last ones published (a restarted
+        planner), at rest, instead of from the measured poses."""
+        self.reference = np.array(references, dtype=float)
+        self.velocity[:] = 0.0
+        self.bias[:] = 0.0
+        self.last_leader = None
+        self.initialised = True
 
     def update(self, follower_poses: np.ndarray, leader_pose: np.ndarray,
                valid: np.ndarray | None = None) -> np.ndarray:
@@ -249,8 +259,9 @@ class FormationPlanner:
         leader_pose = np.asarray(leader_pose, dtype=float)
         if not self.initialised:
             self.reference = poses.copy()
-            self.last_leader = leader_pose.copy()
             self.initialised = True
+        if self.last_leader is None:
+            self.last_leader = leader_pose.copy()
         leader_step = leader_pose - self.last_leader if self.params.leader_feedforward else np.zeros(4)
         self.last_leader = leader_pose.copy()
         members = np.flatnonzero(valid)
