@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, Iterable, Sequence
 
 import yaml
@@ -143,5 +143,4 @@ def change_from_status(name: str, values: dict[str, str]) -> dict[str, Any] | No
 
 def record(change: ParameterChange, old: Any, t: float) -> dict[str, Any]:
     """The metrics.json entry of an applied change (as :func:`log_line` carries it)."""
-    return {'time': t, **{k: v for k, v in asdict(change).items() if k in ('node', 'name')},
-            'old': old, 'new': change.value}
+    return {'time': t, 'node': change.node, 'name': change.name, 'old': old, 'new': change.value}

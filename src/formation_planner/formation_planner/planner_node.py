@@ -118,7 +118,7 @@ class PlannerNode(Node):
         state_from_odometry_numbers(odometry_array(np.zeros(12)))
         ticks = self.clock_model.ticks_for(duration) if duration else 2 ** 62
         # a restarted planner collects the planner tick the fleet is waiting at; its
-        # reference points restart at the followers' measured poses
+        # reference points take up from the references last published (resume_references)
         resume_tick = declare(self, 'resume_tick', 0, 'a restarted planner: the planner tick to resume at')
         if resume_tick % self.clock_model.planner_period_ticks:
             raise ValueError(f'resume_tick: must be a planner tick, got {resume_tick!r}')
