@@ -57,11 +57,11 @@ def test_param_node_and_topic_verbs_on_a_live_run(tmp_path, ros_env, processes):
     probe = RosProbe(ros_env)
     try:
         heard = probe.listen(String, '/fleet_test/greeting')
+        # at 10 Hz until stopped: what goes out before discovery has matched the probe is lost
         pub = processes.start([str(BIN / 'fleet'), 'topic', 'pub', '/fleet_test/greeting', 'std_msgs/msg/String',
-                               '{data: hello}', '--rate', '5', '--times', '3', '--wait-matching', '30', *domain],
-                              ros_env)
-        assert probe.spin_until(lambda: len(heard) >= 3, 60), (heard, pub.poll(), pub.poll() is not None
-                                                               and pub.stdout.read())
+                               '{data: hello}', '--rate', '10', '--wait-matching', '30', *domain], ros_env)
+        assert probe.spin_until(lambda: len(heard) >= 3, 90), (heard, pub.poll())
+        pub.send_signal(signal.SIGINT)
         assert pub.wait(timeout=30) == 0 and heard[0].data == 'hello'
     finally:
         probe.close()

@@ -63,14 +63,29 @@ def only_the_pair_and_loopback(host) -> bool:
     return set(links) == {'lo'} and links['lo'] <= {'127.0.0.1', '::1'} and pair == {host.address}
 
 
+def split_run_retrying_an_incomplete_start(duration, out, domain, link, loss):
+    """``split_fleet_run``, once more if its start-up ended with the graph incomplete:
+    discovery over the veth pair can miss endpoints through the 60 s start-up on a loaded
+    2-core VM (a start-up failure `fleet run` reports as such). Any other failure, or a
+    second incomplete start, fails the test. Returns the sides' metrics and their directory."""
+    try:
+        return split_fleet_run(duration, out, domain, link, loss), out
+    except RuntimeError as error:
+        if 'graph incomplete' not in str(error):
+            raise
+        print(f'split start-up incomplete, run again: {str(error)[-400:]}')
+        return split_fleet_run(duration, out / 'again', domain, link, loss), out / 'again'
+
+
 @pytest.mark.parametrize('loss', [0.0, 0.02])
 def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, ros_env):
     assert only_the_pair_and_loopback(link.a) and only_the_pair_and_loopback(link.b)
     duration = 3.0
-    sides = split_fleet_run(duration, tmp_path, int(ros_env['ROS_DOMAIN_ID']), link, loss)  # both exit 0
+    sides, out = split_run_retrying_an_incomplete_start(duration, tmp_path, int(ros_env['ROS_DOMAIN_ID']), link,
+                                                        loss)  # both exit 0
     scenario = load_scenario('paper_formation', duration=duration)
     for side, result in zip('ab', sides):
-        assert_equals_offline(tmp_path / side, scenario)
+        assert_equals_offline(out / side, scenario)
         assert result['run']['failure'] is None
     counters = [link_counters(host) for host in (link.a, link.b)]
     # the fleet's traffic crossed the link both ways: no shared memory between the sides

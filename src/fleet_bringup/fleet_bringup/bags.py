@@ -181,7 +181,8 @@ def report_from_bag(bag: Path, out: Path) -> dict:
         for connection, _, raw in reader.messages(connections=connections):
             builder.on_message(connection.topic, TYPESTORE.deserialize_cdr(raw, connection.msgtype))
         diagnostics = [c for c in reader.connections if c.topic == '/diagnostics']
-        for connection, _, raw in reader.messages(connections=diagnostics):  # the applied parameter changes
+        # the applied parameter changes (an empty list would read every connection)
+        for connection, _, raw in reader.messages(connections=diagnostics) if diagnostics else ():
             for status in TYPESTORE.deserialize_cdr(raw, connection.msgtype).status:
                 change = change_from_status(status.name, {v.key: v.value for v in status.values})
                 if change is not None:

@@ -314,7 +314,9 @@ def cmd_pub(args, client: GraphClient) -> int:
         next_time += 1.0 / args.rate
         while not stop and time.monotonic() < next_time and (times is None or sent < times):
             client.executor.spin_once(timeout_sec=max(0.0, min(0.05, next_time - time.monotonic())))
-    client.executor.spin_once(timeout_sec=0.2)  # let the last one go out before the node goes
+    from rclpy.duration import Duration
+    # reliable: until every matched reader has acknowledged (one that matched late asks again)
+    publisher.wait_for_all_acked(Duration(seconds=2.0))
     return 0
 
 
