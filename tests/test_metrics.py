@@ -153,3 +153,16 @@ def test_hold_metrics_by_hand():
     assert hold['crossings'] == {'uav1': 2} and hold['peak_excursion'] == {'uav1': 0.5}
     assert hold['min_pair_distance'] == 1.5
     assert hold['end_leader_distance_error'] == pytest.approx(0.01) and hold['end_pair_distance_error'] == 0.0
+
+
+def test_hold_metrics_of_a_record_that_ends_in_unfilled_ticks():
+    from fleet_bringup.metrics import hold_metrics
+    time = np.array([0.0, 1.0, 2.0, np.nan, np.nan])  # a realtime record cut short
+    r_errors = np.array([0.3, 0.2, 0.01, np.nan, np.nan])[:, None]
+    pairs = np.array([2.0, 1.5, 1.8, np.nan, np.nan])[:, None]
+    hold = hold_metrics(time, r_errors, r_errors, pairs, ['uav1'], 0.0, 2.0 + 1e-9)
+    assert hold['peak_excursion'] == {'uav1': 0.3} and hold['min_pair_distance'] == 1.5
+    assert hold['end'] == 2.0 and hold['end_leader_distance_error'] == 0.01
+    empty = hold_metrics(time, r_errors, r_errors, pairs, ['uav1'], 5.0, 6.0)  # after the record ends
+    assert empty['peak_excursion'] == {'uav1': None} and empty['end_leader_distance_error'] is None
+    assert empty['min_pair_distance'] is None and empty['settle_time'] is None

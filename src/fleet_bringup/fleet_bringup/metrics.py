@@ -225,7 +225,8 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
                                                      for v in metrics['followers'].values())
     metrics['max_final_pair_distance_error'] = max(
         (v['final_distance_error'] for v in metrics['pairs'].values() if v['neighbours']), default=0.0)
-    steps = [t for t in scenario.mission.step_times() if t < time[-1]]
+    end = float(np.nanmax(time)) if np.isfinite(time).any() else 0.0  # a record may end in unfilled ticks
+    steps = [t for t in scenario.mission.step_times() if t < end]
     r_errors = (leader_distance - formation.radius).T
     # one follower has no neighbours: no pair error (as max_final_pair_distance_error)
     d_errors = np.stack([pair_distance[p] - formation.spacing for p in pairs], axis=1) if pairs \
@@ -235,7 +236,7 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
     metrics['min_pair_distance'] = float(min(np.min(d) for d in pair_distance.values())) if all_pairs else None
     step = float(time[1] - time[0]) if time.size > 1 else 0.0
     metrics['distance_iae'] = float(step * (np.abs(r_errors).sum() + (np.abs(d_errors).sum() if pairs else 0.0)))
-    bounds = [0.0] + steps + [float(time[-1]) + 1e-9]
+    bounds = [0.0] + steps + [end + 1e-9]
     metrics['holds'] = [hold_metrics(time, r_errors, d_errors, all_distances, names, t0, t1)
                         for t0, t1 in zip(bounds[:-1], bounds[1:])]
     return metrics
@@ -268,19 +269,29 @@ def hold_metrics(time: np.ndarray, r_errors: np.ndarray, d_errors: np.ndarray, p
                  names: list[str], t0: float, t1: float) -> dict[str, Any]:
     """One hold [t0, t1) between leader steps: settle times into the band (followers'
     |r - R|, neighbours' |r_ij - d|, both), zero crossings of r - R and the peak |r - R|
-    per follower, the closest pair and the errors at the hold's last sample."""
+    per follower, the closest pair and the errors at the hold's last sample. A hold with
+    no sample (a run that ended, or lost its record, before it) has None for each."""
     window = (time >= t0) & (time < t1)
     time_to_R, time_to_d = _settle_time(time, r_errors, t0, t1), _settle_time(time, d_errors, t0, t1)
-    last = max(int(np.searchsorted(time, t1)) - 1, 0)
+    samples = np.flatnonzero(window)
+    last = samples[-1] if samples.size else None
+
+    def worst(values: np.ndarray) -> float | None:  # the largest finite |value|
+        finite = np.abs(values[np.isfinite(values)])
+        return float(np.max(finite)) if finite.size else None
+
+    def smallest(values: np.ndarray) -> float | None:
+        finite = values[np.isfinite(values)]
+        return float(np.min(finite)) if finite.size else None
     return {
-        'start': float(t0), 'end': float(min(t1, time[-1])),
+        'start': float(t0), 'end': float(time[last]) if last is not None else None,
         'time_to_R': time_to_R, 'time_to_d': time_to_d,
         'settle_time': None if time_to_R is None or time_to_d is None else max(time_to_R, time_to_d),
         'crossings': {name: zero_crossings(r_errors[window, i]) for i, name in enumerate(names)},
-        'peak_excursion': {name: float(np.max(np.abs(r_errors[window, i]))) for i, name in enumerate(names)},
-        'min_pair_distance': float(np.min(pair_distances[window])) if pair_distances.size else None,
-        'end_leader_distance_error': float(np.max(np.abs(r_errors[last]))),
-        'end_pair_distance_error': float(np.max(np.abs(d_errors[last]))),
+        'peak_excursion': {name: worst(r_errors[window, i]) for i, name in enumerate(names)},
+        'min_pair_distance': smallest(pair_distances[window]) if pair_distances.size else None,
+        'end_leader_distance_error': worst(r_errors[last]) if last is not None else None,
+        'end_pair_distance_error': worst(d_errors[last]) if last is not None else None,
     }
 
 
