@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 from .node_params import params_file_text
-from .topic_tools import GraphClient, TopicError
+from .topic_tools import GraphClient, TopicError, run_on_graph
 
 TYPE_NAMES = {1: 'boolean', 2: 'integer', 3: 'double', 4: 'string', 5: 'byte array', 6: 'boolean array',
               7: 'integer array', 8: 'double array', 9: 'string array'}
@@ -158,17 +158,6 @@ def cmd_node(args: argparse.Namespace, client: GraphClient) -> int:
     return 0
 
 
-def run(handler, args: argparse.Namespace, tool: str) -> int:
-    client = GraphClient(args.domain_id)
-    try:
-        return handler(args, client)
-    except TopicError as error:
-        print(f'fleet {tool}: {error}', file=sys.stderr)
-        return 1
-    finally:
-        client.close()
-
-
 def add_parsers(sub) -> None:
     def common(parser):
         parser.add_argument('--domain-id', type=int, help="ROS_DOMAIN_ID (default: the environment's)")
@@ -192,10 +181,10 @@ def add_parsers(sub) -> None:
     dump.add_argument('node')
     dump.add_argument('--output', help='write to this file instead of stdout')
     dump.add_argument('--include-use-sim-time', action='store_true')
-    param.set_defaults(func=lambda args: run(cmd_param, args, 'param'))
+    param.set_defaults(func=lambda args: run_on_graph(cmd_param, args, 'param'))
 
     node = sub.add_parser('node', help='nodes of a running graph (as ros2 node)')
     node_sub = node.add_subparsers(dest='node_command', required=True, metavar='VERB')
     common(node_sub.add_parser('list', help='fully qualified node names'))
     common(node_sub.add_parser('info', help="a node's subscriptions, publications and services")).add_argument('node')
-    node.set_defaults(func=lambda args: run(cmd_node, args, 'node'))
+    node.set_defaults(func=lambda args: run_on_graph(cmd_node, args, 'node'))

@@ -320,16 +320,22 @@ def cmd_pub(args, client: GraphClient) -> int:
     return 0
 
 
-def cmd_topic(args: argparse.Namespace) -> int:
+def run_on_graph(handler, args: argparse.Namespace, tool: str) -> int:
+    """``handler(args, client)`` on the graph of ``--domain-id``; a TopicError is printed
+    as ``fleet TOOL: reason`` (exit 1); the client is closed on every path."""
     client = GraphClient(args.domain_id)
     try:
-        return {'list': cmd_list, 'info': cmd_info, 'echo': cmd_echo, 'hz': cmd_hz, 'bw': cmd_bw,
-                'pub': cmd_pub}[args.topic_command](args, client)
+        return handler(args, client)
     except TopicError as error:
-        print(f'fleet topic: {error}', file=sys.stderr)
+        print(f'fleet {tool}: {error}', file=sys.stderr)
         return 1
     finally:
         client.close()
+
+
+def cmd_topic(args: argparse.Namespace) -> int:
+    handlers = {'list': cmd_list, 'info': cmd_info, 'echo': cmd_echo, 'hz': cmd_hz, 'bw': cmd_bw, 'pub': cmd_pub}
+    return run_on_graph(handlers[args.topic_command], args, 'topic')
 
 
 def add_parser(sub) -> None:
