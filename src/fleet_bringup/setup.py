@@ -14,8 +14,9 @@ setup(
         (os.path.join('share', PACKAGE), ['package.xml']),
         (os.path.join('share', PACKAGE, 'scenarios'), glob.glob('fleet_bringup/scenarios/*.yaml')),
         (os.path.join('share', PACKAGE, 'params'), glob.glob('fleet_bringup/params/*.yaml')),
+        (os.path.join('share', PACKAGE, 'config'), glob.glob('fleet_bringup/config/*')),
     ],
-    package_data={PACKAGE: ['scenarios/*.yaml', 'params/*.yaml']},
+    package_data={PACKAGE: ['scenarios/*.yaml', 'params/*.yaml', 'config/*']},
     install_requires=['fsmc_dynamics', 'fsmc_controller', 'formation_planner'],
     zip_safe=False,
     maintainer='FSMC fleet maintainers',
@@ -23,5 +24,6 @@ setup(
     description='The fleet CLI: scenarios, orchestration, offline simulation, recording, topic tools and reports.',
     license='Apache-2.0',
     entry_points={'console_scripts': ['fleet = fleet_bringup.cli:main',
-                                     'fleet_container = fleet_bringup.container:main']},
+                                     'fleet_container = fleet_bringup.container:main',
+                                     'display_node = fleet_bringup.display_node:main']},
 )

@@ -4,7 +4,8 @@ Subscriptions are raw (serialized CDR bytes straight from DDS, never deserialize
 the recorder costs little and stores exactly what was sent. Each topic's connection is
 added when its first message arrives, with the QoS its publishers offer. The log time
 of a message is its header stamp (all fleet messages are stamped; ``/clock`` carries
-its time at the same place), i.e. simulated time in lockstep. In lockstep each topic
+its time at the same place, a MarkerArray in its first marker), i.e. simulated time in
+lockstep. In lockstep each topic
 has one writer, whose stamps only grow, so a message stamped no later than the topic's
 last one is a repeat (a resend after a stall, an answer repeated): the fleet's own
 recorder counts it in ``repeats`` instead of recording it twice (``/diagnostics``, with
@@ -51,9 +52,18 @@ INFINITE = QosTime(2147483647, 4294967295)
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 
 
-def fleet_topics(vehicles: Iterable[str]) -> dict[str, str]:
+DISPLAY_TOPICS = {'/fleet/markers': 'visualization_msgs/msg/MarkerArray'}  # and each vehicle's pose
+POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
+MARKER_ARRAY_STAMP_OFFSET = 8  # CDR: encapsulation, sequence length, then the first marker's stamp
+
+
+def fleet_topics(vehicles: Iterable[str], display: bool = False) -> dict[str, str]:
+    vehicles = list(vehicles)
     topics = {f'/{v}/{name}': msgtype for v in vehicles for name, msgtype in VEHICLE_TOPICS.items()}
     topics.update(GLOBAL_TOPICS)
+    if display:
+        topics.update(DISPLAY_TOPICS)
+        topics.update({f'/{v}/pose': POSE_TYPE for v in vehicles})
     return topics
 
 
@@ -81,7 +91,7 @@ class BagRecorder:
                               f'got {compression!r}')
         available = dict(types or {})
         if scenario is not None:
-            available.update(fleet_topics(v.name for v in scenario.vehicles))
+            available.update(fleet_topics((v.name for v in scenario.vehicles), scenario.display.enabled))
         chosen = topics or list(available)
         unknown = [t for t in chosen if t not in available]
         if unknown:
@@ -122,6 +132,13 @@ class BagRecorder:
         package, _, name = msgtype.split('/')
         return getattr(importlib.import_module(f'{package}.msg'), name)
 
+    def _stamp(self, topic: str, raw: bytes) -> int:
+        if self.types[topic] != DISPLAY_TOPICS['/fleet/markers']:
+            return raw_stamp_ns(raw)
+        if len(raw) < MARKER_ARRAY_STAMP_OFFSET + 8:  # an empty array has no stamp
+            return self.newest_stamp.get(topic, 0)
+        return raw_stamp_ns(raw, MARKER_ARRAY_STAMP_OFFSET)
+
     def on_message(self, topic: str, raw: bytes) -> None:
         with self.lock:
             if self.closed:
@@ -132,7 +149,7 @@ class BagRecorder:
                 connection = self.writer.add_connection(topic, self.types[topic], typestore=TYPESTORE,
                                                         offered_qos_profiles=offered)
                 self.connections[topic] = connection
-            stamp = raw_stamp_ns(raw)
+            stamp = self._stamp(topic, raw)
             if self.deduplicate and topic not in UNDEDUPLICATED_TOPICS:
                 if stamp <= self.newest_stamp.get(topic, -1):
                     self.repeats[topic] = self.repeats.get(topic, 0) + 1

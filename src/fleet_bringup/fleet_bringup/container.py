@@ -21,7 +21,9 @@ def node_classes() -> dict:
     from formation_planner.planner_node import PlannerNode
     from fsmc_controller.controller_node import ControllerNode
     from fsmc_dynamics.dynamics_node import DynamicsNode
-    return {'dynamics': DynamicsNode, 'controller': ControllerNode, 'planner': PlannerNode}
+
+    from .display_node import DisplayNode
+    return {'dynamics': DynamicsNode, 'controller': ControllerNode, 'planner': PlannerNode, 'display': DisplayNode}
 
 
 def parse_nodes(text: str) -> list[tuple[str, str]]:
@@ -30,8 +32,8 @@ def parse_nodes(text: str) -> list[tuple[str, str]]:
     for item in text.split(','):
         parts = item.strip().strip('/').split('/')
         kind = parts[-1]
-        if kind not in ('dynamics', 'controller', 'planner') or len(parts) > 2:
-            raise SystemExit(f'fleet_container: bad node {item!r}; expected [/NS/]dynamics|controller|planner')
+        if kind not in ('dynamics', 'controller', 'planner', 'display') or len(parts) > 2:
+            raise SystemExit(f'fleet_container: bad node {item!r}; expected [/NS/]dynamics|controller|planner|display')
         specs.append(('/' + parts[0] if len(parts) == 2 else '/', kind))
     return specs
 

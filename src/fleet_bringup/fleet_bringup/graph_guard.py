@@ -3,7 +3,7 @@
 Every topic a fleet node reads has an expected set of publishers, the fleet's own nodes:
 a vehicle's odometry its dynamics node, its command its controller, its reference and
 ``/clock`` the planner, ``/fleet/start`` and ``/fleet/ack`` the orchestrators' monitors,
-``/fleet/ready`` any of them. Another node publishing there (a stranger on the same
+``/fleet/ready`` any of them (the display node too). Another node publishing there (a stranger on the same
 domain, or a user's node by mistake) is found from the graph (the publishers' node
 names, as discovery reports them), unless ``fleet run --allow-publisher NODE`` admits
 it. What this cannot see: a process that takes a fleet node's own name and namespace.
@@ -26,7 +26,7 @@ def expected_publishers(vehicles: Iterable[str]) -> dict[str, set[str]]:
         expected[f'/{v}/reference_pose'] = {'/planner'}
     expected['/clock'] = {'/planner'}
     expected['/fleet/start'] = expected['/fleet/ack'] = {MONITOR}
-    expected['/fleet/ready'] = ({MONITOR, '/planner'} | {f'/{v}/dynamics' for v in vehicles}
+    expected['/fleet/ready'] = ({MONITOR, '/planner', '/display'} | {f'/{v}/dynamics' for v in vehicles}
                                 | {f'/{v}/controller' for v in vehicles})
     return expected
 

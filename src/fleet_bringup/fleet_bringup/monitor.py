@@ -60,7 +60,11 @@ class FleetMonitor(Node):
                      'rotor_speeds': 0},
         'realtime': {'odom': 3, 'odom_throttle': 0, 'cmd_wrench': 1, 'controller_state': 1, 'reference_pose': 2,
                      'rotor_speeds': 0}}
-    PUBLISHED = ('/odom', '/odom_throttle', '/cmd_wrench', '/controller_state', '/reference_pose')
+    PUBLISHED = ('/odom', '/odom_throttle', '/cmd_wrench', '/controller_state', '/reference_pose', '/pose',
+                 '/fleet/markers')
+    # the display node's subscriptions and publications (scenario ``display``)
+    DISPLAY_SUBSCRIBES = ('odom_throttle', 'reference_pose')
+    DISPLAY_PUBLISHES = ('pose',)
 
     def __init__(self, scenario: Scenario, mode: str, context=None) -> None:
         super().__init__('fleet_monitor', context=context)
@@ -148,6 +152,13 @@ class FleetMonitor(Node):
                     for topic, count in self.EXPECTED_SUBSCRIBERS[self.mode].items()}
         if self.mode == 'lockstep':
             expected['/clock'] = 2 * len(self.scenario.vehicles) + 1  # every node runs on sim time
+        if self.scenario.display.enabled:
+            for v in self.scenario.vehicles:
+                for topic in self.DISPLAY_SUBSCRIBES:
+                    expected[f'/{v.name}/{topic}'] += 1
+                for topic in self.DISPLAY_PUBLISHES:
+                    expected.setdefault(f'/{v.name}/{topic}', 0)
+            expected.setdefault('/fleet/markers', 0)
         for topic, count in (extra or {}).items():
             expected[topic] = expected.get(topic, 0) + count
         return expected

@@ -331,13 +331,17 @@ def add_run_parser(sub) -> None:
     run.add_argument('--topics', help='comma-separated topics to record (default: all fleet topics)')
     run.add_argument('--record-compression', choices=RECORD_COMPRESSIONS, default='zstd',
                      help="the bag's MCAP chunks: zstd (default, as rosbag2's MCAP storage) or none")
+    run.add_argument('--display-rate', type=float, metavar='HZ',
+                     help="the display node's frames per second of sim time (/fleet/markers, <ns>/pose); 0: no "
+                          "display node (default: the scenario's display.rate, 20)")
     run.add_argument('--quiet', action='store_true', help='no progress bar')
     run.set_defaults(func=cmd_run)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
     from fleet_common.parameter_changes import parse_set_option
-    scenario = load_scenario(args.scenario, args.duration, args.params)
+    overrides = {} if args.display_rate is None else {'display.rate': args.display_rate}
+    scenario = load_scenario(args.scenario, args.duration, args.params, overrides)
     scenario = scenario.with_parameter_changes([parse_set_option(text) for text in args.changes])
     if args.record and (Path(args.out) / 'bag').exists():
         raise ConfigError(f'--record: {Path(args.out) / "bag"} exists already; choose another --out or remove it')

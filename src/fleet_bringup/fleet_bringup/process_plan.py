@@ -15,7 +15,8 @@ from .idle_spin import DEFAULT as IDLE_DEFAULT
 from .node_params import node_parameters, params_file_text
 from .scenario import Scenario
 
-EXECUTABLES = {'dynamics': 'dynamics_node', 'controller': 'controller_node', 'planner': 'planner_node'}
+EXECUTABLES = {'dynamics': 'dynamics_node', 'controller': 'controller_node', 'planner': 'planner_node',
+               'display': 'display_node'}
 
 
 @dataclass

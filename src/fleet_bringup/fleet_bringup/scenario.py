@@ -23,11 +23,13 @@ from fsmc_controller.config import ControllerConfig
 from fsmc_dynamics.model import QuadrotorParams
 from fsmc_dynamics.perturbation import Perturbation
 
+from .scene import DisplayParams
+
 SCENARIO_DIR = Path(__file__).parent / 'scenarios'
 NAME_PATTERN = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 TOP_LEVEL_KEYS = {'name', 'description', 'duration', 'sample_time', 'planner_period',
                   'vehicle_model', 'controller', 'vehicles', 'mission', 'formation', 'timeouts',
-                  'sweep_defaults', 'parameter_changes'}
+                  'sweep_defaults', 'parameter_changes', 'display'}
 VEHICLE_KEYS = {'name', 'role', 'initial_position', 'initial_yaw', 'perturbation'}
 FORMATION_KEYS = {item.name for item in fields(FormationParams)}
 
@@ -68,6 +70,7 @@ class Scenario:
     timeouts: Timeouts
     source: Mapping[str, Any]
     parameter_changes: tuple[ParameterChange, ...] = ()
+    display: DisplayParams = DisplayParams()  # the display node's (rate 0: none)
 
     @property
     def sample_time(self) -> float:
@@ -255,9 +258,11 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
     elif spec.get('formation') is not None:
         require_mapping('formation', spec.get('formation'), FORMATION_KEYS)
 
+    display = dataclass_from(DisplayParams, 'display', spec.get('display'))
+    display.check_against(planner_period)
     parameter_changes = changes_from_spec(spec.get('parameter_changes'))
     check_parameter_changes(parameter_changes, vehicles, controller, formation)
     return Scenario(name=name, description=str(spec.get('description', '')), duration=duration,
                     clock=clock, model=model, controller=controller, vehicles=tuple(vehicles),
                     mission=mission, formation=formation, timeouts=timeouts, source=spec,
-                    parameter_changes=parameter_changes)
+                    parameter_changes=parameter_changes, display=display)

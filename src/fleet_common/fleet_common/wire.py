@@ -44,10 +44,11 @@ _SEC_SENTINEL = 0x5A3C1E27
 _NANOSEC_SENTINEL = 0x2B4D6F18
 
 
-def raw_stamp_ns(raw: bytes | memoryview) -> int:
+def raw_stamp_ns(raw: bytes | memoryview, offset: int = 4) -> int:
     """The header stamp (or a Clock's time, at the same place) in ns of a serialized
-    message: 4-byte CDR encapsulation, then int32 sec and uint32 nanosec."""
-    sec, nanosec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, 4)
+    message: 4-byte CDR encapsulation, then int32 sec and uint32 nanosec (``offset``: where
+    the stamp is in a message that does not start with it)."""
+    sec, nanosec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, offset)
     return sec * NS_PER_S + nanosec
 
 
@@ -75,19 +76,28 @@ def _typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
+def _step(msg, part: str):
+    """``msg.part``, where a part may index a sequence: ``markers[3]``."""
+    name, _, index = part.partition('[')
+    value = getattr(msg, name)
+    return value[int(index[:-1])] if index else value
+
+
 def _resolve(msg, path: str):
     *parents, name = path.split('.')
     for part in parents:
-        msg = getattr(msg, part)
+        msg = _step(msg, part)
     return msg, name
 
 
 class WireLayout:
-    """Byte offsets of ``header.stamp`` and of the float64 ``fields`` (attribute paths;
-    a sequence field keeps the template's length) in the serialized ``template``, a
-    message built for the purpose: calibration overwrites those fields."""
+    """Byte offsets of the ``stamps`` (paths of Time fields, by default ``header.stamp``;
+    each gets the same stamp) and of the float64 ``fields`` (attribute paths, e.g.
+    ``pose.position.x`` or ``markers[2].points[5].y``; a sequence field keeps the
+    template's length) in the serialized ``template``, a message built for the purpose:
+    calibration overwrites those fields."""
 
-    def __init__(self, template, fields: Sequence[str]) -> None:
+    def __init__(self, template, fields: Sequence[str], stamps: Sequence[str] = ('header.stamp',)) -> None:
         self.msg_type = type(template)
         sizes = []
         for path in fields:
@@ -102,21 +112,26 @@ class WireLayout:
             setattr(owner, name, float(chunk[0]) if size == 1 and isinstance(getattr(owner, name), float)
                     else chunk.tolist())
             start += size
-        template.header.stamp.sec = _SEC_SENTINEL
-        template.header.stamp.nanosec = _NANOSEC_SENTINEL
+        for path in stamps:
+            owner, name = _resolve(template, path)
+            getattr(owner, name).sec = _SEC_SENTINEL
+            getattr(owner, name).nanosec = _NANOSEC_SENTINEL
         data = _exact_cdr(serialize_message(template), self.msg_type)
         self.size = len(data)
         value_offsets = [self._find(data, np.float64(value).tobytes(), f'{self.msg_type.__name__} value {i}')
                          for i, value in enumerate(sentinels)]
-        stamp_offsets = [self._find(data, np.int32(_SEC_SENTINEL).tobytes(), 'header.stamp.sec'),
-                         self._find(data, np.uint32(_NANOSEC_SENTINEL).tobytes(), 'header.stamp.nanosec')]
+        sec_offsets = self._find_all(data, np.int32(_SEC_SENTINEL).tobytes(), len(stamps), 'stamp.sec')
+        nanosec_offsets = self._find_all(data, np.uint32(_NANOSEC_SENTINEL).tobytes(), len(stamps), 'stamp.nanosec')
         self.count = len(value_offsets)
         self._values = (np.array(value_offsets, dtype=np.intp).reshape(-1, 1) + np.arange(8)).ravel()
-        self._stamp = (np.array(stamp_offsets)[:, None] + np.arange(4)).ravel()
+        # (sec, nanosec) byte runs of every stamp, in the order encode() writes them
+        stamp_offsets = np.ravel(np.column_stack([sec_offsets, nanosec_offsets]))
+        self._stamp = (stamp_offsets[:, None] + np.arange(4)).ravel()
+        self._stamp_count = len(stamps)
         self._template = np.frombuffer(data, dtype=np.uint8).copy()
         self._template[self._values] = 0
         self._template[self._stamp] = 0
-        self._sec_offset, self._nanosec_offset = stamp_offsets
+        self._sec_offset, self._nanosec_offset = sec_offsets[0], nanosec_offsets[0]
         # the bytes a decoded message must share with the template, as contiguous runs
         fixed = np.ones(self.size, dtype=bool)
         fixed[self._values] = False
@@ -132,11 +147,22 @@ class WireLayout:
             raise ValueError(f'{what}: not found exactly once in the serialized template')
         return offset
 
+    @staticmethod
+    def _find_all(data: bytes, pattern: bytes, count: int, what: str) -> list[int]:
+        offsets, offset = [], data.find(pattern)
+        while offset >= 0:
+            offsets.append(offset)
+            offset = data.find(pattern, offset + 1)
+        if len(offsets) != count:
+            raise ValueError(f'{what}: found {len(offsets)} times in the serialized template, expected {count}')
+        return offsets
+
     def encode(self, stamp_ns: int, values) -> bytes:
         """The serialized message with this stamp and these values (in ``fields`` order)."""
         buffer = self._template.copy()
         sec, nanosec = split_stamp(stamp_ns)
-        buffer[self._stamp] = np.array([sec & 0xFFFFFFFF, nanosec], dtype=np.uint32).view(np.uint8)
+        buffer[self._stamp] = np.tile(np.array([sec & 0xFFFFFFFF, nanosec], dtype=np.uint32),
+                                      self._stamp_count).view(np.uint8)
         values = np.asarray(values, dtype=np.float64)
         if values.shape != (self.count,):
             raise ValueError(f'{self.msg_type.__name__}: expected {self.count} values, got shape {values.shape}')

@@ -75,6 +75,15 @@ class LeaderMission:
         mission_references(self._waypoint_table, self._sine_table, np.ascontiguousarray(times, dtype=float), out)
         return out
 
+    def waypoint_at(self, t: float) -> Waypoint:
+        """The waypoint in force at time t: the last one whose time is <= t."""
+        current = self.waypoints[0]
+        for waypoint in self.waypoints[1:]:
+            if waypoint.time > t:
+                break
+            current = waypoint
+        return current
+
     def step_times(self) -> list[float]:
         return [w.time for w in self.waypoints[1:]]
 
