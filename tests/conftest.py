@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 from domain_coordinator import domain_id
 
-from helpers import Processes, pid_alive
+from helpers import Processes, pid_alive, recorded_run
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -42,6 +42,12 @@ def rclpy_context():
         rclpy.init(context=context, domain_id=domain, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         yield context
         rclpy.try_shutdown(context=context)
+
+
+@pytest.fixture(scope='session')
+def recorded(tmp_path_factory):
+    """One recorded 2 s run of the paper formation, shared by the tests that read its bag."""
+    return recorded_run(tmp_path_factory, 'recorded', 2.0)
 
 
 @pytest.fixture

@@ -24,6 +24,8 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert all(cpu and cpu > 0 for cpu in results['cpu_s_per_process'].values())
     assert any(name.startswith('fleet (orchestrator') for name in results['cpu_s_per_process'])
     assert results['cpu_s_per_sim_s'] > 0
+    cpu = results['cpu_s_per_process']  # the display node's share, of the same run
+    assert results['display_cpu_share'] == cpu['/display'] / sum(cpu.values()) and 0 < results['display_cpu_share'] < 1
     # two interleaved runs of each lockstep configuration, the median (lower) one reported
     runs = results['lockstep_rtf_runs']
     splits = {'split_one_host', 'split_two_hosts'}  # quick: one run each, and no lossy link
@@ -42,7 +44,7 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     realtime = results['realtime_formation']['loop_timing']
     assert set(realtime) == {'dynamics', 'controller', 'planner'}
     assert realtime['dynamics']['runs'] > 100 and realtime['dynamics']['interval_p99_ms'] > 0.0
-    assert 'offline_single_rtf' in output
+    assert 'offline_single_rtf' in output and 'display node CPU share' in output
 
 
 def test_median_run_is_the_middle_real_time_factor():

@@ -15,7 +15,18 @@ from fleet_bringup.offline import simulate
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fleet_common.ros_common import REALTIME_QOS
-from helpers import BIN, OutputReader, RosProbe, assert_equals_offline, fleet, leader_alone, metrics, pid_alive, wait_until
+from helpers import (
+    BIN,
+    OutputReader,
+    RosProbe,
+    assert_equals_offline,
+    fleet,
+    leader_alone,
+    metrics,
+    pid_alive,
+    published_counts,
+    wait_until,
+)
 
 
 def run_pids(out):
@@ -258,6 +269,11 @@ def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, 
     assert controller['interval_ms']['max'] >= 190.0 and controller['deadline_misses'] >= 1, controller
     assert dynamics['input_age_ms']['p50'] < 10.0 and dynamics['input_age_ms']['max'] <= 550.0, dynamics
     assert dynamics['period_ms'] == 2.0 and 1.0 < dynamics['interval_ms']['p50'] < 4.0, dynamics
+    # the display draws on its own wall-clock timer, 20 Hz from its start to its stop,
+    # through the stall as well
+    published = published_counts(out / 'logs')
+    assert published['/fleet/markers'] > 0.6 * 20 * 5, published
+    assert published['/uav0/pose'] == published['/fleet/markers']
     assert dynamics['runs'] > 1000 and timing['/planner']['period_ms'] == 20.0
     assert_all_reaped(out)
 
@@ -266,7 +282,7 @@ def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
     """--only: two `fleet run` share one domain, as two hosts would."""
     domain = ros_env['ROS_DOMAIN_ID']
     common = ['run', 'paper_formation', '--duration', '1', '--quiet', '--domain-id', domain]
-    first = processes.start([str(BIN / 'fleet'), *common, '--out', str(tmp_path / 'a'), '--only', 'planner,uav0'],
+    first = processes.start([str(BIN / 'fleet'), *common, '--out', str(tmp_path / 'a'), '--only', 'planner,display,uav0'],
                             ros_env)
     second = processes.start([str(BIN / 'fleet'), *common, '--out', str(tmp_path / 'b'), '--only', 'uav1,uav2,uav3'],
                              ros_env)
@@ -274,7 +290,7 @@ def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
     out_b, _ = second.communicate(timeout=300)
     assert first.returncode == 0, out_a
     assert second.returncode == 0, out_b
-    assert set(run_pids(tmp_path / 'a')) == {'/planner', '/uav0/dynamics', '/uav0/controller'}
+    assert set(run_pids(tmp_path / 'a')) == {'/planner', '/display', '/uav0/dynamics', '/uav0/controller'}
     assert len(run_pids(tmp_path / 'b')) == 6
     assert_equals_offline(tmp_path / 'a', load_scenario('paper_formation', duration=1.0))
     assert_equals_offline(tmp_path / 'b', load_scenario('paper_formation', duration=1.0))

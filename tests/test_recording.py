@@ -19,17 +19,10 @@ from helpers import (
     fleet,
     metrics,
     published_counts,
-    recorded_run,
     signal_and_time_the_stop,
 )
 
 WALL_KEYS = {'wall_time_s', 'realtime_factor', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'run'}
-
-
-@pytest.fixture(scope='module')
-def recorded(tmp_path_factory):
-    """One recorded 2 s run of the paper formation, shared by the tests below."""
-    return recorded_run(tmp_path_factory, 'recorded', 2.0)
 
 
 def test_bag_holds_exactly_what_was_published(recorded):
@@ -37,7 +30,9 @@ def test_bag_holds_exactly_what_was_published(recorded):
     in_bag = bag_counts(recorded / 'bag')
     lockstep = [t for t in published if re.search(r'/(odom|cmd_wrench|controller_state|reference_pose|rotor_speeds)$', t)]
     assert len(lockstep) == 4 * 5
-    for topic in lockstep + ['/clock']:
+    display = [t for t in published if re.search(r'^/fleet/markers$|/pose$', t)]
+    assert len(display) == 1 + 4
+    for topic in lockstep + display + ['/clock']:
         assert in_bag.get(topic) == published[topic], topic
     assert in_bag['/uav1/odom'] >= 1000
 
@@ -71,7 +66,7 @@ def test_independent_mcap_reader_agrees(recorded):
 
 
 def test_report_from_bag_equals_run_metrics(recorded, tmp_path, ros_env, processes):
-    code, out = fleet(['report', recorded / 'bag', '--out', tmp_path], ros_env, processes)
+    code, out = fleet(['report', recorded / 'bag', '--out', tmp_path, '--animation'], ros_env, processes)
     assert code == 0, out
     live, replayed = metrics(recorded), metrics(tmp_path)
     assert live['iae'] is not None
@@ -87,6 +82,11 @@ def test_report_from_bag_equals_run_metrics(recorded, tmp_path, ros_env, process
     assert {t: replayed['message_counts'][t] for t in reliable} == {t: n - repeated.get(t, 0) for t, n in reliable.items()}
     assert all(t in replayed['message_counts'] for t in live['message_counts'])
     assert (tmp_path / 'figures' / 'formation_paths.png').exists()
+    # the animation: 2 s at 5 s per second of video and 10 frames per second, the last sample too
+    from PIL import Image
+    with Image.open(tmp_path / 'animation.gif') as gif:
+        assert gif.n_frames == 5
+    assert 'animation: ' in out
 
 
 def test_bag_info_like_ros2(recorded, ros_env, processes):

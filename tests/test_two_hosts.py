@@ -140,7 +140,7 @@ def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_pa
     scenario_path = leader_and_follower(tmp_path)
     common = ['run', scenario_path, '--mode', 'realtime', '--duration', '60', '--quiet',
               '--domain-id', ros_env['ROS_DOMAIN_ID']]
-    side_a = Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,uav0'], tmp_path / 'a')
+    side_a = Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,display,uav0'], tmp_path / 'a')
     side_b = Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / 'b')
     side_a.wait_until_flying()
     side_b.wait_until_flying(timeout=30)

@@ -160,8 +160,9 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
     return 0
 
 
-def report_from_bag(bag: Path, out: Path) -> dict:
-    """metrics.json and figures from the bag alone (scenario from its custom data)."""
+def report_from_bag(bag: Path, out: Path, animation: str | None = None, animation_speed: float = 5.0) -> dict:
+    """metrics.json and figures from the bag alone (scenario from its custom data); with
+    ``animation`` (gif or mp4) also OUT/animation.gif|mp4 (``fleet_bringup.animation``)."""
     from fleet_common.parameter_changes import change_from_status
 
     from .bag_recorder import TYPESTORE
@@ -190,7 +191,14 @@ def report_from_bag(bag: Path, out: Path) -> dict:
     wall = float(custom['fleet.wall_time_s']) if 'fleet.wall_time_s' in custom else None
     record = builder.build_record(wall)
     record.meta['parameter_changes'] = sorted(changes, key=lambda c: (c['time'], c['node'], c['name']))
-    return write_report(record, scenario, out)
+    metrics = write_report(record, scenario, out)
+    if animation is not None:
+        from .animation import write_animation
+        path = out / f'animation.{animation}'
+        frames = write_animation(record, scenario, path, record.meta['parameter_changes'], speed=animation_speed,
+                                 progress=sys.stderr.isatty())
+        print(f'animation: {path} ({frames} frames, {animation_speed:g} s of the run per second)')
+    return metrics
 
 
 def cmd_bag(args: argparse.Namespace) -> int:
@@ -206,7 +214,8 @@ def cmd_bag(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    metrics = report_from_bag(Path(args.bag), Path(args.out))
+    metrics = report_from_bag(Path(args.bag), Path(args.out), args.animation_format if args.animation else None,
+                              args.animation_speed)
     print(json.dumps({k: metrics.get(k) for k in ('iae', 'max_final_leader_distance_error',
                                                    'max_final_pair_distance_error')}))
     print(f'report written to {args.out}/metrics.json')
@@ -286,4 +295,10 @@ def add_parsers(sub) -> None:
     report = sub.add_parser('report', help='metrics.json and figures recomputed from a bag alone')
     report.add_argument('bag')
     report.add_argument('--out', required=True)
+    report.add_argument('--animation', action='store_true',
+                        help='also a top-view animation of the run, OUT/animation.gif (or .mp4)')
+    report.add_argument('--animation-format', choices=('gif', 'mp4'), default='gif',
+                        help='gif (default, through Pillow) or mp4 (needs ffmpeg)')
+    report.add_argument('--animation-speed', type=float, default=5.0, metavar='X',
+                        help='seconds of the run per second of animation (default 5)')
     report.set_defaults(func=cmd_report)

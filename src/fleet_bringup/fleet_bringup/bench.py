@@ -14,6 +14,8 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   ``--cpu-idle spin`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``),
   and per-node on Fast DDS's own defaults (``FLEET_DDS_PROFILE=fastdds``; ratio = the gain of
   the fleet's profile, ``fleet_common/fastdds_profile.xml``);
+* ``display_cpu_share``: the display node's CPU in the median per-node run, as a
+  fraction of every process's (the orchestrator's included);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio);
 * ``realtime_formation``: the paper formation once in realtime: each loop's timing (the
   worst vehicle's p99 interval, missed deadlines, p99 input age per node kind) and
@@ -222,6 +224,9 @@ def main(argv=None) -> int:
     results['tick_latency_ms_p99'] = layouts['per-node']['tick_latency_ms_p99']
     results['cpu_s_per_process'] = layouts['per-node']['cpu_s']
     results['cpu_s_per_sim_s'] = layouts['per-node']['cpu_s_per_sim_s']
+    # the display node's part of the fleet's CPU in the same (median per-node) run
+    results['display_cpu_share'] = layouts['per-node']['cpu_s'].get('/display', 0.0) / sum(
+        layouts['per-node']['cpu_s'].values())
     results['lockstep_layouts'] = layouts
     # the same run on rclpy's SingleThreadedExecutor, side by side
     results['lockstep_formation_rtf_rclpy_executor'] = median['formation_rclpy_executor']['realtime_factor']
@@ -261,6 +266,8 @@ def main(argv=None) -> int:
             ('lockstep_formation_rtf', results['lockstep_formation_rtf'], 'x real time (goal >= 1)'),
             ('tick_latency_ms_median', results['tick_latency_ms_median'], f"p99 {results['tick_latency_ms_p99']:.2f} ms")]
     rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'], '2 cores: 1.0x needs <= 2')]
+    rows += [('display node CPU share (per-node)', results['display_cpu_share'],
+              "of the run's processes' CPU (goal < 0.05)")]
     rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}") for k, v in layouts.items()]
     rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
               f"PlainCallbackExecutor {results['plain_executor_speedup']:.2f}x faster")]

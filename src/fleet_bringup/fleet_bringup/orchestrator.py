@@ -309,7 +309,7 @@ def add_run_parser(sub) -> None:
     run.add_argument('--duration', type=float, help='override the scenario duration [s]')
     run.add_argument('--mode', choices=('lockstep', 'realtime'), default='lockstep')
     run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one is reserved)')
-    run.add_argument('--only', help='comma-separated nodes to start here (e.g. planner,uav1): the rest runs elsewhere')
+    run.add_argument('--only', help='comma-separated nodes to start here (e.g. planner,display,uav1): the rest runs elsewhere')
     run.add_argument('--params', help='controller params YAML (e.g. a tuned best_params.yaml)')
     run.add_argument('--processes', choices=LAYOUTS, default='per-node',
                      help='how nodes share OS processes (default per-node)')

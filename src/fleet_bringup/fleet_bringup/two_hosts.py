@@ -146,7 +146,7 @@ class TwoHosts:
             _run(['ip', '-n', host.namespace, 'link', 'set', host.device, 'down'])
 
 
-SPLIT = ('planner,uav0,uav1', 'uav2,uav3')  # the paper formation's two `--only` sets
+SPLIT = ('planner,display,uav0,uav1', 'uav2,uav3')  # the paper formation's two `--only` sets
 
 
 def split_fleet_run(duration: float, out: Path, domain: int, link: TwoHosts | None = None,
