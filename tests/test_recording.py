@@ -40,6 +40,8 @@ def test_bag_holds_exactly_what_was_published(recorded):
 def test_bag_metadata_records_offered_qos(recorded):
     meta = yaml.safe_load((recorded / 'bag' / 'metadata.yaml').read_text())['rosbag2_bagfile_information']
     assert meta['storage_identifier'] == 'mcap'
+    # every message's log time is its stamp in sim time: 2 s of flight, nothing on the wall clock
+    assert 1.9e9 <= meta['duration']['nanoseconds'] <= 2.0e9
     odom = next(t for t in meta['topics_with_message_count'] if t['topic_metadata']['name'] == '/uav0/odom')
     qos = odom['topic_metadata']['offered_qos_profiles'][0]
     # what discovery tells of the publisher (history depth is not propagated, as in ros2 bag)

@@ -151,7 +151,8 @@ class FleetMonitor(Node):
         expected = {f'/{v.name}/{topic}': count for v in self.scenario.vehicles
                     for topic, count in self.EXPECTED_SUBSCRIBERS[self.mode].items()}
         if self.mode == 'lockstep':
-            expected['/clock'] = 2 * len(self.scenario.vehicles) + 1  # every node runs on sim time
+            # every node runs on sim time (its /parameter_events and /diagnostics stamps too)
+            expected['/clock'] = 2 * len(self.scenario.vehicles) + 1 + self.scenario.display.enabled
         if self.scenario.display.enabled:
             for v in self.scenario.vehicles:
                 for topic in self.DISPLAY_SUBSCRIBES:

@@ -72,7 +72,7 @@ def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
     nodes['/planner'] = planner
     if scenario.display.enabled:
         nodes['/display'] = {
-            'mode': mode, 'sample_time': scenario.sample_time, 'planner_period': planner_period,
+            **common, 'planner_period': planner_period,
             'vehicles': planner['vehicles'], 'leader': planner['leader'], 'mission': planner['mission'],
             'formation.radius': float(scenario.formation.radius) if scenario.formation is not None else 0.0,
             'display.rate': float(scenario.display.rate), 'display.trail': float(scenario.display.trail),
