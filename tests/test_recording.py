@@ -11,6 +11,7 @@ from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 
+from fleet_common.ros_common import LOCKSTEP_QOS, with_depth
 from helpers import (
     BIN,
     RosProbe,
@@ -102,8 +103,9 @@ def test_bag_info_like_ros2(recorded, ros_env, processes):
 def test_bag_play_republishes_with_clock(recorded, ros_env, processes):
     probe = RosProbe(ros_env)
     try:
-        odom = probe.listen(Odometry, '/uav0/odom')
-        clock = probe.listen(Clock, '/clock')  # deep (lockstep) QoS: a slow test must not drop any
+        # deep QoS: a test process that falls behind on a busy host must not drop any
+        odom = probe.listen(Odometry, '/uav0/odom', with_depth(LOCKSTEP_QOS, 2000))
+        clock = probe.listen(Clock, '/clock')
         player = processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--rate', '1',
                                   '--topics', '/uav0/odom,/clock', '--wait-for-subscribers', '10'], ros_env)
         started = time.monotonic()

@@ -5,7 +5,8 @@ the recorder costs little and stores exactly what was sent. Each topic's connect
 added when its first message arrives, with the QoS its publishers offer. The log time
 of a message is its header stamp (all fleet messages are stamped; ``/clock`` carries
 its time at the same place, a MarkerArray in its first marker), i.e. simulated time in
-lockstep. In lockstep each topic
+lockstep; there an event (``/diagnostics``, ``/parameter_events``) is logged at the sim
+time the bag has reached when it arrives. In lockstep each topic
 has one writer, whose stamps only grow, so a message stamped no later than the topic's
 last one is a repeat (a resend after a stall, an answer repeated): the fleet's own
 recorder counts it in ``repeats`` instead of recording it twice (``/diagnostics``, with
@@ -113,6 +114,7 @@ class BagRecorder:
         # any graph keeps everything, as `ros2 bag record` does
         self.deduplicate = scenario is not None and mode == 'lockstep'
         self.newest_stamp: dict[str, int] = {}  # per topic
+        self.sim_now = 0  # lockstep: the newest stamp recorded, the sim time the bag has reached
         # newest stamp of each recorded per-tick vehicle topic (lockstep.PER_TICK_TOPICS)
         self.last_stamp = {t: -1 for t in self.types if t.rsplit('/', 1)[-1] in PER_TICK_TOPICS and t.count('/') == 2}
         self.lock = threading.Lock()
@@ -150,11 +152,17 @@ class BagRecorder:
                                                         offered_qos_profiles=offered)
                 self.connections[topic] = connection
             stamp = self._stamp(topic, raw)
-            if self.deduplicate and topic not in UNDEDUPLICATED_TOPICS:
+            if self.deduplicate and topic in UNDEDUPLICATED_TOPICS:
+                # an event is logged when it arrives, on the sim clock (as rosbag2 on
+                # sim time): a node's first parameter event is stamped before its clock
+                # is on sim time, with the wall clock
+                stamp = self.sim_now
+            elif self.deduplicate:
                 if stamp <= self.newest_stamp.get(topic, -1):
                     self.repeats[topic] = self.repeats.get(topic, 0) + 1
                     return
                 self.newest_stamp[topic] = stamp
+                self.sim_now = max(self.sim_now, stamp)
             self.writer.write(connection, stamp, raw)
             self.counts[topic] = self.counts.get(topic, 0) + 1
             if topic in self.last_stamp:

@@ -106,6 +106,9 @@ def message_class(msgtype: str):
     return getattr(importlib.import_module(f'{package}.msg'), name)
 
 
+PLAY_DEPTH = 2000  # samples each play publisher keeps for its reliable readers (4 s of odometry)
+
+
 def _qos_from_offered(connection):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     offered = connection.ext.offered_qos_profiles
@@ -113,7 +116,8 @@ def _qos_from_offered(connection):
     if offered:
         reliability = ReliabilityPolicy(offered[0].reliability.value)
         durability = DurabilityPolicy(offered[0].durability.value)
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=reliability, durability=durability)
+    # deep: a reliable reader that falls behind (a busy host) still gets every sample
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=PLAY_DEPTH, reliability=reliability, durability=durability)
 
 
 PLAY_SETTLE_S = 0.5
