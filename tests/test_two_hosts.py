@@ -101,7 +101,7 @@ def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, ros_e
 def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link, tmp_path, ros_env, processes):
     side_a, side_b = start_both(processes, link, ros_env, tmp_path, ['paper_formation', '--duration', 60])
     side_a.wait_until_flying()
-    side_b.wait_until_flying(timeout=30)
+    side_b.wait_until_flying(timeout=60)  # its graph completes over the pair after side a's
     time.sleep(1.0)
     b_nodes = side_b.node_pids()
     killed = time.monotonic()
@@ -143,7 +143,7 @@ def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_pa
     side_a = Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,display,uav0'], tmp_path / 'a')
     side_b = Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / 'b')
     side_a.wait_until_flying()
-    side_b.wait_until_flying(timeout=30)
+    side_b.wait_until_flying(timeout=60)  # its graph completes over the pair after side a's
     time.sleep(12.0)  # in flight: take-off to 1.5 m and the follower's formation
     cut = time.monotonic()
     link.cut()

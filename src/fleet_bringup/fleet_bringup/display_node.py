@@ -23,7 +23,7 @@ from fleet_common.process_setup import prepare_process
 
 prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
 
-import numpy
+import numpy as np
 import yaml
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, PoseStamped
@@ -100,7 +100,7 @@ def build_markers(slots: list[MarkerSlot], numbers, stamp_ns: int, leader: str,
         at += 7
         if slot.shape == 'text':
             marker.text = slot.vehicle
-        points = numpy.asarray(numbers[at:at + 3 * slot.points], dtype=float).reshape(-1, 3)
+        points = np.asarray(numbers[at:at + 3 * slot.points], dtype=float).reshape(-1, 3)
         marker.points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in points]
         at += 3 * slot.points
         markers.append(marker)
@@ -110,7 +110,7 @@ def build_markers(slots: list[MarkerSlot], numbers, stamp_ns: int, leader: str,
 def markers_layout(slots: list[MarkerSlot], leader: str) -> WireLayout:
     """The serialized MarkerArray of ``slots``, with every stamp and number rewritable."""
     count = sum(7 + 3 * slot.points for slot in slots)
-    template = build_markers(slots, numpy.zeros(count), 0, leader)
+    template = build_markers(slots, np.zeros(count), 0, leader)
     fields, stamps = [], []
     for i, slot in enumerate(slots):
         stamps.append(f'markers[{i}].header.stamp')
