@@ -95,9 +95,9 @@ def test_a_non_finite_pose_is_not_drawn():
 
 
 def test_the_realtime_frame_takes_the_newest_of_each_and_the_pose_for_a_missing_reference():
-    scene = Scene(VEHICLES, 'uav0', MISSION, None, DisplayParams(), 20 * MS)
+    scene = Scene(VEHICLES, 'uav0', MISSION, None, DisplayParams(), 20 * MS, lockstep=False)
     for i, vehicle in enumerate(VEHICLES[:2]):
-        scene.on_odometry(vehicle, 7 * MS, [i, 0, 1, 0, 0, 0, 1])
+        assert scene.on_odometry(vehicle, 0, [i, 0, 1, 0, 0, 0, 1]) == []  # no frames at ticks
     assert scene.latest_frame(10 * MS) is None  # uav2 has sent nothing
     scene.on_odometry('uav2', 9 * MS, [5, 0, 2, 0, 0, 0, 1])
     scene.on_reference('uav1', 3 * MS, [1, 1, 1])

@@ -150,7 +150,7 @@ class DisplayNode(Node):
         self.params.check_against(planner_period)
         self.followers = len(self.vehicles) - 1
         self.scene = Scene(self.vehicles, self.leader, mission, radius or None, self.params,
-                           clock.planner_period_ticks * clock.sample_time_ns)
+                           clock.planner_period_ticks * clock.sample_time_ns, lockstep=self.mode == 'lockstep')
         self.markers_wire = markers_layout(self.scene.slots, self.leader)
         self.gate = StartGate(self, wait_for_start)
         lockstep = self.mode == 'lockstep'

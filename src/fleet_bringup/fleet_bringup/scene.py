@@ -153,15 +153,15 @@ class Scene:
 
     Lockstep (:meth:`on_odometry` / :meth:`on_reference` return the frames that became
     complete): a frame waits for every vehicle's odometry and reference of its tick.
-    Realtime (:meth:`latest_frame`): the newest of each, whenever asked.
+    Realtime (``lockstep=False``; :meth:`latest_frame`): the newest of each, whenever asked.
     """
 
     def __init__(self, vehicles: Sequence[str], leader: str, mission: LeaderMission, radius: float | None,
-                 params: DisplayParams, planner_period_ns: int) -> None:
+                 params: DisplayParams, planner_period_ns: int, lockstep: bool = True) -> None:
         if leader not in vehicles:
             raise ConfigError(f'leader: {leader!r} is not in vehicles {list(vehicles)}')
         self.vehicles, self.leader, self.mission, self.radius = list(vehicles), leader, mission, radius
-        self.params, self.planner_period_ns = params, planner_period_ns
+        self.params, self.planner_period_ns, self.lockstep = params, planner_period_ns, lockstep
         self.slots = marker_slots(self.vehicles, radius is not None, params.trail_points)
         self.trails = {v: deque(maxlen=params.trail_points) for v in self.vehicles}
         self.latest_poses: dict[str, VehiclePose] = {}
@@ -174,7 +174,7 @@ class Scene:
             self.radius = radius
 
     def _due(self, stamp_ns: int) -> bool:
-        return stamp_ns > self.shown_ns and is_display_tick(stamp_ns, self.params.period_ns, self.planner_period_ns)
+        return self.lockstep and stamp_ns > self.shown_ns and is_display_tick(stamp_ns, self.params.period_ns, self.planner_period_ns)
 
     def on_odometry(self, vehicle: str, stamp_ns: int, numbers: Sequence[float]) -> list[SceneFrame]:
         """``numbers``: position and orientation, the first 7 of an odometry's numbers."""
