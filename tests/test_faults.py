@@ -44,8 +44,9 @@ def test_a_signal_at_each_stage_ends_the_run_cleanly(stage, sig, tmp_path, ros_e
     finalized_bag_messages(out / 'bag')  # the bag is whole: MCAP summary and metadata agree
     result = json.loads((out / 'metrics.json').read_text())
     assert result['run']['failure'] == f'interrupted by SIG{sig} during {stage}', result['run']['failure']
-    if stage == 'start-up':  # nothing flew: no record to report on
+    if stage == 'start-up':  # nothing flew: no record to report on; the line says what it waited for
         assert not (out / 'figures').exists()
+        assert 'fleet: start-up interrupted while waiting for the graph: ' in output, output
     else:  # one signal: the whole report
         assert (out / 'trajectory.npz').exists() and len(list((out / 'figures').rglob('*.png'))) >= 4
 

@@ -340,13 +340,14 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
 def test_fleet_readers_best_effort_writers_and_record_readers_reliable(tmp_path, ros_env, processes):
     """The QoS the fleet's endpoints show on a live graph (README, Topics): every writer
     reliable; the pair's, the planner's and the monitor's odometry readers best effort;
-    the monitor's controller_state reader reliable (the record must not lose a tick)."""
+    the monitor's controller_state reader reliable (the record must not lose a tick), and
+    the display's odometry reader (its frames wait for every vehicle's tick)."""
     out = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
                                '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
     probe = RosProbe(ros_env)
     expected_readers = {'/uav1/odom': {('controller', 'BEST_EFFORT'), ('fleet_monitor', 'BEST_EFFORT')},
-                        '/uav1/odom_throttle': {('planner', 'BEST_EFFORT')},
+                        '/uav1/odom_throttle': {('planner', 'BEST_EFFORT'), ('display', 'RELIABLE')},
                         '/uav1/cmd_wrench': {('dynamics', 'BEST_EFFORT')},
                         '/uav1/controller_state': {('fleet_monitor', 'RELIABLE')}}
 

@@ -16,6 +16,13 @@ from .scenario import Scenario
 PEER_MONITOR_WAIT = 10.0  # s: --only, waiting to see the other orchestrator's monitor
 
 
+def interrupted_waiting(interrupted: list[int], what: str) -> Interrupted:
+    """The start-up's interruption, said with what it was waiting for (a start-up that
+    hangs, stopped with Ctrl-C, tells why)."""
+    print(f'fleet: start-up interrupted while waiting for {what}', file=sys.stderr, flush=True)
+    return Interrupted(interrupted[0])
+
+
 def publish_start(monitor, extra: dict[str, int]) -> None:
     """Latched /fleet/start; it carries the subscriber count of each fleet topic as this
     orchestrator sees it, the least each node's start gate waits to be matched to."""
@@ -42,9 +49,10 @@ def wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscr
     from fleet_common.ros_common import unmatched_endpoints
     started = time.monotonic()
     deadline = started + scenario.timeouts.startup
+    missing: list[str] = ['the first look at the graph']
     while True:
         if interrupted:
-            raise Interrupted(interrupted[0])
+            raise interrupted_waiting(interrupted, f'the graph: {missing}')
         check_alive(nodes)
         complete, missing = monitor.graph_complete(extra_subscribers)
         if complete:
@@ -93,7 +101,7 @@ def wait_for_peer_observers(monitor, interrupted) -> None:
     deadline = time.monotonic() + PEER_MONITOR_WAIT
     while True:
         if interrupted:
-            raise Interrupted(interrupted[0])
+            raise interrupted_waiting(interrupted, "the other orchestrators' observers")
         monitors = sum(name == monitor.get_name() for name, _ in monitor.get_node_names_and_namespaces())
         announced = sum(entry.startswith(OBSERVERS_MATCHED) for entry in list(monitor.ready))
         if announced >= monitors:
@@ -111,7 +119,7 @@ def wait_for_ready(monitor, nodes, scenario: Scenario, mode: str, interrupted) -
     deadline = time.monotonic() + scenario.timeouts.startup
     while not expected <= monitor.ready:
         if interrupted:
-            raise Interrupted(interrupted[0])
+            raise interrupted_waiting(interrupted, f'nodes ready: {sorted(expected - monitor.ready)}')
         check_alive(nodes)
         if time.monotonic() > deadline:
             raise RunFailed(f'nodes not ready after {scenario.timeouts.startup} s (endpoints unmatched): '
