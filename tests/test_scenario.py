@@ -71,6 +71,9 @@ def mutate(path, value):
     (('vehicles', 0, 'initial_position'), [0, 0], 'vehicles[0].initial_position: expected 3 numbers, got [0, 0]'),
     (('vehicles', 2, 'perturbation'), {'x': {'offset': 'a'}},
      "vehicles[2].perturbation.x.offset: expected a number, got 'a'"),
+    (('display', 'rate'), -1, 'display.rate: must be >= 0, got -1.0'),
+    (('display', 'rate'), 100, 'display.rate: at most 1 / planner_period = 50 Hz'),
+    (('display', 'trails'), 1, "display: unknown key(s) ['trails']"),
 ])
 def test_bad_values_are_refused_naming_key_value_and_allowed_range(path, value, message):
     with pytest.raises(ConfigError) as error:
@@ -96,3 +99,12 @@ def test_spec_is_not_mutated_by_parsing():
     before = copy.deepcopy(spec)
     parse_scenario(spec)
     assert spec == before
+
+
+def test_the_display_node_is_a_node_of_the_fleet_unless_its_rate_is_zero():
+    from fleet_bringup.node_params import node_parameters
+    nodes = node_parameters(parse_scenario(base()), 'lockstep')
+    display = nodes['/display']
+    assert display['display.rate'] == 20.0 and display['formation.radius'] == 1.5 and display['use_sim_time']
+    assert display['vehicles'] == nodes['/planner']['vehicles'] and display['mission'] == nodes['/planner']['mission']
+    assert '/display' not in node_parameters(parse_scenario(mutate(('display', 'rate'), 0)), 'lockstep')

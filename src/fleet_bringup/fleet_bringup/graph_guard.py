@@ -3,10 +3,10 @@
 Every topic a fleet node reads has an expected set of publishers, the fleet's own nodes:
 a vehicle's odometry its dynamics node, its command its controller, its reference and
 ``/clock`` the planner, ``/fleet/start`` and ``/fleet/ack`` the orchestrators' monitors,
-``/fleet/ready`` any of them (the display node too). Another node publishing there (a stranger on the same
-domain, or a user's node by mistake) is found from the graph (the publishers' node
-names, as discovery reports them), unless ``fleet run --allow-publisher NODE`` admits
-it. What this cannot see: a process that takes a fleet node's own name and namespace.
+``/fleet/ready`` any of them (the display node too). Another node publishing there (a
+stranger on the same domain, or a user's node by mistake) is found from the graph (the
+publishers' node names, as discovery reports them), unless ``fleet run
+--allow-publisher NODE`` admits it. What this cannot see: a process that takes a fleet node's own name and namespace.
 """
 from __future__ import annotations
 
