@@ -15,7 +15,7 @@ import yaml
 
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
-from fleet_bringup.two_hosts import SPLIT, TwoHosts, split_fleet_run
+from fleet_bringup.two_hosts import NO_DISPLAY, SPLIT, TwoHosts, split_fleet_run
 from helpers import BIN, OutputReader, assert_equals_offline, metrics, pid_alive, wait_until
 
 SIDE_A, SIDE_B = SPLIT
@@ -42,7 +42,7 @@ class Side(OutputReader):
 
 
 def start_both(processes, link, env, tmp_path, args) -> tuple[Side, Side]:
-    common = ['run', *map(str, args), '--quiet', '--domain-id', env['ROS_DOMAIN_ID']]
+    common = ['run', *map(str, args), '--quiet', '--domain-id', env['ROS_DOMAIN_ID'], *NO_DISPLAY]
     return (Side(processes, link.a, link.b, env, [*common, '--only', SIDE_A], tmp_path / 'a'),
             Side(processes, link.b, link.a, env, [*common, '--only', SIDE_B], tmp_path / 'b'))
 
@@ -139,8 +139,8 @@ def leader_and_follower(tmp_path) -> str:
 def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_path, ros_env, processes):
     scenario_path = leader_and_follower(tmp_path)
     common = ['run', scenario_path, '--mode', 'realtime', '--duration', '60', '--quiet',
-              '--domain-id', ros_env['ROS_DOMAIN_ID']]
-    side_a = Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,display,uav0'], tmp_path / 'a')
+              '--domain-id', ros_env['ROS_DOMAIN_ID'], *NO_DISPLAY]
+    side_a = Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,uav0'], tmp_path / 'a')
     side_b = Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / 'b')
     side_a.wait_until_flying()
     side_b.wait_until_flying(timeout=60)  # its graph completes over the pair after side a's

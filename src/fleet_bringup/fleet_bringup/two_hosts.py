@@ -146,7 +146,10 @@ class TwoHosts:
             _run(['ip', '-n', host.namespace, 'link', 'set', host.device, 'down'])
 
 
-SPLIT = ('planner,display,uav0,uav1', 'uav2,uav3')  # the paper formation's two `--only` sets
+SPLIT = ('planner,uav0,uav1', 'uav2,uav3')  # the paper formation's two `--only` sets
+# split runs fly without the display node (docs/multi-host.md: with it, discovery over the
+# pair and the first side's monitor fell behind more often on this 2-core VM)
+NO_DISPLAY = ('--display-rate', '0')
 
 
 def split_fleet_run(duration: float, out: Path, domain: int, link: TwoHosts | None = None,
@@ -163,7 +166,7 @@ def split_fleet_run(duration: float, out: Path, domain: int, link: TwoHosts | No
     try:
         for side, only in zip('ab', SPLIT):
             args = [fleet, 'run', 'paper_formation', '--duration', str(duration), '--out', str(out / side), '--quiet',
-                    '--domain-id', str(domain), '--only', only]
+                    '--domain-id', str(domain), '--only', only, *NO_DISPLAY]
             env = base
             if link is not None:
                 host, peer = (link.a, link.b) if side == 'a' else (link.b, link.a)
