@@ -47,6 +47,29 @@ def start_both(processes, link, env, tmp_path, args) -> tuple[Side, Side]:
             Side(processes, link.b, link.a, env, [*common, '--only', SIDE_B], tmp_path / 'b'))
 
 
+def flying_sides(start) -> tuple[Side, Side]:
+    """``start(attempt)`` returns the two sides; returns them once both fly, starting them
+    once more if a side's start-up ended with the graph incomplete (discovery over the pair
+    can miss the other side through the 60 s start-up on the loaded 2-core VM, as
+    ``split_run_retrying_an_incomplete_start`` says). Any other failure, or a second
+    incomplete start, fails the test."""
+    for attempt in range(2):
+        sides = start(attempt)
+        try:
+            sides[0].wait_until_flying()
+            sides[1].wait_until_flying(timeout=60)  # its graph completes over the pair after side a's
+            return sides
+        except AssertionError:
+            if attempt or not any('graph incomplete' in side.output for side in sides):
+                raise
+            print('two-host start-up incomplete, run again:\n' + '\n'.join(side.output[-600:] for side in sides))
+            for side in sides:
+                if side.process.poll() is None:
+                    side.process.send_signal(signal.SIGINT)
+                side.finish(timeout=120)
+    raise AssertionError('unreachable')
+
+
 def link_counters(host) -> dict[str, int]:
     result = subprocess.run(['ip', '-n', host.namespace, '-s', '-j', 'link', 'show', 'dev', host.device],
                             capture_output=True, text=True, check=True)
@@ -99,9 +122,8 @@ def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, ros_e
 
 
 def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link, tmp_path, ros_env, processes):
-    side_a, side_b = start_both(processes, link, ros_env, tmp_path, ['paper_formation', '--duration', 60])
-    side_a.wait_until_flying()
-    side_b.wait_until_flying(timeout=60)  # its graph completes over the pair after side a's
+    side_a, side_b = flying_sides(lambda attempt: start_both(processes, link, ros_env, tmp_path / f'try{attempt}',
+                                                             ['paper_formation', '--duration', 60]))
     time.sleep(1.0)
     b_nodes = side_b.node_pids()
     killed = time.monotonic()
@@ -140,10 +162,9 @@ def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_pa
     scenario_path = leader_and_follower(tmp_path)
     common = ['run', scenario_path, '--mode', 'realtime', '--duration', '60', '--quiet',
               '--domain-id', ros_env['ROS_DOMAIN_ID'], *NO_DISPLAY]
-    side_a = Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,uav0'], tmp_path / 'a')
-    side_b = Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / 'b')
-    side_a.wait_until_flying()
-    side_b.wait_until_flying(timeout=60)  # its graph completes over the pair after side a's
+    side_a, side_b = flying_sides(lambda attempt: (
+        Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,uav0'], tmp_path / f'try{attempt}' / 'a'),
+        Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / f'try{attempt}' / 'b')))
     time.sleep(12.0)  # in flight: take-off to 1.5 m and the follower's formation
     cut = time.monotonic()
     link.cut()
