@@ -47,7 +47,7 @@ from fleet_common.ros_common import (
 )
 from fleet_common.ros_parameters import declare
 from fleet_common.timing import DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
-from fleet_common.wire import WireLayout, odometry_reader, pose_layout, pose_reader
+from fleet_common.wire import POSE_FIELDS, WireLayout, odometry_reader, pose_layout, pose_reader
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import formation_radius
 
@@ -67,7 +67,6 @@ SHAPES = {'body': (Marker.CYLINDER, (BODY_DIAMETER, BODY_DIAMETER, 0.06)),
           'arrow': (Marker.ARROW, (HEADING_LENGTH, 0.05, 0.05)), 'text': (Marker.TEXT_VIEW_FACING, (0.0, 0.0, 0.2)),
           'line': (Marker.LINE_STRIP, (0.03, 0.0, 0.0)), 'sphere': (Marker.SPHERE, (0.15, 0.15, 0.15)),
           'cube': (Marker.CUBE, (0.2, 0.2, 0.2))}
-POSE_FIELDS = tuple(f'pose.position.{a}' for a in 'xyz') + tuple(f'pose.orientation.{a}' for a in 'xyzw')
 
 
 def slot_color(slot: MarkerSlot, leader: str) -> ColorRGBA:
