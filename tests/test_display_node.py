@@ -1,5 +1,6 @@
-"""The display node: its pre-serialized MarkerArray, and the markers and poses a recorded
-lockstep run holds (frames, ids, and each body where that vehicle's odometry says)."""
+"""The display node: its pre-serialized MarkerArray and /tf, and the markers, poses and
+transforms a recorded lockstep run holds (frames, ids, and each body where that vehicle's
+odometry says)."""
 import math
 
 import numpy as np
@@ -10,7 +11,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 from fleet_bringup.bag_recorder import TYPESTORE
 from fleet_bringup.display_node import build_markers, markers_layout
 from fleet_bringup.scene import DisplayParams, Scene, slot_numbers
+from fleet_common.messages import transforms_message
+from fleet_common.wire import transforms_layout
 from formation_planner.mission import LeaderMission
+from tf2_msgs.msg import TFMessage
 
 VEHICLES = ['uav0', 'uav1', 'uav2', 'uav3']
 PERIOD_NS = 50_000_000  # the paper formation's display: 20 Hz
@@ -35,6 +39,14 @@ def test_the_pre_serialized_array_reads_back_as_the_one_built_in_python():
     assert first.markers[0].action == Marker.DELETEALL and first.markers[1:] == built.markers
 
 
+def test_the_pre_serialized_transforms_read_back_as_the_ones_built_in_python():
+    frames = [f'{v}/base_link' for v in VEHICLES]
+    poses = [(1.0 + i, -2.0, 3.5, 0.0, 0.0, math.sin(0.2 * i), math.cos(0.2 * i)) for i in range(4)]
+    data = transforms_layout(frames).encode(1_234_567_890, np.ravel(poses))
+    assert deserialize_message(data, TFMessage) == transforms_message(frames, poses, 1_234_567_890)
+    assert TYPESTORE.deserialize_cdr(data, 'tf2_msgs/msg/TFMessage').transforms[3].transform.translation.x == 4.0
+
+
 def bag_messages(bag, topics):
     found = {}
     with Reader(bag) as reader:
@@ -49,7 +61,7 @@ def stamp_ns(header):
 
 
 def test_recorded_markers_show_each_vehicle_where_its_odometry_says(recorded):
-    topics = {'/fleet/markers', *(f'/{v}/{t}' for v in VEHICLES for t in ('odom_throttle', 'reference_pose', 'pose'))}
+    topics = {'/fleet/markers', '/tf', *(f'/{v}/{t}' for v in VEHICLES for t in ('odom_throttle', 'reference_pose', 'pose'))}
     found = bag_messages(recorded / 'bag', topics)
     odometry = {v: {stamp_ns(m.header): m.pose.pose for m in found[f'/{v}/odom_throttle']} for v in VEHICLES}
     references = {v: {stamp_ns(m.header): m.pose.position for m in found[f'/{v}/reference_pose']} for v in VEHICLES}
@@ -96,3 +108,15 @@ def test_recorded_markers_show_each_vehicle_where_its_odometry_says(recorded):
         assert [stamp_ns(p.header) for p in poses] == frame_stamps
         assert all(p.header.frame_id == 'world' for p in poses)
         assert all(p.pose == odometry[vehicle][stamp_ns(p.header)] for p in poses)
+    # /tf: world -> every vehicle's base_link at the same pose, one message per frame
+    transforms = found['/tf']
+    assert [stamp_ns(t.transforms[0].header) for t in transforms] == frame_stamps
+    for message in transforms:
+        assert [(t.header.frame_id, t.child_frame_id) for t in message.transforms] == [
+            ('world', f'{v}/base_link') for v in VEHICLES]
+        for vehicle, transform in zip(VEHICLES, message.transforms):
+            pose, moved = odometry[vehicle][stamp_ns(transform.header)], transform.transform
+            assert (moved.translation.x, moved.translation.y, moved.translation.z) == (
+                pose.position.x, pose.position.y, pose.position.z)
+            assert (moved.rotation.x, moved.rotation.y, moved.rotation.z, moved.rotation.w) == (
+                pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w)

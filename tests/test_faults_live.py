@@ -17,6 +17,7 @@ from sensor_msgs.msg import JointState
 from fleet_common.messages import odometry_message, pose_message, pose_reference, stamp_ns_of, wrench_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, REALTIME_QOS
 from fleet_common.state_odometry import odometry_from_state, state_from_odometry
+from fleet_msgs.msg import ControllerState
 from fsmc_controller.config import ControllerConfig
 from fsmc_controller.fsmc import FsmcController
 from fsmc_dynamics.mixer import rotor_speeds_from_wrench
@@ -75,7 +76,7 @@ def answer_at(commands: list, stamp: int) -> tuple[float, ...]:
 
 def safe_mode_at(states: list, stamp: int) -> float:
     msg = next(s for s in states if stamp_ns_of(s.header.stamp) == stamp)
-    return msg.position[list(msg.name).index('safe_mode')]
+    return msg.safe_mode
 
 
 def offline_answers(steps: list[tuple[np.ndarray, list[float]]], sample_time: float = 0.001) -> list[np.ndarray]:
@@ -89,7 +90,7 @@ def offline_answers(steps: list[tuple[np.ndarray, list[float]]], sample_time: fl
 def live_controller(ros_env, processes, probe):
     """A live lockstep controller in /uav5 (a planner tick every tick) and the probe's ends."""
     commands = probe.listen(WrenchStamped, '/uav5/cmd_wrench')
-    states = probe.listen(JointState, '/uav5/controller_state')
+    states = probe.listen(ControllerState, '/uav5/controller_state')
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     node = processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav5',
                             '-p', 'planner_period:=0.001'], ros_env)
@@ -207,7 +208,7 @@ def test_controller_stamps_floods_and_bad_references(ros_env, processes, probe):
 
 def test_controller_realtime_refuses_stale_future_out_of_order_and_floods(ros_env, processes, probe):
     commands = probe.listen(WrenchStamped, '/uav5/cmd_wrench', REALTIME_QOS)
-    states = probe.listen(JointState, '/uav5/controller_state', REALTIME_QOS)
+    states = probe.listen(ControllerState, '/uav5/controller_state', REALTIME_QOS)
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     node = processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav5', '-p', 'mode:=realtime',
                             '-p', 'sample_time:=0.002'], ros_env)

@@ -11,6 +11,7 @@ from sensor_msgs.msg import JointState
 from fleet_common.messages import odometry_message, pose_message, stamp_ns_of, wrench_message
 from fleet_common.ros_common import CLOCK_QOS, REALTIME_QOS
 from fleet_common.state_odometry import odometry_from_state
+from fleet_msgs.msg import ControllerState
 from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
 from fsmc_dynamics.model import INPUT_FIELDS, STATE_FIELDS, QuadrotorParams, initial_state
 from helpers import BIN, RosProbe
@@ -108,7 +109,7 @@ def test_dynamics_node_throttles_odometry_in_realtime_too(ros_env, processes, pr
 
 def test_controller_node_alone(ros_env, processes, probe):
     commands = probe.listen(WrenchStamped, '/uav8/cmd_wrench')
-    states = probe.listen(JointState, '/uav8/controller_state')
+    states = probe.listen(ControllerState, '/uav8/controller_state')
     processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav8',
                      '-p', 'planner_period:=0.001', '-p', 'fsmc.alpha:=0.3'], ros_env)
     odom = probe.publisher(Odometry, '/uav8/odom')
@@ -122,8 +123,8 @@ def test_controller_node_alone(ros_env, processes, probe):
     assert probe.spin_until(send, 40), 'no command from the controller node'
     assert commands[0].wrench.force.z == pytest.approx(QuadrotorParams().hover_thrust, rel=1e-6)
     assert probe.spin_until(lambda: states, 10)
-    assert list(states[0].name) == list(CONTROLLER_STATE_MESSAGE_FIELDS)
-    values = dict(zip(states[0].name, states[0].position))
+    assert states[0].header.frame_id == 'uav8/base_link' and states[0].safe_mode == 0.0
+    values = {name: getattr(states[0], name) for name in CONTROLLER_STATE_MESSAGE_FIELDS}
     # the whole tick in one message: the state it measured and the command it sent
     assert [values[f] for f in STATE_FIELDS] == pytest.approx(initial_state((0.0, 0.0, 1.0)).tolist(), abs=1e-12)
     wrench = commands[0].wrench

@@ -159,11 +159,11 @@ def test_recorder_progress_counts_every_recorded_per_tick_topic(tmp_path, rclpy_
     oldest newest-stamp of the per-tick topics it records; none recorded, no bound."""
     from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import serialize_message
-    from sensor_msgs.msg import JointState
 
     from fleet_bringup.bag_recorder import BagRecorder
     from fleet_bringup.scenario import load_scenario
     from fleet_common.messages import stamp_msg
+    from fleet_msgs.msg import ControllerState
 
     scenario = load_scenario('paper_formation', 1.0)
     sparse = BagRecorder(tmp_path / 'sparse', context=rclpy_context, topics=['/uav0/odom_throttle', '/clock'],
@@ -181,7 +181,7 @@ def test_recorder_progress_counts_every_recorded_per_tick_topic(tmp_path, rclpy_
         for vehicle in scenario.vehicles:
             for stamp in (2_000_000, 4_000_000):
                 send(f'/{vehicle.name}/odom', Odometry, stamp)
-                send(f'/{vehicle.name}/controller_state', JointState, stamp)
+                send(f'/{vehicle.name}/controller_state', ControllerState, stamp)
                 if vehicle.name != 'uav2' or stamp == 2_000_000:  # uav2's second command not in yet
                     send(f'/{vehicle.name}/cmd_wrench', WrenchStamped, stamp)
         assert full.progress_ns() == 2_000_000

@@ -6,10 +6,10 @@ import pytest
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.serialization import deserialize_message, serialize_message
-from sensor_msgs.msg import JointState
 
 from fleet_common.messages import (
-    named_values_message,
+    CONTROLLER_STATE_VALUES,
+    controller_state_message,
     odometry_message,
     pose_message,
     pose_numbers,
@@ -18,8 +18,8 @@ from fleet_common.messages import (
 )
 from fleet_common.state_odometry import odometry_from_state, odometry_values
 from fleet_common.wire import (
-    named_values_layout,
-    named_values_reader,
+    controller_state_layout,
+    controller_state_reader,
     odometry_layout,
     odometry_reader,
     pose_layout,
@@ -27,7 +27,8 @@ from fleet_common.wire import (
     wrench_layout,
     wrench_reader,
 )
-from fsmc_controller.law import CONTROLLER_STATE_FIELDS
+from fleet_msgs.msg import ControllerState
+from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
 
 STAMP = 1_797_126_210_999_022_762  # a wall-clock stamp: sec and nanosec both large
 
@@ -50,16 +51,24 @@ def test_each_call_starts_from_the_template():
     assert deserialize_message(first, WrenchStamped) == wrench_message([10.0, 1.0, 2.0, 3.0], 7, 'uav1/base_link')
 
 
+def test_controller_state_message_fields_are_the_laws_columns():
+    """The message definition (src/fleet_msgs) and the controller's column names agree."""
+    assert CONTROLLER_STATE_VALUES == CONTROLLER_STATE_MESSAGE_FIELDS
+    assert all(kind == 'double' for name, kind in ControllerState.get_fields_and_field_types().items()
+               if name != 'header')
+
+
 def test_controller_state_with_nan_and_flags():
-    names = list(CONTROLLER_STATE_FIELDS)
-    values = np.linspace(-3.0, 3.0, len(names))
+    values = np.linspace(-3.0, 3.0, len(CONTROLLER_STATE_VALUES))
     values[2] = math.nan
-    data = named_values_layout(names, 'uav0/base_link').encode(STAMP, values)
-    msg = deserialize_message(data, JointState)
-    expected = named_values_message(names, values, STAMP, 'uav0/base_link')
-    assert msg.name == expected.name and msg.header == expected.header
-    assert np.array_equal(np.array(msg.position), values, equal_nan=True)
-    assert len(msg.velocity) == 0 and len(msg.effort) == 0
+    data = controller_state_layout('uav0/base_link').encode(STAMP, values)
+    msg = deserialize_message(data, ControllerState)
+    expected = controller_state_message(values, STAMP, 'uav0/base_link')
+    assert msg.header == expected.header and msg.header.frame_id == 'uav0/base_link'
+    assert (msg.e_x, msg.e_y, msg.u4) == (values[0], values[1], values[-1]) and math.isnan(msg.e_z)
+    assert np.array_equal([getattr(msg, name) for name in CONTROLLER_STATE_VALUES], values, equal_nan=True)
+    with pytest.raises(ValueError, match='ControllerState: expected 41 values, got 3'):
+        controller_state_message([1.0, 2.0, 3.0], STAMP, 'uav0/base_link')
 
 
 def test_wrong_number_of_values_is_refused_by_name():
@@ -70,13 +79,12 @@ def test_wrong_number_of_values_is_refused_by_name():
 def test_bytes_are_exact_cdr_that_rosbags_reads_from_a_bag():
     """rclpy's serialize_message pads a JointState with empty sequences by 8 bytes past its
     CDR end; rosbags (fleet report BAG) refuses that, so the templates must be exact."""
-    from rosbags.typesys import Stores, get_typestore
-    store = get_typestore(Stores.ROS2_JAZZY)
-    names = list(CONTROLLER_STATE_FIELDS)
-    values = np.arange(len(names), dtype=float)
-    state = store.deserialize_cdr(named_values_layout(names, 'uav0/base_link').encode(STAMP, values),
-                                  'sensor_msgs/msg/JointState')
-    assert list(state.name) == names and np.array_equal(state.position, values)
+    from fleet_common.message_types import fleet_typestore
+    store = fleet_typestore()
+    values = np.arange(len(CONTROLLER_STATE_VALUES), dtype=float)
+    state = store.deserialize_cdr(controller_state_layout('uav0/base_link').encode(STAMP, values),
+                                  'fleet_msgs/msg/ControllerState')
+    assert [getattr(state, name) for name in CONTROLLER_STATE_VALUES] == values.tolist()
     assert state.header.stamp.sec * 10 ** 9 + state.header.stamp.nanosec == STAMP
     odom = store.deserialize_cdr(odometry_layout('uav2/base_link').encode(STAMP, np.arange(13.0)),
                                  'nav_msgs/msg/Odometry')
@@ -96,10 +104,8 @@ def test_the_fleets_own_bytes_are_read_at_their_offsets():
     assert negative.stamp_ns == -3_500_000_000
     command = wrench_reader('uav1/base_link').read(wrench_layout('uav1/base_link').encode(42, [9.0, 0.1, -0.2, 0.3]))
     assert (command.stamp_ns, command.values.tolist(), command.message) == (42, [9.0, 0.1, -0.2, 0.3], None)
-    names = list(CONTROLLER_STATE_FIELDS)
-    values = np.linspace(-1.0, 1.0, len(names))
-    row = named_values_reader(names, 'uav0/base_link').read(named_values_layout(names, 'uav0/base_link')
-                                                           .encode(STAMP, values))
+    values = np.linspace(-1.0, 1.0, len(CONTROLLER_STATE_VALUES))
+    row = controller_state_reader('uav0/base_link').read(controller_state_layout('uav0/base_link').encode(STAMP, values))
     assert row.message is None and np.array_equal(row.values, values)
 
 

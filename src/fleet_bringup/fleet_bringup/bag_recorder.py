@@ -26,10 +26,10 @@ from rclpy.qos import QoSProfile
 from rclpy.qos import qos_profile_parameter_events as PARAMETER_EVENTS_QOS
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
-from rosbags.typesys import Stores, get_typestore
 
 from fleet_common.executor import BatchedSubscriptions
 from fleet_common.lockstep import PER_TICK_TOPICS
+from fleet_common.message_types import fleet_typestore, message_class
 from fleet_common.ros_common import (
     CLOCK_QOS,
     DIAGNOSTICS_QOS,
@@ -46,16 +46,19 @@ from .process_plan import RECORD_COMPRESSIONS
 VEHICLE_TOPICS = {'odom': 'nav_msgs/msg/Odometry', 'odom_throttle': 'nav_msgs/msg/Odometry',
                   'cmd_wrench': 'geometry_msgs/msg/WrenchStamped',
                   'reference_pose': 'geometry_msgs/msg/PoseStamped', 'rotor_speeds': 'sensor_msgs/msg/JointState',
-                  'controller_state': 'sensor_msgs/msg/JointState'}
+                  'controller_state': 'fleet_msgs/msg/ControllerState'}
 GLOBAL_TOPICS = {'/clock': 'rosgraph_msgs/msg/Clock', '/diagnostics': 'diagnostic_msgs/msg/DiagnosticArray',
                  '/parameter_events': 'rcl_interfaces/msg/ParameterEvent'}
 INFINITE = QosTime(2147483647, 4294967295)
-TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+TYPESTORE = fleet_typestore()
 
 
-DISPLAY_TOPICS = {'/fleet/markers': 'visualization_msgs/msg/MarkerArray'}  # and each vehicle's pose
+DISPLAY_TOPICS = {'/fleet/markers': 'visualization_msgs/msg/MarkerArray',
+                  '/tf': 'tf2_msgs/msg/TFMessage'}  # and each vehicle's pose
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
-MARKER_ARRAY_STAMP_OFFSET = 8  # CDR: encapsulation, sequence length, then the first marker's stamp
+# arrays of stamped messages, logged at their first element's stamp
+ARRAY_TYPES = set(DISPLAY_TOPICS.values())
+ARRAY_STAMP_OFFSET = 8  # CDR: encapsulation, sequence length, then the first element's stamp
 
 
 def fleet_topics(vehicles: Iterable[str], display: bool = False) -> dict[str, str]:
@@ -124,22 +127,15 @@ class BagRecorder:
         for topic, msgtype in self.types.items():
             qos = (CLOCK_QOS if topic == '/clock' else DIAGNOSTICS_QOS if topic == '/diagnostics'
                    else PARAMETER_EVENTS_QOS if topic == '/parameter_events' else data_qos)
-            message_class = self._message_class(msgtype)
-            batch.add(handlerless_subscription(self.node, message_class, topic, lambda raw, t=topic: self.on_message(t, raw),
+            batch.add(handlerless_subscription(self.node, message_class(msgtype), topic, lambda raw, t=topic: self.on_message(t, raw),
                                         qos, raw=True))
 
-    @staticmethod
-    def _message_class(msgtype: str):
-        import importlib
-        package, _, name = msgtype.split('/')
-        return getattr(importlib.import_module(f'{package}.msg'), name)
-
     def _stamp(self, topic: str, raw: bytes) -> int:
-        if self.types[topic] != DISPLAY_TOPICS['/fleet/markers']:
+        if self.types[topic] not in ARRAY_TYPES:
             return raw_stamp_ns(raw)
-        if len(raw) < MARKER_ARRAY_STAMP_OFFSET + 8:  # an empty array has no stamp
+        if len(raw) < ARRAY_STAMP_OFFSET + 8:  # an empty array has no stamp
             return self.newest_stamp.get(topic, 0)
-        return raw_stamp_ns(raw, MARKER_ARRAY_STAMP_OFFSET)
+        return raw_stamp_ns(raw, ARRAY_STAMP_OFFSET)
 
     def on_message(self, topic: str, raw: bytes) -> None:
         with self.lock:

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import importlib
 import json
 import os
 import signal
@@ -14,6 +13,7 @@ from pathlib import Path
 import yaml
 from rosbags.rosbag2 import Reader
 
+from fleet_common.message_types import fleet_typestore, message_class
 from fleet_common.validation import ConfigError
 
 from .process_plan import RECORD_COMPRESSIONS
@@ -101,11 +101,6 @@ def stamp_defects(bag: Path) -> dict[str, dict[str, int]]:
     return {topic: found for topic, found in defects.items() if found['duplicates'] or found['gaps']}
 
 
-def message_class(msgtype: str):
-    package, _, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{package}.msg'), name)
-
-
 PLAY_DEPTH = 2000  # samples each play publisher keeps for its reliable readers (4 s of odometry)
 
 
@@ -169,7 +164,7 @@ def report_from_bag(bag: Path, out: Path, animation: str | None = None, animatio
     ``animation`` (gif or mp4) also OUT/animation.gif|mp4 (``fleet_bringup.animation``)."""
     from fleet_common.parameter_changes import change_from_status
 
-    from .bag_recorder import TYPESTORE
+    TYPESTORE = fleet_typestore()
     from .record_builder import RecordBuilder
     from .report import write_report
     from .scenario import parse_scenario

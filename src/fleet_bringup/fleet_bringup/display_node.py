@@ -2,8 +2,9 @@
 
 Subscribes every vehicle's ``odom_throttle`` (the odometry of planner ticks) and
 ``reference_pose``, and ``/parameter_events`` (the planner's R and d as they change).
-Publishes ``/fleet/markers`` (visualization_msgs/MarkerArray) and ``<vehicle>/pose``
-(geometry_msgs/PoseStamped), frame ``world``, at ``display.rate`` Hz of simulated time:
+Publishes ``/fleet/markers`` (visualization_msgs/MarkerArray), ``<vehicle>/pose``
+(geometry_msgs/PoseStamped), frame ``world``, and ``/tf`` (tf2_msgs/TFMessage: world ->
+``<vehicle>/base_link`` of every vehicle), at ``display.rate`` Hz of simulated time:
 in lockstep at the first planner tick of each display period, once every vehicle's
 odometry and reference of that tick are in (so a bag holds the same frames every run,
 each stamped with its tick); in realtime on a wall-clock timer, with the newest of each.
@@ -38,6 +39,7 @@ from visualization_msgs.msg import Marker, MarkerArray
 from fleet_common.executor import BatchedSubscriptions
 from fleet_common.messages import WORLD_FRAME, stamp_msg
 from fleet_common.ros_common import (
+    TF_QOS,
     StartGate,
     counted_publisher,
     handlerless_subscription,
@@ -47,13 +49,15 @@ from fleet_common.ros_common import (
 )
 from fleet_common.ros_parameters import declare
 from fleet_common.timing import DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
-from fleet_common.wire import POSE_FIELDS, WireLayout, odometry_reader, pose_layout, pose_reader
+from fleet_common.wire import POSE_FIELDS, WireLayout, odometry_reader, pose_layout, pose_reader, transforms_layout
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import formation_radius
+from tf2_msgs.msg import TFMessage
 
 from .scene import DisplayParams, MarkerSlot, Scene, SceneFrame, slot_numbers
 
 MARKERS_TOPIC = '/fleet/markers'
+TF_TOPIC = '/tf'
 READER_DEPTH = 100  # planner ticks a busy display may fall behind before it skips frames
 BATCH_PERIOD = 0.05  # wall s between the reads of its subscriptions
 LEADER_COLOR = ColorRGBA(r=0.85, g=0.2, b=0.15, a=1.0)
@@ -158,6 +162,8 @@ class DisplayNode(Node):
         self.pose_pubs = {v: counted_publisher(self, PoseStamped, f'/{v}/pose', with_depth(qos, 20), lockstep)
                           for v in self.vehicles}
         self.pose_wire = pose_layout()
+        self.tf_pub = counted_publisher(self, TFMessage, TF_TOPIC, TF_QOS, False)
+        self.tf_wire = transforms_layout([f'{v}/base_link' for v in self.vehicles])
         self.cleared = False
         self.odom_readers = {v: odometry_reader(f'{v}/base_link') for v in self.vehicles}
         self.reference_reader = pose_reader()
@@ -213,9 +219,10 @@ class DisplayNode(Node):
                 self.markers_pub.publish(build_markers(self.scene.slots, numbers, frame.stamp_ns, self.leader,
                                                        clear_first=True))
                 self.cleared = True
-            for vehicle, body in frame.bodies.items():
-                self.pose_pubs[vehicle].publish(self.pose_wire.encode(frame.stamp_ns,
-                                                                      (*body.position, *body.orientation)))
+            poses = [(*frame.bodies[v].position, *frame.bodies[v].orientation) for v in self.vehicles]
+            for vehicle, pose in zip(self.vehicles, poses):
+                self.pose_pubs[vehicle].publish(self.pose_wire.encode(frame.stamp_ns, pose))
+            self.tf_pub.publish(self.tf_wire.encode(frame.stamp_ns, np.ravel(poses)))
 
 
 def main(args=None) -> None:

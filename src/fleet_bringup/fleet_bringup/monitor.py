@@ -18,7 +18,6 @@ from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
-from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
 from fleet_common.executor import BatchedSubscriptions
@@ -35,8 +34,8 @@ from fleet_common.ros_common import (
     reader_qos_for,
     with_depth,
 )
-from fleet_common.wire import WireReader, named_values_reader, odometry_reader
-from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
+from fleet_common.wire import WireReader, controller_state_reader, odometry_reader
+from fleet_msgs.msg import ControllerState
 
 from .record_builder import RecordBuilder
 from .scenario import Scenario
@@ -61,7 +60,7 @@ class FleetMonitor(Node):
         'realtime': {'odom': 3, 'odom_throttle': 0, 'cmd_wrench': 1, 'controller_state': 1, 'reference_pose': 2,
                      'rotor_speeds': 0}}
     PUBLISHED = ('/odom', '/odom_throttle', '/cmd_wrench', '/controller_state', '/reference_pose', '/pose',
-                 '/fleet/markers')
+                 '/fleet/markers', '/tf')
     # the display node's subscriptions and publications (scenario ``display``)
     DISPLAY_SUBSCRIBES = ('odom_throttle', 'reference_pose')
     DISPLAY_PUBLISHES = ('pose',)
@@ -88,11 +87,10 @@ class FleetMonitor(Node):
         for vehicle in scenario.vehicles:
             name = vehicle.name
             frame = f'{name}/base_link'
-            self.readers[name] = VehicleReaders(odometry_reader(frame),
-                                                named_values_reader(CONTROLLER_STATE_MESSAGE_FIELDS, frame))
+            self.readers[name] = VehicleReaders(odometry_reader(frame), controller_state_reader(frame))
             batch.add(handlerless_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m),
                                         odometry_qos, raw=True))
-            batch.add(handlerless_subscription(self, JointState, f'/{name}/controller_state',
+            batch.add(handlerless_subscription(self, ControllerState, f'/{name}/controller_state',
                                         lambda m, info, v=name: self.on_state(v, m, info), qos, raw=True))
             batch.add(handlerless_subscription(self, PoseStamped, f'/{name}/reference_pose',
                                         lambda m, v=name: builder.on_reference(v, m), qos))
@@ -160,6 +158,7 @@ class FleetMonitor(Node):
                 for topic in self.DISPLAY_PUBLISHES:
                     expected.setdefault(f'/{v.name}/{topic}', 0)
             expected.setdefault('/fleet/markers', 0)
+            expected.setdefault('/tf', 0)
         for topic, count in (extra or {}).items():
             expected[topic] = expected.get(topic, 0) + count
         return expected

@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from fleet_common.lockstep import PER_TICK_TOPICS
-from fleet_common.messages import odometry_fields, pose_reference, stamp_ns_of, wrench_input
+from fleet_common.messages import controller_state_values, odometry_fields, pose_reference, stamp_ns_of, wrench_input
 from fleet_common.state_odometry import InvalidMeasurement, odometry_values, state_from_odometry_numbers
 from fleet_common.timing import SimClock
 from fsmc_controller.law import CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS
@@ -97,7 +97,9 @@ class RecordBuilder:
             self.records[vehicle].command[tick] = u
 
     def on_state(self, vehicle: str, msg) -> bool:
-        return self.add_state(vehicle, stamp_ns_of(msg.header.stamp), msg.position)
+        """A ControllerState, or a JointState of its values in ``position`` (older bags)."""
+        values = msg.position if hasattr(msg, 'position') else controller_state_values(msg)
+        return self.add_state(vehicle, stamp_ns_of(msg.header.stamp), values)
 
     def add_state(self, vehicle: str, stamp_ns: int, values, sent_at: float | None = None) -> bool:
         """A controller_state message's values (``CONTROLLER_STATE_MESSAGE_FIELDS``: the

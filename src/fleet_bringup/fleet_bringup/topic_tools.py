@@ -7,7 +7,6 @@ topic or type.
 from __future__ import annotations
 
 import argparse
-import importlib
 import os
 import signal
 import statistics
@@ -18,6 +17,8 @@ from typing import Any
 
 import yaml
 
+from fleet_common import message_types
+
 OWN_TOPICS = {'/rosout', '/parameter_events'}
 
 
@@ -27,10 +28,9 @@ class TopicError(RuntimeError):
 
 def message_class(type_name: str):
     try:
-        package, kind, name = type_name.split('/')
-        return getattr(importlib.import_module(f'{package}.{kind}'), name)
-    except (ValueError, ImportError, AttributeError):
-        raise TopicError(f'unknown message type {type_name!r}') from None
+        return message_types.message_class(type_name)
+    except message_types.UnknownMessageType as error:
+        raise TopicError(str(error)) from None
 
 
 def message_to_dict(msg) -> Any:

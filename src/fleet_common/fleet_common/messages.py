@@ -3,7 +3,7 @@
 Topic contract (README, "Topics"): ``<ns>/odom`` nav_msgs/Odometry, ``<ns>/cmd_wrench``
 geometry_msgs/WrenchStamped, ``<ns>/reference_pose`` geometry_msgs/PoseStamped,
 ``<ns>/rotor_speeds`` sensor_msgs/JointState, ``<ns>/controller_state``
-sensor_msgs/JointState (one named value per diagnostic), ``/clock``.
+fleet_msgs/ControllerState (``src/fleet_msgs``), ``/tf`` tf2_msgs/TFMessage, ``/clock``.
 """
 from __future__ import annotations
 
@@ -12,9 +12,12 @@ from typing import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import PoseStamped, WrenchStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
+
+from fleet_msgs.msg import ControllerState
+from tf2_msgs.msg import TFMessage
 
 from .state_odometry import OdometryFields, euler_from_quaternion, quaternion_from_euler
 from .timing import NS_PER_S, split_stamp
@@ -104,13 +107,39 @@ def pose_reference(msg: PoseStamped) -> np.ndarray:
     return reference_from_pose_numbers(pose_message_numbers(msg))
 
 
-def named_values_message(names: Sequence[str], values: Sequence[float], stamp_ns: int,
-                         frame: str = '') -> JointState:
-    msg = JointState()
+# the numbers of a ControllerState, in the message's order (fsmc_controller.law's
+# CONTROLLER_STATE_MESSAGE_FIELDS names the same, tested)
+CONTROLLER_STATE_VALUES = tuple(name for name in ControllerState.get_fields_and_field_types() if name != 'header')
+
+
+def controller_state_message(values: Sequence[float], stamp_ns: int, frame: str) -> ControllerState:
+    """A ``<ns>/controller_state`` of ``values`` in ``CONTROLLER_STATE_VALUES`` order."""
+    if len(values) != len(CONTROLLER_STATE_VALUES):
+        raise ValueError(f'ControllerState: expected {len(CONTROLLER_STATE_VALUES)} values, got {len(values)}')
+    msg = ControllerState()
     msg.header.stamp = stamp_msg(stamp_ns)
     msg.header.frame_id = frame
-    msg.name = list(names)
-    msg.position = [float(v) for v in values]
+    for name, value in zip(CONTROLLER_STATE_VALUES, values):
+        setattr(msg, name, float(value))
+    return msg
+
+
+def controller_state_values(msg) -> np.ndarray:
+    """The numbers of a ControllerState (rclpy's or rosbags'), in ``CONTROLLER_STATE_VALUES`` order."""
+    return np.array([getattr(msg, name) for name in CONTROLLER_STATE_VALUES], dtype=float)
+
+
+def transforms_message(child_frames: Sequence[str], poses: Sequence[Sequence[float]], stamp_ns: int) -> TFMessage:
+    """``/tf``: world -> each child frame at its pose (x, y, z, qx, qy, qz, qw), one stamp."""
+    msg = TFMessage()
+    for child, pose in zip(child_frames, poses, strict=True):
+        transform = TransformStamped()
+        transform.header.stamp = stamp_msg(stamp_ns)
+        transform.header.frame_id = WORLD_FRAME
+        transform.child_frame_id = child
+        t, r = transform.transform.translation, transform.transform.rotation
+        t.x, t.y, t.z, r.x, r.y, r.z, r.w = (float(v) for v in pose)
+        msg.transforms.append(transform)
     return msg
 
 

@@ -49,6 +49,9 @@ _UNGATED_TOPICS = ('/rosout', '/parameter_events', '/diagnostics', START_TOPIC, 
 ACK_TOPIC = '/fleet/ack'
 ACK_QOS = START_QOS
 DIAGNOSTICS_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=50)
+# /tf as tf2_ros's broadcasters offer it, which its listeners (RViz's) request
+TF_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST, depth=100,
+                    durability=DurabilityPolicy.VOLATILE)
 
 
 PUBLISHED: dict[str, int] = {}  # messages this process published, per resolved topic

@@ -19,21 +19,23 @@ deserializer, so a message from another source is still read and checked in full
 from __future__ import annotations
 
 import struct
-from functools import lru_cache
 from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, get_typestore
 
+from .message_types import fleet_typestore
 from .messages import (
-    named_values_message,
+    CONTROLLER_STATE_VALUES,
+    controller_state_message,
+    controller_state_values,
     odometry_fields,
     odometry_message,
     pose_message,
     pose_message_numbers,
     stamp_ns_of,
+    transforms_message,
     wrench_input,
     wrench_message,
 )
@@ -61,7 +63,7 @@ def _exact_cdr(data: bytes, msg_type) -> bytes:
     """``data`` without the slack past its CDR end, padding zeroed."""
     package = msg_type.__module__.split('.')[0]
     typename = f'{package}/msg/{msg_type.__name__}'
-    store = _typestore()
+    store = fleet_typestore()
     for end in range(len(data), max(len(data) - 16, 4), -1):
         try:
             message = store.deserialize_cdr(data[:end], typename)
@@ -69,11 +71,6 @@ def _exact_cdr(data: bytes, msg_type) -> bytes:
             continue
         return bytes(store.serialize_cdr(message, typename))
     raise ValueError(f'{typename}: rclpy\'s serialization could not be read back')
-
-
-@lru_cache(maxsize=1)
-def _typestore():
-    return get_typestore(Stores.ROS2_JAZZY)
 
 
 def _step(msg, part: str):
@@ -207,9 +204,20 @@ def wrench_layout(frame: str) -> WireLayout:
     return WireLayout(wrench_message([0.0] * 4, 0, frame), WRENCH_FIELDS)
 
 
-def named_values_layout(names: Sequence[str], frame: str) -> WireLayout:
-    """A JointState of named values in ``position`` (``<ns>/controller_state``)."""
-    return WireLayout(named_values_message(names, [0.0] * len(names), 0, frame), ('position',))
+def transforms_layout(child_frames: Sequence[str]) -> WireLayout:
+    """``/tf`` of world -> each of ``child_frames``: 7 numbers per frame (translation x, y, z,
+    rotation x, y, z, w), in order; one stamp for all."""
+    fields = [f'transforms[{i}].transform.{part}.{axis}' for i in range(len(child_frames))
+              for part, axes in (('translation', 'xyz'), ('rotation', 'xyzw')) for axis in axes]
+    stamps = [f'transforms[{i}].header.stamp' for i in range(len(child_frames))]
+    identity = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)] * len(child_frames)
+    return WireLayout(transforms_message(child_frames, identity, 0), fields, stamps)
+
+
+def controller_state_layout(frame: str) -> WireLayout:
+    """``<ns>/controller_state``: the numbers of ``messages.CONTROLLER_STATE_VALUES``."""
+    return WireLayout(controller_state_message([0.0] * len(CONTROLLER_STATE_VALUES), 0, frame),
+                      CONTROLLER_STATE_VALUES)
 
 
 class Received(NamedTuple):
@@ -266,6 +274,6 @@ def wrench_reader(frame: str) -> WireReader:
     return WireReader(wrench_layout(frame), wrench_input)
 
 
-def named_values_reader(names: Sequence[str], frame: str) -> WireReader:
-    """Raw named values (``<ns>/controller_state``): values are ``position``."""
-    return WireReader(named_values_layout(names, frame), lambda msg: msg.position)
+def controller_state_reader(frame: str) -> WireReader:
+    """Raw ``<ns>/controller_state``: values in ``messages.CONTROLLER_STATE_VALUES`` order."""
+    return WireReader(controller_state_layout(frame), controller_state_values)

@@ -1,8 +1,8 @@
 """Controller node: the FSMC + PD law for one quadrotor.
 
 Subscribes ``odom`` and ``reference_pose``; publishes ``cmd_wrench`` and
-``controller_state`` (sensor_msgs/JointState: ``name[i]`` = a diagnostic, ``position[i]``
-its value; see README). Gains come from ``fsmc.*`` and ``pd.*`` parameters (a params
+``controller_state`` (fleet_msgs/ControllerState: the step's errors, surfaces, references,
+raw inputs, flags, measured state and command; see README). Gains come from ``fsmc.*`` and ``pd.*`` parameters (a params
 YAML), the rest of :class:`ControllerConfig` likewise; ``planner_period`` tells the
 lockstep which ticks carry a new reference; ``wait_for_start`` holds every answer until
 ``/fleet/start`` and matched endpoints (:class:`fleet_common.ros_common.StartGate`).
@@ -19,7 +19,6 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from sensor_msgs.msg import JointState
 
 from fleet_common.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
 from fleet_common.loop_timing import loop_timing
@@ -39,12 +38,13 @@ from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, DEFAULT_PLANNER_PERIOD, D
 from fleet_common.wire import (
     Received,
     WrongFrame,
-    named_values_layout,
+    controller_state_layout,
     odometry_reader,
     odometry_state,
     pose_reader,
     wrench_layout,
 )
+from fleet_msgs.msg import ControllerState
 from fsmc_dynamics.model import STATE_SIZE
 from fsmc_dynamics.model_parameters import declare_model
 
@@ -124,10 +124,10 @@ class ControllerNode(Node):
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
         self.cmd_pub = counted_publisher(self, WrenchStamped, 'cmd_wrench', qos, self.mode == 'lockstep')
-        self.state_pub = counted_publisher(self, JointState, 'controller_state', qos, self.mode == 'lockstep')
+        self.state_pub = counted_publisher(self, ControllerState, 'controller_state', qos, self.mode == 'lockstep')
         # both sent pre-serialized (see fleet_common.wire)
         self.cmd_wire = wrench_layout(self.frame)
-        self.state_wire = named_values_layout(CONTROLLER_STATE_MESSAGE_FIELDS, self.frame)
+        self.state_wire = controller_state_layout(self.frame)
         self.safe_row = np.array([np.nan] * (len(CONTROLLER_STATE_FIELDS) - 1) + [1.0])  # no valid step
         self.state_values = np.full(len(CONTROLLER_STATE_MESSAGE_FIELDS), np.nan)  # reused for every message
         # taken raw and read at the template's offsets (see fleet_common.wire): an

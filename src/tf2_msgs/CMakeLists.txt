@@ -1,0 +1,10 @@
+# tf2_msgs/msg/TFMessage alone (the type RViz and Foxglove read on /tf), for hosts where
+# the tf2_msgs package is not installable as a wheel.
+cmake_minimum_required(VERSION 3.8)
+project(tf2_msgs)
+find_package(ament_cmake REQUIRED)
+find_package(geometry_msgs REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+rosidl_generate_interfaces(${PROJECT_NAME} "msg/TFMessage.msg" DEPENDENCIES geometry_msgs)
+ament_export_dependencies(rosidl_default_runtime)
+ament_package()
