@@ -141,3 +141,23 @@ def test_when_each_source_was_last_heard_from():
     # an older message read after a newer one does not move the time back
     realtime.add_odometry('uav2', round((sent - 5.0) * 1e9), numbers)
     assert realtime.heard_at['uav2'] == pytest.approx(time.monotonic() - 2.0, abs=0.05)
+
+
+def test_controller_state_messages_of_both_kinds_are_read():
+    """fleet_msgs/ControllerState, and the sensor_msgs/JointState of older bags (values in
+    ``position``), give the same record."""
+    from sensor_msgs.msg import JointState
+
+    from fleet_common.messages import controller_state_message, stamp_msg
+    state = initial_state((1.0, 2.0, 3.0))
+    values = message_values(state, np.array([13.7, 0.1, -0.1, 0.0]))
+    older = JointState(name=list(CONTROLLER_STATE_MESSAGE_FIELDS), position=values.tolist())
+    older.header.stamp = stamp_msg(SCENARIO.clock.stamp_ns(0))
+    records = []
+    for msg in (controller_state_message(values, SCENARIO.clock.stamp_ns(0), 'uav0/base_link'), older):
+        builder = RecordBuilder(SCENARIO, held_topics=('controller_state',))
+        builder.on_message(f'/{VEHICLES[0]}/controller_state', msg)
+        records.append(builder.records[VEHICLES[0]])
+    for record in records:
+        assert np.array_equal(record.state[0], state) and np.array_equal(record.command[0], values[-4:])
+        assert np.all(record.controller_state[0] == 0.5)
