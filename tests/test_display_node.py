@@ -120,3 +120,26 @@ def test_recorded_markers_show_each_vehicle_where_its_odometry_says(recorded):
                 pose.position.x, pose.position.y, pose.position.z)
             assert (moved.rotation.x, moved.rotation.y, moved.rotation.z, moved.rotation.w) == (
                 pose.orientation.x, pose.orientation.y, pose.orientation.z, pose.orientation.w)
+
+
+def test_the_shipped_rviz_and_foxglove_configs_show_the_display_topics():
+    """The configs name the topics the display publishes (they cannot be opened here: no
+    rviz2, no Foxglove), with subscriptions the display's publishers match."""
+    import json
+    from importlib.resources import files
+
+    import yaml
+
+    from fleet_bringup.display_node import MARKERS_TOPIC, TF_TOPIC
+    config = files('fleet_bringup') / 'config'
+    rviz = yaml.safe_load((config / 'fleet.rviz').read_text())['Visualization Manager']
+    assert rviz['Global Options']['Fixed Frame'] == 'world'
+    displays = {d['Class'].split('/')[-1]: d for d in rviz['Displays']}
+    assert displays['MarkerArray']['Topic']['Value'] == MARKERS_TOPIC
+    assert displays['MarkerArray']['Topic']['Reliability Policy'] == 'Best Effort'  # matches either mode
+    assert 'TF' in displays and TF_TOPIC == '/tf'  # RViz reads /tf itself
+    poses = [d['Topic']['Value'] for d in rviz['Displays'] if d['Class'].endswith('/Pose')]
+    assert poses == [f'/uav{i}/pose' for i in range(7)]
+    layout = json.loads((config / 'foxglove_layout.json').read_text())
+    topics = layout['configById']['3D!fleet']['topics']
+    assert {MARKERS_TOPIC, *poses} <= set(topics)

@@ -25,7 +25,6 @@ from fleet_common.process_setup import prepare_process
 prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
 
 import numpy as np
-import yaml
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import Point, PoseStamped
 from nav_msgs.msg import Odometry
@@ -47,8 +46,8 @@ from fleet_common.ros_common import (
     run_node,
     with_depth,
 )
-from fleet_common.ros_parameters import declare
-from fleet_common.timing import DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
+from fleet_common.ros_parameters import declare, declare_fleet, declare_timing
+from fleet_common.timing import SimClock
 from fleet_common.wire import POSE_FIELDS, WireLayout, odometry_reader, pose_layout, pose_reader, transforms_layout
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import formation_radius
@@ -125,11 +124,8 @@ def markers_layout(slots: list[MarkerSlot], leader: str) -> WireLayout:
 class DisplayNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('display', **kwargs)
-        self.vehicles = list(declare(self, 'vehicles', ['uav0'], 'every vehicle of the fleet (namespaces)'))
-        self.leader = declare(self, 'leader', self.vehicles[0], 'the vehicle that flies the mission')
-        mission = LeaderMission.from_dict(yaml.safe_load(declare(
-            self, 'mission', '{waypoints: [{time: 0, position: [0, 0, 1]}]}',
-            "the leader's mission, YAML in the scenario's format (waypoints, sines)")))
+        self.vehicles, self.leader, mission = declare_fleet(self)
+        mission = LeaderMission.from_dict(mission)
         radius = declare(self, 'formation.radius', 0.0, 'R at the start, the circle drawn around the leader '
                          '[m]; 0: no formation. Follows the planner\'s formation.radius and spacing as they change',
                          value_range=(0.0, 1e3))
@@ -139,10 +135,7 @@ class DisplayNode(Node):
             trail=declare(self, 'display.trail', DisplayParams.trail, "seconds of each vehicle's path drawn [s]",
                           value_range=(0.0, 1e3)))
         self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (frames at planner ticks) or 'realtime'")
-        sample_time = declare(self, 'sample_time', DEFAULT_SAMPLE_TIME, 'control sample time h [s]',
-                              value_range=(0.0, 0.1))
-        planner_period = declare(self, 'planner_period', DEFAULT_PLANNER_PERIOD,
-                                 'planner period T [s], a multiple of h', value_range=(0.0, 10.0))
+        sample_time, planner_period = declare_timing(self)
         wait_for_start = declare(self, 'wait_for_start', False,
                                  'under fleet run: publish nothing before /fleet/start and every endpoint matched')
         if self.mode not in ('lockstep', 'realtime'):

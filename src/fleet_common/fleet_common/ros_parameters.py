@@ -13,11 +13,13 @@ from __future__ import annotations
 
 from typing import Any, Callable, Mapping
 
+import yaml
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from .parameter_changes import PARAMETER_CHANGE_KIND, ChangeSchedule, log_line, schedule_from_text
+from .timing import DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME
 from .validation import ConfigError
 
 
@@ -30,6 +32,25 @@ def declare(node: Node, name: str, default: Any, description: str, *, read_only:
         descriptor.floating_point_range = [FloatingPointRange(
             from_value=float(low), to_value=float(high), step=0.0)]
     return node.declare_parameter(name, default, descriptor).value
+
+
+def declare_timing(node: Node, step: str = 'control sample time h [s]') -> tuple[float, float]:
+    """``sample_time`` (described as ``step``) and ``planner_period``, as every node of the
+    lockstep declares them: (h, T) in seconds."""
+    sample_time = declare(node, 'sample_time', DEFAULT_SAMPLE_TIME, step, value_range=(0.0, 0.1))
+    planner_period = declare(node, 'planner_period', DEFAULT_PLANNER_PERIOD, 'planner period T [s], a multiple of h',
+                             value_range=(0.0, 10.0))
+    return sample_time, planner_period
+
+
+def declare_fleet(node: Node) -> tuple[list[str], str, dict]:
+    """``vehicles``, ``leader`` and the leader's ``mission`` (parsed YAML, in the scenario's
+    format), as the planner and the display declare them."""
+    vehicles = list(declare(node, 'vehicles', ['uav0'], 'every vehicle of the fleet (namespaces)'))
+    leader = declare(node, 'leader', vehicles[0], 'the vehicle that flies the mission')
+    mission = yaml.safe_load(declare(node, 'mission', '{waypoints: [{time: 0, position: [0, 0, 1]}]}',
+                                     "the leader's mission, YAML in the scenario's format (waypoints, sines)"))
+    return vehicles, leader, mission
 
 
 class LiveParameters:

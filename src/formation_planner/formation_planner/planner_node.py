@@ -47,12 +47,10 @@ from fleet_common.ros_common import (
     run_node,
     with_depth,
 )
-from fleet_common.ros_parameters import LiveParameters, declare
+from fleet_common.ros_parameters import LiveParameters, declare, declare_fleet, declare_timing
 from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
 from fleet_common.timing import (
     DEFAULT_MAX_STAMP_AGE,
-    DEFAULT_PLANNER_PERIOD,
-    DEFAULT_SAMPLE_TIME,
     DEFAULT_STALE_ODOMETRY,
     DEFAULT_STEP_TIMEOUT,
     SimClock,
@@ -72,15 +70,9 @@ FORMATION_DEFAULTS = {'radius': 1.5, 'spacing': 0.0,
 class PlannerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('planner', **kwargs)
-        self.vehicles = list(declare(self, 'vehicles', ['uav0'], 'every vehicle of the fleet (namespaces)'))
-        self.leader = declare(self, 'leader', self.vehicles[0], 'the vehicle that flies the mission')
-        mission = LeaderMission.from_dict(yaml.safe_load(declare(
-            self, 'mission', '{waypoints: [{time: 0, position: [0, 0, 1]}]}',
-            "the leader's mission, YAML in the scenario's format (waypoints, sines)")))
-        sample_time = declare(self, 'sample_time', DEFAULT_SAMPLE_TIME, 'control sample time h [s]',
-                              value_range=(0.0, 0.1))
-        planner_period = declare(self, 'planner_period', DEFAULT_PLANNER_PERIOD,
-                                 'planner period T [s], a multiple of h', value_range=(0.0, 10.0))
+        self.vehicles, self.leader, mission = declare_fleet(self)
+        mission = LeaderMission.from_dict(mission)
+        sample_time, planner_period = declare_timing(self)
         duration = declare(self, 'duration', 0.0, 'lockstep: stop after this much sim time [s], 0 = never')
         self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (owns /clock) or 'realtime' (wall clock)")
         self.step_timeout = declare(self, 'step_timeout', DEFAULT_STEP_TIMEOUT,

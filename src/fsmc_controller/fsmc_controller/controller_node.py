@@ -32,9 +32,9 @@ from fleet_common.ros_common import (
     reader_qos_for,
     run_node,
 )
-from fleet_common.ros_parameters import LiveParameters, declare
+from fleet_common.ros_parameters import LiveParameters, declare, declare_timing
 from fleet_common.state_odometry import InvalidMeasurement
-from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
+from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, SimClock
 from fleet_common.wire import (
     Received,
     WrongFrame,
@@ -86,10 +86,7 @@ class ControllerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('controller', **kwargs)
         model = declare_model(self)
-        sample_time = declare(self, 'sample_time', DEFAULT_SAMPLE_TIME, 'control sample time h [s]',
-                              value_range=(0.0, 0.1))
-        planner_period = declare(self, 'planner_period', DEFAULT_PLANNER_PERIOD,
-                                 'period of the references [s], a multiple of h', value_range=(0.0, 10.0))
+        sample_time, planner_period = declare_timing(self)
         self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (on /clock ticks) or 'realtime' (wall clock)")
         self.max_stamp_age_ns = round(declare(
             self, 'max_stamp_age', DEFAULT_MAX_STAMP_AGE,

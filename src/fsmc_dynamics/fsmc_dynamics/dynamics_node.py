@@ -41,9 +41,9 @@ from fleet_common.ros_common import (
     reader_qos_for,
     run_node,
 )
-from fleet_common.ros_parameters import declare
+from fleet_common.ros_parameters import declare, declare_timing
 from fleet_common.state_odometry import odometry_array
-from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, DEFAULT_PLANNER_PERIOD, DEFAULT_SAMPLE_TIME, SimClock
+from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, SimClock
 from fleet_common.wire import Received, odometry_layout, wrench_reader
 
 from .mixer import rotor_speeds_from_wrench
@@ -62,10 +62,7 @@ class DynamicsNode(Node):
         yaw = declare(self, 'initial_yaw', 0.0, 'start heading psi [rad]')
         perturbation = Perturbation.from_dict(yaml.safe_load(declare(
             self, 'perturbation', '{}', "perturbation per axis (Eqs. 46, 68-69), YAML in the scenario's format")))
-        sample_time = declare(self, 'sample_time', DEFAULT_SAMPLE_TIME, 'integration step h [s]',
-                              value_range=(0.0, 0.1))
-        planner_period = declare(self, 'planner_period', DEFAULT_PLANNER_PERIOD,
-                                 'planner period T [s], a multiple of h', value_range=(0.0, 10.0))
+        sample_time, planner_period = declare_timing(self, 'integration step h [s]')
         duration = declare(self, 'duration', 0.0, 'lockstep: stop after this much sim time [s], 0 = never')
         self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (on /clock ticks) or 'realtime' (wall clock)")
         self.max_stamp_age_ns = round(declare(
