@@ -29,11 +29,11 @@ $(STAMP): requirements.txt requirements-interfaces.txt tools/build_interfaces.py
 
 # the fast layer: the linter, then the tests that neither start processes nor join a ROS graph
 check: setup
-	$(BIN)/ruff check src tests
+	$(BIN)/ruff check src tests tools
 	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=300 -m "not ros"
 
 test: setup
-	$(BIN)/ruff check src tests
+	$(BIN)/ruff check src tests tools
 	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900
 
 demo: setup
