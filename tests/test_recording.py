@@ -66,6 +66,16 @@ def test_independent_mcap_reader_agrees(recorded):
         assert counts[channel.id] == bag_counts(recorded / 'bag')[topic]
     assert schemas[topics['/uav0/odom'].schema_id].name == 'nav_msgs/msg/Odometry'
     assert 'geometry_msgs/PoseWithCovariance pose' in schemas[topics['/uav0/odom'].schema_id].data.decode()
+    # the fleet's own message carries its definition: decoded from the bag's schema alone
+    state_schema = schemas[topics['/uav1/controller_state'].schema_id]
+    assert state_schema.name == 'fleet_msgs/msg/ControllerState'
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(state_schema.data.decode().split('=' * 80)[0], state_schema.name))
+    with open(recorded / 'bag' / 'bag.mcap', 'rb') as handle:
+        _, _, message = next(make_reader(handle).iter_messages(topics=['/uav1/controller_state']))
+    state = store.deserialize_cdr(message.data, state_schema.name)
+    assert state.header.frame_id == 'uav1/base_link' and state.safe_mode == 0.0 and state.u1 > 0
 
 
 def test_report_from_bag_equals_run_metrics(recorded, tmp_path, ros_env, processes):
