@@ -4,7 +4,9 @@ from fleet_common.lockstep import (
     BurstMeter,
     ControllerLockstep,
     DynamicsLockstep,
+    ObserverAcks,
     PlannerBarrier,
+    ReferenceGuard,
     StampSpacing,
     acknowledged_planner_tick,
     observer_lag_ticks,
@@ -99,6 +101,44 @@ def test_stamp_spacing_is_the_mean_over_its_window():
     assert [spacing.add(t) for t in (0, 10, 20)] == [None, None, None]
     assert spacing.add(30) == 10.0
     assert spacing.add(100) == (100 - 10) / 3
+
+
+def test_the_planner_runs_ahead_of_the_slowest_observer_only():
+    acks = ObserverAcks()
+    assert acks.held_ns == -1  # none heard: nothing held
+    acks.update('host:1', 400)
+    acks.update('host:2', 100)  # another fleet run's monitor (--only), behind
+    assert acks.held_ns == 100
+    acks.update('host:2', 80)  # an older ack arriving late changes nothing
+    assert acks.held_ns == 100
+    acks.update('host:2', 600)
+    assert acks.held_ns == 400
+    acks.update('host:3', 0)  # one that joins late holds the planner back from then on
+    assert acks.held_ns == 0
+
+
+def test_a_second_reference_source_is_held_against_until_the_planner_is_alone_again():
+    period, second = 20_000_000, 1_000_000_000
+    guard = ReferenceGuard(planner_period_ns=period, max_age_ns=second // 2, window=5)
+    now = 10 * second
+    planner = [now + k * period for k in range(10)]
+    assert [guard.verdict(t, t) for t in planner[:6]] == ['ok'] * 6 and guard.spacing_ns == period
+    # a stranger sending fresh references between the planner's: mean spacing halves
+    mixed = sorted(planner[6:] + [t + period // 2 for t in planner[6:]])
+    verdicts = [guard.verdict(t, t) for t in mixed]
+    assert verdicts[-1] == 'hold' and guard.holding and guard.spacing_ns == period / 2
+    assert verdicts[:2] == ['ok', 'ok']  # detection needs a window's mean, not one early stamp
+    # the stranger gone: held until a whole window is at the planner's rate again
+    alone = [planner[-1] + k * period for k in range(1, 8)]
+    verdicts = [guard.verdict(t, t) for t in alone]
+    assert verdicts[:3] == ['hold'] * 3 and verdicts[-1] == 'ok' and not guard.holding
+    # stale, future, duplicate and older stamps are rejected, not counted
+    last = alone[-1]
+    assert guard.verdict(last - second, last) == 'stale'
+    assert guard.verdict(last + second, last) == 'future'
+    assert guard.verdict(last, last) == 'duplicate'
+    assert guard.verdict(last - 5, last) == 'out_of_order'
+    assert guard.verdict(last + period, last + period) == 'ok'
 
 
 def test_observers_may_lag_whole_planner_periods_within_half_their_history():

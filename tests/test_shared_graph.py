@@ -4,7 +4,7 @@ topics is found from the graph and ends the run, named; one admitted with
 import time
 
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 
 from fleet_bringup.graph_guard import expected_publishers
@@ -53,6 +53,51 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
     code, output = run.finish(timeout=60)
     assert code == 1, output
     assert 'run failed: foreign publisher' in output
+
+
+def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp_path, ros_env, processes):
+    """A node sending fresh references (z = 6 m) at the planner's rate beside it, admitted
+    so that the run goes on: the controller sees the interleave (references twice as often
+    as the planner sends them), reports it (ERROR) and holds the vehicle where it was for
+    the 3 s it lasts (followed, the references would average 3.75 m and pull it up), then
+    follows the planner again once it is alone."""
+    import rclpy
+    from nav_msgs.msg import Odometry
+
+    from fleet_common.ros_common import REALTIME_QOS
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(leader_alone(tmp_path)), '--duration', '14',
+                                        '--mode', 'realtime', '--out', str(tmp_path / 'run'), '--quiet',
+                                        '--allow-publisher', '/stranger', '--domain-id', ros_env['ROS_DOMAIN_ID']],
+                                       ros_env))
+    probe = RosProbe(ros_env)
+
+    def reported(level, text):
+        return any(s.name == '/uav0/controller: second_reference_source' and s.level == level and text in s.message
+                   for d in diagnostics for s in d.status)
+    try:
+        diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+        odometry = probe.listen(Odometry, '/uav0/odom', REALTIME_QOS)
+        run.wait_for('fleet: started', 120)
+        assert probe.spin_until(lambda: odometry and odometry[-1].pose.pose.position.z > 1.3, 60), run.output
+        stranger = rclpy.create_node('stranger', context=probe.context)
+        probe.executor.add_node(stranger)
+        publisher = stranger.create_publisher(PoseStamped, '/uav0/reference_pose', LOCKSTEP_QOS)
+        timer = stranger.create_timer(0.02, lambda: publisher.publish(
+            pose_message([-1.0, 0.0, 6.0, 0.0], stranger.get_clock().now().nanoseconds)))
+        start = len(odometry)
+        assert probe.spin_until(lambda: reported(DiagnosticStatus.ERROR, 'holding position'), 10), run.output
+        probe.spin_until(lambda: False, 3.0)  # the stranger keeps sending
+        heights = [m.pose.pose.position.z for m in odometry[start:]]
+        stranger.destroy_timer(timer)
+        assert probe.spin_until(lambda: reported(DiagnosticStatus.OK, 'following them'), 10), run.output
+    finally:
+        probe.close()
+    code, output = run.finish(timeout=60)
+    assert code == 0, output
+    z0 = odometry[start - 1].pose.pose.position.z
+    print(f'z at the stranger\'s start {z0:.3f} m, then {min(heights):.3f}..{max(heights):.3f} m '
+          f'over {len(heights)} odometry messages')
+    assert len(heights) > 500 and max(heights) - z0 < 0.4 and min(heights) > 0.5
 
 
 def test_an_admitted_publisher_does_not_end_the_run(tmp_path, ros_env, processes):

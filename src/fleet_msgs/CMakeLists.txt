@@ -1,8 +1,10 @@
 cmake_minimum_required(VERSION 3.8)
 project(fleet_msgs)
 find_package(ament_cmake REQUIRED)
+find_package(builtin_interfaces REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
-rosidl_generate_interfaces(${PROJECT_NAME} "msg/ControllerState.msg" DEPENDENCIES std_msgs)
+rosidl_generate_interfaces(${PROJECT_NAME} "msg/ControllerState.msg" "msg/ObserverAck.msg"
+  DEPENDENCIES builtin_interfaces std_msgs)
 ament_export_dependencies(rosidl_default_runtime)
 ament_package()

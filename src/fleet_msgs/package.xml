@@ -2,11 +2,12 @@
 <package format="3">
   <name>fleet_msgs</name>
   <version>0.1.0</version>
-  <description>The fleet's own message: ControllerState, one controller step of a vehicle.</description>
+  <description>The fleet's own messages: ControllerState (one controller step of a vehicle), ObserverAck (how far an observer holds the run).</description>
   <maintainer email="fleet@example.org">fleet</maintainer>
   <license>Apache-2.0</license>
   <buildtool_depend>ament_cmake</buildtool_depend>
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
+  <depend>builtin_interfaces</depend>
   <depend>std_msgs</depend>
   <exec_depend>rosidl_default_runtime</exec_depend>
   <member_of_group>rosidl_interface_packages</member_of_group>

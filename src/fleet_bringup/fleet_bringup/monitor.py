@@ -7,17 +7,19 @@ are read reliably: a reliable reader of odometry or commands would cost their wr
 fifth of the fleet's CPU (``ros_common.LOCKSTEP_READER_QOS``), and odometry is read only
 to know how far each dynamics node has got, which is how a stalled node is named and
 where a restarted one resumes. It acknowledges on ``/fleet/ack`` the last planner tick
-up to which it (and the recorder) holds everything: the planner does not run ahead of
-that, so observers never lose a message they read reliably.
+up to which it (and the recorder) holds everything (``fleet_msgs/ObserverAck``, named
+by this process): the planner does not run further ahead of the slowest observer than
+the writers' history holds, so observers never lose a message they read reliably.
 """
 from __future__ import annotations
 
+import os
+import socket
 from typing import NamedTuple
 
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
 from fleet_common.executor import BatchedSubscriptions
@@ -35,14 +37,14 @@ from fleet_common.ros_common import (
     with_depth,
 )
 from fleet_common.wire import WireReader, controller_state_reader, odometry_reader
-from fleet_msgs.msg import ControllerState
+from fleet_msgs.msg import ControllerState, ObserverAck
 
 from .record_builder import RecordBuilder
 from .scenario import Scenario
 
 TOPICS = ('odom', 'controller_state', 'reference_pose')  # of each vehicle, read by the monitor
-# the monitor's reliable readers' history: with --only the planner follows the newest
-# /fleet/ack of several monitors, so a slower one must hold more than the lag bound
+# the monitor's reliable readers' history: a margin over the planner's lag bound (half
+# the writers' history), for a monitor busy for a moment
 MONITOR_READER_DEPTH = 2000
 
 
@@ -70,13 +72,14 @@ class FleetMonitor(Node):
         self.scenario = scenario
         self.mode = mode
         self.builder = RecordBuilder(scenario, mode, held_topics=('controller_state',))
-        self.ack_pub = self.create_publisher(Clock, ACK_TOPIC, ACK_QOS)
+        self.ack_pub = self.create_publisher(ObserverAck, ACK_TOPIC, ACK_QOS)
+        self.observer = f'{socket.gethostname()}:{os.getpid()}'  # this fleet run, among --only's
         self.acked = -1
         self.observer_progress = None  # e.g. a recorder's: () -> ticks it holds in full
         self.ready: set[str] = set()  # nodes whose start gate has opened (/fleet/ready)
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
         qos, odometry_qos = qos_for(mode), reader_qos_for(mode)
-        if mode == 'lockstep':  # 20x the planner's lag bound: with --only it may not wait for us
+        if mode == 'lockstep':  # 20x the planner's lag bound
             qos = with_depth(qos, MONITOR_READER_DEPTH)
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
@@ -138,7 +141,7 @@ class FleetMonitor(Node):
         held = acknowledged_planner_tick(done, self.scenario.clock.planner_period_ticks)
         if held > self.acked:
             self.acked = held
-            self.ack_pub.publish(Clock(clock=stamp_msg(self.scenario.clock.stamp_ns(held))))
+            self.ack_pub.publish(ObserverAck(observer=self.observer, held=stamp_msg(self.scenario.clock.stamp_ns(held))))
 
     def observed_topics(self) -> list[str]:
         """The fleet topics this monitor reads."""

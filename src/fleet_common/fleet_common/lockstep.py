@@ -152,6 +152,23 @@ def acknowledged_planner_tick(held_ticks: int, planner_period_ticks: int) -> int
     return (held_ticks - 1) // planner_period_ticks * planner_period_ticks
 
 
+@dataclass
+class ObserverAcks:
+    """The acknowledgements of every observer heard on ``/fleet/ack`` (one per ``fleet
+    run``: with ``--only`` several), each the newest planner tick up to which it holds
+    everything: the planner may run ahead only of the slowest (``held_ns``; -1: none yet),
+    so no observer falls further behind than the writers' history."""
+
+    held: dict[str, int] = field(default_factory=dict)
+
+    def update(self, observer: str, held_ns: int) -> None:
+        self.held[observer] = max(self.held.get(observer, -1), held_ns)
+
+    @property
+    def held_ns(self) -> int:
+        return min(self.held.values()) if self.held else -1
+
+
 def realtime_stamp_verdict(stamp_ns: int, last_ns: int | None, now_ns: int, max_age_ns: int) -> str:
     """Realtime mode: 'ok', 'future' or 'stale' (more than ``max_age_ns`` from this node's
     clock), 'duplicate' or 'out_of_order' (against the last accepted stamp)."""
@@ -164,6 +181,47 @@ def realtime_stamp_verdict(stamp_ns: int, last_ns: int | None, now_ns: int, max_
     if last_ns is not None and stamp_ns < last_ns:
         return 'out_of_order'
     return 'ok'
+
+
+# mean reference spacing, in planner periods, below which two sources send (hold), and
+# at or above which one does again (release): one planner's timer averages 1.0
+SECOND_SOURCE_SPACING = 0.7
+SINGLE_SOURCE_SPACING = 0.9
+
+
+@dataclass
+class ReferenceGuard:
+    """Realtime references of one vehicle: the planner sends one per planner period, each
+    stamped when sent. A stamp out of range or not after the last accepted one is
+    rejected (its verdict); references whose mean stamp spacing over the last ``window``
+    falls below ``SECOND_SOURCE_SPACING`` of the period come from a second publisher, and
+    the guard holds (``holding``: the vehicle keeps its position) until the spacing is the
+    planner's again (``SINGLE_SOURCE_SPACING``)."""
+
+    planner_period_ns: int
+    max_age_ns: int
+    window: int = 25
+    holding: bool = False
+    last_ns: int | None = None
+    spacing_ns: float | None = None
+    _spacing: StampSpacing = field(default=None)
+
+    def __post_init__(self) -> None:
+        self._spacing = StampSpacing(window=self.window)
+
+    def verdict(self, stamp_ns: int, now_ns: int) -> str:
+        """'ok' (use it), 'hold' (a second source: keep position), or why it is rejected
+        (:func:`realtime_stamp_verdict`)."""
+        verdict = realtime_stamp_verdict(stamp_ns, self.last_ns, now_ns, self.max_age_ns)
+        if verdict != 'ok':
+            return verdict
+        self.last_ns = stamp_ns
+        spacing = self._spacing.add(stamp_ns)
+        if spacing is not None:
+            self.spacing_ns = spacing
+            limit = SINGLE_SOURCE_SPACING if self.holding else SECOND_SOURCE_SPACING
+            self.holding = spacing < limit * self.planner_period_ns
+        return 'hold' if self.holding else 'ok'
 
 
 @dataclass

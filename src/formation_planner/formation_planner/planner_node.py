@@ -30,7 +30,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from fleet_common.lockstep import BurstMeter, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
+from fleet_common.lockstep import BurstMeter, ObserverAcks, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
 from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import pose_numbers, stamp_msg, stamp_ns_of
 from fleet_common.ros_common import (
@@ -57,6 +57,7 @@ from fleet_common.timing import (
 )
 from fleet_common.validation import ConfigError
 from fleet_common.wire import Received, WrongFrame, odometry_reader, odometry_state, pose_layout
+from fleet_msgs.msg import ObserverAck
 
 from .fleet_planner import FleetPlanner
 from .mission import LeaderMission
@@ -153,12 +154,12 @@ class PlannerNode(Node):
         for vehicle in self.vehicles:
             handlerless_subscription(self, Odometry, f'/{vehicle}/{odom_topic}',
                               lambda data, v=vehicle: self.on_odometry(v, data), odom_qos, raw=True)
-        self.acked_ns = -1
+        self.acks = ObserverAcks()
         self.plan_pending = False
         self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'
         self.observer_lag = observer_lag_ticks(self.clock_model.planner_period_ticks, LOCKSTEP_QOS.depth)
         if self.wait_for_observers:
-            self.create_subscription(ClockMsg, ACK_TOPIC, self.on_ack, ACK_QOS)
+            self.create_subscription(ObserverAck, ACK_TOPIC, self.on_ack, ACK_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._waiting_since = self._started = time.monotonic()
         if self.mode == 'lockstep':
@@ -219,10 +220,10 @@ class PlannerNode(Node):
         if not self.wait_for_observers:
             return True
         previous = self.barrier.tick - self.observer_lag
-        return previous < 0 or self.acked_ns >= self.clock_model.stamp_ns(previous)
+        return previous < 0 or self.acks.held_ns >= self.clock_model.stamp_ns(previous)
 
-    def on_ack(self, msg: ClockMsg) -> None:
-        self.acked_ns = max(self.acked_ns, stamp_ns_of(msg.clock))
+    def on_ack(self, msg: ObserverAck) -> None:
+        self.acks.update(msg.observer, stamp_ns_of(msg.held))
         if self.plan_pending and self.observers_caught_up():
             self.plan_pending = False
             self.plan_tick()

@@ -16,11 +16,12 @@ prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any
 import time
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
 from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from fleet_common.lockstep import BurstMeter, ControllerLockstep, StampSpacing, realtime_stamp_verdict
+from fleet_common.lockstep import BurstMeter, ControllerLockstep, ReferenceGuard, StampSpacing, realtime_stamp_verdict
 from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import reference_from_pose_numbers
 from fleet_common.ros_common import (
@@ -113,6 +114,12 @@ class ControllerNode(Node):
         # realtime: the intervals between its steps and the age of the odometry each used
         self.timing = loop_timing(self.get_fully_qualified_name(), sample_time) if self.mode == 'realtime' else None
         self.latest_reference: np.ndarray | None = None
+        # realtime: references checked for a second publisher (held against while one sends)
+        self.reference_guard = ReferenceGuard(self.clock_model.planner_period_ticks * self.clock_model.sample_time_ns,
+                                              self.max_stamp_age_ns)
+        self.reference_topic = self.resolve_topic_name('reference_pose')
+        self.held_reference: np.ndarray | None = None
+        self.last_state: np.ndarray | None = None  # the last state measured (realtime)
         self.safe_command = model.safe_input
         namespace = self.get_namespace().strip('/')
         self.frame = f'{namespace}/base_link' if namespace else 'base_link'
@@ -167,11 +174,43 @@ class ControllerNode(Node):
             if self.latest_reference is None:
                 return
             reference = self.latest_reference
-        self.latest_reference = reference
         if self.mode == 'realtime':
+            self.on_realtime_reference(received.stamp_ns, reference)
             return
+        self.latest_reference = reference
         if self.lockstep.on_reference(received.stamp_ns, reference) == 'step':
             self.step(*self.lockstep.take())
+
+    def on_realtime_reference(self, stamp: int, reference: np.ndarray) -> None:
+        """A reference that a second publisher's interleave shows as too frequent is not
+        followed: the vehicle holds the position it had when that began (fleet_common.lockstep.ReferenceGuard)."""
+        guard, was_holding = self.reference_guard, self.reference_guard.holding
+        verdict = guard.verdict(stamp, self.get_clock().now().nanoseconds)
+        if verdict == 'hold':
+            if not was_holding:
+                self.held_reference = self.hold_point()
+                self.diagnostics.report(
+                    'second_reference_source',
+                    f'references on {self.reference_topic} come every {guard.spacing_ns * 1e-6:.1f} ms on average, '
+                    f'the planner sends one every {guard.planner_period_ns * 1e-6:.1f} ms: a second publisher; '
+                    f'holding position {np.round(self.held_reference, 3).tolist()} (x, y, z, psi)',
+                    level=DiagnosticStatus.ERROR)
+            if self.held_reference is not None:
+                self.latest_reference = self.held_reference
+        elif verdict == 'ok':
+            if was_holding:
+                self.diagnostics.announce('second_reference_source', 'references at the planner\'s rate again; '
+                                          'following them', DiagnosticStatus.OK)
+            self.latest_reference = reference
+        else:
+            self.diagnostics.report(f'{verdict}_reference', f'ignored reference_pose stamped {stamp} ns ({verdict}; '
+                                    f'last accepted {guard.last_ns} ns)')
+
+    def hold_point(self) -> np.ndarray | None:
+        """(x, y, z, psi) where the vehicle last was, else its last reference."""
+        if self.last_state is not None:
+            return self.last_state[[0, 1, 2, 5]].copy()
+        return None if self.latest_reference is None else self.latest_reference.copy()
 
     def on_odometry(self, data: bytes) -> None:
         if self.gate.hold(self.on_odometry, data):
@@ -216,6 +255,7 @@ class ControllerNode(Node):
         self.live.apply_due(stamp * 1e-9)
         state = self.measure(odometry)
         if state is not None:
+            self.last_state = state
             self.timing.ran(time.monotonic())
             self.timing.used((now_ns - stamp) * 1e-9)
             self.publish(stamp, *self.controller.step_row(state, self.latest_reference), state)
