@@ -7,7 +7,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 
-from fleet_bringup.graph_guard import expected_publishers
+from fleet_bringup.graph_guard import UNKNOWN_NODE, PublisherWatch, expected_publishers
 from fleet_common.messages import pose_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, LOCKSTEP_QOS
 from helpers import BIN, OutputReader, RosProbe, fleet, leader_alone
@@ -20,6 +20,37 @@ def test_every_input_topic_has_the_fleets_own_publishers_only():
     assert expected['/uav0/cmd_wrench'] == {'/uav0/controller'}
     assert expected['/clock'] == {'/planner'} and expected['/fleet/ack'] == {'/fleet_monitor'}
     assert '/uav1/controller' in expected['/fleet/ready'] and '/stranger' not in expected['/fleet/ready']
+
+
+class FakeGraph:
+    """What a node's graph shows: publishers (namespace, name) per topic; counts looks."""
+
+    def __init__(self, publishers):
+        self.publishers, self.named_looks = publishers, 0
+
+    def count_publishers(self, topic):
+        return len(self.publishers.get(topic, []))
+
+    def get_publishers_info_by_topic(self, topic):
+        from types import SimpleNamespace
+        self.named_looks += 1
+        return [SimpleNamespace(node_namespace=ns, node_name=name) for ns, name in self.publishers.get(topic, [])]
+
+
+def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
+    graph = FakeGraph({'/uav0/reference_pose': [('/', 'planner')], '/uav0/odom': [('/uav0', 'dynamics')]})
+    watch = PublisherWatch({'/uav0/reference_pose': {'/planner'}, '/uav0/odom': {'/uav0/dynamics'}},
+                           allowed=['steering'])
+    assert watch.foreign_publishers(graph) == [] and graph.named_looks == 2
+    assert watch.foreign_publishers(graph) == [] and graph.named_looks == 2  # counts unchanged: no names read
+    graph.publishers['/uav0/reference_pose'].append(('/', UNKNOWN_NODE))  # its node not discovered yet
+    assert watch.foreign_publishers(graph) == []
+    graph.publishers['/uav0/reference_pose'][-1] = ('/', 'stranger')
+    assert watch.foreign_publishers(graph) == [('/uav0/reference_pose', '/stranger')]
+    graph.publishers['/uav0/reference_pose'][-1] = ('/', 'steering')  # admitted
+    assert watch.foreign_publishers(graph) == []
+    looks = graph.named_looks
+    assert watch.foreign_publishers(graph) == [] and graph.named_looks == looks
 
 
 @pytest.mark.parametrize('mode, vehicle', [('lockstep', 'uav1'), ('realtime', 'uav0')])

@@ -35,16 +35,29 @@ def qualified(namespace: str, name: str) -> str:
     return f'{namespace.rstrip("/")}/{name}'
 
 
-def foreign_publishers(node, expected: dict[str, set[str]], allowed: Iterable[str] = ()) -> list[tuple[str, str]]:
-    """(topic, node) for every publisher ``node``'s graph shows on an input topic that is
-    neither expected there nor in ``allowed`` (names with or without the leading /)."""
-    admitted = {name if name.startswith('/') else f'/{name}' for name in allowed}
-    found = []
-    for topic, names in expected.items():
-        for info in node.get_publishers_info_by_topic(topic):
-            if info.node_name == UNKNOWN_NODE:  # discovery has the writer, not yet its node: next look
+class PublisherWatch:
+    """Looks at the fleet's input topics again and again: a topic's publishers are read
+    by name only when their count differs from the last count found all expected (the
+    cheap look, a graph count, is what each pass costs)."""
+
+    def __init__(self, expected: dict[str, set[str]], allowed: Iterable[str] = ()) -> None:
+        self.expected = expected
+        self.admitted = {name if name.startswith('/') else f'/{name}' for name in allowed}
+        self.clean_counts: dict[str, int] = {}
+
+    def foreign_publishers(self, node) -> list[tuple[str, str]]:
+        """(topic, node) for every publisher ``node``'s graph shows on an input topic that
+        is neither expected there nor admitted (names with or without the leading /)."""
+        found = []
+        for topic, names in self.expected.items():
+            count = node.count_publishers(topic)
+            if self.clean_counts.get(topic) == count:
                 continue
-            publisher = qualified(info.node_namespace, info.node_name)
-            if publisher not in names and publisher not in admitted:
-                found.append((topic, publisher))
-    return sorted(set(found))
+            infos = node.get_publishers_info_by_topic(topic)
+            strangers = [qualified(i.node_namespace, i.node_name) for i in infos
+                         if i.node_name != UNKNOWN_NODE]  # unknown: discovery has the writer, not yet its node
+            strangers = [p for p in strangers if p not in names and p not in self.admitted]
+            found += [(topic, p) for p in strangers]
+            if not strangers and all(i.node_name != UNKNOWN_NODE for i in infos) and len(infos) == count:
+                self.clean_counts[topic] = count
+        return sorted(set(found))

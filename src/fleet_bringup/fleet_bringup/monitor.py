@@ -46,6 +46,7 @@ TOPICS = ('odom', 'controller_state', 'reference_pose')  # of each vehicle, read
 # the monitor's reliable readers' history: a margin over the planner's lag bound (half
 # the writers' history), for a monitor busy for a moment
 MONITOR_READER_DEPTH = 2000
+GRAPH_WATCH_PERIOD = 0.1  # s between looks at the graph for publishers the fleet did not start
 
 
 class VehicleReaders(NamedTuple):
@@ -76,6 +77,10 @@ class FleetMonitor(Node):
         self.observer = f'{socket.gethostname()}:{os.getpid()}'  # this fleet run, among --only's
         self.acked = -1
         self.observer_progress = None  # e.g. a recorder's: () -> ticks it holds in full
+        # the run's graph watch (supervision.watch_graph), on this node's executor thread:
+        # the orchestrator's main thread waits for the GIL behind it on a busy host
+        self.graph_watch = None
+        self.create_timer(GRAPH_WATCH_PERIOD, lambda: self.graph_watch and self.graph_watch())
         self.ready: set[str] = set()  # nodes whose start gate has opened (/fleet/ready)
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
         qos, odometry_qos = qos_for(mode), reader_qos_for(mode)

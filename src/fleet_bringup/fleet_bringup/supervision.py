@@ -67,23 +67,34 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
     return extra
 
 
-GRAPH_CHECK_PERIOD = 0.5  # s between looks for foreign publishers and for lost vehicles
+GRAPH_CHECK_PERIOD = 0.5  # s between looks for lost vehicles
 
 
-def check_publishers(monitor, expected: dict[str, set[str]], options: RunOptions, reporter) -> None:
-    """A publisher the fleet did not start on one of its input topics ends the run: it
-    is reported on /diagnostics (ERROR) and raised, naming the node and the topic."""
+def watch_graph(monitor, expected: dict[str, set[str]], options: RunOptions, reporter, found: list[str]):
+    """The monitor's graph watch: a publisher the fleet did not start on one of its input
+    topics is reported at once, on /diagnostics (ERROR) and in the run's output, naming
+    node and topic, and noted in ``found`` (``check_intrusion`` ends the run)."""
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from .graph_guard import foreign_publishers
-    found = foreign_publishers(monitor, expected, options.allowed_publishers)
-    if not found:
-        return
-    named = ', '.join(f'{node} on {topic}' for topic, node in found)
-    reporter.report('foreign_publisher', f'publishers the fleet did not start: {named}',
-                    level=DiagnosticStatus.ERROR, values={'publishers': named})
-    raise RunFailed(f'foreign publisher(s) on the fleet\'s input topics: {named} (admit an intended one with '
-                    f'--allow-publisher NODE)')
+    from .graph_guard import PublisherWatch
+    publishers = PublisherWatch(expected, options.allowed_publishers)
+
+    def watch() -> None:
+        if found:
+            return
+        intruders = publishers.foreign_publishers(monitor)
+        if intruders:
+            named = ', '.join(f'{node} on {topic}' for topic, node in intruders)
+            found.append(named)
+            print(f'fleet: {intrusion_text(named)}', file=sys.stderr, flush=True)
+            reporter.report('foreign_publisher', f'publishers the fleet did not start: {named}',
+                            level=DiagnosticStatus.ERROR, values={'publishers': named})
+    return watch
+
+
+def intrusion_text(named: str) -> str:
+    return (f'foreign publisher(s) on the fleet\'s input topics: {named} (admit an intended one with '
+            f'--allow-publisher NODE)')
 
 
 def check_vehicles(monitor, scenario: Scenario) -> None:
@@ -135,7 +146,8 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
 
     from .graph_guard import expected_publishers
     expected = expected_publishers(v.name for v in scenario.vehicles)
-    reporter, graph_checked = DiagnosticsReporter(monitor), 0.0
+    reporter, graph_checked, intrusions = DiagnosticsReporter(monitor), 0.0, []
+    monitor.graph_watch = watch_graph(monitor, expected, options, reporter, intrusions)
     remote = remote_peers(scenario, nodes)
     # a restarted node needs a few seconds to start and catch up
     limit = scenario.timeouts.step * (3.0 if options.restart else 1.0)
@@ -149,8 +161,9 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
             if interrupted:
                 raise Interrupted(interrupted[0])
             check_processes(nodes, options, env, monitor)
+            if intrusions:
+                raise RunFailed(intrusion_text(intrusions[0]))
             if time.monotonic() - graph_checked >= GRAPH_CHECK_PERIOD:
-                check_publishers(monitor, expected, options, reporter)
                 check_vehicles(monitor, scenario)
                 graph_checked = time.monotonic()
                 silent = silent_peers(monitor.builder.heard_at, remote, graph_checked, started, limit)
@@ -172,6 +185,7 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
                                 f'from {monitor.lagging()}')
             time.sleep(0.1)
     finally:
+        monitor.graph_watch = None
         bar.close()
 
 
