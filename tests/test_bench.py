@@ -41,6 +41,15 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert results['cpu_idle_spin_speedup'] == min(runs['formation_cpu_spin']) / results['lockstep_formation_rtf']
     assert results['idle_spin_cpu_s_per_sim_s'] > 0  # the side-by-side runs spun
     assert results['dds_profile_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_fastdds_defaults'])
+    # the host's own exchange, measured in the same run, and each layout against it
+    calibration = results['host_calibration']
+    assert calibration['python_loop_iterations_per_s'] > 0
+    assert calibration['exchange']['round_trips'] == 500 and calibration['exchange']['round_trips_per_s'] > 0
+    exchange_cpu = calibration['exchange']['cpu_s_per_round_trip']
+    per_node = results['lockstep_layouts']['per-node']
+    assert per_node['cpu_s_per_vehicle_tick'] == sum(cpu.values()) / (1.0 / 0.002 * 4)  # 1 sim s, 4 vehicles
+    assert per_node['cpu_per_vehicle_tick_vs_exchange'] == per_node['cpu_s_per_vehicle_tick'] / exchange_cpu > 0
+    assert 'rclpy exchange' in output and 'x the bare exchange' in output
     realtime = results['realtime_formation']['loop_timing']
     assert set(realtime) == {'dynamics', 'controller', 'planner'}
     assert realtime['dynamics']['runs'] > 100 and realtime['dynamics']['interval_p99_ms'] > 0.0

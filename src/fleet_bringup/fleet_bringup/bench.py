@@ -1,6 +1,11 @@
 """``make bench``: speed figures, each with a ratio measured side by side in this run.
 
 Writes ``OUT/results.json`` and prints a table. Figures:
+* ``host_calibration``: the host itself, without the fleet's code
+  (``fleet_bringup.calibration``): a fixed pure-Python loop's rate and a bare two-process
+  rclpy exchange of Odometry and WrenchStamped (round trips per second, CPU per round
+  trip: one vehicle's lockstep tick done the plain rclpy way); each layout's CPU per
+  vehicle tick is also given as a multiple of it (``cpu_per_vehicle_tick_vs_exchange``);
 * ``offline_single_rtf``: the 50 s paper_single scenario offline at h = 1 ms (a fixed
   workload: ``SINGLE_WORKLOAD``), simulated s per wall s;
 * ``ga_candidates_per_s``: batch evaluation of a population against one candidate at a
@@ -133,6 +138,14 @@ def cpu_per_sim_s(metrics: dict) -> float:
     return sum(metrics['run']['cpu_s_run'].values()) / metrics['duration']
 
 
+def cpu_per_vehicle_tick(metrics: dict) -> float:
+    """CPU seconds of the run's processes per tick of one vehicle (every process's share,
+    planner and observers included)."""
+    vehicles = 1 + len(metrics['followers'])  # the leader and its followers
+    ticks = metrics['duration'] / metrics['sample_time'] * vehicles
+    return sum(metrics['run']['cpu_s_run'].values()) / ticks
+
+
 def median_run(runs: list[dict]) -> dict:
     """The run whose real-time factor is the median (the lower one of an even count)."""
     ordered = sorted(runs, key=lambda metrics: metrics['realtime_factor'])
@@ -177,6 +190,11 @@ def main(argv=None) -> int:
         if link is not None:
             stack.enter_context(link)
         domain = stack.enter_context(domain_id())
+        from .calibration import exchange, python_loop_rate
+        results['host_calibration'] = {
+            'python_loop_iterations_per_s': python_loop_rate(),
+            'exchange': exchange(500 if args.quick else 3000,
+                                 dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST'))}
         splits = {'split_one_host': (None, 0.0)}
         if link is not None:
             splits['split_two_hosts'] = (link, 0.0)
@@ -211,13 +229,16 @@ def main(argv=None) -> int:
     median = {name: median_run(found) for name, found in runs.items()}
     rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
     layouts = {}
+    exchange_cpu = results['host_calibration']['exchange']['cpu_s_per_round_trip']
     for layout in layout_names:
         metrics = median[f'formation_{layout}']
         cpu = metrics['run']['cpu_s_run']  # during the timed run, start-up excluded
+        per_vehicle_tick = cpu_per_vehicle_tick(metrics)
         layouts[layout] = {'rtf': metrics['realtime_factor'], 'rtf_runs': rtf_runs[f'formation_{layout}'],
                            'tick_latency_ms_median': metrics.get('tick_latency_ms_median'),
                            'tick_latency_ms_p99': metrics.get('tick_latency_ms_p99'), 'cpu_s': cpu,
-                           'cpu_s_per_sim_s': cpu_per_sim_s(metrics)}
+                           'cpu_s_per_sim_s': cpu_per_sim_s(metrics), 'cpu_s_per_vehicle_tick': per_vehicle_tick,
+                           'cpu_per_vehicle_tick_vs_exchange': per_vehicle_tick / exchange_cpu}
     results['lockstep_repeats'] = args.repeats
     results['lockstep_formation_rtf'] = layouts['per-node']['rtf']
     results['tick_latency_ms_median'] = layouts['per-node']['tick_latency_ms_median']
@@ -259,7 +280,12 @@ def main(argv=None) -> int:
         results['split_rtf'][f'{name}_vs_one_host'] = median[name]['realtime_factor'] / results['split_rtf'][
             'split_one_host']
     (out / 'results.json').write_text(json.dumps(results, indent=2, default=str) + '\n')
-    rows = [('offline_single_rtf', results['offline_single_rtf'], 'x real time (goal >= 100)'),
+    calibration = results['host_calibration']
+    rows = [('host: python loop [Mit/s]', calibration['python_loop_iterations_per_s'] * 1e-6, 'fixed pure-Python loop'),
+            ('host: rclpy exchange [1/s]', calibration['exchange']['round_trips_per_s'],
+             f"odom -> wrench round trips; CPU {calibration['exchange']['cpu_s_per_round_trip'] * 1e3:.3f} ms each "
+             f"(a plain rclpy vehicle tick)")]
+    rows += [('offline_single_rtf', results['offline_single_rtf'], 'x real time (goal >= 100)'),
             ('ga_candidates_per_s (batch)', results['ga_candidates_per_s'],
              f"{results['ga_batch_speedup']:.2f}x one at a time"),
             ('ga paper config projected [s]', results['ga_paper_config_projected_wall_s'], 'goal <= 900 s'),
@@ -268,7 +294,9 @@ def main(argv=None) -> int:
     rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'], '2 cores: 1.0x needs <= 2')]
     rows += [('display node CPU share (per-node)', results['display_cpu_share'],
               "of the run's processes' CPU (goal < 0.05)")]
-    rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}") for k, v in layouts.items()]
+    rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}; per vehicle tick "
+              f"{v['cpu_s_per_vehicle_tick'] * 1e3:.3f} ms = {v['cpu_per_vehicle_tick_vs_exchange']:.2f}x the bare exchange")
+             for k, v in layouts.items()]
     rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
               f"PlainCallbackExecutor {results['plain_executor_speedup']:.2f}x faster")]
     rows += [('per-node, --cpu-affinity none rtf', results['lockstep_formation_rtf_unpinned'],
