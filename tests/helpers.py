@@ -244,6 +244,18 @@ class RosProbe:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.received: dict[str, list] = {}
+        self.extra_nodes: list = []
+
+    def create_node(self, name: str):
+        """Another node in this probe's context (a stranger, say), spun with the probe's
+        and destroyed by :meth:`close` before the context ends: left to the garbage
+        collector after shutdown, a node's service readers can deadlock in Fast DDS's
+        destructor, hanging the test process where no timeout reaches it."""
+        import rclpy
+        node = rclpy.create_node(name, context=self.context)
+        self.executor.add_node(node)
+        self.extra_nodes.append(node)
+        return node
 
     def listen(self, msg_type, topic: str, qos=None):
         from fleet_common.ros_common import LOCKSTEP_QOS
@@ -268,6 +280,8 @@ class RosProbe:
 
         import rclpy
         self.executor.shutdown()
+        for node in self.extra_nodes:
+            node.destroy_node()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self.context)
         for key, value in self._saved.items():

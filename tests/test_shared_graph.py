@@ -55,7 +55,6 @@ def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
 
 @pytest.mark.parametrize('mode, vehicle', [('lockstep', 'uav1'), ('realtime', 'uav0')])
 def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, tmp_path, ros_env, processes):
-    import rclpy
     scenario = 'paper_formation' if mode == 'lockstep' else leader_alone(tmp_path)
     topic = f'/{vehicle}/reference_pose'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode', mode,
@@ -68,8 +67,7 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         assert probe.spin_until(lambda: probe.node.count_publishers(topic) >= 1, 120)
         time.sleep(2.0)  # flying
         assert run.process.poll() is None, run.output
-        stranger = rclpy.create_node('stranger', context=probe.context)
-        probe.executor.add_node(stranger)
+        stranger = probe.create_node('stranger')
         publisher = stranger.create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
         appeared = time.monotonic()
         publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
@@ -92,7 +90,6 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
     as the planner sends them), reports it (ERROR) and holds the vehicle where it was for
     the 3 s it lasts (followed, the references would average 3.75 m and pull it up), then
     follows the planner again once it is alone."""
-    import rclpy
     from nav_msgs.msg import Odometry
 
     from fleet_common.ros_common import REALTIME_QOS
@@ -110,8 +107,7 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
         odometry = probe.listen(Odometry, '/uav0/odom', REALTIME_QOS)
         run.wait_for('fleet: started', 120)
         assert probe.spin_until(lambda: odometry and odometry[-1].pose.pose.position.z > 1.3, 60), run.output
-        stranger = rclpy.create_node('stranger', context=probe.context)
-        probe.executor.add_node(stranger)
+        stranger = probe.create_node('stranger')
         publisher = stranger.create_publisher(PoseStamped, '/uav0/reference_pose', LOCKSTEP_QOS)
         timer = stranger.create_timer(0.02, lambda: publisher.publish(
             pose_message([-1.0, 0.0, 6.0, 0.0], stranger.get_clock().now().nanoseconds)))
@@ -132,10 +128,9 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
 
 
 def test_an_admitted_publisher_does_not_end_the_run(tmp_path, ros_env, processes):
-    import rclpy
     probe = RosProbe(ros_env)
     try:
-        steering = rclpy.create_node('steering', context=probe.context)
+        steering = probe.create_node('steering')
         steering.create_publisher(PoseStamped, '/uav0/reference_pose', LOCKSTEP_QOS)  # there, sends nothing
         code, output = fleet(['run', 'paper_formation', '--duration', '2', '--out', tmp_path / 'run', '--quiet',
                               '--allow-publisher', '/steering'], ros_env, processes)

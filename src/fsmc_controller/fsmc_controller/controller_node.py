@@ -189,11 +189,12 @@ class ControllerNode(Node):
         if verdict == 'hold':
             if not was_holding:
                 self.held_reference = self.hold_point()
+                held = 'nothing to hold yet' if self.held_reference is None else \
+                    f'holding position {np.round(self.held_reference, 3).tolist()} (x, y, z, psi)'
                 self.diagnostics.report(
                     'second_reference_source',
                     f'references on {self.reference_topic} come every {guard.spacing_ns * 1e-6:.1f} ms on average, '
-                    f'the planner sends one every {guard.planner_period_ns * 1e-6:.1f} ms: a second publisher; '
-                    f'holding position {np.round(self.held_reference, 3).tolist()} (x, y, z, psi)',
+                    f'the planner sends one every {guard.planner_period_ns * 1e-6:.1f} ms: a second publisher; {held}',
                     level=DiagnosticStatus.ERROR)
             if self.held_reference is not None:
                 self.latest_reference = self.held_reference
