@@ -73,7 +73,7 @@ GRAPH_CHECK_PERIOD = 0.5  # s between looks for lost vehicles
 def watch_graph(monitor, expected: dict[str, set[str]], options: RunOptions, reporter, found: list[str]):
     """The monitor's graph watch: a publisher the fleet did not start on one of its input
     topics is reported at once, on /diagnostics (ERROR) and in the run's output, naming
-    node and topic, and noted in ``found`` (``check_intrusion`` ends the run)."""
+    node and topic, and noted in ``found`` (``supervise`` then ends the run)."""
     from diagnostic_msgs.msg import DiagnosticStatus
 
     from .graph_guard import PublisherWatch
