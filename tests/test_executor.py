@@ -106,9 +106,9 @@ def test_a_node_process_idles_and_stops_on_a_signal(sig, ros_env, processes):
     assert cpu_seconds(process.pid) - before < 0.6
     process.send_signal(sig)
     stopped = time.monotonic()
-    process.wait(timeout=10)
+    rest, _ = process.communicate(timeout=10)
     assert time.monotonic() - stopped < 5.0
-    assert process.returncode == 0
+    assert process.returncode == 0, rest  # a native crash prints its Python stacks (faulthandler)
     assert not pid_alive(process.pid)
 
 

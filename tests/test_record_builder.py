@@ -47,6 +47,29 @@ def test_a_tick_published_to_some_vehicles_only_is_planned_again_from_the_record
         assert np.allclose(states[name][:3], [index, 20.0, 1.0])
 
 
+def test_odometry_past_a_planner_tick_counts_as_its_reference_not_yet_received():
+    """The planner died after publishing tick 20 to every vehicle; this record has not
+    received those references yet, but two vehicles' odometry is past tick 20 (they got
+    theirs): the restart plans tick 20 from the record only if someone still waits there."""
+    references = {name: [0, 10] for name in VEHICLES}
+    builder = builder_with(references, list(range(21)))
+    for index, name in enumerate(VEHICLES[:2]):
+        for tick in range(21, 26):
+            state = initial_state((float(index), float(tick), 1.0))
+            builder.on_odom(name, odometry_message(odometry_from_state(state), SCENARIO.clock.stamp_ns(tick),
+                                                   f'{name}/base_link'))
+    tick, states = builder.planner_resume()
+    assert tick == 20 and sorted(states) == sorted(VEHICLES)
+    everyone_past = builder_with(references, list(range(31)))
+    assert everyone_past.planner_resume() == (30, {})  # each vehicle waits at 30, having had 20
+
+
+def test_the_record_is_quiet_once_no_vehicle_moves():
+    builder = builder_with({}, [0, 1])
+    assert not builder.wait_until_quiet(quiet=0.3, timeout=0.1)
+    assert builder.wait_until_quiet(quiet=0.1, timeout=1.0)
+
+
 def test_observers_hold_a_tick_once_every_per_tick_topic_of_every_vehicle_is_in():
     builder = RecordBuilder(SCENARIO)
     clock = SCENARIO.clock

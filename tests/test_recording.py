@@ -269,7 +269,7 @@ def test_bag_info_reports_duplicates_and_gaps(tmp_path, ros_env, processes):
 
 
 def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, processes):
-    """A controller stopped for 1.2 s in a recorded run: its dynamics node re-sends the
+    """A controller stopped for 2 s in a recorded run: its dynamics node re-sends the
     odometry of the waiting tick every 0.25 s and the planner its references every 0.5 s.
     The bag holds every tick once (no duplicates, no gaps) and exactly what the nodes
     published, their repeats counted apart."""
@@ -285,7 +285,7 @@ def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, p
     time.sleep(1.0)
     victim = json.loads((out / 'pids.json').read_text())['/uav1/controller']
     os.kill(victim, signal.SIGSTOP)
-    time.sleep(1.2)
+    time.sleep(2.0)  # 7-8 resend periods: at least 3 resends even when the resend timer runs late
     os.kill(victim, signal.SIGCONT)
     output, _ = process.communicate(timeout=180)
     assert process.returncode == 0, output

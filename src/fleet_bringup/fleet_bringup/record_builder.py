@@ -154,20 +154,39 @@ class RecordBuilder:
         return (tick, state.copy()) if np.all(np.isfinite(state)) else None
 
     def planner_resume(self) -> tuple[int, dict[str, np.ndarray]] | None:
-        """Where a restarted planner takes up (None: at the start): the first planner tick
-        some vehicle has no reference for. If others have one for it already (the planner
-        died between its publishes of that tick), also every vehicle's recorded state at
-        that tick: those ahead have moved on and will not send that odometry again."""
+        """Where a restarted planner takes up (None: at the start), read once the fleet
+        has stopped at the dead planner's last tick: the first planner tick some vehicle
+        needs a reference for. A vehicle needs the first planner tick it has no reference
+        for and none it has moved beyond (odometry past a planner tick proves that
+        vehicle got its reference, even one this record has not received). If others
+        are past that tick already (the planner died between its publishes of that tick),
+        also every vehicle's recorded state at that tick: those ahead will not send that
+        odometry again."""
         if not any(self.references.values()):
             return None
         period = self.clock_model.planner_period_ticks
-        newest = [max(references, default=-period) for references in self.references.values()]
-        resume = min(newest) + period
-        if max(newest) < resume or resume >= self.ticks:
+        needed = []
+        for name, references in self.references.items():
+            referenced = max(references, default=-period) + period
+            newest = max(self.progress[name]['odom'], self.progress[name]['controller_state'])
+            moved_beyond = -(-newest // period) * period if newest >= 0 else 0  # the planner tick at or after it
+            needed.append(max(referenced, moved_beyond))
+        resume = min(needed)
+        if max(needed) <= resume or resume >= self.ticks:
             return resume, {}
         states = {name: record.state[resume].copy() for name, record in self.records.items()
                   if np.all(np.isfinite(record.state[resume]))}
         return resume, states
+
+    def wait_until_quiet(self, quiet: float, timeout: float) -> bool:
+        """Wait until no vehicle has made progress for ``quiet`` wall seconds (the fleet
+        stopped and this record holds what was in flight); False after ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() - self.last_progress_wall < quiet:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.05)
+        return True
 
     def references_before(self, tick: int) -> dict[str, np.ndarray]:
         """Each vehicle's newest reference from a planner tick before ``tick``: where a

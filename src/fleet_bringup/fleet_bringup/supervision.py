@@ -31,12 +31,23 @@ def check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str
         raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
 
 
+# wall s without progress after which a lockstep fleet is taken as stopped (over two of the
+# dynamics' 0.25 s resend periods), and how long a restart waits for it
+RESUME_QUIET = 0.6
+RESUME_QUIET_TIMEOUT = 5.0
+
+
 def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
     """Lockstep: a restarted dynamics node carries on from the last odometry the fleet saw
     (its tick and state), a restarted planner from the first planner tick a vehicle has
     no reference for (:meth:`RecordBuilder.planner_resume`), so the clock resumes where it
-    stopped instead of at t = 0, and with its followers' reference points where they were."""
+    stopped instead of at t = 0, and with its followers' reference points where they were.
+    Both are read once the fleet has stopped at the dead node's tick and the monitor holds
+    what was in flight (``RESUME_QUIET``)."""
     extra: list[str] = []
+    if not monitor.builder.wait_until_quiet(RESUME_QUIET, RESUME_QUIET_TIMEOUT):
+        print(f'fleet: the fleet still moves {RESUME_QUIET_TIMEOUT:.0f} s after {node.name} ended; resuming from '
+              'what the monitor holds', file=sys.stderr, flush=True)
     for name in node.name.split(','):
         parts = name.strip('/').split('/')
         if parts == ['planner']:

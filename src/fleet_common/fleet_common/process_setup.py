@@ -10,10 +10,13 @@
 * A node started by ``fleet run`` (``FLEET_PARENT_PID`` set) asks the kernel for SIGTERM
   when its orchestrator dies, by SIGKILL too, so it shuts down as on Ctrl-C instead of
   flying on as an orphan.
+* A crash in native code (SIGSEGV, SIGABRT) prints every thread's Python stack to stderr
+  (``faulthandler``), which the run keeps in the node's log.
 """
 from __future__ import annotations
 
 import ctypes
+import faulthandler
 import os
 import signal
 from typing import MutableMapping
@@ -65,9 +68,10 @@ def stop_with_parent(environ: MutableMapping[str, str] | None = None) -> bool:
 
 
 def prepare_process(environ: MutableMapping[str, str] | None = None) -> set[int] | None:
-    """One OpenBLAS thread, an end with the orchestrator, and the CPU affinity asked for;
-    returns the CPUs pinned to."""
+    """One OpenBLAS thread, an end with the orchestrator, Python stacks on a native crash,
+    and the CPU affinity asked for; returns the CPUs pinned to."""
     environ = os.environ if environ is None else environ
+    faulthandler.enable()
     environ.setdefault('OPENBLAS_NUM_THREADS', '1')
     stop_with_parent(environ)
     return apply_cpu_affinity(environ)
