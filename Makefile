@@ -12,7 +12,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: setup check test demo bench soak clean
+.PHONY: setup check test demo bench realtime-check soak clean
 
 setup: $(STAMP)
 
@@ -42,6 +42,10 @@ demo: setup
 
 bench: setup
 	$(BIN)/python -m fleet_bringup.bench --out runs/bench
+
+# the paper formation in realtime, 120 s, 5 runs on the host as it is and 5 beside a busy loop (about 22 min)
+realtime-check: setup
+	$(BIN)/python -m fleet_bringup.realtime_check --out runs/realtime_check
 
 # the soak test of the suite, for 600 simulated seconds instead of 30 (44 min here)
 soak: setup

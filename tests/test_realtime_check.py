@@ -1,0 +1,52 @@
+"""fleet_bringup.realtime_check: each realtime run judged against the lockstep run."""
+import json
+
+import numpy as np
+
+from fleet_bringup.metrics import run_metrics
+from fleet_bringup.offline import simulate
+from fleet_bringup.realtime_check import judge, lowest_after_take_off
+from fleet_bringup.scenario import load_scenario
+
+
+def test_the_lowest_height_counts_from_take_off_and_skips_missing_samples():
+    assert lowest_after_take_off(np.array([0.0, 0.2, 0.6, np.nan, 1.4, 0.9])) == 0.6
+    assert lowest_after_take_off(np.array([0.0, 0.7, 0.3, 1.0])) == 0.3  # fell after take-off
+    assert lowest_after_take_off(np.array([0.0, 0.1, np.nan])) is None  # never took off
+
+
+def written_run(tmp_path, scenario, failure=None):
+    record = simulate(scenario)
+    metrics = run_metrics(record, scenario)
+    metrics['run'] = {'failure': failure, 'loop_timing': {}}
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    (tmp_path / 'metrics.json').write_text(json.dumps(metrics))
+    record.save(tmp_path / 'trajectory.npz')
+    return record, metrics
+
+
+def test_a_run_equal_to_lockstep_passes_and_each_shortfall_is_named(tmp_path):
+    scenario = load_scenario('paper_formation', duration=6.0)
+    ticks = scenario.clock.ticks_for(scenario.duration)
+    record, lockstep = written_run(tmp_path / 'same', scenario)
+    verdict = judge(tmp_path / 'same', 0, lockstep, ticks)
+    assert verdict['passed'], verdict['problems']
+    assert set(verdict['recorded_share'].values()) == {1.0}
+    # lockstep 10 times more accurate than this run: both errors beyond 3 times
+    tighter = {key: lockstep[key] / 10 for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error')}
+    verdict = judge(tmp_path / 'same', 0, tighter, ticks)
+    assert not verdict['passed']
+    assert [p.split()[0] for p in verdict['problems']] == list(tighter)
+    # a failed run, a vehicle below 0.5 m after take-off, a record missing ticks
+    record.vehicles['uav2'].state[-10:, 2] = 0.3
+    record.vehicles['uav3'].time[: ticks // 10] = np.nan
+    record.save(tmp_path / 'same' / 'trajectory.npz')
+    verdict = judge(tmp_path / 'same', 1, lockstep, ticks)
+    problems = '\n'.join(verdict['problems'])
+    assert 'exit 1' in problems and 'uav2: lowest after take-off 0.3' in problems
+    assert 'uav3: 90.0% of its ticks recorded' in problems
+
+
+def test_a_run_without_metrics_fails(tmp_path):
+    verdict = judge(tmp_path, -9, {}, 100)
+    assert verdict['problems'] == ['no metrics.json (exit -9)'] and not verdict['passed']
