@@ -132,6 +132,11 @@ def test_formation_metrics_of_one_follower_which_has_no_neighbours(tmp_path):
     assert metrics['holds'][0]['time_to_R'] is None  # never inside the 5 cm band
     assert metrics['holds'][-1]['end_leader_distance_error'] == pytest.approx(0.1)
     assert metrics['holds'][0]['min_pair_distance'] is None and metrics['min_pair_distance'] is None
+    # a realtime record misses samples: the final errors come from the last sample both have
+    follower.state[-3:] = np.nan
+    leader.state[-5, :] = np.nan
+    metrics = run_metrics(RunRecord('pair', 0.01, {'uav0': leader, 'uav1': follower}), scenario)
+    assert metrics['followers']['uav1']['final_leader_distance'] == pytest.approx(2.5 - 0.9 * 96 / 99)  # sample 96
 
 
 def test_zero_crossings_count_ringing_not_noise():

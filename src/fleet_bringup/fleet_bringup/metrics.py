@@ -203,7 +203,10 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
     leader_pos = leader.state[:, 0:3]
     positions = np.stack([f.state[:, 0:3] for f in followers])  # (n, T, 3)
     leader_distance = np.linalg.norm(positions - leader_pos[None], axis=2)  # (n, T)
-    pairs = ring_neighbours(positions[:, -1], leader_pos[-1])
+    # the final sample: the last one every vehicle has (a realtime record misses some)
+    complete = np.flatnonzero(np.all(np.isfinite(positions[:, :, 0]), axis=0) & np.isfinite(leader_pos[:, 0]))
+    final = int(complete[-1]) if complete.size else -1
+    pairs = ring_neighbours(positions[:, final], leader_pos[final])
     all_pairs = list(itertools.combinations(range(len(followers)), 2))
     pair_distance = {p: np.linalg.norm(positions[p[0]] - positions[p[1]], axis=1) for p in all_pairs}
     names = [f.name for f in followers]
@@ -211,14 +214,14 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
     metrics['spacing_d'] = formation.spacing
     metrics['band_m'] = FORMATION_BAND
     metrics['followers'] = {
-        name: {'final_leader_distance': float(leader_distance[i, -1]),
-               'final_leader_distance_error': float(abs(leader_distance[i, -1] - formation.radius)),
+        name: {'final_leader_distance': float(leader_distance[i, final]),
+               'final_leader_distance_error': float(abs(leader_distance[i, final] - formation.radius)),
                **{key: value for key, value in vehicle_metrics(followers[i], scenario).items()
                   if key in ('iae', 'max_abs_error_after_perturbation', 'diverged', 'safe_mode_samples')}}
         for i, name in enumerate(names)}
     metrics['pairs'] = {
-        f'{names[i]}-{names[j]}': {'final_distance': float(pair_distance[(i, j)][-1]),
-                                   'final_distance_error': float(abs(pair_distance[(i, j)][-1] - formation.spacing)),
+        f'{names[i]}-{names[j]}': {'final_distance': float(pair_distance[(i, j)][final]),
+                                   'final_distance_error': float(abs(pair_distance[(i, j)][final] - formation.spacing)),
                                    'neighbours': (i, j) in pairs}
         for i, j in all_pairs}
     metrics['max_final_leader_distance_error'] = max(v['final_leader_distance_error']

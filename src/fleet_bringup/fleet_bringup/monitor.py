@@ -43,8 +43,8 @@ from .record_builder import RecordBuilder
 from .scenario import Scenario
 
 TOPICS = ('odom', 'controller_state', 'reference_pose')  # of each vehicle, read by the monitor
-# the monitor's reliable readers' history: a margin over the planner's lag bound (half
-# the writers' history), for a monitor busy for a moment
+# the monitor's readers' history: lockstep, a margin over the planner's lag bound (half
+# the writers' history), for a monitor busy for a moment; realtime, 4 s of a vehicle's samples
 MONITOR_READER_DEPTH = 2000
 GRAPH_WATCH_PERIOD = 0.1  # s between looks at the graph for publishers the fleet did not start
 
@@ -83,9 +83,11 @@ class FleetMonitor(Node):
         self.create_timer(GRAPH_WATCH_PERIOD, lambda: self.graph_watch and self.graph_watch())
         self.ready: set[str] = set()  # nodes whose start gate has opened (/fleet/ready)
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)
-        qos, odometry_qos = qos_for(mode), reader_qos_for(mode)
-        if mode == 'lockstep':  # 20x the planner's lag bound
-            qos = with_depth(qos, MONITOR_READER_DEPTH)
+        # lockstep: 20x the planner's lag bound. Realtime (best effort): a deep history, so
+        # a monitor busy for a moment loses none of what reached it (depth 5 lost half)
+        qos, odometry_qos = with_depth(qos_for(mode), MONITOR_READER_DEPTH), reader_qos_for(mode)
+        if mode == 'realtime':
+            odometry_qos = with_depth(odometry_qos, MONITOR_READER_DEPTH)
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
         # lockstep.observer_lag_ticks); odometry and state are taken raw and read at the

@@ -12,7 +12,8 @@ distributed lockstep run to the last bit, ``tests/test_fleet_run.py``):
   lockstep run's (``max_final_leader_distance_error``, ``max_final_pair_distance_error``);
 * its record holds at least ``MIN_RECORDED`` of each vehicle's ticks.
 
-Prints one line per run and ``n/N`` runs that pass; writes ``OUT/results.json``. Exit
+Prints one line per run and ``n/N`` runs that pass; writes ``OUT/results.json`` (and each
+run's directory, with what `fleet run` printed in ``fleet_run.log``). Exit
 status 0 only if every run passed.
 """
 from __future__ import annotations
@@ -54,6 +55,9 @@ def judge(run_dir: Path, code: int, lockstep: dict, ticks: int) -> dict:
     result['failure'] = metrics['run']['failure']
     if code != 0 or metrics['run']['failure']:
         result['problems'].append(f"exit {code}: {metrics['run']['failure']}")
+    if not (run_dir / 'trajectory.npz').exists():  # it failed before flying
+        result['problems'].append('no trajectory.npz')
+        return result
     record = RunRecord.load(run_dir / 'trajectory.npz')
     result['lowest_after_take_off'], result['recorded_share'] = {}, {}
     for name, vehicle in record.vehicles.items():
@@ -99,6 +103,7 @@ def main(argv=None) -> int:
     parser.add_argument('--duration', type=float, default=None, help="simulated s (default: the scenario's)")
     parser.add_argument('--idle', type=int, default=5, help='runs on the host as it is (default 5)')
     parser.add_argument('--busy', type=int, default=5, help='runs beside one busy-loop process (default 5)')
+    parser.add_argument('--processes', default=None, help="fleet run's --processes (default: its realtime default)")
     parser.add_argument('--out', default='runs/realtime_check')
     args = parser.parse_args(argv)
     for name in ('idle', 'busy'):
@@ -122,9 +127,12 @@ def main(argv=None) -> int:
         with domain_id() as domain, busy_loop(load == 'busy'):
             env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
             started = time.monotonic()
-            code = subprocess.run([fleet, 'run', args.scenario, '--mode', 'realtime', '--duration',
-                                   str(scenario.duration), '--out', str(run_dir), '--quiet'], env=env,
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
+            run_dir.mkdir(parents=True, exist_ok=True)
+            with open(run_dir / 'fleet_run.log', 'w') as log:  # what `fleet run` printed
+                code = subprocess.run([fleet, 'run', args.scenario, '--mode', 'realtime', '--duration',
+                                       str(scenario.duration), '--out', str(run_dir), '--quiet', '--domain-id',
+                                       str(domain), *(['--processes', args.processes] if args.processes else [])],
+                                      env=env, stdout=log, stderr=subprocess.STDOUT).returncode
         result = {'run': run_dir.name, 'load': load, 'wall_s': time.monotonic() - started,
                   **judge(run_dir, code, lockstep, ticks)}
         runs.append(result)

@@ -26,7 +26,6 @@ class LoopTiming:
         self.ages = np.empty(CAPACITY)
         self.runs = self.aged = self.misses = 0
         self.last_run: float | None = None
-        self.physics: 'PhysicsClock | None' = None  # a dynamics loop's catch-up, reported with it
 
     def ran(self, now_s: float) -> None:
         """The loop ran at ``now_s`` (a monotonic clock)."""
@@ -52,59 +51,9 @@ class LoopTiming:
             p50, p99 = np.percentile(values, [50.0, 99.0]) * 1e3
             return {'p50': round(float(p50), 3), 'p99': round(float(p99), 3),
                     'max': round(float(values.max()) * 1e3, 3)}
-        summary = {'period_ms': self.period_s * 1e3, 'runs': self.runs,
-                   'interval_ms': stats(self.intervals[:min(max(self.runs - 1, 0), CAPACITY)]),
-                   'deadline_misses': int(self.misses), 'input_age_ms': stats(self.ages[:min(self.aged, CAPACITY)])}
-        if self.physics is not None:
-            summary['physics'] = self.physics.summary()
-        return summary
-
-
-class PhysicsClock:
-    """Realtime physics that keeps up with the wall clock: a timer run late integrates
-    every sample period that elapsed since the last one (the vehicle flies on through a
-    host's hiccup, under the input it holds), at most ``max_steps`` at once; time beyond
-    that is skipped and counted (``skipped_s``), so one long stop cannot make the node
-    spend seconds catching up."""
-
-    def __init__(self, sample_time_ns: int, max_steps: int) -> None:
-        if sample_time_ns <= 0 or max_steps < 1:
-            raise ValueError(f'PhysicsClock: sample_time_ns > 0 and max_steps >= 1, got {sample_time_ns!r}, '
-                             f'{max_steps!r}')
-        self.sample_time_ns = sample_time_ns
-        self.max_steps = max_steps
-        self.reached_ns: int | None = None  # the wall time the physics has integrated to
-        self.steps = self.late_runs = 0
-        self.skipped_ns = 0
-
-    def due(self, now_ns: int) -> int:
-        """Sample periods to integrate now (0: none has elapsed yet); the first call
-        starts the clock with one."""
-        if self.reached_ns is None:
-            self.reached_ns = now_ns - self.sample_time_ns
-        steps = (now_ns - self.reached_ns) // self.sample_time_ns
-        if steps > self.max_steps:
-            self.skipped_ns += (steps - self.max_steps) * self.sample_time_ns
-            self.reached_ns += (steps - self.max_steps) * self.sample_time_ns
-            steps = self.max_steps
-        steps = max(int(steps), 0)
-        self.reached_ns += steps * self.sample_time_ns
-        self.steps += steps
-        self.late_runs += steps > 1
-        return steps
-
-    def summary(self) -> dict:
-        return {'steps': self.steps, 'late_runs': self.late_runs, 'skipped_s': self.skipped_ns * 1e-9}
-
-
-def elapsed_periods(stamp_ns: int, last_ns: int | None, period_ns: int, max_periods: int) -> int:
-    """Sample periods between two accepted samples' stamps, rounded, from 1 to
-    ``max_periods``: how many steps a realtime controller's discrete filters and
-    fractional memory advance on this sample (the missed ones under the measurement it
-    holds), so their time stays the vehicle's."""
-    if last_ns is None:
-        return 1
-    return min(max(round((stamp_ns - last_ns) / period_ns), 1), max_periods)
+        return {'period_ms': self.period_s * 1e3, 'runs': self.runs,
+                'interval_ms': stats(self.intervals[:min(max(self.runs - 1, 0), CAPACITY)]),
+                'deadline_misses': int(self.misses), 'input_age_ms': stats(self.ages[:min(self.aged, CAPACITY)])}
 
 
 LOOP_TIMING: dict[str, LoopTiming] = {}  # this process's realtime loops, by node and loop

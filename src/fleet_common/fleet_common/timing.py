@@ -20,9 +20,6 @@ DEFAULT_MAX_STAMP_AGE = 0.5  # s: realtime, a stamp further than this from the r
 DEFAULT_STEP_TIMEOUT = 5.0  # s: lockstep, a tick not completed within this stops the run
 DEFAULT_STALE_ODOMETRY = 1.0  # s: realtime, the planner drops a vehicle whose odometry is older
 DEFAULT_COMMAND_TIMEOUT = 0.05  # s: realtime, a dynamics node without a fresh command applies the safe input
-# s: realtime, the most time one late loop run catches up (the dynamics integrates it, the
-# controller's filters advance over it); beyond it the loop skips time, counted
-REALTIME_MAX_CATCH_UP_S = 0.25
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,6 @@ from fleet_common.process_setup import prepare_process
 
 prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
 
-import math
 import time
 
 import numpy as np
@@ -23,7 +22,7 @@ from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
 from fleet_common.lockstep import BurstMeter, ControllerLockstep, ReferenceGuard, StampSpacing, realtime_stamp_verdict
-from fleet_common.loop_timing import elapsed_periods, loop_timing
+from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import reference_from_pose_numbers
 from fleet_common.ros_common import (
     DiagnosticsReporter,
@@ -36,7 +35,7 @@ from fleet_common.ros_common import (
 )
 from fleet_common.ros_parameters import LiveParameters, declare, declare_timing
 from fleet_common.state_odometry import InvalidMeasurement
-from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, REALTIME_MAX_CATCH_UP_S, SimClock
+from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, SimClock
 from fleet_common.wire import (
     Received,
     WrongFrame,
@@ -114,7 +113,6 @@ class ControllerNode(Node):
         self.odometry_spacing = StampSpacing()
         # realtime: the intervals between its steps and the age of the odometry each used
         self.timing = loop_timing(self.get_fully_qualified_name(), sample_time) if self.mode == 'realtime' else None
-        self.max_catch_up = max(1, math.ceil(REALTIME_MAX_CATCH_UP_S / sample_time))
         self.latest_reference: np.ndarray | None = None
         # realtime: references checked for a second publisher (held against while one sends)
         self.reference_guard = ReferenceGuard(self.clock_model.planner_period_ticks * self.clock_model.sample_time_ns,
@@ -251,8 +249,6 @@ class ControllerNode(Node):
             if verdict in ('stale', 'future') and untrusted and self.latest_reference is not None:
                 self.publish(stamp, self.safe_command, None, None)  # nothing trustworthy to control on
             return
-        # the filters and D^alpha advance by the time since the last sample, not by one h
-        periods = elapsed_periods(stamp, self.last_stamp_ns, self.clock_model.sample_time_ns, self.max_catch_up)
         self.last_stamp_ns = stamp
         self.last_accepted = time.monotonic()
         if self.latest_reference is None:
@@ -263,8 +259,6 @@ class ControllerNode(Node):
             self.last_state = state
             self.timing.ran(time.monotonic())
             self.timing.used((now_ns - stamp) * 1e-9)
-            for _ in range(periods - 1):
-                self.controller.step_row(state, self.latest_reference)
             self.publish(stamp, *self.controller.step_row(state, self.latest_reference), state)
         else:
             self.publish(stamp, self.safe_command, None, None)

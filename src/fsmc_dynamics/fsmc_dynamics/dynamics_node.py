@@ -30,7 +30,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from fleet_common.lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
-from fleet_common.loop_timing import PhysicsClock, loop_timing
+from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import rotor_speeds_message
 from fleet_common.ros_common import (
     DiagnosticsReporter,
@@ -43,7 +43,7 @@ from fleet_common.ros_common import (
 )
 from fleet_common.ros_parameters import declare, declare_timing
 from fleet_common.state_odometry import odometry_array
-from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, REALTIME_MAX_CATCH_UP_S, SimClock
+from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, SimClock
 from fleet_common.wire import Received, odometry_layout, wrench_reader
 
 from .mixer import rotor_speeds_from_wrench
@@ -52,7 +52,6 @@ from .model_parameters import declare_model
 from .perturbation import Perturbation
 
 MAX_ABS_INPUT = 1e4  # anything beyond is not a command but a corrupted message
-
 
 
 class DynamicsNode(Node):
@@ -126,8 +125,6 @@ class DynamicsNode(Node):
             # its timer's intervals and the age of each command it applies (stamped with
             # the odometry it answers: the whole loop's delay)
             self.timing = loop_timing(self.get_fully_qualified_name(), sample_time)
-            catch_up = max(1, math.ceil(REALTIME_MAX_CATCH_UP_S / sample_time))
-            self.timing.physics = self.physics = PhysicsClock(self.clock_model.sample_time_ns, catch_up)
             self.create_timer(sample_time, self.realtime_step, clock=steady)
         self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
 
@@ -212,8 +209,6 @@ class DynamicsNode(Node):
         self._progress_seen = self.lockstep.tick
 
     def realtime_step(self) -> None:
-        """Integrates every sample period elapsed since the last run (``PhysicsClock``):
-        a timer that fires late on a busy host does not slow the vehicle's time."""
         if not self.gate.open:
             return
         self.timing.ran(time.monotonic())
@@ -229,13 +224,9 @@ class DynamicsNode(Node):
             else:
                 self.timing.used((now_ns - self.last_command_ns) * 1e-9)
             h = self.clock_model.sample_time
-            steps = self.physics.due(now_ns)
-            start_ns = self.physics.reached_ns - steps * self.clock_model.sample_time_ns
-            for step in range(steps):
-                self.vehicle.advance((start_ns + step * self.clock_model.sample_time_ns) * 1e-9, h, command)
-            if steps == 0:
-                return  # run early: nothing elapsed, nothing new to send
+            self.vehicle.advance(now_ns * 1e-9, h, command)
         self.publish_state()
+
 
 def main(args=None) -> None:
     run_node(DynamicsNode, args)
