@@ -170,3 +170,44 @@ def test_batched_subscriptions_see_every_message_once_and_in_order(executor_clas
         spinner.join(timeout=5)
         observer.destroy_node()
         sender.destroy_node()
+
+
+def test_a_batch_slower_than_its_writer_does_not_starve_the_executor(context, monkeypatch):
+    """Messages coming faster than the batch runs them (4 kHz, 1 ms each): each batch runs at
+    most BATCH_LIMIT of a subscription, so the executor's other callbacks still run; without
+    the limit the batch would never end."""
+    import fleet_common.executor as executor_module
+    monkeypatch.setattr(executor_module, 'BATCH_LIMIT', 5)
+    observer = rclpy.create_node('slow_observer', context=context)
+    batch = BatchedSubscriptions(observer, 0.002)
+    batch.add(observer.create_subscription(Int32, 'flood', lambda msg: time.sleep(0.001), 1000))
+    ticks = []
+    observer.create_timer(0.05, lambda: ticks.append(time.monotonic()))
+    sender = rclpy.create_node('flood_sender', context=context)
+    publisher = sender.create_publisher(Int32, 'flood', 1000)
+    executor = PlainCallbackExecutor(context=context)
+    executor.add_node(observer)
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    sending = threading.Event()
+
+    def flood():
+        while not sending.is_set():
+            for value in range(20):
+                publisher.publish(Int32(data=value))
+            time.sleep(0.005)
+
+    flooder = threading.Thread(target=flood, daemon=True)
+    try:
+        assert wait_until(lambda: publisher.get_subscription_count() > 0)
+        flooder.start()
+        time.sleep(0.3)  # the queue fills
+        spinner.start()
+        time.sleep(1.5)
+        assert len(ticks) >= 10, ticks  # 30 due in 1.5 s
+    finally:
+        sending.set()
+        flooder.join(timeout=5)
+        executor.shutdown(timeout_sec=2.0)
+        spinner.join(timeout=5)
+        observer.destroy_node()
+        sender.destroy_node()

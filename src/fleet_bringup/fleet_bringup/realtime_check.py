@@ -106,6 +106,8 @@ def main(argv=None) -> int:
     parser.add_argument('--processes', default=None, help="fleet run's --processes (default: its realtime default)")
     parser.add_argument('--out', default='runs/realtime_check')
     args = parser.parse_args(argv)
+    # SIGTERM ends the check as Ctrl-C does: the busy loop and the run in progress are ended
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     for name in ('idle', 'busy'):
         if getattr(args, name) < 0:
             parser.error(f'--{name}: must be >= 0, got {getattr(args, name)}')

@@ -27,6 +27,7 @@ from rclpy.subscription import Subscription
 from rclpy.utilities import timeout_sec_to_nsec
 
 EXECUTORS = ('plain', 'rclpy')
+BATCH_LIMIT = 500  # messages of one subscription run by one batch of BatchedSubscriptions
 
 
 def make_executor(context=None) -> Executor:
@@ -85,10 +86,14 @@ class BatchedSubscriptions:
         return subscription
 
     def drain(self) -> int:
-        """Run every queued message; returns how many."""
+        """Run the queued messages, at most ``BATCH_LIMIT`` per subscription (the rest
+        in the next batch: a reader slower than its writers would never leave the loop,
+        and the executor would serve nothing else); returns how many."""
         count = 0
         for subscription in self.subscriptions:
-            while take_and_run(subscription):
+            for _ in range(BATCH_LIMIT):
+                if not take_and_run(subscription):
+                    break
                 count += 1
         return count
 
