@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 import pytest
-from domain_coordinator import domain_id
 
+from fleet_bringup.process_lifecycle import reserve_domain
 from helpers import Processes, pid_alive, recorded_run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -24,7 +24,7 @@ BIN = Path(sys.executable).parent
 @pytest.fixture
 def ros_env():
     """Environment for child processes: loopback discovery on a domain of their own."""
-    with domain_id() as domain:
+    with reserve_domain() as domain:
         env = dict(os.environ)
         env['ROS_DOMAIN_ID'] = str(domain)
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -37,7 +37,7 @@ def ros_env():
 def rclpy_context():
     """An rclpy context of this test process on a domain of its own."""
     import rclpy
-    with domain_id() as domain:
+    with reserve_domain() as domain:
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         yield context

@@ -295,11 +295,11 @@ def recorded_run(tmp_path_factory, name: str, duration: float) -> Path:
     """A `fleet run --record` of ``name`` on a domain of its own, all processes reaped."""
     import os
 
-    from domain_coordinator import domain_id
+    from fleet_bringup.process_lifecycle import reserve_domain
 
     out = tmp_path_factory.mktemp(name)
     group = Processes()
-    with domain_id() as domain:
+    with reserve_domain() as domain:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
         try:
             code, output = fleet(['run', 'paper_formation', '--duration', str(duration), '--out', out, '--quiet',

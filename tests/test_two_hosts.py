@@ -3,6 +3,7 @@
 each side, as two machines would run it (docs/multi-host.md)."""
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import signal
@@ -13,6 +14,7 @@ import numpy as np
 import pytest
 import yaml
 
+from fleet_bringup.process_lifecycle import reserve_domain
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fleet_bringup.two_hosts import NO_DISPLAY, SPLIT, TwoHosts, split_fleet_run
@@ -27,6 +29,19 @@ def link():
     hosts = TwoHosts()
     with hosts:
         yield hosts
+
+
+@pytest.fixture
+def attempt_env(ros_env):
+    """The environment of a start-up attempt: the test's domain first, a fresh one for a
+    second attempt (participants of the first that ended unannounced stay in discovery on
+    its domain until their lease expires, and would be counted again)."""
+    with contextlib.ExitStack() as stack:
+        def env(attempt: int) -> dict[str, str]:
+            if attempt == 0:
+                return ros_env
+            return dict(ros_env, ROS_DOMAIN_ID=str(stack.enter_context(reserve_domain())))
+        yield env
 
 
 class Side(OutputReader):
@@ -86,25 +101,25 @@ def only_the_pair_and_loopback(host) -> bool:
     return set(links) == {'lo'} and links['lo'] <= {'127.0.0.1', '::1'} and pair == {host.address}
 
 
-def split_run_retrying_an_incomplete_start(duration, out, domain, link, loss):
+def split_run_retrying_an_incomplete_start(duration, out, attempt_env, link, loss):
     """``split_fleet_run``, once more if its start-up ended with the graph incomplete:
     discovery over the veth pair can miss endpoints through the 60 s start-up on a loaded
     2-core VM (a start-up failure `fleet run` reports as such). Any other failure, or a
     second incomplete start, fails the test. Returns the sides' metrics and their directory."""
     try:
-        return split_fleet_run(duration, out, domain, link, loss), out
+        return split_fleet_run(duration, out, int(attempt_env(0)['ROS_DOMAIN_ID']), link, loss), out
     except RuntimeError as error:
         if 'graph incomplete' not in str(error):
             raise
         print(f'split start-up incomplete, run again: {str(error)[-400:]}')
-        return split_fleet_run(duration, out / 'again', domain, link, loss), out / 'again'
+        return split_fleet_run(duration, out / 'again', int(attempt_env(1)['ROS_DOMAIN_ID']), link, loss), out / 'again'
 
 
 @pytest.mark.parametrize('loss', [0.0, 0.02])
-def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, ros_env):
+def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, attempt_env):
     assert only_the_pair_and_loopback(link.a) and only_the_pair_and_loopback(link.b)
     duration = 3.0
-    sides, out = split_run_retrying_an_incomplete_start(duration, tmp_path, int(ros_env['ROS_DOMAIN_ID']), link,
+    sides, out = split_run_retrying_an_incomplete_start(duration, tmp_path, attempt_env, link,
                                                         loss)  # both exit 0
     scenario = load_scenario('paper_formation', duration=duration)
     for side, result in zip('ab', sides):
@@ -121,8 +136,8 @@ def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, ros_e
         assert dropped == 0
 
 
-def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link, tmp_path, ros_env, processes):
-    side_a, side_b = flying_sides(lambda attempt: start_both(processes, link, ros_env, tmp_path / f'try{attempt}',
+def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link, tmp_path, attempt_env, processes):
+    side_a, side_b = flying_sides(lambda attempt: start_both(processes, link, attempt_env(attempt), tmp_path / f'try{attempt}',
                                                              ['paper_formation', '--duration', 60]))
     time.sleep(1.0)
     b_nodes = side_b.node_pids()
@@ -158,13 +173,16 @@ def leader_and_follower(tmp_path) -> str:
     return str(path)
 
 
-def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_path, ros_env, processes):
+def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_path, attempt_env, processes):
     scenario_path = leader_and_follower(tmp_path)
-    common = ['run', scenario_path, '--mode', 'realtime', '--duration', '60', '--quiet',
-              '--domain-id', ros_env['ROS_DOMAIN_ID'], *NO_DISPLAY]
-    side_a, side_b = flying_sides(lambda attempt: (
-        Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,uav0'], tmp_path / f'try{attempt}' / 'a'),
-        Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / f'try{attempt}' / 'b')))
+
+    def start(attempt: int) -> tuple[Side, Side]:
+        env = attempt_env(attempt)
+        common = ['run', scenario_path, '--mode', 'realtime', '--duration', '60', '--quiet',
+                  '--domain-id', env['ROS_DOMAIN_ID'], *NO_DISPLAY]
+        return (Side(processes, link.a, link.b, env, [*common, '--only', 'planner,uav0'], tmp_path / f'try{attempt}' / 'a'),
+                Side(processes, link.b, link.a, env, [*common, '--only', 'uav2'], tmp_path / f'try{attempt}' / 'b'))
+    side_a, side_b = flying_sides(start)
     time.sleep(12.0)  # in flight: take-off to 1.5 m and the follower's formation
     cut = time.monotonic()
     link.cut()

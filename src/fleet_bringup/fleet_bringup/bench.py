@@ -181,15 +181,14 @@ def main(argv=None) -> int:
     duration = 1.0 if args.quick else args.lockstep_duration
     layout_names = ('per-node',) if args.quick else ('per-node', 'per-vehicle', 'single')
     counts = (3,) if args.quick else (3, 6, 12)
-    from domain_coordinator import domain_id
-
+    from .process_lifecycle import reserve_domain
     from .two_hosts import TwoHosts, split_fleet_run, unavailable_reason
     namespaces_missing = unavailable_reason()
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         link = None if namespaces_missing else TwoHosts()
         if link is not None:
             stack.enter_context(link)
-        domain = stack.enter_context(domain_id())
+        domain = stack.enter_context(reserve_domain())
         from .calibration import exchange, python_loop_rate
         results['host_calibration'] = {
             'python_loop_iterations_per_s': python_loop_rate(),

@@ -35,6 +35,7 @@ from .process_lifecycle import (
     cpu_seconds,
     logged_loop_timing,
     logged_parameter_changes,
+    reserve_domain,
     start,
     stop_all,
     write_json,
@@ -55,8 +56,7 @@ def run_fleet(options: RunOptions) -> int:
     with contextlib.ExitStack() as stack:
         domain = options.domain_id
         if domain is None:
-            from domain_coordinator import domain_id
-            domain = stack.enter_context(domain_id())
+            domain = stack.enter_context(reserve_domain())
         os.environ['ROS_DOMAIN_ID'] = str(domain)
         os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
         print(f'fleet: ROS_DOMAIN_ID={domain} ROS_AUTOMATIC_DISCOVERY_RANGE='

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import random
 import signal
 import subprocess
 import time
@@ -15,6 +16,20 @@ from fleet_common.process_setup import CPU_AFFINITY_VARIABLE, PARENT_PID_VARIABL
 from .process_plan import NodeProcess
 
 SHUTDOWN_STEPS = ((signal.SIGINT, 3.0), (signal.SIGTERM, 1.5), (signal.SIGKILL, 1.0))
+
+
+@contextlib.contextmanager
+def reserve_domain():
+    """A ROS_DOMAIN_ID from 1 to 100 no other process holds (ros-jazzy-domain-coordinator),
+    tried from a random one: the coordinator's own order hands out the lowest free id, so
+    run after run would share a domain, and a run's participants that ended unannounced
+    (a node killed) stay in the next one's discovery until their lease expires (the next
+    run's start-up then counts subscribers that will never match)."""
+    from domain_coordinator import domain_id
+    first = random.randrange(100)
+    candidates = iter(range(first, first + 100))
+    with domain_id(selector=lambda: next(candidates) % 100 + 1) as domain:
+        yield domain
 
 
 class RunFailed(RuntimeError):

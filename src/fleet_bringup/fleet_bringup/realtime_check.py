@@ -111,10 +111,9 @@ def main(argv=None) -> int:
     for name in ('idle', 'busy'):
         if getattr(args, name) < 0:
             parser.error(f'--{name}: must be >= 0, got {getattr(args, name)}')
-    from domain_coordinator import domain_id
-
     from .metrics import run_metrics
     from .offline import simulate
+    from .process_lifecycle import reserve_domain
     from .scenario import load_scenario
     scenario = load_scenario(args.scenario, args.duration)
     lockstep = run_metrics(simulate(scenario), scenario)
@@ -124,9 +123,13 @@ def main(argv=None) -> int:
     fleet = str(Path(sys.executable).parent / 'fleet')
     runs = []
     plan = ['idle'] * args.idle + ['busy'] * args.busy
-    for index, load in enumerate(plan):
+    # a domain id of its own for each run, all held to the end: a run's participants that
+    # ended without saying so stay in the next run's discovery until their lease expires
+    domains = contextlib.ExitStack()
+    ids = [domains.enter_context(reserve_domain()) for _ in plan]
+    for index, (load, domain) in enumerate(zip(plan, ids)):
         run_dir = out / f'run{index}_{load}'
-        with domain_id() as domain, busy_loop(load == 'busy'):
+        with busy_loop(load == 'busy'):
             env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
             started = time.monotonic()
             run_dir.mkdir(parents=True, exist_ok=True)
@@ -142,6 +145,7 @@ def main(argv=None) -> int:
               f"{result.get('max_final_leader_distance_error')}, pair error "
               f"{result.get('max_final_pair_distance_error')}; {'; '.join(result['problems']) or 'flew'}",
               flush=True)
+    domains.close()
     passed = sum(r['passed'] for r in runs)
     summary = {'scenario': args.scenario, 'duration': scenario.duration, 'lockstep': {
         key: lockstep[key] for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error')},
