@@ -21,6 +21,7 @@ from fleet_bringup.two_hosts import NO_DISPLAY, SPLIT, TwoHosts, split_fleet_run
 from helpers import BIN, OutputReader, assert_equals_offline, metrics, pid_alive, wait_until
 
 SIDE_A, SIDE_B = SPLIT
+START_ATTEMPTS = 3  # start-ups tried when discovery over the pair stays incomplete
 LOST_B_FROM_A = 'lost contact with uav2, uav3 at t = '
 
 
@@ -64,18 +65,18 @@ def start_both(processes, link, env, tmp_path, args) -> tuple[Side, Side]:
 
 def flying_sides(start) -> tuple[Side, Side]:
     """``start(attempt)`` returns the two sides; returns them once both fly, starting them
-    once more if a side's start-up ended with the graph incomplete (discovery over the pair
-    can miss the other side through the 60 s start-up on the loaded 2-core VM, as
-    ``split_run_retrying_an_incomplete_start`` says). Any other failure, or a second
-    incomplete start, fails the test."""
-    for attempt in range(2):
+    again (up to ``START_ATTEMPTS`` in all, each on a fresh domain) if a side's start-up ended
+    with the graph incomplete (discovery over the pair can miss the other side through the
+    60 s start-up on the loaded 2-core VM, as ``split_run_retrying_an_incomplete_start``
+    says). Any other failure, or the last start incomplete too, fails the test."""
+    for attempt in range(START_ATTEMPTS):
         sides = start(attempt)
         try:
             sides[0].wait_until_flying()
             sides[1].wait_until_flying(timeout=60)  # its graph completes over the pair after side a's
             return sides
         except AssertionError:
-            if attempt or not any('graph incomplete' in side.output for side in sides):
+            if attempt == START_ATTEMPTS - 1 or not any('graph incomplete' in side.output for side in sides):
                 raise
             print('two-host start-up incomplete, run again:\n' + '\n'.join(side.output[-600:] for side in sides))
             for side in sides:
@@ -102,17 +103,20 @@ def only_the_pair_and_loopback(host) -> bool:
 
 
 def split_run_retrying_an_incomplete_start(duration, out, attempt_env, link, loss):
-    """``split_fleet_run``, once more if its start-up ended with the graph incomplete:
-    discovery over the veth pair can miss endpoints through the 60 s start-up on a loaded
-    2-core VM (a start-up failure `fleet run` reports as such). Any other failure, or a
-    second incomplete start, fails the test. Returns the sides' metrics and their directory."""
-    try:
-        return split_fleet_run(duration, out, int(attempt_env(0)['ROS_DOMAIN_ID']), link, loss), out
-    except RuntimeError as error:
-        if 'graph incomplete' not in str(error):
-            raise
-        print(f'split start-up incomplete, run again: {str(error)[-400:]}')
-        return split_fleet_run(duration, out / 'again', int(attempt_env(1)['ROS_DOMAIN_ID']), link, loss), out / 'again'
+    """``split_fleet_run``, again (up to ``START_ATTEMPTS`` in all, each on a fresh domain)
+    if its start-up ended with the graph incomplete: discovery over the veth pair can miss
+    endpoints through the 60 s start-up on a loaded 2-core VM (a start-up failure `fleet
+    run` reports as such). Any other failure, or the last start incomplete too, fails the
+    test. Returns the sides' metrics and their directory."""
+    for attempt in range(START_ATTEMPTS):
+        where = out / f'try{attempt}' if attempt else out
+        try:
+            return split_fleet_run(duration, where, int(attempt_env(attempt)['ROS_DOMAIN_ID']), link, loss), where
+        except RuntimeError as error:
+            if attempt == START_ATTEMPTS - 1 or 'graph incomplete' not in str(error):
+                raise
+            print(f'split start-up incomplete, run again: {str(error)[-400:]}')
+    raise AssertionError('unreachable')
 
 
 @pytest.mark.parametrize('loss', [0.0, 0.02])
