@@ -50,3 +50,18 @@ def test_a_run_equal_to_lockstep_passes_and_each_shortfall_is_named(tmp_path):
 def test_a_run_without_metrics_fails(tmp_path):
     verdict = judge(tmp_path, -9, {}, 100)
     assert verdict['problems'] == ['no metrics.json (exit -9)'] and not verdict['passed']
+
+
+def test_the_check_writes_its_lockstep_reference_and_refuses_a_negative_count(tmp_path, capsys):
+    """No runs asked (the runs themselves are `make realtime-check`'s): the lockstep figures
+    it judges against are written, and a bad count is refused naming the option."""
+    import pytest
+
+    from fleet_bringup.realtime_check import main
+    assert main(['paper_formation', '--duration', '2', '--idle', '0', '--busy', '0', '--out', str(tmp_path)]) == 0
+    summary = json.loads((tmp_path / 'results.json').read_text())
+    assert summary['runs'] == [] and summary['passed'] == 0 and summary['duration'] == 2.0
+    assert summary['lockstep']['max_final_leader_distance_error'] > 0.0
+    with pytest.raises(SystemExit):
+        main(['--busy', '-1', '--out', str(tmp_path)])
+    assert '--busy: must be >= 0, got -1' in capsys.readouterr().err

@@ -4,7 +4,7 @@ Runs ``fleet run SCENARIO --mode realtime`` (the paper formation, its full 120 s
 default) ``--idle`` times on the host as it is and ``--busy`` times beside one CPU-bound
 process (a Python busy loop, started and ended by PID), and judges each run against the
 lockstep run of the same scenario (the offline simulation: the same code, and equal to the
-distributed lockstep run to the last bit, ``tests/test_fleet_run.py``):
+distributed lockstep run to 1e-9 m, ``tests/test_fleet_run.py``):
 
 * it flew: ``fleet run`` exited 0 with no failure, and no vehicle came below
   ``MIN_ALTITUDE`` after its take-off (the first sample above it);
@@ -106,11 +106,19 @@ def main(argv=None) -> int:
     parser.add_argument('--processes', default=None, help="fleet run's --processes (default: its realtime default)")
     parser.add_argument('--out', default='runs/realtime_check')
     args = parser.parse_args(argv)
-    # SIGTERM ends the check as Ctrl-C does: the busy loop and the run in progress are ended
-    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     for name in ('idle', 'busy'):
         if getattr(args, name) < 0:
             parser.error(f'--{name}: must be >= 0, got {getattr(args, name)}')
+    # SIGTERM ends the check as Ctrl-C does: the busy loop and the run in progress are ended
+    previous = signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
+    try:
+        return check(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def check(args: argparse.Namespace) -> int:
+    """The runs ``args`` asks for, judged; 0 if every one passed."""
     from .metrics import run_metrics
     from .offline import simulate
     from .process_lifecycle import reserve_domain
@@ -125,27 +133,26 @@ def main(argv=None) -> int:
     plan = ['idle'] * args.idle + ['busy'] * args.busy
     # a domain id of its own for each run, all held to the end: a run's participants that
     # ended without saying so stay in the next run's discovery until their lease expires
-    domains = contextlib.ExitStack()
-    ids = [domains.enter_context(reserve_domain()) for _ in plan]
-    for index, (load, domain) in enumerate(zip(plan, ids)):
-        run_dir = out / f'run{index}_{load}'
-        with busy_loop(load == 'busy'):
-            env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
-            started = time.monotonic()
-            run_dir.mkdir(parents=True, exist_ok=True)
-            with open(run_dir / 'fleet_run.log', 'w') as log:  # what `fleet run` printed
-                code = subprocess.run([fleet, 'run', args.scenario, '--mode', 'realtime', '--duration',
-                                       str(scenario.duration), '--out', str(run_dir), '--quiet', '--domain-id',
-                                       str(domain), *(['--processes', args.processes] if args.processes else [])],
-                                      env=env, stdout=log, stderr=subprocess.STDOUT).returncode
-        result = {'run': run_dir.name, 'load': load, 'wall_s': time.monotonic() - started,
-                  **judge(run_dir, code, lockstep, ticks)}
-        runs.append(result)
-        print(f"{run_dir.name:12s} {'pass' if result['passed'] else 'FAIL'}  leader error "
-              f"{result.get('max_final_leader_distance_error')}, pair error "
-              f"{result.get('max_final_pair_distance_error')}; {'; '.join(result['problems']) or 'flew'}",
-              flush=True)
-    domains.close()
+    with contextlib.ExitStack() as domains:
+        ids = [domains.enter_context(reserve_domain()) for _ in plan]
+        for index, (load, domain) in enumerate(zip(plan, ids)):
+            run_dir = out / f'run{index}_{load}'
+            with busy_loop(load == 'busy'):
+                env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
+                started = time.monotonic()
+                run_dir.mkdir(parents=True, exist_ok=True)
+                with open(run_dir / 'fleet_run.log', 'w') as log:  # what `fleet run` printed
+                    code = subprocess.run([fleet, 'run', args.scenario, '--mode', 'realtime', '--duration',
+                                           str(scenario.duration), '--out', str(run_dir), '--quiet', '--domain-id',
+                                           str(domain), *(['--processes', args.processes] if args.processes else [])],
+                                          env=env, stdout=log, stderr=subprocess.STDOUT).returncode
+            result = {'run': run_dir.name, 'load': load, 'wall_s': time.monotonic() - started,
+                      **judge(run_dir, code, lockstep, ticks)}
+            runs.append(result)
+            print(f"{run_dir.name:12s} {'pass' if result['passed'] else 'FAIL'}  leader error "
+                  f"{result.get('max_final_leader_distance_error')}, pair error "
+                  f"{result.get('max_final_pair_distance_error')}; {'; '.join(result['problems']) or 'flew'}",
+                  flush=True)
     passed = sum(r['passed'] for r in runs)
     summary = {'scenario': args.scenario, 'duration': scenario.duration, 'lockstep': {
         key: lockstep[key] for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error')},
