@@ -359,17 +359,16 @@ def signal_and_time_the_stop(process, sig, pids: list[int], timeout: float = 30.
     return children_gone, ''.join(lines)
 
 
-def leader_alone(tmp_path: Path) -> Path:
-    """The paper formation's leader alone on a 1.5 m climb, as a scenario file: what a
-    2-core host flies in realtime every time (four vehicles' 500 Hz loops need more CPU
-    than two cores give rclpy, and the paper's first waypoint saturates the torques;
-    docs/protocol.md, Realtime)."""
+def leader_alone(tmp_path: Path, waypoint: list[float] | None = None) -> Path:
+    """The paper formation's leader alone on a 1.5 m climb (or to ``waypoint``), as a
+    scenario file: with a process per node, what a 2-core host flies in realtime every
+    time (the paper's first waypoint saturates the torques; docs/protocol.md, Realtime)."""
     import yaml
 
     from fleet_bringup.scenario import resolve_scenario_path
     spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
     spec.update(name='leader_alone', vehicles=spec['vehicles'][:1],
-                mission={'waypoints': [{'time': 0.0, 'position': [-1.0, 0.0, 1.5]}]})
+                mission={'waypoints': [{'time': 0.0, 'position': waypoint or [-1.0, 0.0, 1.5]}]})
     del spec['formation']
     path = Path(tmp_path) / 'leader_alone.yaml'
     path.write_text(yaml.safe_dump(spec))

@@ -50,9 +50,10 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert per_node['cpu_s_per_vehicle_tick'] == sum(cpu.values()) / (1.0 / 0.002 * 4)  # 1 sim s, 4 vehicles
     assert per_node['cpu_per_vehicle_tick_vs_exchange'] == per_node['cpu_s_per_vehicle_tick'] / exchange_cpu > 0
     assert 'rclpy exchange' in output and 'x the bare exchange' in output
-    realtime = results['realtime_formation']['loop_timing']
-    assert set(realtime) == {'dynamics', 'controller', 'planner'}
-    assert realtime['dynamics']['runs'] > 100 and realtime['dynamics']['interval_p99_ms'] > 0.0
+    assert set(results['realtime_formation']) == {'per-vehicle', 'per-node'}
+    for layout, found in results['realtime_formation'].items():
+        assert set(found['loop_timing']) == {'dynamics', 'controller', 'planner'}, layout
+        assert found['loop_timing']['dynamics']['runs'] > 100 and found['loop_timing']['dynamics']['interval_p99_ms'] > 0.0
     assert 'offline_single_rtf' in output and 'display node CPU share' in output
 
 

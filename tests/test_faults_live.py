@@ -442,7 +442,7 @@ def test_planner_realtime_leader_and_follower_loss(ros_env, processes, probe):
     references = {v: probe.listen(PoseStamped, f'/{v}/reference_pose', REALTIME_QOS) for v in vehicles}
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     node = processes.start(planner_args('realtime', '[uav0, uav1, uav2]'), ros_env)
-    odom = {v: probe.publisher(Odometry, f'/{v}/odom', REALTIME_QOS) for v in vehicles}
+    odom = {v: probe.publisher(Odometry, f'/{v}/odom_throttle', REALTIME_QOS) for v in vehicles}
     positions = {'uav0': (0.0, 0.0, 1.0), 'uav1': (1.5, 0.0, 1.0), 'uav2': (-1.5, 0.5, 1.0)}
 
     def fly(seconds: float, sending: tuple[str, ...], drift: float = 0.0) -> None:

@@ -229,14 +229,15 @@ def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, pr
 
 
 def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, ros_env, processes):
-    """Realtime, the leader alone on a 1.5 m vertical step, its controller stopped for 0.2 s
-    in the climb: the dynamics applies the safe input after ``timeouts.command`` and the
-    vehicle flies on. On the paper's first waypoint, which saturates the torques, a stall of
-    0.1 s flips the vehicle (docs/protocol.md, Realtime)."""
+    """Realtime with a process per node, the leader alone on a 1.5 m vertical step, its
+    controller stopped for 0.2 s in the climb: the dynamics applies the safe input after
+    ``timeouts.command`` and the vehicle flies on. On the paper's first waypoint, which
+    saturates the torques, a stall of 0.1 s flips the vehicle (docs/protocol.md, Realtime)."""
     path = leader_alone(tmp_path)
     out = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', '--duration', '5',
-                               '--out', str(out), '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+                               '--processes', 'per-node', '--out', str(out), '--quiet',
+                               '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
     probe = RosProbe(ros_env)
     try:
         odom = probe.listen(Odometry, '/uav0/odom', REALTIME_QOS)
@@ -275,6 +276,46 @@ def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, 
     assert published['/fleet/markers'] > 0.6 * 20 * 5, published
     assert published['/uav0/pose'] == published['/fleet/markers']
     assert dynamics['runs'] > 1000 and timing['/planner']['period_ms'] == 20.0
+    assert_all_reaped(out)
+
+
+def test_realtime_on_board_vehicle_flies_the_papers_first_waypoint_through_a_stop_of_its_process(
+        tmp_path, ros_env, processes):
+    """Realtime as shipped (a process per vehicle, its controller stepped on board), the
+    leader alone on the paper's first waypoint, whose climb saturates the torques: its
+    process stopped (SIGSTOP) for 1 s in the climb, five times the stall that flips a
+    vehicle with a process per node. The vehicle's fixed steps are taken late, in order,
+    and it flies on; the record holds every tick."""
+    path = leader_alone(tmp_path, waypoint=[1.0, 1.0, 3.0])
+    out = tmp_path / 'run'
+    process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', '--duration', '8',
+                               '--out', str(out), '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+    probe = RosProbe(ros_env)
+    try:
+        odom = probe.listen(Odometry, '/uav0/odom_throttle', REALTIME_QOS)
+        climbing = probe.spin_until(lambda: odom and odom[-1].pose.pose.position.z > 1.0, 120)
+        vehicle = run_pids(out)['/uav0/dynamics,/uav0/controller']
+        if climbing:
+            os.kill(vehicle, signal.SIGSTOP)
+            time.sleep(1.0)
+            os.kill(vehicle, signal.SIGCONT)
+    finally:
+        probe.close()
+    output, _ = process.communicate(timeout=120)
+    assert climbing, f'the leader never climbed above 1 m; output:\n{output}'
+    assert process.returncode == 0, output
+    record = RunRecord.load(out / 'trajectory.npz')
+    leader = record.vehicles['uav0'].state
+    recorded = np.isfinite(leader[:, 2])
+    assert recorded.mean() >= 0.95, recorded.mean()
+    valid = leader[recorded]
+    assert np.linalg.norm(valid[-1, :3] - [1.0, 1.0, 3.0]) < 0.1, valid[-1]  # at its waypoint
+    assert np.max(np.abs(valid[:, 3:5])) < 1.2, np.max(np.abs(valid[:, 3:5]))  # never near flipping
+    timing = metrics(out)['run']['loop_timing']
+    dynamics = timing['/uav0/dynamics']
+    # the stop: the timer's longest interval, and steps taken up to 1 s after they fell due
+    assert dynamics['interval_ms']['max'] >= 950.0 and dynamics['input_age_ms']['max'] >= 900.0, dynamics
+    assert dynamics['input_age_ms']['p50'] < 5.0, dynamics  # on time otherwise
     assert_all_reaped(out)
 
 

@@ -2,6 +2,7 @@ import pytest
 
 from fleet_common.lockstep import (
     BurstMeter,
+    CommonInstant,
     ControllerLockstep,
     DynamicsLockstep,
     ObserverAcks,
@@ -12,7 +13,8 @@ from fleet_common.lockstep import (
     observer_lag_ticks,
     realtime_stamp_verdict,
 )
-from fleet_common.timing import SimClock
+from fleet_common.timing import SimClock, WallClockSteps
+from fleet_common.validation import ConfigError
 
 CLOCK = SimClock(1_000_000, planner_period_ticks=10)
 
@@ -153,3 +155,45 @@ def test_observers_may_lag_whole_planner_periods_within_half_their_history():
 def test_acknowledged_tick_is_the_newest_planner_tick_held_in_full():
     # holding ticks 0..held-1, planner period 10
     assert [acknowledged_planner_tick(held, 10) for held in (0, 1, 10, 11, 20, 25)] == [-1, 0, 0, 10, 10, 20]
+
+
+def test_on_board_steps_fall_due_on_a_shared_wall_grid_and_a_late_run_catches_up_in_bursts():
+    steps = WallClockSteps(2_000_000, burst=5)
+    assert steps.due(10_500_000) == 1  # the step that began at 10 ms, on the 2 ms grid
+    assert steps.stamp_ns() == 10_000_000
+    steps.took()
+    assert steps.due(11_900_000) == 0  # the next begins at 12 ms
+    assert steps.due(12_000_000) == 1
+    steps.took()
+    # 21 ms late: steps 14 ... 34 ms are due, 5 per run, in order, the lag repaid
+    taken = []
+    for _ in range(5):
+        for _ in range(steps.due(33_000_000)):
+            taken.append(steps.stamp_ns())
+            steps.took()
+    assert taken == list(range(14_000_000, 34_000_000, 2_000_000))
+    assert steps.due(33_000_000) == 0
+    other = WallClockSteps(2_000_000)
+    other.due(10_700_001)
+    assert other.stamp_ns() == 10_000_000  # a second vehicle on the same grid
+    with pytest.raises(ConfigError, match='burst.*0'):
+        WallClockSteps(2_000_000, burst=0)
+
+
+def test_the_realtime_planner_takes_every_vehicle_at_the_newest_instant_all_fresh_ones_have():
+    instant = CommonInstant(depth=3)
+    for stamp in (10, 20, 30):
+        instant.add('uav0', stamp, stamp / 10, f'uav0@{stamp}')
+    for stamp in (10, 20):
+        instant.add('uav1', stamp, stamp / 10, f'uav1@{stamp}')
+    instant.add('uav2', 5, 0.5, 'uav2@5')  # on a grid of its own
+    assert instant.take(['uav0', 'uav1', 'uav2'], {'uav0', 'uav1'}) == {
+        'uav0': (20, 2.0, 'uav0@20'), 'uav1': (20, 2.0, 'uav1@20'), 'uav2': (5, 0.5, 'uav2@5')}
+    # a vehicle left out (stale) does not hold the others back
+    assert instant.take(['uav0', 'uav1'], {'uav0'})['uav0'] == (30, 3.0, 'uav0@30')
+    instant.add('uav1', 30, 3.0, 'uav1@30')
+    instant.add('uav1', 40, 4.0, 'uav1@40')
+    assert instant.take(['uav0', 'uav1'], {'uav0', 'uav1'})['uav1'] == (30, 3.0, 'uav1@30')
+    assert instant.newest('uav1') == (40, 4.0, 'uav1@40') and instant.newest('uav9') is None
+    assert [s[0] for s in instant.samples['uav1']] == [20, 30, 40]  # depth 3
+    assert instant.take(['uav0'], set()) == {'uav0': (30, 3.0, 'uav0@30')}  # none fresh: each its newest

@@ -67,6 +67,11 @@ def test_iae_of_a_known_error_record():
     errors = np.stack([np.full(100, 0.5), np.zeros(100), np.zeros(100)], axis=1)
     errors[10, 0] = np.nan
     assert integral_absolute_error(record_with(errors))['iae_x'] == pytest.approx(0.5 * 99 * 0.01, rel=1e-12)
+    # a realtime record that missed its first two samples (their time NaN as well)
+    record = record_with(np.stack([np.full(100, 0.5), np.zeros(100), np.zeros(100)], axis=1))
+    record.time[:2] = np.nan
+    record.controller_state[:2] = np.nan
+    assert integral_absolute_error(record)['iae_x'] == pytest.approx(0.5 * 98 * 0.01, rel=1e-12)
 
 
 def test_divergence_is_leaving_the_track_not_only_passing_1_km():

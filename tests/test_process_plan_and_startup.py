@@ -5,7 +5,7 @@ import time
 import pytest
 
 from fleet_bringup import startup
-from fleet_bringup.process_plan import group_nodes, plan_processes, vehicle_cpus
+from fleet_bringup.process_plan import RunOptions, group_nodes, plan_processes, vehicle_cpus
 from fleet_bringup.scenario import load_scenario
 from fleet_common.process_setup import apply_cpu_affinity
 from fleet_common.validation import ConfigError
@@ -48,6 +48,23 @@ def test_plan_processes_pins_per_node_vehicles_unless_told_not_to(tmp_path):
     assert all(p.cpus is None for p in plan_processes(scenario, 'lockstep', tmp_path / 'b', None, affinity='none'))
     with pytest.raises(ConfigError, match="--cpu-affinity.*'busy'"):
         plan_processes(scenario, 'lockstep', tmp_path / 'c', None, affinity='busy')
+
+
+def test_realtime_runs_each_vehicle_in_one_process_with_its_controller_on_board(tmp_path):
+    scenario = load_scenario('paper_formation', 1.0)
+    assert RunOptions(scenario, tmp_path, mode='realtime').layout == 'per-vehicle'
+    assert RunOptions(scenario, tmp_path).layout == 'per-node'
+    planned = plan_processes(scenario, 'realtime', tmp_path / 'a', None, 'per-vehicle')
+    assert [p.name for p in planned][:2] == ['/uav0/dynamics,/uav0/controller', '/uav1/dynamics,/uav1/controller']
+    params = (tmp_path / 'a' / 'params' / 'uav0_dynamics.yaml').read_text()
+    assert 'onboard: true' in params and 'onboard: true' in (tmp_path / 'a' / 'params' / 'uav0_controller.yaml').read_text()
+    plan_processes(scenario, 'realtime', tmp_path / 'b', None, 'per-node')
+    assert 'onboard: false' in (tmp_path / 'b' / 'params' / 'uav0_dynamics.yaml').read_text()
+    plan_processes(scenario, 'lockstep', tmp_path / 'c', None, 'per-vehicle')
+    assert 'onboard: false' in (tmp_path / 'c' / 'params' / 'uav0_controller.yaml').read_text()
+    with pytest.raises(ConfigError, match='--only.*both or neither of uav1'):
+        plan_processes(scenario, 'realtime', tmp_path / 'd', ['uav1/dynamics', 'planner'], 'per-vehicle')
+    assert len(plan_processes(scenario, 'realtime', tmp_path / 'e', ['uav1', 'planner'], 'per-vehicle')) == 2
 
 
 def test_apply_cpu_affinity_refuses_a_bad_list():

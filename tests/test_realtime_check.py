@@ -2,6 +2,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from fleet_bringup.metrics import run_metrics
 from fleet_bringup.offline import simulate
@@ -35,8 +36,17 @@ def test_a_run_equal_to_lockstep_passes_and_each_shortfall_is_named(tmp_path):
     # lockstep 10 times more accurate than this run: both errors beyond 3 times
     tighter = {key: lockstep[key] / 10 for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error')}
     verdict = judge(tmp_path / 'same', 0, tighter, ticks)
-    assert not verdict['passed']
+    assert not verdict['passed'] and not verdict['strict']
     assert [p.split()[0] for p in verdict['problems']] == list(tighter)
+    assert verdict['max_final_pair_distance_error_vs_lockstep'] == pytest.approx(10.0)
+    # both at the level of rounding (lockstep 1e-10 m, realtime 1e-8 m): passes, but not strictly
+    at_rounding = dict(lockstep, max_final_leader_distance_error=5e-7, max_final_pair_distance_error=1e-8)
+    (tmp_path / 'same' / 'metrics.json').write_text(json.dumps(at_rounding))
+    rounding = {'max_final_leader_distance_error': 5e-7, 'max_final_pair_distance_error': 1e-10}
+    verdict = judge(tmp_path / 'same', 0, rounding, ticks)
+    assert verdict['passed'] and not verdict['strict'], verdict['problems']
+    assert verdict['max_final_pair_distance_error_vs_lockstep'] == pytest.approx(100.0)
+    assert judge(tmp_path / 'same', 0, at_rounding, ticks)['strict']
     # a failed run, a vehicle below 0.5 m after take-off, a record missing ticks
     record.vehicles['uav2'].state[-10:, 2] = 0.3
     record.vehicles['uav3'].time[: ticks // 10] = np.nan

@@ -22,8 +22,9 @@ Writes ``OUT/results.json`` and prints a table. Figures:
 * ``display_cpu_share``: the display node's CPU in the median per-node run, as a
   fraction of every process's (the orchestrator's included);
 * ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio);
-* ``realtime_formation``: the paper formation once in realtime: each loop's timing (the
-  worst vehicle's p99 interval, missed deadlines, p99 input age per node kind) and
+* ``realtime_formation``: the paper formation once in realtime as shipped (a process per
+  vehicle, its controller on board) and once with a process per node: each loop's timing
+  (the worst vehicle's p99 interval, missed deadlines, p99 input age per node kind) and
   whether it flew;
 * ``split_rtf``: the paper formation split over two ``fleet run --only`` on this host, and
   (when network namespaces can be made: root, iproute2) across two namespaces over UDP
@@ -222,9 +223,11 @@ def main(argv=None) -> int:
                     break  # quick: one run of each split (two fleet runs each)
                 runs.setdefault(name, []).append(split_fleet_run(duration, out / name / f'run{round_index}', domain,
                                                                  hosts, loss)[0])
-        # the paper formation in realtime once: how each loop keeps time (and whether it flew)
-        realtime = fleet_run('paper_formation', duration, out / 'realtime_formation', mode='realtime')
-    results['realtime_formation'] = {'failure': realtime['run']['failure'], 'loop_timing': realtime_timing(realtime)}
+        # the paper formation in realtime: how each loop keeps time (and whether it flew)
+        realtime = {layout: fleet_run('paper_formation', duration, out / f'realtime_formation_{layout}', layout,
+                                      mode='realtime') for layout in ('per-vehicle', 'per-node')}
+    results['realtime_formation'] = {layout: {'failure': found['run']['failure'], 'loop_timing': realtime_timing(found)}
+                                     for layout, found in realtime.items()}
     median = {name: median_run(found) for name, found in runs.items()}
     rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
     layouts = {}
@@ -314,10 +317,11 @@ def main(argv=None) -> int:
               f"{results['split_rtf'][name + '_vs_one_host']:.2f}x the one-host split") for name in splits]
     if namespaces_missing:
         rows += [('split over two namespaces', float('nan'), f'not measured: {namespaces_missing}')]
-    rows += [(f'realtime {kind} interval p99 [ms]', t['interval_p99_ms'],
+    rows += [(f'realtime {layout} {kind} interval p99 [ms]', t['interval_p99_ms'],
               f"missed {t['deadline_misses']} of {t['runs']}; input age p99 {t['input_age_p99_ms']:.1f} ms")
-             for kind, t in results['realtime_formation']['loop_timing'].items()]
-    rows += [('realtime formation', float('nan'), results['realtime_formation']['failure'] or 'flew')]
+             for layout, found in results['realtime_formation'].items() for kind, t in found['loop_timing'].items()]
+    rows += [(f'realtime formation {layout}', float('nan'), found['failure'] or 'flew')
+             for layout, found in results['realtime_formation'].items()]
     for name, value, note in rows:
         print(f'{name:34s} {value:10.4g}  {note}')
     print(f'results in {out}/results.json')

@@ -38,6 +38,23 @@ def parse_nodes(text: str) -> list[tuple[str, str]]:
     return specs
 
 
+def link_onboard(nodes) -> None:
+    """Realtime on board: each vehicle's dynamics node steps its controller
+    (``DynamicsNode.attach_controller``); both must be here with ``onboard`` set."""
+    by_namespace: dict[str, dict] = {}
+    for node in nodes:
+        by_namespace.setdefault(node.get_namespace(), {})[node.get_name()] = node
+    for namespace, kinds in by_namespace.items():
+        pair = kinds.get('dynamics'), kinds.get('controller')
+        flags = [getattr(node, 'onboard', False) for node in pair if node is not None]
+        if not any(flags):
+            continue
+        if None in pair or not all(flags):
+            raise SystemExit(f'fleet_container: onboard needs {namespace}/dynamics and {namespace}/controller in '
+                             'one process, both with onboard:=true')
+        pair[0].attach_controller(pair[1])
+
+
 def main(args=None) -> None:
     argv = list(sys.argv[1:] if args is None else args)
     if '--nodes' not in argv:
@@ -47,7 +64,7 @@ def main(args=None) -> None:
     ros_args = argv[:index] + argv[index + 2:]
     classes = node_classes()
     factories = [functools.partial(classes[kind], namespace=namespace) for namespace, kind in specs]
-    run_nodes(factories, ['fleet_container', *ros_args])
+    run_nodes(factories, ['fleet_container', *ros_args], link=link_onboard)
 
 
 if __name__ == '__main__':

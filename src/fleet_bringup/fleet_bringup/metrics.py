@@ -39,7 +39,9 @@ def integral_absolute_error(record: VehicleRecord, axes=('x', 'y', 'z')) -> dict
 
 
 def _step(record: VehicleRecord) -> float:
-    return float(record.time[1] - record.time[0]) if record.time.size > 1 else 0.0
+    """The sample time (a realtime record may miss its first samples: their time is NaN)."""
+    steps = np.diff(record.time)
+    return float(np.nanmin(steps)) if np.isfinite(steps).any() else 0.0
 
 
 def step_response(time: np.ndarray, signal: np.ndarray, t_step: float, initial: float, final: float,

@@ -55,23 +55,20 @@ class VehicleReaders(NamedTuple):
 
 
 class FleetMonitor(Node):
-    # subscribers each topic needs before the run may start (this monitor included): the
-    # planner reads odom_throttle in lockstep, odom in realtime
-    EXPECTED_SUBSCRIBERS = {
-        'lockstep': {'odom': 2, 'odom_throttle': 1, 'cmd_wrench': 1, 'controller_state': 1, 'reference_pose': 2,
-                     'rotor_speeds': 0},
-        'realtime': {'odom': 3, 'odom_throttle': 0, 'cmd_wrench': 1, 'controller_state': 1, 'reference_pose': 2,
-                     'rotor_speeds': 0}}
+    # subscribers each topic needs before the run may start (this monitor included)
+    EXPECTED_SUBSCRIBERS = {'odom': 2, 'odom_throttle': 1, 'cmd_wrench': 1, 'controller_state': 1,
+                            'reference_pose': 2, 'rotor_speeds': 0}
     PUBLISHED = ('/odom', '/odom_throttle', '/cmd_wrench', '/controller_state', '/reference_pose', '/pose',
                  '/fleet/markers', '/tf')
     # the display node's subscriptions and publications (scenario ``display``)
     DISPLAY_SUBSCRIBES = ('odom_throttle', 'reference_pose')
     DISPLAY_PUBLISHES = ('pose',)
 
-    def __init__(self, scenario: Scenario, mode: str, context=None) -> None:
+    def __init__(self, scenario: Scenario, mode: str, context=None, onboard: bool = False) -> None:
         super().__init__('fleet_monitor', context=context)
         self.scenario = scenario
         self.mode = mode
+        self.onboard = onboard  # realtime: controllers on board (no controller reads odom, no dynamics cmd_wrench)
         self.builder = RecordBuilder(scenario, mode, held_topics=('controller_state',))
         self.ack_pub = self.create_publisher(ObserverAck, ACK_TOPIC, ACK_QOS)
         self.observer = f'{socket.gethostname()}:{os.getpid()}'  # this fleet run, among --only's
@@ -157,7 +154,11 @@ class FleetMonitor(Node):
     def expected_subscribers(self, extra: dict[str, int] | None = None) -> dict[str, int]:
         """{topic: subscriptions required}; ``extra`` adds e.g. a recorder's."""
         expected = {f'/{v.name}/{topic}': count for v in self.scenario.vehicles
-                    for topic, count in self.EXPECTED_SUBSCRIBERS[self.mode].items()}
+                    for topic, count in self.EXPECTED_SUBSCRIBERS.items()}
+        if self.onboard:
+            for v in self.scenario.vehicles:
+                expected[f'/{v.name}/odom'] -= 1
+                expected[f'/{v.name}/cmd_wrench'] -= 1
         if self.mode == 'lockstep':
             # every node runs on sim time (its /parameter_events and /diagnostics stamps too)
             expected['/clock'] = 2 * len(self.scenario.vehicles) + 1 + self.scenario.display.enabled

@@ -39,8 +39,9 @@ def controller_parameters(scenario: Scenario) -> dict[str, Any]:
     return out
 
 
-def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
-    """{fully qualified node name: parameters} for every node of the fleet."""
+def node_parameters(scenario: Scenario, mode: str, onboard: bool = False) -> dict[str, dict[str, Any]]:
+    """{fully qualified node name: parameters} for every node of the fleet; ``onboard``:
+    each vehicle's dynamics steps its controller in one process (realtime)."""
     common = {'sample_time': scenario.sample_time, 'mode': mode, 'use_sim_time': mode == 'lockstep'}
     planner_period = scenario.clock.planner_period_ticks * scenario.sample_time
     nodes: dict[str, dict[str, Any]] = {}
@@ -51,11 +52,12 @@ def node_parameters(scenario: Scenario, mode: str) -> dict[str, dict[str, Any]]:
             'initial_yaw': float(vehicle.initial_yaw),
             'perturbation': yaml.safe_dump(vehicle.perturbation.to_dict(), default_flow_style=True).strip(),
             'command_timeout': scenario.timeouts.command, 'planner_period': planner_period, 'wait_for_start': True,
+            'onboard': onboard,
         }
         controller = f'/{vehicle.name}/controller'
         nodes[controller] = {
             **common, **model_parameters(scenario.model), **controller_parameters(scenario),
-            'planner_period': planner_period, 'wait_for_start': True,
+            'planner_period': planner_period, 'wait_for_start': True, 'onboard': onboard,
             'parameter_changes': schedule_text(changes_for(controller, scenario.parameter_changes)),
         }
     mission = scenario.source['mission']

@@ -41,7 +41,7 @@ from .process_lifecycle import (
     write_json,
     write_pids,
 )
-from .process_plan import AFFINITIES, LAYOUTS, RECORD_COMPRESSIONS, RunOptions, plan_processes
+from .process_plan import AFFINITIES, LAYOUTS, RECORD_COMPRESSIONS, RunOptions, plan_processes, runs_onboard
 from .scenario import load_scenario
 from .startup import publish_start, wait_for_graph, wait_for_peer_monitor, wait_for_peer_observers, wait_for_ready
 from .supervision import drain, supervise
@@ -135,7 +135,8 @@ class FleetRun:
         self.previous_handlers = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
-        self.monitor = FleetMonitor(self.scenario, options.mode, context=self.context)
+        self.monitor = FleetMonitor(self.scenario, options.mode, context=self.context,
+                                    onboard=runs_onboard(options.mode, options.layout))
         self.executor = make_executor(self.context)
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(self.monitor)  # as every node does (ros_common.run_nodes)
@@ -311,8 +312,9 @@ def add_run_parser(sub) -> None:
     run.add_argument('--domain-id', type=int, help='ROS_DOMAIN_ID (default: a free one is reserved)')
     run.add_argument('--only', help='comma-separated nodes to start here (e.g. planner,display,uav1): the rest runs elsewhere')
     run.add_argument('--params', help='controller params YAML (e.g. a tuned best_params.yaml)')
-    run.add_argument('--processes', choices=LAYOUTS, default='per-node',
-                     help='how nodes share OS processes (default per-node)')
+    run.add_argument('--processes', choices=LAYOUTS,
+                     help='how nodes share OS processes (default: per-node in lockstep; per-vehicle in realtime, '
+                          "each vehicle's controller stepped on board its dynamics)")
     run.add_argument('--cpu-affinity', choices=AFFINITIES, default='vehicle',
                      help="vehicle (default): a vehicle's processes share one CPU, vehicles take the CPUs in "
                           'turn; none: the scheduler places every process')

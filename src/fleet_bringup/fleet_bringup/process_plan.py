@@ -43,6 +43,18 @@ RECORD_COMPRESSIONS = ('zstd', 'none')  # a bag's MCAP chunks (bag_recorder)
 LAYOUTS = ('per-node', 'per-vehicle', 'single')
 
 
+def default_layout(mode: str) -> str:
+    """Lockstep: a process per node, the reference layout. Realtime: a process per
+    vehicle with its controller on board (measured the most robust, docs/protocol.md)."""
+    return 'per-vehicle' if mode == 'realtime' else 'per-node'
+
+
+def runs_onboard(mode: str, layout: str) -> bool:
+    """Whether each vehicle's dynamics node steps its controller in its own process
+    (``DynamicsNode.attach_controller``): realtime, with a vehicle's nodes in one process."""
+    return mode == 'realtime' and layout != 'per-node'
+
+
 AFFINITIES = ('vehicle', 'none')
 
 
@@ -91,7 +103,8 @@ def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | N
     params_dir.mkdir(parents=True, exist_ok=True)
     logs.mkdir(parents=True, exist_ok=True)
     params_paths = {}
-    for node, parameters in node_parameters(scenario, mode).items():
+    onboard = runs_onboard(mode, layout)
+    for node, parameters in node_parameters(scenario, mode, onboard).items():
         params_paths[node] = params_dir / f'{node.strip("/").replace("/", "_")}.yaml'
         params_paths[node].write_text(params_file_text(node, parameters))
     names = list(params_paths)
@@ -104,6 +117,10 @@ def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | N
                 raise ConfigError(f'--only: no node named {item!r}; nodes are {names}')
             wanted.update(matches)
         names = [n for n in names if n in wanted]
+        halves = [v.name for v in scenario.vehicles if (f'/{v.name}/dynamics' in wanted) != (f'/{v.name}/controller' in wanted)]
+        if onboard and halves:
+            raise ConfigError(f'--only: in realtime with --processes {layout} a vehicle\'s controller runs on board '
+                              f'its dynamics process; name both or neither of {halves[0]} (or use --processes per-node)')
     planned = []
     groups = group_nodes(names, layout)
     cpus = vehicle_cpus(groups, [v.name for v in scenario.vehicles], sorted(os.sched_getaffinity(0))) \
@@ -136,7 +153,11 @@ class RunOptions:
     record_topics: list[str] | None = None
     record_compression: str = 'zstd'  # the bag's MCAP chunks: zstd or none
     allowed_publishers: list[str] = field(default_factory=list)  # outside nodes admitted on input topics
-    layout: str = 'per-node'
+    layout: str | None = None  # None: default_layout(mode)
     affinity: str = 'vehicle'
     cpu_idle: str = IDLE_DEFAULT  # 'spin': keep idle CPUs awake (fleet_bringup.idle_spin)
     extra: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.layout is None:
+            self.layout = default_layout(self.mode)

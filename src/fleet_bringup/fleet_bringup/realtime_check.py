@@ -9,7 +9,11 @@ distributed lockstep run to 1e-9 m, ``tests/test_fleet_run.py``):
 * it flew: ``fleet run`` exited 0 with no failure, and no vehicle came below
   ``MIN_ALTITUDE`` after its take-off (the first sample above it);
 * its final leader and pair distance errors are within ``ERROR_FACTOR`` times the
-  lockstep run's (``max_final_leader_distance_error``, ``max_final_pair_distance_error``);
+  lockstep run's (``max_final_leader_distance_error``, ``max_final_pair_distance_error``),
+  or below ``ERROR_FLOOR``: lockstep's pair error at 120 s is 1e-10 m, a realtime run's
+  1e-8 m (its planner's instants jitter), and a factor of nanometres says nothing of the
+  formation. Each run's ratios to lockstep are in the results, and the runs that pass
+  without the floor are counted too (``strict``);
 * its record holds at least ``MIN_RECORDED`` of each vehicle's ticks.
 
 Prints one line per run and ``n/N`` runs that pass; writes ``OUT/results.json`` (and each
@@ -32,6 +36,7 @@ import numpy as np
 
 MIN_ALTITUDE = 0.5  # m: below this after take-off a vehicle counts as fallen
 ERROR_FACTOR = 3.0  # realtime final distance errors allowed, in multiples of lockstep's
+ERROR_FLOOR = 1e-6  # m: final distance errors below this pass whatever lockstep's are
 MIN_RECORDED = 0.95  # share of each vehicle's ticks the run's record must hold
 
 
@@ -46,7 +51,7 @@ def lowest_after_take_off(z: np.ndarray) -> float | None:
 def judge(run_dir: Path, code: int, lockstep: dict, ticks: int) -> dict:
     """One realtime run's verdict against the lockstep metrics."""
     from .run_record import RunRecord
-    result: dict = {'exit_code': code, 'failure': None, 'problems': [], 'passed': False}
+    result: dict = {'exit_code': code, 'failure': None, 'problems': [], 'passed': False, 'strict': False}
     metrics_path = run_dir / 'metrics.json'
     if not metrics_path.exists():
         result['problems'].append(f'no metrics.json (exit {code})')
@@ -69,13 +74,18 @@ def judge(run_dir: Path, code: int, lockstep: dict, ticks: int) -> dict:
         result['recorded_share'][name] = share
         if share < MIN_RECORDED:
             result['problems'].append(f'{name}: {share:.1%} of its ticks recorded')
+    above_factor = []
     for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error'):
         value, bound = metrics.get(key), ERROR_FACTOR * lockstep[key]
         result[key] = value
+        result[f'{key}_vs_lockstep'] = None if value is None or not lockstep[key] else value / lockstep[key]
         if value is None or not value <= bound:
-            result['problems'].append(f'{key} {value} > {ERROR_FACTOR:g} x lockstep {lockstep[key]:.3g}')
+            above_factor.append(key)
+            if value is None or not value < ERROR_FLOOR:
+                result['problems'].append(f'{key} {value} > {ERROR_FACTOR:g} x lockstep {lockstep[key]:.3g}')
     result['loop_timing'] = metrics['run'].get('loop_timing', {})
     result['passed'] = not result['problems']
+    result['strict'] = result['passed'] and not above_factor
     return result
 
 
@@ -117,6 +127,11 @@ def main(argv=None) -> int:
         signal.signal(signal.SIGTERM, previous)
 
 
+def ratio(result: dict, which: str) -> str:
+    value = result.get(f'max_final_{which}_distance_error_vs_lockstep')
+    return 'x ?' if value is None else f'{value:.3g} x lockstep'
+
+
 def check(args: argparse.Namespace) -> int:
     """The runs ``args`` asks for, judged; 0 if every one passed."""
     from .metrics import run_metrics
@@ -150,15 +165,16 @@ def check(args: argparse.Namespace) -> int:
                       **judge(run_dir, code, lockstep, ticks)}
             runs.append(result)
             print(f"{run_dir.name:12s} {'pass' if result['passed'] else 'FAIL'}  leader error "
-                  f"{result.get('max_final_leader_distance_error')}, pair error "
-                  f"{result.get('max_final_pair_distance_error')}; {'; '.join(result['problems']) or 'flew'}",
-                  flush=True)
-    passed = sum(r['passed'] for r in runs)
+                  f"{result.get('max_final_leader_distance_error')} ({ratio(result, 'leader')}), pair error "
+                  f"{result.get('max_final_pair_distance_error')} ({ratio(result, 'pair')}); "
+                  f"{'; '.join(result['problems']) or 'flew'}", flush=True)
+    passed, strict = sum(r['passed'] for r in runs), sum(r['strict'] for r in runs)
     summary = {'scenario': args.scenario, 'duration': scenario.duration, 'lockstep': {
         key: lockstep[key] for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error')},
-        'passed': passed, 'runs': runs}
+        'passed': passed, 'strict': strict, 'runs': runs}
     (out / 'results.json').write_text(json.dumps(summary, indent=2, default=str) + '\n')
-    print(f'realtime check: {passed}/{len(runs)} runs passed (lockstep errors: leader '
+    print(f'realtime check: {passed}/{len(runs)} runs passed, {strict}/{len(runs)} within {ERROR_FACTOR:g} x '
+          f'lockstep without the {ERROR_FLOOR:g} m floor (lockstep errors: leader '
           f"{lockstep['max_final_leader_distance_error']:.3g} m, pair {lockstep['max_final_pair_distance_error']:.3g} m);"
           f' results in {out}/results.json')
     return 0 if passed == len(runs) else 1

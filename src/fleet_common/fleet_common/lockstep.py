@@ -256,3 +256,35 @@ class StampSpacing:
         if len(self._stamps) < self.window:
             return None
         return (self._stamps[-1] - self._stamps[0]) / (self.window - 1)
+
+
+@dataclass
+class CommonInstant:
+    """Realtime planner: the odometry of planner ticks per vehicle, the last ``depth`` of
+    each, so that a plan takes every vehicle at one instant, the newest planner tick all
+    fresh vehicles have reached (on-board vehicles stamp on one wall grid). A vehicle
+    without a sample of that instant (it lost it, or it runs on a grid of its own) counts
+    with its newest. Mixing instants one planner period apart, in a relocation at
+    1.5 m/s, puts 3 cm of the motion into the formation's shape."""
+
+    depth: int = 4
+    samples: dict[str, deque] = field(default_factory=dict)  # vehicle -> (stamp_ns, received_s, pose)
+
+    def add(self, vehicle: str, stamp_ns: int, received_s: float, pose: Any) -> None:
+        kept = self.samples.setdefault(vehicle, deque(maxlen=self.depth))
+        kept.append((stamp_ns, received_s, pose))
+
+    def newest(self, vehicle: str) -> tuple[int, float, Any] | None:
+        kept = self.samples.get(vehicle)
+        return kept[-1] if kept else None
+
+    def take(self, vehicles: list[str], fresh: set[str]) -> dict[str, tuple[int, float, Any]]:
+        """{vehicle: (stamp_ns, received_s, pose)} for every vehicle with a sample: at the
+        newest stamp every vehicle in ``fresh`` has, where a vehicle has that stamp."""
+        newest = {v: self.samples[v][-1] for v in vehicles if self.samples.get(v)}
+        common = min((newest[v][0] for v in fresh if v in newest), default=None)
+        taken = {}
+        for vehicle, last in newest.items():
+            at = [s for s in self.samples[vehicle] if s[0] == common]
+            taken[vehicle] = at[0] if at else last
+        return taken

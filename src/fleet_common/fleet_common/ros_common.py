@@ -313,8 +313,9 @@ def run_node(factory, args=None) -> None:
     run_nodes([factory], args)
 
 
-def run_nodes(factories, args=None) -> None:
-    """Nodes built by ``factories`` share one executor (``executor.make_executor``).
+def run_nodes(factories, args=None, link=None) -> None:
+    """Nodes built by ``factories`` share one executor (``executor.make_executor``);
+    ``link(nodes)``, if given, connects them once all are made.
 
     Publish counts are logged on the way out.
     """
@@ -332,6 +333,8 @@ def run_nodes(factories, args=None) -> None:
             nodes.append(factory())
             drop_qos_event_handlers(nodes[-1])
             executor.add_node(nodes[-1])
+        if link is not None:
+            link(nodes)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

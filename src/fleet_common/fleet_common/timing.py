@@ -76,3 +76,44 @@ class SimClock:
 def split_stamp(stamp_ns: int) -> tuple[int, int]:
     """(sec, nanosec) of a builtin_interfaces/Time."""
     return divmod(stamp_ns, NS_PER_S)
+
+
+ONBOARD_BURST = 25  # steps a realtime on-board loop takes in one timer run at most (50 ms at 2 ms)
+
+
+@dataclass
+class WallClockSteps:
+    """Realtime, on board: a vehicle's fixed steps k = 0, 1, ... fall due at
+    ``origin_ns + k * sample_time_ns`` of the wall clock, the origin on the wall grid of
+    ``sample_time_ns`` (every vehicle on the same grid, so the monitor bins each sample on
+    a tick of its own). A late timer run takes every step that fell due since the last,
+    at most ``burst`` per run, so its controller and physics stay in fixed steps however
+    the host schedules the process; the lag is repaid over the next runs."""
+
+    sample_time_ns: int
+    burst: int = ONBOARD_BURST
+    origin_ns: int | None = None
+    taken: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sample_time_ns, int) or self.sample_time_ns <= 0:
+            raise ConfigError(f'sample_time_ns: must be a positive integer, got {self.sample_time_ns!r}')
+        if not isinstance(self.burst, int) or self.burst < 1:
+            raise ConfigError(f'burst: must be an integer >= 1, got {self.burst!r}')
+
+    def due(self, now_ns: int) -> int:
+        """How many steps to take now (the first call starts the grid at the step that
+        begins at or before ``now_ns``)."""
+        if self.origin_ns is None:
+            self.origin_ns = now_ns - now_ns % self.sample_time_ns
+        behind = (now_ns - self.origin_ns) // self.sample_time_ns + 1 - self.taken
+        return max(0, min(behind, self.burst))
+
+    def stamp_ns(self) -> int:
+        """The wall-clock stamp of the next step to take."""
+        if self.origin_ns is None:
+            raise RuntimeError('WallClockSteps.stamp_ns before the first due()')
+        return self.origin_ns + self.taken * self.sample_time_ns
+
+    def took(self) -> None:
+        self.taken += 1

@@ -1,7 +1,7 @@
 """Planner node: the leader's mission and the followers' potential field (Eqs. 47-67).
 
-Subscribes ``<vehicle>/odom_throttle`` (lockstep: the odometry of planner ticks only) or
-``<vehicle>/odom`` (realtime: the newest) for every vehicle; publishes ``<vehicle>/reference_pose``
+Subscribes ``<vehicle>/odom_throttle`` (the odometry of planner ticks only; realtime: the
+newest) for every vehicle; publishes ``<vehicle>/reference_pose``
 and, in lockstep, ``/clock`` (it owns the fleet-wide barrier, see
 :mod:`fleet_common.lockstep`). Parameters: ``vehicles``, ``leader``, ``mission`` (YAML
 text in the scenario's format), ``formation.*``, ``sample_time``, ``planner_period``,
@@ -30,7 +30,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from fleet_common.lockstep import BurstMeter, ObserverAcks, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
+from fleet_common.lockstep import BurstMeter, CommonInstant, ObserverAcks, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
 from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import pose_numbers, stamp_msg, stamp_ns_of
 from fleet_common.ros_common import (
@@ -142,17 +142,16 @@ class PlannerNode(Node):
         # sent pre-serialized (see fleet_common.wire): building and converting a
         # PoseStamped per vehicle was most of a planner tick, on the fleet's barrier
         self.reference_wire = pose_layout()
-        self.latest: dict[str, tuple[float, np.ndarray | None]] = {}
-        # taken raw and read at the template's offsets (see fleet_common.wire). Lockstep:
-        # only planner ticks' odometry, on its own topic (every odometry woke the planner
-        # for the one in M it uses), and only the newest is kept: a vehicle blocked at a
-        # planner tick sent that one last
+        self.latest = CommonInstant()  # realtime: each vehicle's last planner-tick odometry
+        # taken raw and read at the template's offsets (see fleet_common.wire). Only
+        # planner ticks' odometry, on its own topic (every odometry woke the planner for the
+        # one in M it uses; in realtime, 2000 a second cost it more CPU than a vehicle), and
+        # in lockstep only the newest is kept: a vehicle blocked at a planner tick sent that one last
         self.odom_readers = {v: odometry_reader(f'{v}/base_link') for v in self.vehicles}
         lockstep = self.mode == 'lockstep'
         odom_qos = with_depth(reader_qos_for(self.mode), 1) if lockstep else reader_qos_for(self.mode)
-        odom_topic = 'odom_throttle' if lockstep else 'odom'
         for vehicle in self.vehicles:
-            handlerless_subscription(self, Odometry, f'/{vehicle}/{odom_topic}',
+            handlerless_subscription(self, Odometry, f'/{vehicle}/odom_throttle',
                               lambda data, v=vehicle: self.on_odometry(v, data), odom_qos, raw=True)
         self.acks = ObserverAcks()
         self.plan_pending = False
@@ -161,7 +160,8 @@ class PlannerNode(Node):
         if self.wait_for_observers:
             self.create_subscription(ObserverAck, ACK_TOPIC, self.on_ack, ACK_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._waiting_since = self._started = time.monotonic()
+        self._waiting_since = time.monotonic()
+        self._started: float | None = None  # realtime: the mission's t = 0, the first plan
         if self.mode == 'lockstep':
             self.create_timer(0.5, self.watchdog, clock=steady)
         else:
@@ -194,7 +194,7 @@ class PlannerNode(Node):
                                         f'ns ({verdict})')
                 return
             self.last_stamp_ns[vehicle] = stamp
-            self.latest[vehicle] = (time.monotonic(), self.pose_of(vehicle, odometry))
+            self.latest.add(vehicle, stamp, time.monotonic(), self.pose_of(vehicle, odometry))
             return
         verdict = self.barrier.on_odometry(vehicle, stamp, odometry)
         if verdict == 'unexpected':
@@ -275,20 +275,26 @@ class PlannerNode(Node):
         if not self.gate.open:
             return
         now = time.monotonic()
-        poses, valid = {}, {}
+        fresh = set()
         for vehicle in self.vehicles:
-            received, pose = self.latest.get(vehicle, (None, None))
-            fresh = pose is not None and now - received <= self.stale_odometry
-            valid[vehicle] = fresh
-            poses[vehicle] = pose if pose is not None else np.zeros(4)
-            if not fresh and received is not None:
+            newest = self.latest.newest(vehicle)
+            if newest is None:
+                continue
+            if newest[2] is not None and now - newest[1] <= self.stale_odometry:
+                fresh.add(vehicle)
+            elif newest[2] is not None:
                 self.diagnostics.report(f'stale_{vehicle}', f'{vehicle}: no fresh odometry for '
-                                        f'{now - received:.2f} s; not counted')
-        if not valid.get(self.leader, False) and not self.planner.last:
+                                        f'{now - newest[1]:.2f} s; not counted')
+        if self.leader not in fresh and not self.planner.last:
             return  # nothing to plan around yet
+        taken = self.latest.take(self.vehicles, fresh)
+        valid = {v: v in fresh and taken[v][2] is not None for v in self.vehicles}
+        poses = {v: taken[v][2] if valid[v] else np.zeros(4) for v in self.vehicles}
+        if self._started is None:
+            self._started = now
         self.live.apply_due(now - self._started)
         self.timing.ran(now)
-        ages = [now - self.latest[v][0] for v in self.vehicles if valid[v]]
+        ages = [now - taken[v][1] for v in self.vehicles if valid[v]]
         if ages:
             self.timing.used(max(ages))
         references = self.planner.update(now - self._started, poses, valid)

@@ -5,7 +5,9 @@ Subscribes ``odom`` and ``reference_pose``; publishes ``cmd_wrench`` and
 raw inputs, flags, measured state and command; see README). Gains come from ``fsmc.*`` and ``pd.*`` parameters (a params
 YAML), the rest of :class:`ControllerConfig` likewise; ``planner_period`` tells the
 lockstep which ticks carry a new reference; ``wait_for_start`` holds every answer until
-``/fleet/start`` and matched endpoints (:class:`fleet_common.ros_common.StartGate`).
+``/fleet/start`` and matched endpoints (:class:`fleet_common.ros_common.StartGate`);
+``onboard`` (realtime): no ``odom`` subscription, the vehicle's dynamics node in this
+process calls :meth:`ControllerNode.onboard_step` every sample period instead.
 """
 from __future__ import annotations
 
@@ -94,6 +96,10 @@ class ControllerNode(Node):
             'realtime: odometry stamped further than this from our clock is not trusted [s]') * 1e9)
         wait_for_start = declare(self, 'wait_for_start', False,
                                  'under fleet run: publish nothing before /fleet/start and every endpoint matched')
+        self.onboard = declare(self, 'onboard', False, "realtime: stepped by this vehicle's dynamics node in this "
+                               'process (fixed steps, on board), not on odom')
+        if self.onboard and self.mode != 'realtime':
+            raise ValueError(f'onboard: true only in realtime mode, got mode {self.mode!r}')
         self.config = config = declare_controller_config(self, sample_time)
         # the gains, live: each change takes effect at the next planner tick (or as scheduled)
         self.live = LiveParameters(
@@ -137,7 +143,8 @@ class ControllerNode(Node):
         # taken raw and read at the template's offsets (see fleet_common.wire): an
         # Odometry built in Python cost a third of this node's CPU
         self.odom_reader = odometry_reader(self.frame)
-        handlerless_subscription(self, Odometry, 'odom', self.on_odometry, reader_qos_for(self.mode), raw=True)
+        if not self.onboard:
+            handlerless_subscription(self, Odometry, 'odom', self.on_odometry, reader_qos_for(self.mode), raw=True)
         self.reference_reader = pose_reader()
         handlerless_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos, raw=True)
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
@@ -262,6 +269,23 @@ class ControllerNode(Node):
             self.publish(stamp, *self.controller.step_row(state, self.latest_reference), state)
         else:
             self.publish(stamp, self.safe_command, None, None)
+
+    def onboard_step(self, stamp: int, state: np.ndarray) -> np.ndarray | None:
+        """Realtime, on board: the command for the vehicle's ``state`` at ``stamp`` (its
+        dynamics node's step), published as on odom; None before the first reference."""
+        if self.latest_reference is None or not self.gate.open:
+            return None
+        self.live.apply_due(stamp * 1e-9)
+        self.timing.ran(time.monotonic())
+        self.timing.used((self.get_clock().now().nanoseconds - stamp) * 1e-9)
+        if not np.all(np.isfinite(state)):
+            self.diagnostics.report('bad_odometry', 'the on-board state is not finite; safe command sent')
+            self.publish(stamp, self.safe_command, None, None)
+            return self.safe_command
+        self.last_state = state.copy()
+        u, row = self.controller.step_row(state, self.latest_reference)
+        self.publish(stamp, u, row, state)
+        return u
 
     def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> None:
         stamp = self.clock_model.stamp_ns(tick)

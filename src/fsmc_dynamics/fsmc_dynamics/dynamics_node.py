@@ -10,7 +10,8 @@ text in the scenario's format), ``sample_time``, ``planner_period``, ``duration`
 ``resume_tick`` and ``resume_state`` (lockstep: a restarted node carries on from the
 last odometry the fleet saw, 12 model states), ``max_stamp_age`` (realtime, s),
 ``command_timeout`` (realtime, wall s: with no fresh command for that long the vehicle gets
-the safe input, hover thrust and no torque, instead of its last command).
+the safe input, hover thrust and no torque, instead of its last command), ``onboard``
+(realtime, the vehicle's controller in this process: see :meth:`DynamicsNode.attach_controller`).
 """
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ from fleet_common.ros_common import (
 )
 from fleet_common.ros_parameters import declare, declare_timing
 from fleet_common.state_odometry import odometry_array
-from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, SimClock
+from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, SimClock, WallClockSteps
 from fleet_common.wire import Received, odometry_layout, wrench_reader
 
 from .mixer import rotor_speeds_from_wrench
@@ -77,8 +78,12 @@ class DynamicsNode(Node):
         substeps = declare(self, 'substeps', 1, 'RK4 steps per sample [1]')
         wait_for_start = declare(self, 'wait_for_start', False,
                                  'under fleet run: the first odometry waits until every subscriber is matched')
+        self.onboard = declare(self, 'onboard', False, 'realtime: step the controller of this process in fixed '
+                               'steps with the physics (a flight controller on board), not over odom and cmd_wrench')
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
+        if self.onboard and self.mode != 'realtime':
+            raise ValueError(f'onboard: true only in realtime mode, got mode {self.mode!r}')
 
         resume_tick = declare(self, 'resume_tick', 0, 'a restarted dynamics node: the tick to resume at')
         resume_state = list(declare(self, 'resume_state', [0.0], 'a restarted dynamics node: its state at '
@@ -112,7 +117,11 @@ class DynamicsNode(Node):
         self.published_states = 0  # realtime: odom_throttle carries every M-th
         self.rotor_pub = counted_publisher(self, JointState, 'rotor_speeds', qos, self.mode == 'lockstep')
         self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
-        handlerless_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, reader_qos_for(self.mode), raw=True)
+        self.onboard_controller = None  # the ControllerNode this one steps (attach_controller)
+        self.steps = WallClockSteps(self.clock_model.sample_time_ns)
+        if not self.onboard:
+            handlerless_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, reader_qos_for(self.mode),
+                                     raw=True)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
         self.gate = StartGate(self, wait_for_start, on_open=self.on_gate_open)
@@ -125,7 +134,7 @@ class DynamicsNode(Node):
             # its timer's intervals and the age of each command it applies (stamped with
             # the odometry it answers: the whole loop's delay)
             self.timing = loop_timing(self.get_fully_qualified_name(), sample_time)
-            self.create_timer(sample_time, self.realtime_step, clock=steady)
+            self.create_timer(sample_time, self.onboard_step if self.onboard else self.realtime_step, clock=steady)
         self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
 
     def stamp_ns(self) -> int:
@@ -133,12 +142,23 @@ class DynamicsNode(Node):
             return self.clock_model.stamp_ns(self.lockstep.tick)
         return self.get_clock().now().nanoseconds
 
-    def publish_state(self) -> None:
-        stamp = self.stamp_ns()
+    def attach_controller(self, controller) -> None:
+        """Realtime, on board: ``controller`` (a ControllerNode of this vehicle, in this
+        process, its ``onboard`` set) is stepped by this node's timer, each fixed step of the
+        wall-clock grid taken in order (fleet_common.timing.WallClockSteps), so a process the
+        host runs late catches up whole closed-loop steps instead of flying under a held
+        command. Both still publish odom, cmd_wrench and controller_state."""
+        self.onboard_controller = controller
+
+    def publish_state(self, step_stamp: int | None = None) -> None:
+        """Odometry (and the rotor speeds) now, or at the on-board step ``step_stamp``."""
+        stamp = self.stamp_ns() if step_stamp is None else step_stamp
         odometry = self.odom_wire.encode(stamp, odometry_array(self.vehicle.state))
         self.odom_pub.publish(odometry)
         if self.mode == 'lockstep':
             planner_tick = self.clock_model.is_planner_tick(self.lockstep.tick)
+        elif step_stamp is not None:  # on the wall grid every vehicle shares
+            planner_tick = self.clock_model.is_planner_tick(step_stamp // self.clock_model.sample_time_ns)
         else:
             planner_tick = self.published_states % self.clock_model.planner_period_ticks == 0
             self.published_states += 1
@@ -226,6 +246,26 @@ class DynamicsNode(Node):
             h = self.clock_model.sample_time
             self.vehicle.advance(now_ns * 1e-9, h, command)
         self.publish_state()
+
+
+    def onboard_step(self) -> None:
+        if not self.gate.open:
+            return
+        if self.onboard_controller is None:
+            self.diagnostics.report('no_onboard_controller', 'onboard is set but no controller of this vehicle '
+                                    'runs in this process (start both in one fleet_container); resting')
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        self.timing.ran(time.monotonic())
+        h = self.clock_model.sample_time
+        for _ in range(self.steps.due(now_ns)):
+            stamp = self.steps.stamp_ns()
+            self.timing.used((now_ns - stamp) * 1e-9)  # how late the step is taken
+            self.publish_state(stamp)
+            command = self.onboard_controller.onboard_step(stamp, self.vehicle.state)
+            if command is not None:  # None: no reference yet, the vehicle rests on its start pose
+                self.vehicle.advance(self.steps.taken * h, h, command)
+            self.steps.took()
 
 
 def main(args=None) -> None:
