@@ -319,6 +319,32 @@ def test_realtime_on_board_vehicle_flies_the_papers_first_waypoint_through_a_sto
     assert_all_reaped(out)
 
 
+def test_the_realtime_paper_formation_flies_beside_a_busy_loop_as_lockstep_does(tmp_path, ros_env, processes):
+    """The four-vehicle paper formation in realtime as shipped, beside one CPU-bound
+    process, through take-off, assembly and its first hold (18 s): judged as `make
+    realtime-check` judges a run (every vehicle flying after take-off, at least 95 % of
+    each vehicle's ticks recorded, final leader and pair distance errors within 3 times
+    the lockstep run's, which are 0.1-0.5 mm here, far above the check's 1 um floor)."""
+    import sys
+
+    from fleet_bringup.metrics import run_metrics
+    from fleet_bringup.realtime_check import judge
+    scenario = load_scenario('paper_formation', 18.0)
+    lockstep = run_metrics(simulate(scenario), scenario)
+    assert min(lockstep['max_final_leader_distance_error'], lockstep['max_final_pair_distance_error']) > 1e-5
+    processes.start([sys.executable, '-c', 'while True: pass'], ros_env)  # the busy loop, reaped by the fixture
+    out = tmp_path / 'run'
+    code, output = fleet(['run', 'paper_formation', '--mode', 'realtime', '--duration', '18', '--out', out, '--quiet'],
+                         ros_env, processes)
+    verdict = judge(out, code, lockstep, scenario.clock.ticks_for(scenario.duration))
+    print({key: verdict.get(key) for key in ('recorded_share', 'lowest_after_take_off',
+                                              'max_final_leader_distance_error_vs_lockstep',
+                                              'max_final_pair_distance_error_vs_lockstep')})
+    assert verdict['strict'], (verdict['problems'], output)
+    assert metrics(out)['run']['layout'] == 'per-vehicle'
+    assert_all_reaped(out)
+
+
 def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
     """--only: two `fleet run` share one domain, as two hosts would."""
     domain = ros_env['ROS_DOMAIN_ID']

@@ -50,7 +50,7 @@ def test_plan_processes_pins_per_node_vehicles_unless_told_not_to(tmp_path):
         plan_processes(scenario, 'lockstep', tmp_path / 'c', None, affinity='busy')
 
 
-def test_realtime_runs_each_vehicle_in_one_process_with_its_controller_on_board(tmp_path):
+def test_a_vehicle_in_one_process_flies_its_controller_on_board_and_realtime_does_by_default(tmp_path):
     scenario = load_scenario('paper_formation', 1.0)
     assert RunOptions(scenario, tmp_path, mode='realtime').layout == 'per-vehicle'
     assert RunOptions(scenario, tmp_path).layout == 'per-node'
@@ -60,10 +60,10 @@ def test_realtime_runs_each_vehicle_in_one_process_with_its_controller_on_board(
     assert 'onboard: true' in params and 'onboard: true' in (tmp_path / 'a' / 'params' / 'uav0_controller.yaml').read_text()
     plan_processes(scenario, 'realtime', tmp_path / 'b', None, 'per-node')
     assert 'onboard: false' in (tmp_path / 'b' / 'params' / 'uav0_dynamics.yaml').read_text()
-    plan_processes(scenario, 'lockstep', tmp_path / 'c', None, 'per-vehicle')
-    assert 'onboard: false' in (tmp_path / 'c' / 'params' / 'uav0_controller.yaml').read_text()
+    plan_processes(scenario, 'lockstep', tmp_path / 'c', None, 'single')
+    assert 'onboard: true' in (tmp_path / 'c' / 'params' / 'uav0_controller.yaml').read_text()
     with pytest.raises(ConfigError, match='--only.*both or neither of uav1'):
-        plan_processes(scenario, 'realtime', tmp_path / 'd', ['uav1/dynamics', 'planner'], 'per-vehicle')
+        plan_processes(scenario, 'lockstep', tmp_path / 'd', ['uav1/dynamics', 'planner'], 'per-vehicle')
     assert len(plan_processes(scenario, 'realtime', tmp_path / 'e', ['uav1', 'planner'], 'per-vehicle')) == 2
 
 

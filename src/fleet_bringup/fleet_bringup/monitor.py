@@ -68,7 +68,7 @@ class FleetMonitor(Node):
         super().__init__('fleet_monitor', context=context)
         self.scenario = scenario
         self.mode = mode
-        self.onboard = onboard  # realtime: controllers on board (no controller reads odom, no dynamics cmd_wrench)
+        self.onboard = onboard  # controllers on board: no controller reads odom, no dynamics cmd_wrench
         self.builder = RecordBuilder(scenario, mode, held_topics=('controller_state',))
         self.ack_pub = self.create_publisher(ObserverAck, ACK_TOPIC, ACK_QOS)
         self.observer = f'{socket.gethostname()}:{os.getpid()}'  # this fleet run, among --only's

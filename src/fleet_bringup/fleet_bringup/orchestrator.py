@@ -136,7 +136,7 @@ class FleetRun:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.monitor = FleetMonitor(self.scenario, options.mode, context=self.context,
-                                    onboard=runs_onboard(options.mode, options.layout))
+                                    onboard=runs_onboard(options.layout))
         self.executor = make_executor(self.context)
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(self.monitor)  # as every node does (ros_common.run_nodes)

@@ -49,10 +49,10 @@ def default_layout(mode: str) -> str:
     return 'per-vehicle' if mode == 'realtime' else 'per-node'
 
 
-def runs_onboard(mode: str, layout: str) -> bool:
+def runs_onboard(layout: str) -> bool:
     """Whether each vehicle's dynamics node steps its controller in its own process
-    (``DynamicsNode.attach_controller``): realtime, with a vehicle's nodes in one process."""
-    return mode == 'realtime' and layout != 'per-node'
+    (``DynamicsNode.attach_controller``): wherever a vehicle's nodes share one."""
+    return layout != 'per-node'
 
 
 AFFINITIES = ('vehicle', 'none')
@@ -103,7 +103,7 @@ def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | N
     params_dir.mkdir(parents=True, exist_ok=True)
     logs.mkdir(parents=True, exist_ok=True)
     params_paths = {}
-    onboard = runs_onboard(mode, layout)
+    onboard = runs_onboard(layout)
     for node, parameters in node_parameters(scenario, mode, onboard).items():
         params_paths[node] = params_dir / f'{node.strip("/").replace("/", "_")}.yaml'
         params_paths[node].write_text(params_file_text(node, parameters))
@@ -119,8 +119,8 @@ def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | N
         names = [n for n in names if n in wanted]
         halves = [v.name for v in scenario.vehicles if (f'/{v.name}/dynamics' in wanted) != (f'/{v.name}/controller' in wanted)]
         if onboard and halves:
-            raise ConfigError(f'--only: in realtime with --processes {layout} a vehicle\'s controller runs on board '
-                              f'its dynamics process; name both or neither of {halves[0]} (or use --processes per-node)')
+            raise ConfigError(f'--only: with --processes {layout} a vehicle\'s controller runs on board its '
+                              f'dynamics process; name both or neither of {halves[0]} (or use --processes per-node)')
     planned = []
     groups = group_nodes(names, layout)
     cpus = vehicle_cpus(groups, [v.name for v in scenario.vehicles], sorted(os.sched_getaffinity(0))) \

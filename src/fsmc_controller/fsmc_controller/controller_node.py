@@ -6,8 +6,8 @@ raw inputs, flags, measured state and command; see README). Gains come from ``fs
 YAML), the rest of :class:`ControllerConfig` likewise; ``planner_period`` tells the
 lockstep which ticks carry a new reference; ``wait_for_start`` holds every answer until
 ``/fleet/start`` and matched endpoints (:class:`fleet_common.ros_common.StartGate`);
-``onboard`` (realtime): no ``odom`` subscription, the vehicle's dynamics node in this
-process calls :meth:`ControllerNode.onboard_step` every sample period instead.
+``onboard``: no ``odom`` subscription, the vehicle's dynamics node in this process
+calls :meth:`ControllerNode.onboard_step` with each odometry instead.
 """
 from __future__ import annotations
 
@@ -36,7 +36,7 @@ from fleet_common.ros_common import (
     run_node,
 )
 from fleet_common.ros_parameters import LiveParameters, declare, declare_timing
-from fleet_common.state_odometry import InvalidMeasurement
+from fleet_common.state_odometry import InvalidMeasurement, state_from_odometry_numbers
 from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, SimClock
 from fleet_common.wire import (
     Received,
@@ -96,10 +96,9 @@ class ControllerNode(Node):
             'realtime: odometry stamped further than this from our clock is not trusted [s]') * 1e9)
         wait_for_start = declare(self, 'wait_for_start', False,
                                  'under fleet run: publish nothing before /fleet/start and every endpoint matched')
-        self.onboard = declare(self, 'onboard', False, "realtime: stepped by this vehicle's dynamics node in this "
-                               'process (fixed steps, on board), not on odom')
-        if self.onboard and self.mode != 'realtime':
-            raise ValueError(f'onboard: true only in realtime mode, got mode {self.mode!r}')
+        self.onboard = declare(self, 'onboard', False, "stepped by this vehicle's dynamics node in this process "
+                               '(on board), not on odom')
+        self.onboard_dynamics = None  # that node (DynamicsNode.attach_controller)
         self.config = config = declare_controller_config(self, sample_time)
         # the gains, live: each change takes effect at the next planner tick (or as scheduled)
         self.live = LiveParameters(
@@ -186,7 +185,9 @@ class ControllerNode(Node):
             return
         self.latest_reference = reference
         if self.lockstep.on_reference(received.stamp_ns, reference) == 'step':
-            self.step(*self.lockstep.take())
+            command = self.step(*self.lockstep.take())
+            if self.onboard_dynamics is not None:
+                self.onboard_dynamics.onboard_resume(command)
 
     def on_realtime_reference(self, stamp: int, reference: np.ndarray) -> None:
         """A reference that a second publisher's interleave shows as too frequent is not
@@ -270,24 +271,35 @@ class ControllerNode(Node):
         else:
             self.publish(stamp, self.safe_command, None, None)
 
-    def onboard_step(self, stamp: int, state: np.ndarray) -> np.ndarray | None:
-        """Realtime, on board: the command for the vehicle's ``state`` at ``stamp`` (its
-        dynamics node's step), published as on odom; None before the first reference."""
+    def onboard_step(self, stamp: int, odometry: np.ndarray) -> np.ndarray | None:
+        """On board: the command for the vehicle's ``odometry`` numbers at ``stamp`` (its
+        dynamics node's tick or step), published as on odom. None: no command yet (realtime:
+        no reference yet; lockstep: this planner tick's reference has not come, and
+        :meth:`on_reference` hands the command to the dynamics node when it does)."""
+        try:
+            state = state_from_odometry_numbers(odometry)
+        except InvalidMeasurement as error:
+            self.diagnostics.report('bad_odometry', f'rejected odometry: {error}')
+            state = None
+        if self.mode == 'lockstep':
+            if self.lockstep.on_odometry(stamp, state) != 'step':
+                return None
+            return self.step(*self.lockstep.take())
         if self.latest_reference is None or not self.gate.open:
             return None
         self.live.apply_due(stamp * 1e-9)
         self.timing.ran(time.monotonic())
         self.timing.used((self.get_clock().now().nanoseconds - stamp) * 1e-9)
-        if not np.all(np.isfinite(state)):
-            self.diagnostics.report('bad_odometry', 'the on-board state is not finite; safe command sent')
+        if state is None:
             self.publish(stamp, self.safe_command, None, None)
             return self.safe_command
-        self.last_state = state.copy()
+        self.last_state = state
         u, row = self.controller.step_row(state, self.latest_reference)
         self.publish(stamp, u, row, state)
         return u
 
-    def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> None:
+    def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> np.ndarray:
+        """Lockstep: answer ``tick``; returns the command."""
         stamp = self.clock_model.stamp_ns(tick)
         if self.clock_model.is_planner_tick(tick):
             self.live.apply_due(self.clock_model.time(tick))
@@ -299,6 +311,7 @@ class ControllerNode(Node):
                 self.diagnostics.report('safe_mode', 'controller output not finite; safe command sent')
         msg = self.publish(stamp, u, row, state)
         self.lockstep.answered(tick, msg)
+        return u
 
     def publish(self, stamp: int, u: np.ndarray, row: np.ndarray | None, state: np.ndarray | None) -> bytes:
         """Send the command and the controller state: ``row`` in CONTROLLER_STATE_FIELDS

@@ -11,7 +11,8 @@ text in the scenario's format), ``sample_time``, ``planner_period``, ``duration`
 last odometry the fleet saw, 12 model states), ``max_stamp_age`` (realtime, s),
 ``command_timeout`` (realtime, wall s: with no fresh command for that long the vehicle gets
 the safe input, hover thrust and no torque, instead of its last command), ``onboard``
-(realtime, the vehicle's controller in this process: see :meth:`DynamicsNode.attach_controller`).
+(the vehicle's controller in this process, stepped by this node: see
+:meth:`DynamicsNode.attach_controller`).
 """
 from __future__ import annotations
 
@@ -78,12 +79,10 @@ class DynamicsNode(Node):
         substeps = declare(self, 'substeps', 1, 'RK4 steps per sample [1]')
         wait_for_start = declare(self, 'wait_for_start', False,
                                  'under fleet run: the first odometry waits until every subscriber is matched')
-        self.onboard = declare(self, 'onboard', False, 'realtime: step the controller of this process in fixed '
-                               'steps with the physics (a flight controller on board), not over odom and cmd_wrench')
+        self.onboard = declare(self, 'onboard', False, "step this vehicle's controller in this process with the "
+                               'physics (a flight controller on board), not over odom and cmd_wrench')
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
-        if self.onboard and self.mode != 'realtime':
-            raise ValueError(f'onboard: true only in realtime mode, got mode {self.mode!r}')
 
         resume_tick = declare(self, 'resume_tick', 0, 'a restarted dynamics node: the tick to resume at')
         resume_state = list(declare(self, 'resume_state', [0.0], 'a restarted dynamics node: its state at '
@@ -115,6 +114,7 @@ class DynamicsNode(Node):
         # delivered to it nor wake it
         self.throttle_pub = counted_publisher(self, Odometry, 'odom_throttle', qos, self.mode == 'lockstep')
         self.published_states = 0  # realtime: odom_throttle carries every M-th
+        self.last_odometry = odometry_array(self.vehicle.state)  # the numbers last published
         self.rotor_pub = counted_publisher(self, JointState, 'rotor_speeds', qos, self.mode == 'lockstep')
         self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
         self.onboard_controller = None  # the ControllerNode this one steps (attach_controller)
@@ -143,17 +143,46 @@ class DynamicsNode(Node):
         return self.get_clock().now().nanoseconds
 
     def attach_controller(self, controller) -> None:
-        """Realtime, on board: ``controller`` (a ControllerNode of this vehicle, in this
-        process, its ``onboard`` set) is stepped by this node's timer, each fixed step of the
-        wall-clock grid taken in order (fleet_common.timing.WallClockSteps), so a process the
-        host runs late catches up whole closed-loop steps instead of flying under a held
-        command. Both still publish odom, cmd_wrench and controller_state."""
+        """On board: ``controller`` (the ControllerNode of this vehicle, in this process,
+        its ``onboard`` set) gets each odometry from this node by a call, not over DDS, and
+        answers with the command. Lockstep: a tick's command comes back at once, or, on a
+        planner tick, when the controller gets the tick's reference (:meth:`onboard_resume`);
+        the ticks between planner ticks run in one go. Realtime: this node's timer takes
+        each fixed step of the wall-clock grid in order (fleet_common.timing.WallClockSteps),
+        so a process the host runs late catches up whole closed-loop steps instead of
+        flying under a held command. Both nodes still publish odom, cmd_wrench and
+        controller_state, the same messages as in every layout."""
         self.onboard_controller = controller
+        controller.onboard_dynamics = self
+        if self.mode == 'lockstep' and self.gate.open:
+            self.onboard_continue()
+
+    def onboard_continue(self) -> None:
+        """Lockstep, on board: answer ticks until one waits for its reference."""
+        while self.onboard_controller is not None and not self.lockstep.finished:
+            command = self.onboard_controller.onboard_step(self.stamp_ns(), self.last_odometry)
+            if command is None:
+                return
+            self.advance_tick(command)
+
+    def onboard_resume(self, command: np.ndarray) -> None:
+        """Lockstep, on board: the controller answered the waiting tick."""
+        self.advance_tick(command)
+        self.onboard_continue()
+
+    def advance_tick(self, command: np.ndarray) -> None:
+        """Lockstep: integrate the current tick under ``command`` and publish the next."""
+        self.command = command
+        self.vehicle.advance(self.clock_model.time(self.lockstep.tick), self.clock_model.sample_time, command)
+        self.lockstep.advanced()
+        if not self.lockstep.finished:
+            self.publish_state()
 
     def publish_state(self, step_stamp: int | None = None) -> None:
         """Odometry (and the rotor speeds) now, or at the on-board step ``step_stamp``."""
         stamp = self.stamp_ns() if step_stamp is None else step_stamp
-        odometry = self.odom_wire.encode(stamp, odometry_array(self.vehicle.state))
+        self.last_odometry = odometry_array(self.vehicle.state)
+        odometry = self.odom_wire.encode(stamp, self.last_odometry)
         self.odom_pub.publish(odometry)
         if self.mode == 'lockstep':
             planner_tick = self.clock_model.is_planner_tick(self.lockstep.tick)
@@ -210,16 +239,13 @@ class DynamicsNode(Node):
                                         f'{self.repeats.window:.0f} s; ignored')
             return  # a repeat of an answer already applied
         u = self.valid_command(command)
-        if u is not None:
-            self.command = u
-        self.vehicle.advance(self.clock_model.time(self.lockstep.tick), self.clock_model.sample_time, self.command)
-        self.lockstep.advanced()
-        if not self.lockstep.finished:
-            self.publish_state()
+        self.advance_tick(self.command if u is None else u)
 
     def on_gate_open(self) -> None:
         if self.mode == 'lockstep':
             self.publish_state()
+            if self.onboard_controller is not None:
+                self.onboard_continue()
 
     def resend_if_stalled(self) -> None:
         if self.lockstep.finished or not self.gate.open:
@@ -262,7 +288,7 @@ class DynamicsNode(Node):
             stamp = self.steps.stamp_ns()
             self.timing.used((now_ns - stamp) * 1e-9)  # how late the step is taken
             self.publish_state(stamp)
-            command = self.onboard_controller.onboard_step(stamp, self.vehicle.state)
+            command = self.onboard_controller.onboard_step(stamp, self.last_odometry)
             if command is not None:  # None: no reference yet, the vehicle rests on its start pose
                 self.vehicle.advance(self.steps.taken * h, h, command)
             self.steps.took()
