@@ -30,12 +30,13 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     runs = results['lockstep_rtf_runs']
     splits = {'split_one_host', 'split_two_hosts'}  # quick: one run each, and no lossy link
     assert set(runs) == {'formation_per-node', 'formation_rclpy_executor', 'formation_unpinned',
-                         'formation_cpu_spin', 'formation_fastdds_defaults', 'followers_3'} | splits
+                         'formation_cpu_spin', 'formation_fastdds_defaults', 'followers_3_single'} | splits
     assert all(len(values) == (1 if name in splits else 2) for name, values in runs.items())
     assert results['split_two_hosts'] == 'measured'
     assert results['split_rtf']['split_two_hosts_vs_one_host'] == runs['split_two_hosts'][0] / runs['split_one_host'][0]
     assert results['lockstep_formation_rtf'] == min(runs['formation_per-node'])
-    assert results['lockstep_rtf_by_followers']['3'] == min(runs['followers_3'])
+    assert results['lockstep_rtf_by_followers']['single']['3'] == min(runs['followers_3_single'])
+    assert results['lockstep_cost_per_vehicle']['single']['3']['vs_3_followers'] == 1.0
     assert results['lockstep_formation_rtf_unpinned'] == min(runs['formation_unpinned'])
     assert results['cpu_affinity_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_unpinned'])
     assert results['cpu_idle_spin_speedup'] == min(runs['formation_cpu_spin']) / results['lockstep_formation_rtf']

@@ -186,3 +186,25 @@ def test_a_resumed_planner_takes_up_from_the_last_references_not_the_vehicles():
     far = np.array([[0.0, -1.0, 0.5, 0.0]])  # the vehicle lags its reference by 2 m
     reference = planner.update(far, np.array([0.0, 0.0, 2.0, 0.0]))
     assert np.linalg.norm(reference[0] - last[0]) <= 1.5 * 0.02 + 1e-12  # one period of flow, no jump
+
+
+def test_a_follower_not_yet_heard_from_starts_its_point_where_it_is_first_measured():
+    """Two followers whose odometry has not come by the first plan (realtime) must not
+    both start at the placeholder pose: coincident points feel no repulsion and stay
+    together."""
+    params = FormationParams(radius=1.5, spacing=2.598, k_r=8.0, k_a=4.0, reference='gradient_flow',
+                             field_at='reference', leader_feedforward=True)
+    planner = FormationPlanner(params, 3, period=0.02)
+    leader = np.array([0.0, 0.0, 0.0, 0.0])
+    placeholder = np.zeros((3, 4))
+    placeholder[0] = [1.0, 0.0, 0.0, 0.0]  # only the first follower measured
+    planner.update(placeholder, leader, valid=np.array([True, False, False]))
+    poses = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 2.0, 0.0, 0.0], [-1.0, 0.5, 0.0, 0.0]])
+    moved = leader + [0.1, 0.0, 0.0, 0.0]  # the leader moved meanwhile: no step for the new ones
+    reference = planner.update(poses, moved)
+    assert not np.allclose(reference[1], reference[2])
+    assert np.linalg.norm(reference[1] - poses[1]) < 0.2 and np.linalg.norm(reference[2] - poses[2]) < 0.2
+    for _ in range(1500):  # 30 s: the polygon forms, no two points together
+        reference = planner.update(reference, moved)
+    spacing = [np.linalg.norm(reference[i, :3] - reference[j, :3]) for i, j in ((0, 1), (0, 2), (1, 2))]
+    assert min(spacing) == pytest.approx(2.598, abs=0.01), spacing

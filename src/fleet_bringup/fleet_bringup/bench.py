@@ -21,7 +21,10 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   the fleet's profile, ``fleet_common/fastdds_profile.xml``);
 * ``display_cpu_share``: the display node's CPU in the median per-node run, as a
   fraction of every process's (the orchestrator's included);
-* ``lockstep_rtf_by_followers`` for 3, 6 and 12 followers (cost per vehicle as the ratio);
+* scale: ``lockstep_rtf_by_followers`` (the per-vehicle and single layouts at 3, 6, 12 and
+  24 followers) and ``lockstep_cost_per_vehicle`` (CPU s per vehicle and simulated s, and
+  its ratio to that at 3 followers: 1.0 is linear growth); ``scale_12_vs_per_node``: 12
+  followers in the faster of the two layouts against the paper formation per-node;
 * ``realtime_formation``: the paper formation once in realtime as shipped (a process per
   vehicle, its controller on board) and once with a process per node: each loop's timing
   (the worst vehicle's p99 interval, missed deadlines, p99 input age per node kind) and
@@ -41,6 +44,7 @@ prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any
 
 import argparse
 import contextlib
+import itertools
 import json
 import os
 import subprocess
@@ -153,6 +157,9 @@ def median_run(runs: list[dict]) -> dict:
     return ordered[(len(ordered) - 1) // 2]
 
 
+SCALE_LAYOUTS = ('per-vehicle', 'single')
+
+
 def followers_scenario(count: int, path: Path) -> Path:
     from .scenario import resolve_scenario_path
     spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
@@ -181,7 +188,8 @@ def main(argv=None) -> int:
     results.update(ga_throughput(2.0 if args.quick else 5.0, 20 if args.quick else 100))
     duration = 1.0 if args.quick else args.lockstep_duration
     layout_names = ('per-node',) if args.quick else ('per-node', 'per-vehicle', 'single')
-    counts = (3,) if args.quick else (3, 6, 12)
+    counts = (3,) if args.quick else (3, 6, 12, 24)
+    scale_layouts = ('single',) if args.quick else SCALE_LAYOUTS
     from .process_lifecycle import reserve_domain
     from .two_hosts import TwoHosts, split_fleet_run, unavailable_reason
     namespaces_missing = unavailable_reason()
@@ -210,8 +218,8 @@ def main(argv=None) -> int:
         configs['formation_cpu_spin'] = ('paper_formation', 'per-node', None, 'vehicle', 'spin')
         configs['formation_fastdds_defaults'] = ('paper_formation', 'per-node', {'FLEET_DDS_PROFILE': 'fastdds'},
                                                  'vehicle', None)
-        for count in counts:
-            configs[f'followers_{count}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), 'per-vehicle',
+        for count, layout in itertools.product(counts, scale_layouts):
+            configs[f'followers_{count}_{layout}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), layout,
                                              None, 'vehicle', None)
         runs: dict[str, list[dict]] = {name: [] for name in configs}
         for round_index in range(args.repeats):
@@ -270,12 +278,19 @@ def main(argv=None) -> int:
     results['cpu_s_per_sim_s_fastdds_defaults'] = cpu_per_sim_s(defaults)
     results['dds_profile_speedup'] = (results['lockstep_formation_rtf']
                                       / results['lockstep_formation_rtf_fastdds_defaults'])
-    by_followers = {count: median[f'followers_{count}']['realtime_factor'] for count in counts}
+    by_followers = {layout: {count: median[f'followers_{count}_{layout}']['realtime_factor'] for count in counts}
+                    for layout in scale_layouts}
     results['lockstep_rtf_by_followers'] = by_followers
     results['lockstep_rtf_runs'] = rtf_runs
-    base = by_followers[min(by_followers)]
-    results['lockstep_cost_per_vehicle_ratio'] = {
-        n: (base / rtf) / ((n + 1) / (min(by_followers) + 1)) for n, rtf in by_followers.items()}
+    cost = {layout: {count: cpu_per_sim_s(median[f'followers_{count}_{layout}']) / (count + 1) for count in counts}
+            for layout in scale_layouts}
+    results['lockstep_cost_per_vehicle'] = {
+        layout: {count: {'cpu_s_per_vehicle_sim_s': value, 'vs_3_followers': value / found[min(counts)]}
+                 for count, value in found.items()} for layout, found in cost.items()}
+    if 12 in counts:
+        fastest = max(scale_layouts, key=lambda layout: by_followers[layout][12])
+        results['scale_12_vs_per_node'] = {'layout': fastest, 'ratio': by_followers[fastest][12]
+                                           / results['lockstep_formation_rtf']}
     results['split_rtf'] = {name: median[name]['realtime_factor'] for name in splits}
     results['split_two_hosts'] = namespaces_missing or 'measured'
     for name in splits:
@@ -309,8 +324,12 @@ def main(argv=None) -> int:
     rows += [('per-node, Fast DDS defaults rtf', results['lockstep_formation_rtf_fastdds_defaults'],
               f"the fleet's profile {results['dds_profile_speedup']:.2f}x faster; CPU s per sim s "
               f"{results['cpu_s_per_sim_s_fastdds_defaults']:.2f}")]
-    rows += [(f'followers {n} rtf', v, f"cost/vehicle x{results['lockstep_cost_per_vehicle_ratio'][n]:.2f}")
-             for n, v in by_followers.items()]
+    per_vehicle = results['lockstep_cost_per_vehicle']
+    rows += [(f'followers {n} {layout} rtf', v, f"CPU per vehicle x{per_vehicle[layout][n]['vs_3_followers']:.2f} of "
+              "3 followers'") for layout, found in by_followers.items() for n, v in found.items()]
+    if 'scale_12_vs_per_node' in results:
+        rows += [('12 followers vs paper per-node', results['scale_12_vs_per_node']['ratio'],
+                  f"{results['scale_12_vs_per_node']['layout']} (goal >= 1)")]
     rows += [(f'{name} runs', min(values), f'to {max(values):.3g} ({len(values)} runs)')
              for name, values in rtf_runs.items() if len(values) > 1]
     rows += [(f'{name} rtf', results['split_rtf'][name],

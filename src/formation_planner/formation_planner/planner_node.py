@@ -285,8 +285,8 @@ class PlannerNode(Node):
             elif newest[2] is not None:
                 self.diagnostics.report(f'stale_{vehicle}', f'{vehicle}: no fresh odometry for '
                                         f'{now - newest[1]:.2f} s; not counted')
-        if self.leader not in fresh and not self.planner.last:
-            return  # nothing to plan around yet
+        if not self.planner.last and fresh != set(self.vehicles):
+            return  # the first plan waits for every vehicle (each reference point starts where it is)
         taken = self.latest.take(self.vehicles, fresh)
         valid = {v: v in fresh and taken[v][2] is not None for v in self.vehicles}
         poses = {v: taken[v][2] if valid[v] else np.zeros(4) for v in self.vehicles}

@@ -225,7 +225,7 @@ class FormationPlanner:
     """Turns the field into a reference pose per follower, every planner period T.
 
     Each follower has a reference point (position + yaw) that starts at its first
-    measured pose, at rest, and moves each period by the field (as ``params.reference``
+    measured pose (the first update in which it is valid), at rest, and moves each period by the field (as ``params.reference``
     says, semi-implicit Euler), the leader's displacement (``leader_feedforward``) and
     the tracking integral; see :class:`FormationParams`.
     """
@@ -238,7 +238,9 @@ class FormationPlanner:
         self.velocity = np.zeros((followers, 4))
         self.bias = np.zeros((followers, 4))
         self.last_leader: np.ndarray | None = None
-        self.initialised = False
+        # per follower: its point has started (two started at a placeholder pose would
+        # coincide, and coincident points feel no repulsion)
+        self.initialised = np.zeros(followers, dtype=bool)
 
     def resume(self, references: np.ndarray) -> None:
         """Take up from ``references`` (n, 4), the last ones published (a restarted
@@ -247,7 +249,7 @@ class FormationPlanner:
         self.velocity[:] = 0.0
         self.bias[:] = 0.0
         self.last_leader = None
-        self.initialised = True
+        self.initialised[:] = True
 
     def update(self, follower_poses: np.ndarray, leader_pose: np.ndarray,
                valid: np.ndarray | None = None) -> np.ndarray:
@@ -257,15 +259,15 @@ class FormationPlanner:
         count = poses.shape[0]
         valid = np.ones(count, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
         leader_pose = np.asarray(leader_pose, dtype=float)
-        if not self.initialised:
-            self.reference = poses.copy()
-            self.initialised = True
         if self.last_leader is None:
             self.last_leader = leader_pose.copy()
         leader_step = leader_pose - self.last_leader if self.params.leader_feedforward else np.zeros(4)
         self.last_leader = leader_pose.copy()
         members = np.flatnonzero(valid)
         self.reference[members] += leader_step  # before the field, which then sees the translated points
+        starting = valid & ~self.initialised
+        self.reference[starting] = poses[starting]
+        self.initialised |= valid
         field_poses = (self.reference if self.params.field_at == 'reference' else poses)[members]  # one snapshot
         second_order = self.params.reference == 'second_order'
         for i in members:
