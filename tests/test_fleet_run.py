@@ -228,30 +228,37 @@ def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, pr
     assert_all_reaped(out_dir)
 
 
+def realtime_run_with_a_stop(path, out, args, stopped, seconds, ros_env, processes) -> tuple[int, str]:
+    """A realtime `fleet run` of ``path`` whose process ``stopped`` (as the run names it)
+    is stopped (SIGSTOP) for ``seconds`` once the leader has climbed past 1 m; returns
+    the exit code and the output."""
+    process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', *args, '--out', str(out),
+                               '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+    probe = RosProbe(ros_env)
+    try:
+        odom = probe.listen(Odometry, '/uav0/odom_throttle', REALTIME_QOS)
+        climbing = probe.spin_until(lambda: odom and odom[-1].pose.pose.position.z > 1.0, 120)
+        victim = run_pids(out)[stopped]
+        if climbing:
+            os.kill(victim, signal.SIGSTOP)
+            time.sleep(seconds)
+            os.kill(victim, signal.SIGCONT)
+    finally:
+        probe.close()
+    output, _ = process.communicate(timeout=120)
+    assert climbing, f'the leader never climbed above 1 m; output:\n{output}'
+    return process.returncode, output
+
+
 def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, ros_env, processes):
     """Realtime with a process per node, the leader alone on a 1.5 m vertical step, its
     controller stopped for 0.2 s in the climb: the dynamics applies the safe input after
     ``timeouts.command`` and the vehicle flies on. On the paper's first waypoint, which
     saturates the torques, a stall of 0.1 s flips the vehicle (docs/protocol.md, Realtime)."""
-    path = leader_alone(tmp_path)
     out = tmp_path / 'run'
-    process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', '--duration', '5',
-                               '--processes', 'per-node', '--out', str(out), '--quiet',
-                               '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
-    probe = RosProbe(ros_env)
-    try:
-        odom = probe.listen(Odometry, '/uav0/odom', REALTIME_QOS)
-        climbing = probe.spin_until(lambda: odom and odom[-1].pose.pose.position.z > 1.0, 120)
-        controller = run_pids(out)['/uav0/controller']
-        if climbing:
-            os.kill(controller, signal.SIGSTOP)
-            time.sleep(0.2)
-            os.kill(controller, signal.SIGCONT)
-    finally:
-        probe.close()
-    output, _ = process.communicate(timeout=120)
-    assert climbing, f'the leader never climbed above 1 m; output:\n{output}'
-    assert process.returncode == 0, output
+    code, output = realtime_run_with_a_stop(leader_alone(tmp_path), out, ['--duration', '5', '--processes', 'per-node'],
+                                            '/uav0/controller', 0.2, ros_env, processes)
+    assert code == 0, output
     assert 'command_timeout' in (out / 'logs' / 'uav0_dynamics.log').read_text()
     record = RunRecord.load(out / 'trajectory.npz')
     leader = record.vehicles['uav0'].state
@@ -286,24 +293,11 @@ def test_realtime_on_board_vehicle_flies_the_papers_first_waypoint_through_a_sto
     process stopped (SIGSTOP) for 1 s in the climb, five times the stall that flips a
     vehicle with a process per node. The vehicle's fixed steps are taken late, in order,
     and it flies on; the record holds every tick."""
-    path = leader_alone(tmp_path, waypoint=[1.0, 1.0, 3.0])
     out = tmp_path / 'run'
-    process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', '--duration', '8',
-                               '--out', str(out), '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
-    probe = RosProbe(ros_env)
-    try:
-        odom = probe.listen(Odometry, '/uav0/odom_throttle', REALTIME_QOS)
-        climbing = probe.spin_until(lambda: odom and odom[-1].pose.pose.position.z > 1.0, 120)
-        vehicle = run_pids(out)['/uav0/dynamics,/uav0/controller']
-        if climbing:
-            os.kill(vehicle, signal.SIGSTOP)
-            time.sleep(1.0)
-            os.kill(vehicle, signal.SIGCONT)
-    finally:
-        probe.close()
-    output, _ = process.communicate(timeout=120)
-    assert climbing, f'the leader never climbed above 1 m; output:\n{output}'
-    assert process.returncode == 0, output
+    code, output = realtime_run_with_a_stop(leader_alone(tmp_path, waypoint=[1.0, 1.0, 3.0]), out,
+                                            ['--duration', '8'], '/uav0/dynamics,/uav0/controller', 1.0, ros_env,
+                                            processes)
+    assert code == 0, output
     record = RunRecord.load(out / 'trajectory.npz')
     leader = record.vehicles['uav0'].state
     recorded = np.isfinite(leader[:, 2])

@@ -184,3 +184,24 @@ def test_controller_state_messages_of_both_kinds_are_read():
     for record in records:
         assert np.array_equal(record.state[0], state) and np.array_equal(record.command[0], values[-4:])
         assert np.all(record.controller_state[0] == 0.5)
+
+
+def test_a_realtime_record_starts_at_the_first_reference_on_the_vehicles_grid():
+    """Realtime: the vehicles rest until the planner's first reference, which is the
+    mission's t = 0; a record from a vehicle's first odometry would count the rest of a
+    vehicle that started early as ticks the others missed."""
+    scenario = load_scenario('paper_formation', duration=1.0)
+    h = scenario.clock.sample_time_ns
+    numbers = odometry_values(odometry_from_state(initial_state((0.0, 0.0, 1.0))))
+    builder = RecordBuilder(scenario, 'realtime')
+    grid = 1_000_000 * h  # on-board vehicles stamp on the wall grid of h
+    builder.add_odometry('uav2', grid - 7 * h, numbers)  # resting, before the mission
+    assert builder.counts['/uav2/odom'] == 1 and builder.progress['uav2']['odom'] == -1
+    builder.on_reference('uav2', pose_message(np.array([0.0, 0.0, 1.0, 0.0]), grid + h // 3))
+    for k in range(5):
+        builder.add_odometry('uav2', grid + k * h, numbers)
+        builder.add_odometry('uav1', grid + (k + 2) * h, numbers)
+    record = builder.records
+    assert np.flatnonzero(np.isfinite(record['uav2'].time)).tolist() == [0, 1, 2, 3, 4]
+    assert np.flatnonzero(np.isfinite(record['uav1'].time)).tolist() == [2, 3, 4, 5, 6]
+    assert 0 in builder.references['uav2']

@@ -39,7 +39,7 @@ def parse_nodes(text: str) -> list[tuple[str, str]]:
 
 
 def link_onboard(nodes) -> None:
-    """Realtime on board: each vehicle's dynamics node steps its controller
+    """On board: each vehicle's dynamics node steps its controller
     (``DynamicsNode.attach_controller``); both must be here with ``onboard`` set."""
     by_namespace: dict[str, dict] = {}
     for node in nodes:

@@ -41,7 +41,8 @@ def integral_absolute_error(record: VehicleRecord, axes=('x', 'y', 'z')) -> dict
 def _step(record: VehicleRecord) -> float:
     """The sample time (a realtime record may miss its first samples: their time is NaN)."""
     steps = np.diff(record.time)
-    return float(np.nanmin(steps)) if np.isfinite(steps).any() else 0.0
+    known = np.flatnonzero(np.isfinite(steps))  # the first pair of samples both recorded
+    return float(steps[known[0]]) if known.size else 0.0
 
 
 def step_response(time: np.ndarray, signal: np.ndarray, t_step: float, initial: float, final: float,

@@ -41,7 +41,7 @@ def controller_parameters(scenario: Scenario) -> dict[str, Any]:
 
 def node_parameters(scenario: Scenario, mode: str, onboard: bool = False) -> dict[str, dict[str, Any]]:
     """{fully qualified node name: parameters} for every node of the fleet; ``onboard``:
-    each vehicle's dynamics steps its controller in one process (realtime)."""
+    each vehicle's dynamics steps its controller in their one process."""
     common = {'sample_time': scenario.sample_time, 'mode': mode, 'use_sim_time': mode == 'lockstep'}
     planner_period = scenario.clock.planner_period_ticks * scenario.sample_time
     nodes: dict[str, dict[str, Any]] = {}

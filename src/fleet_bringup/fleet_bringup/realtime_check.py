@@ -11,9 +11,9 @@ distributed lockstep run to 1e-9 m, ``tests/test_fleet_run.py``):
 * its final leader and pair distance errors are within ``ERROR_FACTOR`` times the
   lockstep run's (``max_final_leader_distance_error``, ``max_final_pair_distance_error``),
   or below ``ERROR_FLOOR``: lockstep's pair error at 120 s is 1e-10 m, a realtime run's
-  1e-8 m (its planner's instants jitter), and a factor of nanometres says nothing of the
-  formation. Each run's ratios to lockstep are in the results, and the runs that pass
-  without the floor are counted too (``strict``);
+  1e-9 to 1e-8 m, and a factor between nanometres says nothing of the formation. Each
+  run's ratios to lockstep are in the results, and the runs that pass without the floor
+  are counted too (``strict``);
 * its record holds at least ``MIN_RECORDED`` of each vehicle's ticks.
 
 Prints one line per run and ``n/N`` runs that pass; writes ``OUT/results.json`` (and each

@@ -60,9 +60,9 @@ class RecordBuilder:
         self.heard(vehicle, stamp_ns)
         if self.mode == 'lockstep':
             tick = self.clock_model.tick_of(stamp_ns)
-        else:  # wall-clock stamps: bin them on the tick grid from the first one seen
-            if self.first_stamp_ns is None:
-                self.first_stamp_ns = stamp_ns
+        elif self.first_stamp_ns is None:
+            return None  # realtime: before the mission starts (the vehicles rest)
+        else:  # wall-clock stamps, binned on the tick grid from the mission's start
             tick = (stamp_ns - self.first_stamp_ns) // self.clock_model.sample_time_ns
         if tick is None or not 0 <= tick < self.ticks:
             return None
@@ -127,8 +127,11 @@ class RecordBuilder:
         if self.mode == 'lockstep':
             tick = self.clock_model.tick_of(stamp_ns)
         else:
-            tick = None if self.first_stamp_ns is None else \
-                max(0, (stamp_ns - self.first_stamp_ns) // self.clock_model.sample_time_ns)
+            if self.first_stamp_ns is None:
+                # realtime: the first reference starts the mission and the record's t = 0,
+                # on the grid of h the on-board vehicles stamp on
+                self.first_stamp_ns = stamp_ns - stamp_ns % self.clock_model.sample_time_ns
+            tick = max(0, (stamp_ns - self.first_stamp_ns) // self.clock_model.sample_time_ns)
         if tick is not None:
             reference = pose_reference(msg)
             self.references[vehicle][tick] = reference

@@ -225,9 +225,10 @@ class FormationPlanner:
     """Turns the field into a reference pose per follower, every planner period T.
 
     Each follower has a reference point (position + yaw) that starts at its first
-    measured pose (the first update in which it is valid), at rest, and moves each period by the field (as ``params.reference``
-    says, semi-implicit Euler), the leader's displacement (``leader_feedforward``) and
-    the tracking integral; see :class:`FormationParams`.
+    measured pose (the first update in which it is valid), at rest, and moves each
+    period by the field (as ``params.reference`` says, semi-implicit Euler), the
+    leader's displacement (``leader_feedforward``) and the tracking integral; see
+    :class:`FormationParams`.
     """
 
     def __init__(self, params: FormationParams, followers: int, period: float) -> None:
