@@ -261,15 +261,21 @@ class ControllerNode(Node):
         self.last_accepted = time.monotonic()
         if self.latest_reference is None:
             return
+        self.realtime_answer(stamp, self.measure(odometry), now_ns)
+
+    def realtime_answer(self, stamp: int, state: np.ndarray | None, now_ns: int) -> np.ndarray:
+        """Realtime: the command for ``state`` measured at ``stamp`` (None: none usable,
+        the safe command), published with the controller state; returns it."""
         self.live.apply_due(stamp * 1e-9)
-        state = self.measure(odometry)
-        if state is not None:
-            self.last_state = state
-            self.timing.ran(time.monotonic())
-            self.timing.used((now_ns - stamp) * 1e-9)
-            self.publish(stamp, *self.controller.step_row(state, self.latest_reference), state)
-        else:
+        if state is None:
             self.publish(stamp, self.safe_command, None, None)
+            return self.safe_command
+        self.last_state = state
+        self.timing.ran(time.monotonic())
+        self.timing.used((now_ns - stamp) * 1e-9)
+        u, row = self.controller.step_row(state, self.latest_reference)
+        self.publish(stamp, u, row, state)
+        return u
 
     def onboard_step(self, stamp: int, odometry: np.ndarray) -> np.ndarray | None:
         """On board: the command for the vehicle's ``odometry`` numbers at ``stamp`` (its
@@ -287,16 +293,7 @@ class ControllerNode(Node):
             return self.step(*self.lockstep.take())
         if self.latest_reference is None or not self.gate.open:
             return None
-        self.live.apply_due(stamp * 1e-9)
-        self.timing.ran(time.monotonic())
-        self.timing.used((self.get_clock().now().nanoseconds - stamp) * 1e-9)
-        if state is None:
-            self.publish(stamp, self.safe_command, None, None)
-            return self.safe_command
-        self.last_state = state
-        u, row = self.controller.step_row(state, self.latest_reference)
-        self.publish(stamp, u, row, state)
-        return u
+        return self.realtime_answer(stamp, state, self.get_clock().now().nanoseconds)
 
     def step(self, tick: int, state: np.ndarray | None, reference: np.ndarray) -> np.ndarray:
         """Lockstep: answer ``tick``; returns the command."""
