@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 
 from fleet_common.lockstep import (
@@ -9,6 +10,7 @@ from fleet_common.lockstep import (
     PlannerBarrier,
     ReferenceGuard,
     StampSpacing,
+    TickRows,
     acknowledged_planner_tick,
     observer_lag_ticks,
     realtime_stamp_verdict,
@@ -197,3 +199,25 @@ def test_the_realtime_planner_takes_every_vehicle_at_the_newest_instant_all_fres
     assert instant.newest('uav1') == (40, 4.0, 'uav1@40') and instant.newest('uav9') is None
     assert [s[0] for s in instant.samples['uav1']] == [20, 30, 40]  # depth 3
     assert instant.take(['uav0'], set()) == {'uav0': (30, 3.0, 'uav0@30')}  # none fresh: each its newest
+
+
+def test_tick_rows_hand_over_runs_of_consecutive_ticks():
+    rows = TickRows(columns=2, capacity=3)
+    assert rows.take() is None
+    for tick in (10, 11):
+        assert rows.add(tick, [tick, -tick], 100.0 + tick) is None
+    first, values, answered = rows.take()
+    assert first == 10 and values.tolist() == [[10, -10], [11, -11]] and answered.tolist() == [110.0, 111.0]
+    assert rows.take() is None
+    # a gap, or a full buffer, first hands over what came before
+    assert rows.add(20, [1, 1], 0.0) is None
+    first, values, _ = rows.add(22, [2, 2], 0.0)
+    assert first == 20 and values.tolist() == [[1, 1]]
+    for tick in (23, 24):
+        assert rows.add(tick, [tick, tick], 0.0) is None
+    first, values, _ = rows.add(25, [0, 0], 0.0)
+    assert first == 22 and values.shape == (3, 2)
+    taken = rows.take()
+    assert taken[0] == 25 and np.array_equal(taken[1], [[0, 0]])
+    with pytest.raises(ValueError, match='columns and capacity'):
+        TickRows(0, 3)

@@ -205,3 +205,17 @@ def test_a_realtime_record_starts_at_the_first_reference_on_the_vehicles_grid():
     assert np.flatnonzero(np.isfinite(record['uav2'].time)).tolist() == [0, 1, 2, 3, 4]
     assert np.flatnonzero(np.isfinite(record['uav1'].time)).tolist() == [2, 3, 4, 5, 6]
     assert 0 in builder.references['uav2']
+
+
+def test_on_board_a_vehicle_behind_the_others_is_named_by_its_process():
+    builder = RecordBuilder(SCENARIO, held_topics=('controller_state',), pairs_onboard=True)
+    clock = SCENARIO.clock
+    state = initial_state((1.0, 2.0, 3.0))
+    for name in VEHICLES:  # no odometry is read: progress is the controllers'
+        for tick in range(10 if name == VEHICLES[2] else 20):
+            builder.add_state(name, clock.stamp_ns(tick), message_values(state, np.zeros(4)))
+    assert builder.lagging() == [f'/{VEHICLES[2]}/dynamics,/{VEHICLES[2]}/controller']
+    for tick in range(10, 20):
+        builder.add_state(VEHICLES[2], clock.stamp_ns(tick), message_values(state, np.zeros(4)))
+    assert builder.lagging() == ['/planner']  # all level: waiting for the planner
+    assert builder.last_odometry(VEHICLES[2])[0] == 19

@@ -6,7 +6,10 @@ state and command), odometry and reference and hands them to a :class:`RecordBui
 are read reliably: a reliable reader of odometry or commands would cost their writers a
 fifth of the fleet's CPU (``ros_common.LOCKSTEP_READER_QOS``), and odometry is read only
 to know how far each dynamics node has got, which is how a stalled node is named and
-where a restarted one resumes. It acknowledges on ``/fleet/ack`` the last planner tick
+where a restarted one resumes. With the controllers on board in lockstep (a vehicle's
+two nodes in one process) it reads neither: each controller sends its states once per
+planner tick as ``controller_state_batch`` (the same values, one delivery instead of ten),
+and a vehicle's progress is its controller's. It acknowledges on ``/fleet/ack`` the last planner tick
 up to which it (and the recorder) holds everything (``fleet_msgs/ObserverAck``, named
 by this process): the planner does not run further ahead of the slowest observer than
 the writers' history holds, so observers never lose a message they read reliably.
@@ -17,6 +20,7 @@ import os
 import socket
 from typing import NamedTuple
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
@@ -24,7 +28,7 @@ from std_msgs.msg import String
 
 from fleet_common.executor import BatchedSubscriptions
 from fleet_common.lockstep import acknowledged_planner_tick
-from fleet_common.messages import stamp_msg
+from fleet_common.messages import stamp_msg, stamp_ns_of
 from fleet_common.ros_common import (
     ACK_QOS,
     ACK_TOPIC,
@@ -37,12 +41,14 @@ from fleet_common.ros_common import (
     with_depth,
 )
 from fleet_common.wire import WireReader, controller_state_reader, odometry_reader
-from fleet_msgs.msg import ControllerState, ObserverAck
+from fleet_msgs.msg import ControllerState, ControllerStateBatch, ObserverAck
+from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
 
 from .record_builder import RecordBuilder
 from .scenario import Scenario
 
 TOPICS = ('odom', 'controller_state', 'reference_pose')  # of each vehicle, read by the monitor
+BATCHED_TOPICS = ('controller_state_batch', 'reference_pose')  # the same, lockstep on board
 # the monitor's readers' history: lockstep, a margin over the planner's lag bound (half
 # the writers' history), for a monitor busy for a moment; realtime, 4 s of a vehicle's samples
 MONITOR_READER_DEPTH = 2000
@@ -58,7 +64,8 @@ class FleetMonitor(Node):
     # subscribers each topic needs before the run may start (this monitor included)
     EXPECTED_SUBSCRIBERS = {'odom': 2, 'odom_throttle': 1, 'cmd_wrench': 1, 'controller_state': 1,
                             'reference_pose': 2, 'rotor_speeds': 0}
-    PUBLISHED = ('/odom', '/odom_throttle', '/cmd_wrench', '/controller_state', '/reference_pose', '/pose',
+    PUBLISHED = ('/odom', '/odom_throttle', '/cmd_wrench', '/controller_state', '/controller_state_batch',
+                 '/reference_pose', '/pose',
                  '/fleet/markers', '/tf')
     # the display node's subscriptions and publications (scenario ``display``)
     DISPLAY_SUBSCRIBES = ('odom_throttle', 'reference_pose')
@@ -69,7 +76,9 @@ class FleetMonitor(Node):
         self.scenario = scenario
         self.mode = mode
         self.onboard = onboard  # controllers on board: no controller reads odom, no dynamics cmd_wrench
-        self.builder = RecordBuilder(scenario, mode, held_topics=('controller_state',))
+        self.batched = onboard and mode == 'lockstep'  # states read as controller_state_batch
+        self.topics = BATCHED_TOPICS if self.batched else TOPICS
+        self.builder = RecordBuilder(scenario, mode, held_topics=('controller_state',), pairs_onboard=self.batched)
         self.ack_pub = self.create_publisher(ObserverAck, ACK_TOPIC, ACK_QOS)
         self.observer = f'{socket.gethostname()}:{os.getpid()}'  # this fleet run, among --only's
         self.acked = -1
@@ -95,10 +104,14 @@ class FleetMonitor(Node):
             name = vehicle.name
             frame = f'{name}/base_link'
             self.readers[name] = VehicleReaders(odometry_reader(frame), controller_state_reader(frame))
-            batch.add(handlerless_subscription(self, Odometry, f'/{name}/odom', lambda m, v=name: self.on_odom(v, m),
-                                        odometry_qos, raw=True))
-            batch.add(handlerless_subscription(self, ControllerState, f'/{name}/controller_state',
-                                        lambda m, info, v=name: self.on_state(v, m, info), qos, raw=True))
+            if self.batched:
+                batch.add(handlerless_subscription(self, ControllerStateBatch, f'/{name}/controller_state_batch',
+                                                   lambda m, v=name: self.on_state_batch(v, m), qos))
+            else:
+                batch.add(handlerless_subscription(self, Odometry, f'/{name}/odom',
+                                                   lambda m, v=name: self.on_odom(v, m), odometry_qos, raw=True))
+                batch.add(handlerless_subscription(self, ControllerState, f'/{name}/controller_state',
+                                                   lambda m, info, v=name: self.on_state(v, m, info), qos, raw=True))
             batch.add(handlerless_subscription(self, PoseStamped, f'/{name}/reference_pose',
                                         lambda m, v=name: builder.on_reference(v, m), qos))
 
@@ -132,6 +145,23 @@ class FleetMonitor(Node):
         # the publisher's clock: read in batches, the arrival time says little
         self.builder.add_state(vehicle, state.stamp_ns, state.values, info['source_timestamp'] * 1e-9)
 
+    def on_state_batch(self, vehicle: str, msg: ControllerStateBatch) -> None:
+        """Each row as the controller_state message of its tick; a batch of another shape
+        (not the fleet's) is refused with a warning."""
+        columns, rows, expected = msg.columns, len(msg.answered_at), len(CONTROLLER_STATE_MESSAGE_FIELDS)
+        stamp = stamp_ns_of(msg.header.stamp)
+        tick = self.scenario.clock.tick_of(stamp)
+        if columns != expected or len(msg.values) != columns * rows or tick is None:
+            self.get_logger().warning(
+                f'/{vehicle}/controller_state_batch: ignored a batch with columns = {columns}, {len(msg.values)} '
+                f'values, {rows} rows, stamp {stamp} ns (expected columns = {expected}, rows x columns values, '
+                'a stamp on the tick grid)')
+            return
+        values = np.frombuffer(msg.values, dtype=np.float64).reshape(rows, columns)
+        stamp_ns = self.scenario.clock.stamp_ns
+        for row in range(rows):
+            self.builder.add_state(vehicle, stamp_ns(tick + row), values[row], msg.answered_at[row])
+
     def on_odom(self, vehicle: str, data: bytes) -> None:
         odometry = self.readers[vehicle].odometry.read(data)
         self.builder.add_odometry(vehicle, odometry.stamp_ns, odometry.values)
@@ -149,7 +179,7 @@ class FleetMonitor(Node):
 
     def observed_topics(self) -> list[str]:
         """The fleet topics this monitor reads."""
-        return [f'/{v.name}/{topic}' for v in self.scenario.vehicles for topic in TOPICS]
+        return [f'/{v.name}/{topic}' for v in self.scenario.vehicles for topic in self.topics]
 
     def expected_subscribers(self, extra: dict[str, int] | None = None) -> dict[str, int]:
         """{topic: subscriptions required}; ``extra`` adds e.g. a recorder's."""
@@ -159,6 +189,10 @@ class FleetMonitor(Node):
             for v in self.scenario.vehicles:
                 expected[f'/{v.name}/odom'] -= 1
                 expected[f'/{v.name}/cmd_wrench'] -= 1
+                if self.batched:  # this monitor reads the batches instead
+                    expected[f'/{v.name}/odom'] -= 1
+                    expected[f'/{v.name}/controller_state'] -= 1
+                    expected[f'/{v.name}/controller_state_batch'] = 1
         if self.mode == 'lockstep':
             # every node runs on sim time (its /parameter_events and /diagnostics stamps too)
             expected['/clock'] = 2 * len(self.scenario.vehicles) + 1 + self.scenario.display.enabled

@@ -24,9 +24,12 @@ from .scenario import Scenario
 
 class RecordBuilder:
     def __init__(self, scenario: Scenario, mode: str = 'lockstep', ticks: int | None = None,
-                 held_topics: tuple[str, ...] = PER_TICK_TOPICS) -> None:
+                 held_topics: tuple[str, ...] = PER_TICK_TOPICS, pairs_onboard: bool = False) -> None:
         """``held_topics``: the per-tick topics :meth:`answered_ticks` waits for (those
-        read reliably; the monitor reads everything it records from controller_state)."""
+        read reliably; the monitor reads everything it records from controller_state).
+        ``pairs_onboard``: each vehicle's two nodes share a process and its odometry is
+        not read (lockstep on board), so a vehicle behind is named by both nodes."""
+        self.pairs_onboard = pairs_onboard
         self.scenario = scenario
         self.held_topics = held_topics
         self.mode = mode
@@ -215,6 +218,10 @@ class RecordBuilder:
     def lagging(self) -> list[str]:
         """Node names behind the others: where a stalled lockstep is stuck."""
         done = self.completed_ticks()
+        if self.pairs_onboard:  # behind the others' controllers (all level: the planner's tick)
+            newest = max(p['controller_state'] for p in self.progress.values())
+            return [f'/{vehicle}/dynamics,/{vehicle}/controller' for vehicle, p in self.progress.items()
+                    if p['controller_state'] < newest] or ['/planner']
         names = []
         for vehicle, progress in self.progress.items():
             if progress['odom'] < done:

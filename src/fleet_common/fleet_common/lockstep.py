@@ -18,6 +18,8 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from .timing import SimClock
 
 
@@ -288,3 +290,40 @@ class CommonInstant:
             at = [s for s in self.samples[vehicle] if s[0] == common]
             taken[vehicle] = at[0] if at else last
         return taken
+
+
+class TickRows:
+    """Rows of values for consecutive ticks, gathered until taken: what an on-board
+    lockstep controller sends once per planner tick on ``<ns>/controller_state_batch``
+    (one delivery to the monitor instead of one per tick). A row whose tick does not
+    follow the last one, or that finds the buffer full, first hands over the rows before
+    it, so every batch is a run of consecutive ticks."""
+
+    def __init__(self, columns: int, capacity: int) -> None:
+        if columns < 1 or capacity < 1:
+            raise ValueError(f'columns and capacity must be >= 1, got {columns!r}, {capacity!r}')
+        self.values = np.empty((capacity, columns))
+        self.answered_at = np.empty(capacity)
+        self.first_tick = 0
+        self.count = 0
+
+    def add(self, tick: int, values, answered_at: float) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """Append the row of ``tick``; returns the rows taken to make room (see :meth:`take`)."""
+        taken = None
+        if self.count and (tick != self.first_tick + self.count or self.count == len(self.answered_at)):
+            taken = self.take()
+        if not self.count:
+            self.first_tick = tick
+        self.values[self.count] = values
+        self.answered_at[self.count] = answered_at
+        self.count += 1
+        return taken
+
+    def take(self) -> tuple[int, np.ndarray, np.ndarray] | None:
+        """(first tick, rows x columns values, answered_at per row) of the rows gathered,
+        None if there are none; the buffer is empty afterwards."""
+        if not self.count:
+            return None
+        rows = (self.first_tick, self.values[:self.count].copy(), self.answered_at[:self.count].copy())
+        self.count = 0
+        return rows

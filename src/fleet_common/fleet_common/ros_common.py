@@ -63,16 +63,21 @@ class CountingPublisher:
     check that a bag holds exactly what was published). A serialized message stamped no
     later than the newest sent before is a lockstep repeat (a resend, or an answer
     repeated): counted apart, in ``REPEATED``, since a bag holds each tick's message once
-    (the rule of ``fleet_bringup.bag_recorder``)."""
+    (the rule of ``fleet_bringup.bag_recorder``). ``only_when_read``: a message is sent
+    only while the topic has a subscriber; none is lost, since its writer is volatile
+    (a reader never gets what was sent before it matched)."""
 
-    def __init__(self, publisher, lockstep: bool) -> None:
+    def __init__(self, publisher, lockstep: bool, only_when_read: bool = False) -> None:
         self.publisher = publisher
         self.topic = publisher.topic_name
         self.lockstep = lockstep  # realtime stamps are wall clock: every message is new
+        self.only_when_read = only_when_read
         self.last_stamp: int | None = None
         PUBLISHED.setdefault(self.topic, 0)
 
     def publish(self, msg) -> None:
+        if self.only_when_read and not self.publisher.get_subscription_count():
+            return
         self.publisher.publish(msg)
         stamp = message_stamp_ns(msg) if self.lockstep else None
         if stamp is not None:
@@ -95,11 +100,19 @@ def message_stamp_ns(msg) -> int | None:
     return None if stamp is None else stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
-def counted_publisher(node: Node, msg_type, topic: str, qos: QoSProfile, lockstep: bool) -> CountingPublisher:
+def counted_publisher(node: Node, msg_type, topic: str, qos: QoSProfile, lockstep: bool,
+                      only_when_read: bool = False) -> CountingPublisher:
     """A counted publisher without QoS-event handlers: each handler is one more entity
-    the executor rebuilds into its wait set on every wake-up (a measured hot spot)."""
+    the executor rebuilds into its wait set on every wake-up (a measured hot spot).
+    ``only_when_read`` (a volatile per-tick topic): nothing is sent while no one
+    subscribes; with the controllers on board nothing reads ``odom``, ``cmd_wrench`` or
+    ``controller_state`` unless a user or a recorder does, and a send to no one still
+    cost a vehicle 12-14 us of CPU, a fifth of its tick."""
+    if only_when_read and qos.durability != DurabilityPolicy.VOLATILE:
+        raise ValueError(f'{topic}: only_when_read needs a volatile writer, got {qos.durability!r}')
     return CountingPublisher(node.create_publisher(
-        msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)), lockstep)
+        msg_type, topic, qos, event_callbacks=PublisherEventCallbacks(use_default_callbacks=False)), lockstep,
+        only_when_read)
 
 
 def log_published_counts() -> None:

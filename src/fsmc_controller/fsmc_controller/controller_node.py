@@ -7,7 +7,9 @@ YAML), the rest of :class:`ControllerConfig` likewise; ``planner_period`` tells 
 lockstep which ticks carry a new reference; ``wait_for_start`` holds every answer until
 ``/fleet/start`` and matched endpoints (:class:`fleet_common.ros_common.StartGate`);
 ``onboard``: no ``odom`` subscription, the vehicle's dynamics node in this process
-calls :meth:`ControllerNode.onboard_step` with each odometry instead.
+calls :meth:`ControllerNode.onboard_step` with each odometry instead; in lockstep it also
+sends the ticks' controller states between two planner ticks as one
+``controller_state_batch`` (fleet_msgs/ControllerStateBatch), which the monitor reads.
 """
 from __future__ import annotations
 
@@ -23,9 +25,16 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
-from fleet_common.lockstep import BurstMeter, ControllerLockstep, ReferenceGuard, StampSpacing, realtime_stamp_verdict
+from fleet_common.lockstep import (
+    BurstMeter,
+    ControllerLockstep,
+    ReferenceGuard,
+    StampSpacing,
+    TickRows,
+    realtime_stamp_verdict,
+)
 from fleet_common.loop_timing import loop_timing
-from fleet_common.messages import reference_from_pose_numbers
+from fleet_common.messages import reference_from_pose_numbers, stamp_msg
 from fleet_common.ros_common import (
     DiagnosticsReporter,
     StartGate,
@@ -47,7 +56,7 @@ from fleet_common.wire import (
     pose_reader,
     wrench_layout,
 )
-from fleet_msgs.msg import ControllerState
+from fleet_msgs.msg import ControllerState, ControllerStateBatch
 from fsmc_dynamics.model import STATE_SIZE
 from fsmc_dynamics.model_parameters import declare_model
 
@@ -132,13 +141,21 @@ class ControllerNode(Node):
         self.live.diagnostics = self.diagnostics  # applied changes announced there too
         self.gate = StartGate(self, wait_for_start)
         qos = qos_for(self.mode)
-        self.cmd_pub = counted_publisher(self, WrenchStamped, 'cmd_wrench', qos, self.mode == 'lockstep')
-        self.state_pub = counted_publisher(self, ControllerState, 'controller_state', qos, self.mode == 'lockstep')
+        # sent while someone reads them (on board, maybe no one: counted_publisher)
+        self.cmd_pub = counted_publisher(self, WrenchStamped, 'cmd_wrench', qos, self.mode == 'lockstep', True)
+        self.state_pub = counted_publisher(self, ControllerState, 'controller_state', qos, self.mode == 'lockstep',
+                                           True)
         # both sent pre-serialized (see fleet_common.wire)
         self.cmd_wire = wrench_layout(self.frame)
         self.state_wire = controller_state_layout(self.frame)
         self.safe_row = np.array([np.nan] * (len(CONTROLLER_STATE_FIELDS) - 1) + [1.0])  # no valid step
         self.state_values = np.full(len(CONTROLLER_STATE_MESSAGE_FIELDS), np.nan)  # reused for every message
+        # lockstep on board: the monitor reads the states in batches, one per planner
+        # period (a reliable delivery per tick was a quarter of a vehicle's CPU)
+        self.state_rows = self.batch_pub = None
+        if self.onboard and self.mode == 'lockstep':
+            self.state_rows = TickRows(len(CONTROLLER_STATE_MESSAGE_FIELDS), self.clock_model.planner_period_ticks)
+            self.batch_pub = counted_publisher(self, ControllerStateBatch, 'controller_state_batch', qos, True)
         # taken raw and read at the template's offsets (see fleet_common.wire): an
         # Odometry built in Python cost a third of this node's CPU
         self.odom_reader = odometry_reader(self.frame)
@@ -321,7 +338,25 @@ class ControllerNode(Node):
         values[rows:rows + STATE_SIZE] = np.nan if state is None else state
         values[rows + STATE_SIZE:] = u
         self.state_pub.publish(self.state_wire.encode(stamp, values))
+        if self.state_rows is not None:
+            self.send_state_batch(self.state_rows.add(self.clock_model.tick_of(stamp), values, time.time()))
         return msg
+
+    def send_state_batch(self, rows: tuple[int, np.ndarray, np.ndarray] | None) -> None:
+        """Publish ``rows`` (TickRows.take) as one controller_state_batch."""
+        if rows is None:
+            return
+        first_tick, values, answered_at = rows
+        msg = ControllerStateBatch(columns=values.shape[1], values=values.ravel(), answered_at=answered_at)
+        msg.header.stamp = stamp_msg(self.clock_model.stamp_ns(first_tick))
+        msg.header.frame_id = self.frame
+        self.batch_pub.publish(msg)
+
+    def flush_state_batch(self) -> None:
+        """Lockstep on board: send the states gathered so far (the dynamics node calls
+        this when its ticks stop: at a planner tick's wait, or at the end)."""
+        if self.state_rows is not None:
+            self.send_state_batch(self.state_rows.take())
 
 
 def main(args=None) -> None:

@@ -108,7 +108,8 @@ class DynamicsNode(Node):
         self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
         qos = qos_for(self.mode)
-        self.odom_pub = counted_publisher(self, Odometry, 'odom', qos, self.mode == 'lockstep')
+        # sent while someone reads it (on board, maybe no one: counted_publisher)
+        self.odom_pub = counted_publisher(self, Odometry, 'odom', qos, self.mode == 'lockstep', True)
         self.odom_wire = odometry_layout(self.child_frame)  # sent pre-serialized: see wire.py
         # the planner reads one odometry in M: on its own topic the other M-1 are neither
         # delivered to it nor wake it
@@ -151,19 +152,26 @@ class DynamicsNode(Node):
         each fixed step of the wall-clock grid in order (fleet_common.timing.WallClockSteps),
         so a process the host runs late catches up whole closed-loop steps instead of
         flying under a held command. Both nodes still publish odom, cmd_wrench and
-        controller_state, the same messages as in every layout."""
+        controller_state, the same messages as in every layout, to whoever subscribes;
+        in lockstep the monitor reads the controller's states in batches
+        (``controller_state_batch``)."""
         self.onboard_controller = controller
         controller.onboard_dynamics = self
         if self.mode == 'lockstep' and self.gate.open:
             self.onboard_continue()
 
     def onboard_continue(self) -> None:
-        """Lockstep, on board: answer ticks until one waits for its reference."""
-        while self.onboard_controller is not None and not self.lockstep.finished:
-            command = self.onboard_controller.onboard_step(self.stamp_ns(), self.last_odometry)
+        """Lockstep, on board: answer ticks until one waits for its reference; then the
+        controller sends the states of the ticks run (one batch for the monitor)."""
+        controller = self.onboard_controller
+        if controller is None:
+            return
+        while not self.lockstep.finished:
+            command = controller.onboard_step(self.stamp_ns(), self.last_odometry)
             if command is None:
-                return
+                break
             self.advance_tick(command)
+        controller.flush_state_batch()
 
     def onboard_resume(self, command: np.ndarray) -> None:
         """Lockstep, on board: the controller answered the waiting tick."""

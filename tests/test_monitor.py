@@ -1,0 +1,67 @@
+"""The orchestrator's monitor (fleet_bringup.monitor): what it reads in each layout."""
+import numpy as np
+import pytest
+
+from fleet_bringup.monitor import FleetMonitor
+from fleet_bringup.scenario import load_scenario
+from fleet_common.messages import stamp_msg
+from fleet_msgs.msg import ControllerStateBatch
+from fsmc_controller.law import CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS
+from fsmc_dynamics.model import initial_state
+
+SCENARIO = load_scenario('paper_formation', 1.0)
+
+
+@pytest.fixture
+def monitor(rclpy_context):
+    node = FleetMonitor(SCENARIO, 'lockstep', context=rclpy_context, onboard=True)
+    yield node
+    node.destroy_node()
+
+
+def batch(first_tick: int, rows: np.ndarray, columns: int | None = None) -> ControllerStateBatch:
+    msg = ControllerStateBatch(columns=rows.shape[1] if columns is None else columns, values=rows.ravel(),
+                               answered_at=np.arange(len(rows), dtype=float))
+    msg.header.stamp = stamp_msg(SCENARIO.clock.stamp_ns(first_tick))
+    return msg
+
+
+def state_rows(ticks: range) -> np.ndarray:
+    return np.array([np.concatenate((np.full(len(CONTROLLER_STATE_FIELDS), 0.5),
+                                     initial_state((0.0, 0.0, 1.0 + tick)), [13.0 + tick, 0.0, 0.0, 0.0]))
+                     for tick in ticks])
+
+
+def test_on_board_in_lockstep_it_reads_batches_instead_of_odometry_and_states(monitor):
+    vehicle = SCENARIO.vehicles[1].name
+    assert monitor.observed_topics()[:2] == [f'/{SCENARIO.vehicles[0].name}/controller_state_batch',
+                                             f'/{SCENARIO.vehicles[0].name}/reference_pose']
+    expected = monitor.expected_subscribers()
+    assert expected[f'/{vehicle}/controller_state_batch'] == 1
+    assert expected[f'/{vehicle}/controller_state'] == 0 and expected[f'/{vehicle}/odom'] == 0
+    monitor.on_state_batch(vehicle, batch(10, state_rows(range(10, 20))))
+    record = monitor.builder.records[vehicle]
+    assert record.state[10:20, 2].tolist() == [1.0 + tick for tick in range(10, 20)]
+    assert record.command[19, 0] == 32.0 and np.isnan(record.command[9, 0])
+    assert monitor.builder.progress[vehicle]['controller_state'] == 19
+
+
+def test_a_batch_of_another_shape_is_refused(monitor):
+    vehicle = SCENARIO.vehicles[0].name
+    rows = state_rows(range(0, 3))
+    monitor.on_state_batch(vehicle, batch(0, rows, columns=len(CONTROLLER_STATE_MESSAGE_FIELDS) - 1))
+    off_grid = batch(0, rows)
+    off_grid.header.stamp.nanosec += 1
+    monitor.on_state_batch(vehicle, off_grid)
+    assert monitor.builder.progress[vehicle]['controller_state'] == -1
+
+
+def test_per_node_and_realtime_it_reads_odometry_and_every_state(rclpy_context):
+    for mode, onboard in (('lockstep', False), ('realtime', True)):
+        node = FleetMonitor(SCENARIO, mode, context=rclpy_context, onboard=onboard)
+        try:
+            topics = node.observed_topics()
+            assert f'/{SCENARIO.vehicles[0].name}/odom' in topics
+            assert not any(topic.endswith('_batch') for topic in topics)
+        finally:
+            node.destroy_node()
