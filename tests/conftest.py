@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from fleet_bringup.process_lifecycle import reserve_domain
-from helpers import Processes, pid_alive, recorded_run
+from helpers import Processes, RosProbe, pid_alive, recorded_run
 
 REPO = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -48,6 +48,14 @@ def rclpy_context():
 def recorded(tmp_path_factory):
     """One recorded 2 s run of the paper formation, shared by the tests that read its bag."""
     return recorded_run(tmp_path_factory, 'recorded', 2.0)
+
+
+@pytest.fixture
+def probe(ros_env):
+    """A node of the test process on the test's domain (helpers.RosProbe)."""
+    probe = RosProbe(ros_env)
+    yield probe
+    probe.close()
 
 
 @pytest.fixture

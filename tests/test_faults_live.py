@@ -22,19 +22,12 @@ from fsmc_controller.config import ControllerConfig
 from fsmc_controller.fsmc import FsmcController
 from fsmc_dynamics.mixer import rotor_speeds_from_wrench
 from fsmc_dynamics.model import QuadrotorParams, initial_state
-from helpers import BIN, RosProbe
+from helpers import BIN
 
 HOVER = QuadrotorParams().hover_thrust
 SAFE = (HOVER, 0.0, 0.0, 0.0)  # the documented safe command
 MS = 1_000_000  # one tick of 1 ms, in ns
 REFERENCE = [0.0, 0.0, 1.0, 0.0]
-
-
-@pytest.fixture
-def probe(ros_env):
-    probe = RosProbe(ros_env)
-    yield probe
-    probe.close()
 
 
 def odometry(vehicle: str, stamp: int, position=(0.0, 0.0, 1.0)) -> Odometry:

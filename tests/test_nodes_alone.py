@@ -14,16 +14,9 @@ from fleet_common.state_odometry import odometry_from_state
 from fleet_msgs.msg import ControllerState
 from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
 from fsmc_dynamics.model import INPUT_FIELDS, STATE_FIELDS, QuadrotorParams, initial_state
-from helpers import BIN, RosProbe
+from helpers import BIN
 
 MS = 1_000_000
-
-
-@pytest.fixture
-def probe(ros_env):
-    probe = RosProbe(ros_env)
-    yield probe
-    probe.close()
 
 
 def test_dynamics_node_alone(ros_env, processes, probe):

@@ -10,8 +10,9 @@ import yaml
 from mcap.reader import make_reader
 from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import String
 
-from fleet_common.ros_common import LOCKSTEP_QOS, with_depth
+from fleet_common.ros_common import LOCKSTEP_QOS, READY_QOS, READY_TOPIC, with_depth
 from helpers import (
     BIN,
     RosProbe,
@@ -268,20 +269,17 @@ def test_bag_info_reports_duplicates_and_gaps(tmp_path, ros_env, processes):
     assert 'Stamps:            /uav1/odom: 1 duplicates, 1 gaps' in output, output
 
 
-def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, processes):
+def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, processes, probe):
     """A controller stopped for 2 s in a recorded run: its dynamics node re-sends the
     odometry of the waiting tick every 0.25 s and the planner its references every 0.5 s.
     The bag holds every tick once (no duplicates, no gaps) and exactly what the nodes
     published, their repeats counted apart."""
     out = tmp_path / 'run'
+    ready = probe.listen(String, READY_TOPIC, READY_QOS)  # whose start gate has opened
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out', str(out),
-                               '--quiet', '--record'], ros_env)
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        logs = list((out / 'logs').glob('*.log')) if (out / 'logs').exists() else []
-        if logs and (out / 'bag').exists() and any(p.stat().st_size > 0 for p in (out / 'bag').glob('*.mcap')):
-            break
-        time.sleep(0.2)
+                               '--quiet', '--record', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+    # stopped before its dynamics node flies, the controller would stall nothing to resend
+    assert probe.spin_until(lambda: any(m.data == '/uav1/dynamics' for m in ready), 90)
     time.sleep(1.0)
     victim = json.loads((out / 'pids.json').read_text())['/uav1/controller']
     os.kill(victim, signal.SIGSTOP)
