@@ -7,10 +7,12 @@ from fleet_common.state_odometry import (
     InvalidMeasurement,
     OdometryFields,
     measured_state,
+    odometry_array,
     odometry_from_state,
     quaternion_from_euler,
     rotation_matrix,
     state_from_odometry,
+    state_from_odometry_numbers,
 )
 
 
@@ -50,3 +52,24 @@ def test_huge_values_are_rejected():
     fields = OdometryFields((1e308, 0, 0), (0, 0, 0, 1), (0, 0, 0), (0, 0, 0))
     with pytest.raises(InvalidMeasurement, match='position.x'):
         state_from_odometry(fields)
+
+
+def test_the_compiled_check_of_an_array_equals_the_checks_in_python_bit_for_bit():
+    """An array of 13 doubles (the fleet's own odometry) takes the compiled path; any other
+    sequence the Python one. Both give the same state to the bit, and the same error."""
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        state = rng.normal(size=12)
+        state[3:6] *= 0.5
+        numbers = odometry_array(state)
+        assert state_from_odometry_numbers(numbers).tobytes() == \
+            state_from_odometry_numbers(tuple(numbers.tolist())).tobytes()
+    singular = odometry_array(np.array([0.0, 0.0, 0.0, 0.0, math.pi / 2, 0.0] + [0.0] * 6))
+    for index, value, fragment in ((0, float('nan'), 'pose.position.x = nan'), (12, 2e6, 'twist.angular.z'),
+                                   (6, 2.0, 'norm'), (None, None, 'Euler singularity')):
+        numbers = singular.copy() if index is None else odometry_array(np.zeros(12))
+        if index is not None:
+            numbers[index] = value
+        for given in (numbers, tuple(numbers.tolist())):
+            with pytest.raises(InvalidMeasurement, match=fragment):
+                state_from_odometry_numbers(given)

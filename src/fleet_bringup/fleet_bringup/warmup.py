@@ -14,7 +14,12 @@ import numpy as np
 
 def main() -> None:
     started = time.perf_counter()
-    from fleet_common.state_odometry import odometry_from_state, state_from_odometry
+    from fleet_common.state_odometry import (
+        odometry_array,
+        odometry_from_state,
+        state_from_odometry,
+        state_from_odometry_numbers,
+    )
     from fsmc_controller.fsmc import ControllerConfig, FsmcController
     from fsmc_dynamics.model import Quadrotor, QuadrotorParams, initial_state, state_derivative
 
@@ -29,6 +34,7 @@ def main() -> None:
     Quadrotor(params, hover).advance(0.0, 0.001, np.zeros(4))
     state_derivative(params, hover, np.zeros(4), np.zeros(6))
     state_from_odometry(odometry_from_state(hover))
+    state_from_odometry_numbers(odometry_array(hover))  # the compiled check
     for name in ('paper_single', 'paper_formation'):
         simulate(load_scenario(name, duration=0.1))
     candidate_costs(load_scenario('paper_single', duration=0.01), ['alpha'], np.array([[0.5]]))

@@ -153,8 +153,30 @@ def state_from_odometry(fields: OdometryFields) -> np.ndarray:
     return state_from_odometry_numbers(odometry_values(fields))
 
 
+@kernel
+def checked_state_from_numbers(numbers: np.ndarray, out: np.ndarray) -> bool:
+    """:func:`state_from_numbers` into ``out`` if the numbers pass the checks of
+    :func:`state_from_odometry_numbers` (then True; else False, ``out`` unset)."""
+    for value in numbers:
+        if not math.isfinite(value) or abs(value) > 1e6:
+            return False
+    norm = math.sqrt(numbers[3] * numbers[3] + numbers[4] * numbers[4] + numbers[5] * numbers[5]
+                     + numbers[6] * numbers[6])
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        return False
+    if abs(math.cos(euler_kernel(numbers[3], numbers[4], numbers[5], numbers[6])[1])) < 1e-6:
+        return False
+    state_from_numbers(numbers, out)
+    return True
+
+
 def state_from_odometry_numbers(numbers: Sequence[float]) -> np.ndarray:
     """:func:`state_from_odometry` of the 13 numbers in ``ODOMETRY_FIELD_NAMES`` order."""
+    state = np.empty(STATE_SIZE)
+    if isinstance(numbers, np.ndarray) and numbers.shape == (13,) and numbers.dtype == np.float64:
+        # the fleet's own odometry, once per tick: checked and converted compiled
+        if checked_state_from_numbers(numbers, state):
+            return state
     numbers = numbers.tolist() if isinstance(numbers, np.ndarray) else list(numbers)
     for name, value in zip(ODOMETRY_FIELD_NAMES, numbers):
         if not math.isfinite(value) or abs(value) > 1e6:
@@ -166,7 +188,6 @@ def state_from_odometry_numbers(numbers: Sequence[float]) -> np.ndarray:
     theta = euler_from_quaternion(orientation)[1]
     if abs(math.cos(theta)) < 1e-6:
         raise InvalidMeasurement(f'pitch {theta!r} rad is at the Euler singularity')
-    state = np.empty(STATE_SIZE)
     state_from_numbers(np.array(numbers, dtype=float), state)
     return state
 

@@ -158,8 +158,8 @@ class WireLayout:
         """The serialized message with this stamp and these values (in ``fields`` order)."""
         buffer = self._template.copy()
         sec, nanosec = split_stamp(stamp_ns)
-        buffer[self._stamp] = np.tile(np.array([sec & 0xFFFFFFFF, nanosec], dtype=np.uint32),
-                                      self._stamp_count).view(np.uint8)
+        buffer[self._stamp] = np.array([sec & 0xFFFFFFFF, nanosec] * self._stamp_count,
+                                       dtype=np.uint32).view(np.uint8)
         values = np.asarray(values, dtype=np.float64)
         if values.shape != (self.count,):
             raise ValueError(f'{self.msg_type.__name__}: expected {self.count} values, got shape {values.shape}')

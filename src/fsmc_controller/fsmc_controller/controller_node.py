@@ -45,7 +45,7 @@ from fleet_common.ros_common import (
     run_node,
 )
 from fleet_common.ros_parameters import LiveParameters, declare, declare_timing
-from fleet_common.state_odometry import InvalidMeasurement, state_from_odometry_numbers
+from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
 from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, SimClock
 from fleet_common.wire import (
     Received,
@@ -119,6 +119,7 @@ class ControllerNode(Node):
         self.controller = FsmcController(model, config)
         # load the compiled kernels now, not on the first odometry (it would arrive late)
         FsmcController(model, config).step(np.zeros(12), np.zeros(4))
+        state_from_odometry_numbers(odometry_array(np.zeros(12)))
         self.clock_model = SimClock.from_seconds(sample_time, planner_period)
         self.lockstep = ControllerLockstep(self.clock_model)
         self.repeats = BurstMeter(limit=20)  # the dynamics re-sends at 4 Hz; more is a flood
