@@ -54,9 +54,10 @@ def test_huge_values_are_rejected():
         state_from_odometry(fields)
 
 
-def test_the_compiled_check_of_an_array_equals_the_checks_in_python_bit_for_bit():
-    """An array of 13 doubles (the fleet's own odometry) takes the compiled path; any other
-    sequence the Python one. Both give the same state to the bit, and the same error."""
+def test_an_array_and_a_tuple_of_the_numbers_give_the_same_state_and_the_same_error():
+    """The fleet's own odometry arrives as an array, a message's fields as a tuple: both
+    are checked by the one compiled check, to the same state bit for bit, and a bad value
+    is named with its field."""
     rng = np.random.default_rng(3)
     for _ in range(500):
         state = rng.normal(size=12)
@@ -73,3 +74,8 @@ def test_the_compiled_check_of_an_array_equals_the_checks_in_python_bit_for_bit(
         for given in (numbers, tuple(numbers.tolist())):
             with pytest.raises(InvalidMeasurement, match=fragment):
                 state_from_odometry_numbers(given)
+
+
+def test_a_wrong_count_of_numbers_is_refused():
+    with pytest.raises(InvalidMeasurement, match='expected the 13 odometry numbers, got shape'):
+        state_from_odometry_numbers([0.0] * 12)

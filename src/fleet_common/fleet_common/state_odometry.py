@@ -153,43 +153,46 @@ def state_from_odometry(fields: OdometryFields) -> np.ndarray:
     return state_from_odometry_numbers(odometry_values(fields))
 
 
+NORM_PROBLEM, SINGULARITY_PROBLEM = 13, 14  # checked_state_from_numbers' codes past the field indices
+
+
 @kernel
-def checked_state_from_numbers(numbers: np.ndarray, out: np.ndarray) -> bool:
-    """:func:`state_from_numbers` into ``out`` if the numbers pass the checks of
-    :func:`state_from_odometry_numbers` (then True; else False, ``out`` unset)."""
-    for value in numbers:
-        if not math.isfinite(value) or abs(value) > 1e6:
-            return False
+def checked_state_from_numbers(numbers: np.ndarray, out: np.ndarray) -> int:
+    """:func:`state_from_numbers` into ``out`` if the 13 numbers are a measurement (then
+    -1); else what is wrong, ``out`` unset: the index of the first value not finite or
+    beyond 1e6, ``NORM_PROBLEM`` (not a unit quaternion) or ``SINGULARITY_PROBLEM``."""
+    for index in range(13):
+        if not math.isfinite(numbers[index]) or abs(numbers[index]) > 1e6:
+            return index
     norm = math.sqrt(numbers[3] * numbers[3] + numbers[4] * numbers[4] + numbers[5] * numbers[5]
                      + numbers[6] * numbers[6])
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
-        return False
+        return NORM_PROBLEM
     if abs(math.cos(euler_kernel(numbers[3], numbers[4], numbers[5], numbers[6])[1])) < 1e-6:
-        return False
+        return SINGULARITY_PROBLEM
     state_from_numbers(numbers, out)
-    return True
+    return -1
 
 
 def state_from_odometry_numbers(numbers: Sequence[float]) -> np.ndarray:
-    """:func:`state_from_odometry` of the 13 numbers in ``ODOMETRY_FIELD_NAMES`` order."""
+    """:func:`state_from_odometry` of the 13 numbers in ``ODOMETRY_FIELD_NAMES`` order;
+    raises :class:`InvalidMeasurement` naming the field and value."""
+    numbers = np.ascontiguousarray(numbers, dtype=np.float64)
+    if numbers.shape != (13,):
+        raise InvalidMeasurement(f'expected the 13 odometry numbers, got shape {numbers.shape}')
     state = np.empty(STATE_SIZE)
-    if isinstance(numbers, np.ndarray) and numbers.shape == (13,) and numbers.dtype == np.float64:
-        # the fleet's own odometry, once per tick: checked and converted compiled
-        if checked_state_from_numbers(numbers, state):
-            return state
-    numbers = numbers.tolist() if isinstance(numbers, np.ndarray) else list(numbers)
-    for name, value in zip(ODOMETRY_FIELD_NAMES, numbers):
-        if not math.isfinite(value) or abs(value) > 1e6:
-            raise InvalidMeasurement(f'{name} = {value!r} is not a finite, physical value')
-    orientation = tuple(numbers[3:7])
-    norm = math.sqrt(sum(v * v for v in orientation))
-    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+    problem = checked_state_from_numbers(numbers, state)
+    if problem < 0:
+        return state
+    if problem < NORM_PROBLEM:
+        raise InvalidMeasurement(f'{ODOMETRY_FIELD_NAMES[problem]} = {float(numbers[problem])!r} is not a finite, '
+                                 'physical value')
+    orientation = numbers[3:7].tolist()
+    if problem == NORM_PROBLEM:
+        norm = math.sqrt(sum(v * v for v in orientation))
         raise InvalidMeasurement(f'pose.orientation has norm {norm:.6g}, expected a unit quaternion')
     theta = euler_from_quaternion(orientation)[1]
-    if abs(math.cos(theta)) < 1e-6:
-        raise InvalidMeasurement(f'pitch {theta!r} rad is at the Euler singularity')
-    state_from_numbers(np.array(numbers, dtype=float), state)
-    return state
+    raise InvalidMeasurement(f'pitch {theta!r} rad is at the Euler singularity')
 
 
 def measured_state(state: np.ndarray) -> np.ndarray:
