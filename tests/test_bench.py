@@ -29,7 +29,7 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     # two interleaved runs of each lockstep configuration, the median (lower) one reported
     runs = results['lockstep_rtf_runs']
     splits = {'split_one_host', 'split_two_hosts'}  # quick: one run each, and no lossy link
-    assert set(runs) == {'formation_per-node', 'formation_rclpy_executor', 'formation_unpinned',
+    assert set(runs) == {'formation_per-node', 'formation_recorded', 'formation_rclpy_executor', 'formation_unpinned',
                          'formation_cpu_spin', 'formation_fastdds_defaults', 'followers_3_single'} | splits
     assert all(len(values) == (1 if name in splits else 2) for name, values in runs.items())
     assert results['split_two_hosts'] == 'measured'
@@ -41,6 +41,11 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert results['cpu_affinity_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_unpinned'])
     assert results['cpu_idle_spin_speedup'] == min(runs['formation_cpu_spin']) / results['lockstep_formation_rtf']
     assert results['idle_spin_cpu_s_per_sim_s'] > 0  # the side-by-side runs spun
+    recorded = results['recording']  # the per-node run with its bag, side by side
+    assert recorded['rtf'] == min(runs['formation_recorded']) and recorded['cpu_s_per_sim_s'] > 0
+    assert recorded['cpu_ratio'] == recorded['cpu_s_per_sim_s'] / results['cpu_s_per_sim_s']
+    assert recorded['slowdown'] == results['lockstep_formation_rtf'] / recorded['rtf']
+    assert (tmp_path / 'formation_recorded' / 'run0' / 'bag' / 'metadata.yaml').exists()
     assert results['dds_profile_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_fastdds_defaults'])
     # the host's own exchange, measured in the same run, and each layout against it
     calibration = results['host_calibration']

@@ -81,3 +81,15 @@ def test_unknown_input_saturation_is_refused_by_name():
     from fleet_common.validation import ConfigError
     with pytest.raises(ConfigError, match=r"input_saturation: expected one of \['wrench', 'rotors'\], got 'motors'"):
         QuadrotorParams(input_saturation='motors')
+
+
+def test_the_inverse_mixer_is_computed_once_per_parameter_set():
+    from fsmc_dynamics.mixer import inverse_mixer_matrix
+    inverse = inverse_mixer_matrix(PARAMS)
+    assert np.allclose(inverse @ mixer_matrix(PARAMS), np.eye(4), atol=1e-12)
+    assert inverse_mixer_matrix(PARAMS) is inverse  # the same parameters: the cached one
+    stronger = QuadrotorParams(thrust_coefficient=PARAMS.thrust_coefficient * 2.0)
+    assert np.allclose(inverse_mixer_matrix(stronger) @ mixer_matrix(stronger), np.eye(4), atol=1e-12)
+    assert not np.allclose(inverse_mixer_matrix(stronger), inverse)
+    with pytest.raises(ValueError):
+        inverse[0, 0] = 1.0  # shared: read-only

@@ -180,3 +180,19 @@ def test_reference_from_pose_numbers_against_hand_values():
     not_unit = reference_from_pose_numbers([1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.5])
     assert not_unit[:3].tolist() == [1.0, 2.0, 3.0] and math.isnan(not_unit[3])
     assert math.isnan(reference_from_pose_numbers([0.0, 0.0, 0.0, math.nan, 0.0, 0.0, 1.0])[3])
+
+
+def test_rotor_speeds_bytes_are_the_joint_state_rclpy_would_send_and_rosbags_reads():
+    from sensor_msgs.msg import JointState
+
+    from fleet_common.message_types import fleet_typestore
+    from fleet_common.messages import ROTOR_NAMES, rotor_speeds_message
+    from fleet_common.wire import rotor_speeds_layout
+    speeds = [610.5, 620.25, 0.0, 633.125]
+    data = rotor_speeds_layout('uav1/base_link').encode(STAMP, speeds)
+    sent = deserialize_message(data, JointState)
+    expected = rotor_speeds_message(speeds, STAMP, 'uav1/base_link')
+    assert sent == expected
+    assert list(sent.name) == list(ROTOR_NAMES) and list(sent.velocity) == speeds
+    stored = fleet_typestore().deserialize_cdr(data, 'sensor_msgs/msg/JointState')
+    assert stored.velocity.tolist() == speeds and len(stored.position) == len(stored.effort) == 0

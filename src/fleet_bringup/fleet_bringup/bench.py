@@ -19,6 +19,9 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   ``--cpu-idle spin`` (ratio = the gain of keeping idle CPUs awake, ``fleet_bringup.idle_spin``),
   and per-node on Fast DDS's own defaults (``FLEET_DDS_PROFILE=fastdds``; ratio = the gain of
   the fleet's profile, ``fleet_common/fastdds_profile.xml``);
+* ``recording``: the per-node paper formation with its bag (``--record``, every topic,
+  zstd): CPU per simulated second against the unrecorded run's (``cpu_ratio``, goal at
+  most 1.3) and how much slower it flies (``slowdown``, the RTF ratio);
 * ``display_cpu_share``: the display node's CPU in the median per-node run, as a
   fraction of every process's (the orchestrator's included);
 * scale: ``lockstep_rtf_by_followers`` (the per-vehicle and single layouts at 3, 6, 12 and
@@ -111,13 +114,13 @@ def ga_throughput(duration: float, population: int) -> dict:
 
 def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'per-node',
               environment: dict[str, str] | None = None, affinity: str = 'vehicle',
-              cpu_idle: str | None = None, mode: str = 'lockstep') -> dict:
+              cpu_idle: str | None = None, mode: str = 'lockstep', record: bool = False) -> dict:
     """One ``fleet run``; ``environment``: variables set for it (``FLEET_EXECUTOR``, say);
-    ``cpu_idle`` None: the CLI's default. A realtime run may fail (a vehicle lost): its
-    metrics say why; a lockstep one must not."""
+    ``cpu_idle`` None: the CLI's default; ``record``: with its bag (``--record``). A
+    realtime run may fail (a vehicle lost): its metrics say why; a lockstep one must not."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', **(environment or {}))
     fleet = str(Path(sys.executable).parent / 'fleet')
-    idle = ['--cpu-idle', cpu_idle] if cpu_idle else []
+    idle = (['--cpu-idle', cpu_idle] if cpu_idle else []) + (['--record'] if record else [])
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
                     '--processes', layout, '--cpu-affinity', affinity, '--mode', mode, *idle], env=env,
                    check=mode == 'lockstep', stdout=subprocess.DEVNULL)
@@ -210,22 +213,24 @@ def main(argv=None) -> int:
                 splits['split_two_hosts_loss'] = (link, SPLIT_LOSS)
         # every configuration once per round, rounds interleaved: this machine's speed
         # drifts, and the median of runs spread over the whole bench is what is reported
-        configs = {f'formation_{layout}': ('paper_formation', layout, None, 'vehicle', None)
+        configs = {f'formation_{layout}': ('paper_formation', layout, None, 'vehicle', None, False)
                    for layout in layout_names}
+        # the same run with its bag (every topic, --record), side by side
+        configs['formation_recorded'] = ('paper_formation', 'per-node', None, 'vehicle', None, True)
         configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', {'FLEET_EXECUTOR': 'rclpy'}, 'vehicle',
-                                               None)
-        configs['formation_unpinned'] = ('paper_formation', 'per-node', None, 'none', None)
-        configs['formation_cpu_spin'] = ('paper_formation', 'per-node', None, 'vehicle', 'spin')
+                                               None, False)
+        configs['formation_unpinned'] = ('paper_formation', 'per-node', None, 'none', None, False)
+        configs['formation_cpu_spin'] = ('paper_formation', 'per-node', None, 'vehicle', 'spin', False)
         configs['formation_fastdds_defaults'] = ('paper_formation', 'per-node', {'FLEET_DDS_PROFILE': 'fastdds'},
-                                                 'vehicle', None)
+                                                 'vehicle', None, False)
         for count, layout in itertools.product(counts, scale_layouts):
             configs[f'followers_{count}_{layout}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), layout,
-                                             None, 'vehicle', None)
+                                             None, 'vehicle', None, False)
         runs: dict[str, list[dict]] = {name: [] for name in configs}
         for round_index in range(args.repeats):
-            for name, (scenario, layout, environment, affinity, cpu_idle) in configs.items():
+            for name, (scenario, layout, environment, affinity, cpu_idle, record) in configs.items():
                 runs[name].append(fleet_run(scenario, duration, out / name / f'run{round_index}', layout, environment,
-                                            affinity, cpu_idle))
+                                            affinity, cpu_idle, record=record))
             for name, (hosts, loss) in splits.items():
                 if args.quick and round_index > 0:
                     break  # quick: one run of each split (two fleet runs each)
@@ -272,6 +277,11 @@ def main(argv=None) -> int:
     results['cpu_s_per_sim_s_cpu_spin'] = cpu_per_sim_s(spinning)
     results['idle_spin_cpu_s_per_sim_s'] = spinning['run']['idle_spin_cpu_s_run'] / spinning['duration']
     results['cpu_idle_spin_speedup'] = results['lockstep_formation_rtf_cpu_spin'] / results['lockstep_formation_rtf']
+    # the same run recorded: what the bag costs in CPU and in speed
+    recorded = median['formation_recorded']
+    results['recording'] = {'rtf': recorded['realtime_factor'], 'cpu_s_per_sim_s': cpu_per_sim_s(recorded),
+                            'cpu_ratio': cpu_per_sim_s(recorded) / results['cpu_s_per_sim_s'],
+                            'slowdown': results['lockstep_formation_rtf'] / recorded['realtime_factor']}
     # the same run on Fast DDS's defaults instead of the fleet's profile, side by side
     defaults = median['formation_fastdds_defaults']
     results['lockstep_formation_rtf_fastdds_defaults'] = defaults['realtime_factor']
@@ -321,6 +331,10 @@ def main(argv=None) -> int:
     rows += [('per-node, --cpu-idle spin rtf', results['lockstep_formation_rtf_cpu_spin'],
               f"{results['cpu_idle_spin_speedup']:.2f}x the default; CPU s per sim s "
               f"{results['cpu_s_per_sim_s_cpu_spin']:.2f}, the spinners {results['idle_spin_cpu_s_per_sim_s']:.2f} more")]
+    recording = results['recording']
+    rows += [('per-node, --record CPU ratio', recording['cpu_ratio'],
+              f"CPU s per sim s {recording['cpu_s_per_sim_s']:.2f} recorded (goal <= 1.3); rtf {recording['rtf']:.2f}, "
+              f"{recording['slowdown']:.2f}x slower")]
     rows += [('per-node, Fast DDS defaults rtf', results['lockstep_formation_rtf_fastdds_defaults'],
               f"the fleet's profile {results['dds_profile_speedup']:.2f}x faster; CPU s per sim s "
               f"{results['cpu_s_per_sim_s_fastdds_defaults']:.2f}")]

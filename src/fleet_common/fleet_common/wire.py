@@ -34,6 +34,7 @@ from .messages import (
     odometry_message,
     pose_message,
     pose_message_numbers,
+    rotor_speeds_message,
     stamp_ns_of,
     transforms_message,
     wrench_input,
@@ -212,6 +213,11 @@ def transforms_layout(child_frames: Sequence[str]) -> WireLayout:
     stamps = [f'transforms[{i}].header.stamp' for i in range(len(child_frames))]
     identity = [(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)] * len(child_frames)
     return WireLayout(transforms_message(child_frames, identity, 0), fields, stamps)
+
+
+def rotor_speeds_layout(frame: str) -> WireLayout:
+    """``<ns>/rotor_speeds``: the four rotor speeds [rad/s], in rotor order."""
+    return WireLayout(rotor_speeds_message([0.0] * 4, 0, frame), ('velocity',))
 
 
 def controller_state_layout(frame: str) -> WireLayout:

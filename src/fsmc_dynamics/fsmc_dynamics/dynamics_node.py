@@ -33,7 +33,6 @@ from sensor_msgs.msg import JointState
 
 from fleet_common.lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
 from fleet_common.loop_timing import loop_timing
-from fleet_common.messages import rotor_speeds_message
 from fleet_common.ros_common import (
     DiagnosticsReporter,
     StartGate,
@@ -46,7 +45,7 @@ from fleet_common.ros_common import (
 from fleet_common.ros_parameters import declare, declare_timing
 from fleet_common.state_odometry import odometry_array
 from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, SimClock, WallClockSteps
-from fleet_common.wire import Received, odometry_layout, wrench_reader
+from fleet_common.wire import Received, odometry_layout, rotor_speeds_layout, wrench_reader
 
 from .mixer import rotor_speeds_from_wrench
 from .model import Quadrotor, initial_state
@@ -111,6 +110,7 @@ class DynamicsNode(Node):
         # sent while someone reads it (on board, maybe no one: counted_publisher)
         self.odom_pub = counted_publisher(self, Odometry, 'odom', qos, self.mode == 'lockstep', True)
         self.odom_wire = odometry_layout(self.child_frame)  # sent pre-serialized: see wire.py
+        self.rotor_wire = rotor_speeds_layout(self.child_frame)
         # the planner reads one odometry in M: on its own topic the other M-1 are neither
         # delivered to it nor wake it
         self.throttle_pub = counted_publisher(self, Odometry, 'odom_throttle', qos, self.mode == 'lockstep')
@@ -203,7 +203,7 @@ class DynamicsNode(Node):
             self.throttle_pub.publish(odometry)
         if self.rotor_pub.get_subscription_count():  # unread, it cost a fifth of a tick
             speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
-            self.rotor_pub.publish(rotor_speeds_message(speeds, stamp, self.child_frame))
+            self.rotor_pub.publish(self.rotor_wire.encode(stamp, speeds))
 
     def valid_command(self, command: Received) -> np.ndarray | None:
         u, msg = command.values, command.message

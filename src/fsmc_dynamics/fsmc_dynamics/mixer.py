@@ -23,6 +23,22 @@ def mixer_matrix(params: QuadrotorParams) -> np.ndarray:
     ])
 
 
+_INVERSES: dict[int, tuple[QuadrotorParams, np.ndarray]] = {}  # by id: hashing the parameters cost more
+
+
+def inverse_mixer_matrix(params: QuadrotorParams) -> np.ndarray:
+    """M^-1, once per parameter set object: the dynamics node maps every tick's input to
+    rotor speeds, and solving the 4x4 system each time cost 40 us of its tick."""
+    found = _INVERSES.get(id(params))
+    if found is None or found[0] is not params:
+        if len(_INVERSES) >= 16:
+            _INVERSES.clear()
+        inverse = np.linalg.inv(mixer_matrix(params))
+        inverse.setflags(write=False)  # shared by every caller
+        found = _INVERSES[id(params)] = (params, inverse)
+    return found[1]
+
+
 def wrench_from_rotor_speeds(params: QuadrotorParams, rotor_speeds: np.ndarray) -> np.ndarray:
     """(u1, u2, u3, u4) produced by rotor speeds [rad/s] (the forward mixer)."""
     speeds = np.asarray(rotor_speeds, dtype=float)
@@ -37,6 +53,6 @@ def rotor_speeds_from_wrench(params: QuadrotorParams,
     speed; that rotor is set to zero speed (it cannot reverse) and the flag is True, so
     the realised wrench then differs from the command. Speeds are non-negative.
     """
-    squared = np.linalg.solve(mixer_matrix(params), np.asarray(u, dtype=float))
-    clipped = bool(np.any(squared < 0.0))
+    squared = inverse_mixer_matrix(params) @ np.asarray(u, dtype=float)
+    clipped = bool(squared.min() < 0.0)
     return np.sqrt(np.maximum(squared, 0.0)), clipped
