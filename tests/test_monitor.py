@@ -65,3 +65,29 @@ def test_per_node_and_realtime_it_reads_odometry_and_every_state(rclpy_context):
             assert not any(topic.endswith('_batch') for topic in topics)
         finally:
             node.destroy_node()
+
+
+def test_recorded_in_lockstep_it_reads_through_the_recorder(rclpy_context):
+    """The topics the bag recorder reads come through the recorder's readers (taps): the
+    monitor subscribes to none of them and counts one subscriber fewer on each."""
+    from fleet_common.state_odometry import odometry_array
+    from fleet_common.wire import odometry_layout
+    plain = FleetMonitor(SCENARIO, 'lockstep', context=rclpy_context)
+    shared = ['/uav0/odom', '/uav0/controller_state', '/uav0/reference_pose', '/uav1/odom']
+    node = FleetMonitor(SCENARIO, 'lockstep', context=rclpy_context, read_through=shared + ['/clock'])
+    realtime = FleetMonitor(SCENARIO, 'realtime', context=rclpy_context, read_through=shared)
+    try:
+        assert set(node.taps) == set(shared) and plain.taps == {} and realtime.taps == {}
+        subscribed = {s.topic_name for s in node.subscriptions}
+        assert not subscribed & set(shared) and '/uav1/controller_state' in subscribed
+        assert all(topic in {s.topic_name for s in plain.subscriptions} for topic in shared)
+        expected, before = node.expected_subscribers({t: 1 for t in shared}), plain.expected_subscribers()
+        assert all(expected[t] == before[t] for t in shared)  # the recorder's reader instead of the monitor's
+        state = initial_state((0.0, 0.0, 2.5))
+        data = odometry_layout('uav1/base_link').encode(SCENARIO.clock.stamp_ns(3), odometry_array(state))
+        node.taps['/uav1/odom'](data, {'source_timestamp': 0})
+        tick, values = node.builder.last_odometry('uav1')
+        assert tick == 3 and np.allclose(values, state)
+    finally:
+        for monitor in (plain, node, realtime):
+            monitor.destroy_node()

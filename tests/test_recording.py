@@ -203,6 +203,47 @@ def test_recorder_progress_counts_every_recorded_per_tick_topic(tmp_path, rclpy_
         full.close()
 
 
+def test_a_tap_gets_each_message_the_recorder_takes_before_it_is_recorded(tmp_path, rclpy_context):
+    """The run's monitor reads through the recorder (``taps``): every message taken, a
+    lockstep repeat included, goes to the tap, then to the bag (the repeat not twice)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+
+    from fleet_bringup.bag_recorder import BagRecorder
+    from fleet_bringup.scenario import load_scenario
+    from fleet_common.state_odometry import odometry_array
+    from fleet_common.wire import odometry_layout
+    from fsmc_dynamics.model import initial_state
+
+    scenario = load_scenario('paper_formation', 1.0)
+    seen = []
+    recorder = BagRecorder(tmp_path / 'bag', context=rclpy_context, topics=['/uav0/odom'], scenario=scenario,
+                           taps={'/uav0/odom': lambda data, info: seen.append(
+                               (bytes(data), sum(recorder.counts.values()), info['source_timestamp']))})
+    node = rclpy.create_node('tap_source', context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(recorder.node)
+    try:
+        publisher = node.create_publisher(Odometry, '/uav0/odom', LOCKSTEP_QOS)
+        deadline = time.monotonic() + 10.0
+        while publisher.get_subscription_count() < 1 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        layout, numbers = odometry_layout('uav0/base_link'), odometry_array(initial_state((0.0, 0.0, 1.0)))
+        sent = [layout.encode(scenario.clock.stamp_ns(tick), numbers) for tick in (1, 2, 2)]
+        for data in sent:
+            publisher.publish(data)
+        while len(seen) < 3 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert [data for data, _, _ in seen] == sent
+        assert [recorded for _, recorded, _ in seen] == [0, 1, 2]  # tapped before it is recorded
+        assert all(stamp > 0 for _, _, stamp in seen)  # with the message info
+        assert recorder.counts == {'/uav0/odom': 2} and recorder.repeats == {'/uav0/odom': 1}
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        recorder.close()
+
+
 def test_recording_some_topics_only_does_not_hold_the_fleet_back(tmp_path, ros_env, processes):
     """A bag without controller_state: the recorder holds none of the per-tick topics, so it never holds the planner back."""
     out = tmp_path / 'run'

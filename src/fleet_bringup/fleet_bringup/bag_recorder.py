@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import threading
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Callable, Iterable
 
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
@@ -89,7 +89,10 @@ def rosbags_qos(profile: QoSProfile) -> Qos:
 
 class BagRecorder:
     def __init__(self, path: Path, context=None, topics: list[str] | None = None, mode: str = 'lockstep',
-                 scenario=None, types: dict[str, str] | None = None, compression: str = 'zstd') -> None:
+                 scenario=None, types: dict[str, str] | None = None, compression: str = 'zstd',
+                 taps: dict[str, Callable[[bytes, Any], None]] | None = None) -> None:
+        """``taps``: {topic: handler(data, message info)} called with every message of that
+        topic this recorder takes, before it is recorded (the run's monitor reads through it)."""
         if compression not in RECORD_COMPRESSIONS:
             raise ConfigError(f'--record-compression: expected one of {list(RECORD_COMPRESSIONS)}, '
                               f'got {compression!r}')
@@ -124,11 +127,19 @@ class BagRecorder:
         self.closed = False
         data_qos = LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
         batch = BatchedSubscriptions(self.node, OBSERVER_BATCH_PERIOD)  # as the monitor: every message, in batches
+        taps = taps or {}
         for topic, msgtype in self.types.items():
             qos = (CLOCK_QOS if topic == '/clock' else DIAGNOSTICS_QOS if topic == '/diagnostics'
                    else PARAMETER_EVENTS_QOS if topic == '/parameter_events' else data_qos)
-            batch.add(handlerless_subscription(self.node, message_class(msgtype), topic, lambda raw, t=topic: self.on_message(t, raw),
-                                        qos, raw=True))
+            callback = (self._tapped(topic, taps[topic]) if topic in taps
+                        else lambda raw, t=topic: self.on_message(t, raw))
+            batch.add(handlerless_subscription(self.node, message_class(msgtype), topic, callback, qos, raw=True))
+
+    def _tapped(self, topic: str, tap: Callable[[bytes, Any], None]) -> Callable[[bytes, Any], None]:
+        def on_message(raw: bytes, info) -> None:
+            tap(raw, info)
+            self.on_message(topic, raw)
+        return on_message
 
     def _stamp(self, topic: str, raw: bytes) -> int:
         if self.types[topic] not in ARRAY_TYPES:

@@ -9,7 +9,9 @@ to know how far each dynamics node has got, which is how a stalled node is named
 where a restarted one resumes. With the controllers on board in lockstep (a vehicle's
 two nodes in one process) it reads neither: each controller sends its states once per
 planner tick as ``controller_state_batch`` (the same values, one delivery instead of ten),
-and a vehicle's progress is its controller's. It acknowledges on ``/fleet/ack`` the last planner tick
+and a vehicle's progress is its controller's. In a recorded lockstep run, what the bag
+recorder reads as well comes through the recorder's readers (``taps``): one delivery of
+each message to this process instead of two. It acknowledges on ``/fleet/ack`` the last planner tick
 up to which it (and the recorder) holds everything (``fleet_msgs/ObserverAck``, named
 by this process): the planner does not run further ahead of the slowest observer than
 the writers' history holds, so observers never lose a message they read reliably.
@@ -18,12 +20,13 @@ from __future__ import annotations
 
 import os
 import socket
-from typing import NamedTuple
+from typing import Iterable, NamedTuple
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
 from fleet_common.executor import BatchedSubscriptions
@@ -71,7 +74,8 @@ class FleetMonitor(Node):
     DISPLAY_SUBSCRIBES = ('odom_throttle', 'reference_pose')
     DISPLAY_PUBLISHES = ('pose',)
 
-    def __init__(self, scenario: Scenario, mode: str, context=None, onboard: bool = False) -> None:
+    def __init__(self, scenario: Scenario, mode: str, context=None, onboard: bool = False,
+                 read_through: Iterable[str] = ()) -> None:
         super().__init__('fleet_monitor', context=context)
         self.scenario = scenario
         self.mode = mode
@@ -96,10 +100,11 @@ class FleetMonitor(Node):
             odometry_qos = with_depth(odometry_qos, MONITOR_READER_DEPTH)
         builder = self.builder
         # every message, but in batches (the planner lets observers lag, see
-        # lockstep.observer_lag_ticks); odometry and state are taken raw and read at the
-        # offsets of the fleet's own messages (fleet_common.wire), references in full
+        # lockstep.observer_lag_ticks); taken raw, odometry and state read at the offsets
+        # of the fleet's own messages (fleet_common.wire), references in full
         batch = BatchedSubscriptions(self, OBSERVER_BATCH_PERIOD, after=self.acknowledge)
         self.readers = {}
+        raw_topics = {}  # topic: (type, handler(data, info), QoS)
         for vehicle in scenario.vehicles:
             name = vehicle.name
             frame = f'{name}/base_link'
@@ -108,12 +113,20 @@ class FleetMonitor(Node):
                 batch.add(handlerless_subscription(self, ControllerStateBatch, f'/{name}/controller_state_batch',
                                                    lambda m, v=name: self.on_state_batch(v, m), qos))
             else:
-                batch.add(handlerless_subscription(self, Odometry, f'/{name}/odom',
-                                                   lambda m, v=name: self.on_odom(v, m), odometry_qos, raw=True))
-                batch.add(handlerless_subscription(self, ControllerState, f'/{name}/controller_state',
-                                                   lambda m, info, v=name: self.on_state(v, m, info), qos, raw=True))
-            batch.add(handlerless_subscription(self, PoseStamped, f'/{name}/reference_pose',
-                                        lambda m, v=name: builder.on_reference(v, m), qos))
+                raw_topics[f'/{name}/odom'] = (Odometry, lambda data, info, v=name: self.on_odom(v, data),
+                                               odometry_qos)
+                raw_topics[f'/{name}/controller_state'] = (
+                    ControllerState, lambda data, info, v=name: self.on_state(v, data, info), qos)
+            raw_topics[f'/{name}/reference_pose'] = (
+                PoseStamped, lambda data, info, v=name: builder.on_reference(v, deserialize_message(data, PoseStamped)),
+                qos)
+        # a topic the run's bag recorder reads is taken from it (one delivery, not two):
+        # lockstep, where the recorder's reliable reader holds every message, as this one
+        self.taps = {topic: handler for topic, (_, handler, _) in raw_topics.items()
+                     if topic in set(read_through) and mode == 'lockstep'}
+        for topic, (msg_type, handler, topic_qos) in raw_topics.items():
+            if topic not in self.taps:
+                batch.add(handlerless_subscription(self, msg_type, topic, handler, topic_qos, raw=True))
 
     @property
     def ticks(self) -> int:
@@ -204,6 +217,8 @@ class FleetMonitor(Node):
                     expected.setdefault(f'/{v.name}/{topic}', 0)
             expected.setdefault('/fleet/markers', 0)
             expected.setdefault('/tf', 0)
+        for topic in self.taps:  # read through the recorder, counted in ``extra``
+            expected[topic] -= 1
         for topic, count in (extra or {}).items():
             expected[topic] = expected.get(topic, 0) + count
         return expected

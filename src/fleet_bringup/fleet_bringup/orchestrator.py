@@ -136,7 +136,7 @@ class FleetRun:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.monitor = FleetMonitor(self.scenario, options.mode, context=self.context,
-                                    onboard=runs_onboard(options.layout))
+                                    onboard=runs_onboard(options.layout), read_through=self._recorded_topics())
         self.executor = make_executor(self.context)
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(self.monitor)  # as every node does (ros_common.run_nodes)
@@ -200,13 +200,21 @@ class FleetRun:
         # that cannot hear it yet
         wait_for_ready(monitor, self.nodes, self.scenario, options.mode, self.interrupted)
 
+    def _recorded_topics(self) -> list[str]:
+        if not self.options.record:
+            return []
+        from .bag_recorder import fleet_topics
+        return self.options.record_topics or list(fleet_topics((v.name for v in self.scenario.vehicles),
+                                                               self.scenario.display.enabled))
+
     def _start_recorder(self) -> None:
 
         from .bag_recorder import BagRecorder
         self.recorder = recorder = BagRecorder(self.out / 'bag', context=self.context,
                                                topics=self.options.record_topics, mode=self.options.mode,
                                                scenario=self.scenario,
-                                               compression=self.options.record_compression)
+                                               compression=self.options.record_compression,
+                                               taps=self.monitor.taps)
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(recorder.node)
         self.executor.add_node(recorder.node)
