@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from fleet_bringup.process_lifecycle import reserve_domain
+from fleet_common.ros_common import remove_half_made_port_segments
 from helpers import Processes, RosProbe, pid_alive, recorded_run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -23,7 +24,9 @@ BIN = Path(sys.executable).parent
 
 @pytest.fixture
 def ros_env():
-    """Environment for child processes: loopback discovery on a domain of their own."""
+    """Environment for child processes: loopback discovery on a domain of their own (and
+    no half-made Fast DDS port segment a killed process left, on which they would hang)."""
+    remove_half_made_port_segments()
     with reserve_domain() as domain:
         env = dict(os.environ)
         env['ROS_DOMAIN_ID'] = str(domain)
@@ -37,6 +40,7 @@ def ros_env():
 def rclpy_context():
     """An rclpy context of this test process on a domain of its own."""
     import rclpy
+    remove_half_made_port_segments()
     with reserve_domain() as domain:
         context = rclpy.Context()
         rclpy.init(context=context, domain_id=domain, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)

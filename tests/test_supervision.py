@@ -59,3 +59,28 @@ def test_parent_pid_variable_is_checked():
     assert stop_with_parent({}) is False
     with pytest.raises(ValueError, match=f'{PARENT_PID_VARIABLE}: expected a process id, got \'abc\''):
         stop_with_parent({PARENT_PID_VARIABLE: 'abc'})
+
+
+RELEASE_HANGS = '''
+import time
+from types import SimpleNamespace
+from fleet_bringup import orchestrator
+orchestrator.ROS_RELEASE_LIMIT = 1.0
+hanging = SimpleNamespace(destroy_node=lambda: time.sleep(60))  # as Fast DDS waiting on a half-made segment
+run = SimpleNamespace(monitor=hanging, recorder=None, context=None)
+orchestrator.FleetRun.release_ros(run)
+print('released')
+'''
+
+
+def test_a_ros_shutdown_that_hangs_ends_the_run_after_its_limit(processes, ros_env):
+    """Once the report and bag are written, a teardown that never returns ends the process
+    (exit 1, every thread's stack printed) instead of leaving `fleet run` running."""
+    import subprocess
+    import sys
+    import time
+    started = time.monotonic()
+    process = processes.start([sys.executable, '-c', RELEASE_HANGS], ros_env, stderr=subprocess.PIPE)
+    out, err = process.communicate(timeout=30)
+    assert process.returncode == 1 and time.monotonic() - started < 20
+    assert 'released' not in out and 'Timeout' in err and 'release_ros' in err

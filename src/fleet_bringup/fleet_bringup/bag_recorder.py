@@ -181,7 +181,9 @@ class BagRecorder:
         :meth:`RecordBuilder.answered_ticks`."""
         return min(self.last_stamp.values()) if self.last_stamp else None
 
-    def close(self, wall_time_s: float | None = None) -> None:
+    def close(self, wall_time_s: float | None = None, keep_node: bool = False) -> None:
+        """Finalize the bag and destroy the node (``keep_node``: the caller destroys it,
+        once whatever must be written is)."""
         with self.lock:
             if self.closed:
                 return
@@ -189,4 +191,5 @@ class BagRecorder:
             if wall_time_s is not None:
                 self.writer.set_custom_data('fleet.wall_time_s', repr(float(wall_time_s)))
             self.writer.close()
-        self.node.destroy_node()
+        if not keep_node:
+            self.node.destroy_node()

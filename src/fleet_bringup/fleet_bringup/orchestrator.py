@@ -66,8 +66,11 @@ def run_fleet(options: RunOptions) -> int:
 
 
 def _run_on_domain(options: RunOptions, domain: int) -> int:
-    from fleet_common.ros_common import use_fleet_dds_profile
+    from fleet_common.ros_common import remove_half_made_port_segments, use_fleet_dds_profile
     use_fleet_dds_profile()  # this process's writers (/fleet/start, /fleet/ack) and, inherited, the nodes'
+    for name in remove_half_made_port_segments():  # else a participant given that port hangs
+        print(f'fleet: removed /dev/shm/{name}, a Fast DDS port segment a killed process left half made',
+              file=sys.stderr, flush=True)
     if options.cpu_idle not in IDLE_CHOICES:
         raise ConfigError(f'--cpu-idle: expected one of {list(IDLE_CHOICES)}, got {options.cpu_idle!r}')
     run = FleetRun(options, domain)
@@ -83,7 +86,10 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
             run.exit_code, run.failure = error.exit_code, f'interrupted by {error} during {run.stage}'
         finally:
             run.shut_down()
-        run.report()
+        try:
+            run.report()
+        finally:
+            run.release_ros()
     finally:
         run.restore_signal_handlers()
     if run.interrupted and run.exit_code == 0:  # a signal after the flight: still said by the exit code
@@ -94,6 +100,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
 # Stages of a run, in order; FLEET_INTERRUPT_AT=STAGE:SIGNAL[,...] makes `fleet run` send
 # itself SIGNAL (INT or TERM) as it enters STAGE: how the suite interrupts each stage
 # deterministically, the signal still arriving asynchronously through the kernel.
+ROS_RELEASE_LIMIT = 20.0  # s for the observers' nodes and ROS to shut down (FleetRun.release_ros)
 STAGES = ('start-up', 'flight', 'drain', 'stop', 'bag', 'report', 'figures')
 INTERRUPT_AT_VARIABLE = 'FLEET_INTERRUPT_AT'
 
@@ -232,8 +239,8 @@ class FleetRun:
         supervise(self.monitor, self.nodes, self.scenario, self.options, self.interrupted, self.env, self.started)
 
     def shut_down(self) -> None:
-        """CPU accounting, then every child stopped by PID, the bag closed, ROS shut down."""
-        import rclpy
+        """CPU accounting, then every child stopped by PID, the bag closed, the observers'
+        executor stopped (their nodes and ROS go in :meth:`release_ros`)."""
         self.wall = time.monotonic() - self.started
         cpu_at_end = cpu_by_process(self.nodes)
         self.cpu = {name: value for name, value in cpu_at_end.items() if name != ORCHESTRATOR}
@@ -252,12 +259,29 @@ class FleetRun:
             drain(self.monitor, self.recorder, limit=1.0)
         if self.recorder is not None:
             self.enter('bag')
-            self.recorder.close(self.wall)
+            self.recorder.close(self.wall, keep_node=True)
         self.stop_spinning.set()
         self.spinner.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
-        self.monitor.destroy_node()
-        rclpy.try_shutdown(context=self.context)
+
+    def release_ros(self) -> None:
+        """The observers' nodes destroyed and ROS shut down, once the report and the bag are
+        written: Fast DDS can wait here for ever (a destroyed publisher announces itself over
+        shared memory, and a port segment that a killed process left half created is waited
+        on without a timeout: a bench's orchestrator stood 7 minutes in it). After
+        ``ROS_RELEASE_LIMIT`` seconds the process ends with exit 1 and every thread's stack
+        printed."""
+        import faulthandler
+
+        import rclpy
+        faulthandler.dump_traceback_later(ROS_RELEASE_LIMIT, exit=True)
+        try:
+            nodes = [self.monitor] + ([self.recorder.node] if self.recorder is not None else [])
+            for node in nodes:
+                node.destroy_node()
+            rclpy.try_shutdown(context=self.context)
+        finally:
+            faulthandler.cancel_dump_traceback_later()
 
     def report(self) -> None:
         """metrics.json and the figures (report.py), and the run's last lines."""

@@ -321,6 +321,37 @@ def use_fleet_dds_profile(environ=None) -> str | None:
     return environ.get(FASTDDS_PROFILES_FILE_VARIABLE)
 
 
+SHM_DIRECTORY = Path('/dev/shm')
+SEGMENT_INITIALIZED = 2  # the state word boost.interprocess writes first in a segment it has made
+HALF_MADE_AGE = 10.0  # s: a segment is made in milliseconds
+
+
+def remove_half_made_port_segments(directory: Path = SHM_DIRECTORY, now: float | None = None) -> list[str]:
+    """Delete Fast DDS shared-memory port segments (``fastrtps_port<N>``) that were left
+    half made (their state word not "initialized" ``HALF_MADE_AGE`` seconds after they were
+    written): a process killed while making one. Fast DDS waits on such a segment without a
+    timeout, so every later participant given that port hangs (measured: a whole fleet's
+    start-up failing, nodes never discovered, until the file was removed; Fast DDS's own
+    ``fastdds shm clean`` leaves it). Returns the names removed."""
+    import time
+    now = time.time() if now is None else now
+    removed = []
+    for path in directory.glob('fastrtps_port*'):
+        if path.name.endswith('_el'):
+            continue
+        try:
+            with path.open('rb') as segment:
+                state = int.from_bytes(segment.read(4), 'little')
+            if state == SEGMENT_INITIALIZED or now - path.stat().st_mtime < HALF_MADE_AGE:
+                continue
+            path.unlink()
+        except OSError:  # gone meanwhile, or not ours to read
+            continue
+        (directory / f'sem.{path.name}_mutex').unlink(missing_ok=True)
+        removed.append(path.name)
+    return removed
+
+
 def run_node(factory, args=None) -> None:
     """``main()`` body shared by the nodes: init, spin, clean shutdown on SIGINT/SIGTERM."""
     run_nodes([factory], args)
