@@ -97,10 +97,11 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     return run.exit_code
 
 
+ROS_RELEASE_LIMIT = 20.0  # s for the observers' nodes and ROS to shut down (FleetRun.release_ros)
+
 # Stages of a run, in order; FLEET_INTERRUPT_AT=STAGE:SIGNAL[,...] makes `fleet run` send
 # itself SIGNAL (INT or TERM) as it enters STAGE: how the suite interrupts each stage
 # deterministically, the signal still arriving asynchronously through the kernel.
-ROS_RELEASE_LIMIT = 20.0  # s for the observers' nodes and ROS to shut down (FleetRun.release_ros)
 STAGES = ('start-up', 'flight', 'drain', 'stop', 'bag', 'report', 'figures')
 INTERRUPT_AT_VARIABLE = 'FLEET_INTERRUPT_AT'
 
