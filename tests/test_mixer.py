@@ -83,13 +83,17 @@ def test_unknown_input_saturation_is_refused_by_name():
         QuadrotorParams(input_saturation='motors')
 
 
-def test_the_inverse_mixer_is_computed_once_per_parameter_set():
+def test_the_inverse_mixer_is_m_inverse_and_a_vehicle_holds_it():
     from fsmc_dynamics.mixer import inverse_mixer_matrix
+    from fsmc_dynamics.model import Quadrotor, initial_state
     inverse = inverse_mixer_matrix(PARAMS)
     assert np.allclose(inverse @ mixer_matrix(PARAMS), np.eye(4), atol=1e-12)
-    assert inverse_mixer_matrix(PARAMS) is inverse  # the same parameters: the cached one
     stronger = QuadrotorParams(thrust_coefficient=PARAMS.thrust_coefficient * 2.0)
     assert np.allclose(inverse_mixer_matrix(stronger) @ mixer_matrix(stronger), np.eye(4), atol=1e-12)
     assert not np.allclose(inverse_mixer_matrix(stronger), inverse)
-    with pytest.raises(ValueError):
-        inverse[0, 0] = 1.0  # shared: read-only
+    vehicle = Quadrotor(stronger, initial_state((0.0, 0.0, 1.0)))
+    assert np.array_equal(vehicle.inverse_mixer, inverse_mixer_matrix(stronger))
+    u = np.array([stronger.hover_thrust, 0.01, -0.02, 0.003])
+    held, clipped = rotor_speeds_from_wrench(stronger, u, vehicle.inverse_mixer)
+    assert not clipped and np.array_equal(held, rotor_speeds_from_wrench(stronger, u)[0])
+    assert np.allclose(wrench_from_rotor_speeds(stronger, held), u, rtol=1e-10)

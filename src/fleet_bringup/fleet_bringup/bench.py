@@ -120,9 +120,9 @@ def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'p
     realtime run may fail (a vehicle lost): its metrics say why; a lockstep one must not."""
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', **(environment or {}))
     fleet = str(Path(sys.executable).parent / 'fleet')
-    idle = (['--cpu-idle', cpu_idle] if cpu_idle else []) + (['--record'] if record else [])
+    extra = (['--cpu-idle', cpu_idle] if cpu_idle else []) + (['--record'] if record else [])
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
-                    '--processes', layout, '--cpu-affinity', affinity, '--mode', mode, *idle], env=env,
+                    '--processes', layout, '--cpu-affinity', affinity, '--mode', mode, *extra], env=env,
                    check=mode == 'lockstep', stdout=subprocess.DEVNULL)
     return json.loads((out / 'metrics.json').read_text())
 

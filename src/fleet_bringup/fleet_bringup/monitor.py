@@ -122,8 +122,8 @@ class FleetMonitor(Node):
                 qos)
         # a topic the run's bag recorder reads is taken from it (one delivery, not two):
         # lockstep, where the recorder's reliable reader holds every message, as this one
-        self.taps = {topic: handler for topic, (_, handler, _) in raw_topics.items()
-                     if topic in set(read_through) and mode == 'lockstep'}
+        shared = set(read_through) if mode == 'lockstep' else set()
+        self.taps = {topic: handler for topic, (_, handler, _) in raw_topics.items() if topic in shared}
         for topic, (msg_type, handler, topic_qos) in raw_topics.items():
             if topic not in self.taps:
                 batch.add(handlerless_subscription(self, msg_type, topic, handler, topic_qos, raw=True))

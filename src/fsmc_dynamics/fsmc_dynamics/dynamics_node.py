@@ -202,7 +202,8 @@ class DynamicsNode(Node):
         if planner_tick:
             self.throttle_pub.publish(odometry)
         if self.rotor_pub.get_subscription_count():  # unread, it cost a fifth of a tick
-            speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input)
+            speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input,
+                                                 self.vehicle.inverse_mixer)
             self.rotor_pub.publish(self.rotor_wire.encode(stamp, speeds))
 
     def valid_command(self, command: Received) -> np.ndarray | None:

@@ -23,20 +23,9 @@ def mixer_matrix(params: QuadrotorParams) -> np.ndarray:
     ])
 
 
-_INVERSES: dict[int, tuple[QuadrotorParams, np.ndarray]] = {}  # by id: hashing the parameters cost more
-
-
 def inverse_mixer_matrix(params: QuadrotorParams) -> np.ndarray:
-    """M^-1, once per parameter set object: the dynamics node maps every tick's input to
-    rotor speeds, and solving the 4x4 system each time cost 40 us of its tick."""
-    found = _INVERSES.get(id(params))
-    if found is None or found[0] is not params:
-        if len(_INVERSES) >= 16:
-            _INVERSES.clear()
-        inverse = np.linalg.inv(mixer_matrix(params))
-        inverse.setflags(write=False)  # shared by every caller
-        found = _INVERSES[id(params)] = (params, inverse)
-    return found[1]
+    """M^-1: the squared rotor speeds that realise (u1, u2, u3, u4)."""
+    return np.linalg.inv(mixer_matrix(params))
 
 
 def wrench_from_rotor_speeds(params: QuadrotorParams, rotor_speeds: np.ndarray) -> np.ndarray:
@@ -45,14 +34,17 @@ def wrench_from_rotor_speeds(params: QuadrotorParams, rotor_speeds: np.ndarray) 
     return mixer_matrix(params) @ (speeds * speeds)
 
 
-def rotor_speeds_from_wrench(params: QuadrotorParams,
-                             u: np.ndarray) -> tuple[np.ndarray, bool]:
+def rotor_speeds_from_wrench(params: QuadrotorParams, u: np.ndarray,
+                             inverse: np.ndarray | None = None) -> tuple[np.ndarray, bool]:
     """Rotor speeds [rad/s] that realise ``u``, and whether any had to be clipped.
 
     A command outside what four pushing rotors can produce asks for a negative squared
     speed; that rotor is set to zero speed (it cannot reverse) and the flag is True, so
     the realised wrench then differs from the command. Speeds are non-negative.
+    ``inverse``: :func:`inverse_mixer_matrix` of ``params`` where the caller holds it (a
+    vehicle's, ``Quadrotor.inverse_mixer``: inverting M on every tick cost 40 us).
     """
-    squared = inverse_mixer_matrix(params) @ np.asarray(u, dtype=float)
+    inverse = inverse_mixer_matrix(params) if inverse is None else inverse
+    squared = inverse @ np.asarray(u, dtype=float)
     clipped = bool(squared.min() < 0.0)
     return np.sqrt(np.maximum(squared, 0.0)), clipped

@@ -22,7 +22,7 @@ from fleet_common.jit import kernel
 from fleet_common.state_odometry import STATE_SIZE
 from fleet_common.validation import ConfigError, require_limits, require_non_negative, require_positive
 
-from .mixer import mixer_matrix
+from .mixer import inverse_mixer_matrix, mixer_matrix
 from .perturbation import Perturbation, perturbation_kernel, perturbation_tables
 
 X, Y, Z, PHI, THETA, PSI = range(6)
@@ -191,9 +191,8 @@ def rk4_kernel(state: np.ndarray, u: np.ndarray, terms: np.ndarray, t: float, h:
 def envelope_table(params: QuadrotorParams) -> np.ndarray:
     """What :func:`saturate_input` needs: [rotors? (0/1), max squared rotor speed, the
     mixer matrix (16, row-major), its inverse (16)]."""
-    matrix = mixer_matrix(params)
     return np.concatenate([[1.0 if params.input_saturation == 'rotors' else 0.0, params.rotor_speed_limit ** 2],
-                           matrix.ravel(), np.linalg.inv(matrix).ravel()])
+                           mixer_matrix(params).ravel(), inverse_mixer_matrix(params).ravel()])
 
 
 @kernel
@@ -260,6 +259,7 @@ class Quadrotor:
         self._constants = model_constants(self.params)
         self._low, self._high = self.params.input_limits
         self._envelope = envelope_table(self.params)
+        self.inverse_mixer = self._envelope[18:].reshape(4, 4)  # M^-1, for the rotor speeds
 
     def advance(self, t: float, h: float, u: np.ndarray) -> np.ndarray:
         """Integrate from ``t`` to ``t + h`` holding the saturated input ``u``."""
