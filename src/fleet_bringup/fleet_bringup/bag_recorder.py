@@ -71,6 +71,11 @@ def fleet_topics(vehicles: Iterable[str], display: bool = False) -> dict[str, st
     return topics
 
 
+def scenario_topics(scenario) -> dict[str, str]:
+    """Every topic a run of ``scenario`` has (its display's when it has one), with its type."""
+    return fleet_topics((v.name for v in scenario.vehicles), scenario.display.enabled)
+
+
 UNDEDUPLICATED_TOPICS = {'/diagnostics', '/parameter_events'}  # events, not one message per tick
 
 
@@ -98,7 +103,7 @@ class BagRecorder:
                               f'got {compression!r}')
         available = dict(types or {})
         if scenario is not None:
-            available.update(fleet_topics((v.name for v in scenario.vehicles), scenario.display.enabled))
+            available.update(scenario_topics(scenario))
         chosen = topics or list(available)
         unknown = [t for t in chosen if t not in available]
         if unknown:

@@ -211,9 +211,8 @@ class FleetRun:
     def _recorded_topics(self) -> list[str]:
         if not self.options.record:
             return []
-        from .bag_recorder import fleet_topics
-        return self.options.record_topics or list(fleet_topics((v.name for v in self.scenario.vehicles),
-                                                               self.scenario.display.enabled))
+        from .bag_recorder import scenario_topics
+        return self.options.record_topics or list(scenario_topics(self.scenario))
 
     def _start_recorder(self) -> None:
 
