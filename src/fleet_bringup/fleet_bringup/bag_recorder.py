@@ -14,9 +14,17 @@ many writers, is kept whole; ``fleet record`` of any graph keeps every message).
 MCAP chunks are zstd-compressed by default, as rosbag2's MCAP storage does
 (``compression='none'`` writes them plain). ``close()`` finalizes ``metadata.yaml``;
 the orchestrator calls it on every exit path, Ctrl-C included.
+
+A recorded lockstep ``fleet run`` of the whole fleet gives the recorder ``logs``, the
+directory of its nodes' publication logs (``fleet_common.publication_log``): every node
+process writes what it publishes there, and ``close()`` merges the logs into the bag
+(writers in the order they started, so a restarted node's repeats are repeats), with
+the same rules as above. Over DDS the recorder then reads only what no fleet node
+publishes, ``/diagnostics`` and ``/parameter_events``, and ``/clock`` for their log time.
 """
 from __future__ import annotations
 
+import sys
 import threading
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -30,6 +38,7 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, W
 from fleet_common.executor import BatchedSubscriptions
 from fleet_common.lockstep import PER_TICK_TOPICS
 from fleet_common.message_types import fleet_typestore, message_class
+from fleet_common.publication_log import PublicationLogReader, publication_logs
 from fleet_common.ros_common import (
     CLOCK_QOS,
     DIAGNOSTICS_QOS,
@@ -77,6 +86,7 @@ def scenario_topics(scenario) -> dict[str, str]:
 
 
 UNDEDUPLICATED_TOPICS = {'/diagnostics', '/parameter_events'}  # events, not one message per tick
+UNLOGGED_TOPICS = UNDEDUPLICATED_TOPICS  # published by no fleet node (its nodes' parameter events are rclpy's)
 
 
 def _duration(value) -> QosTime:
@@ -95,9 +105,11 @@ def rosbags_qos(profile: QoSProfile) -> Qos:
 class BagRecorder:
     def __init__(self, path: Path, context=None, topics: list[str] | None = None, mode: str = 'lockstep',
                  scenario=None, types: dict[str, str] | None = None, compression: str = 'zstd',
-                 taps: dict[str, Callable[[bytes, Any], None]] | None = None) -> None:
+                 taps: dict[str, Callable[[bytes, Any], None]] | None = None, logs: Path | None = None) -> None:
         """``taps``: {topic: handler(data, message info)} called with every message of that
-        topic this recorder takes, before it is recorded (the run's monitor reads through it)."""
+        topic this recorder takes, before it is recorded (the run's monitor reads through it).
+        ``logs``: the directory of the fleet's publication logs (lockstep only): what they
+        hold is not read over DDS but merged in at ``close()``."""
         if compression not in RECORD_COMPRESSIONS:
             raise ConfigError(f'--record-compression: expected one of {list(RECORD_COMPRESSIONS)}, '
                               f'got {compression!r}')
@@ -130,10 +142,20 @@ class BagRecorder:
         self.last_stamp = {t: -1 for t in self.types if t.rsplit('/', 1)[-1] in PER_TICK_TOPICS and t.count('/') == 2}
         self.lock = threading.Lock()
         self.closed = False
+        if logs is not None and mode != 'lockstep':
+            raise ValueError(f'publication logs: lockstep runs only, got mode {mode!r}')
+        self.logs = logs
+        self.offered: dict[str, list[Qos]] = {}  # logged topics' publishers, as discovery tells (offered_qos)
+        self.events: list[tuple[int, str, bytes]] = []  # logged runs: (log time, topic, message) read over DDS
         data_qos = LOCKSTEP_QOS if mode == 'lockstep' else REALTIME_QOS
         batch = BatchedSubscriptions(self.node, OBSERVER_BATCH_PERIOD)  # as the monitor: every message, in batches
         taps = taps or {}
-        for topic, msgtype in self.types.items():
+        self.subscribed = {t: m for t, m in self.types.items() if logs is None or t in UNLOGGED_TOPICS}
+        if logs is not None:
+            self.last_stamp = {}  # the logs hold every tick: this recorder never holds the fleet back
+            batch.add(handlerless_subscription(self.node, message_class(GLOBAL_TOPICS['/clock']), '/clock',
+                                               self._on_clock, CLOCK_QOS, raw=True))
+        for topic, msgtype in self.subscribed.items():
             qos = (CLOCK_QOS if topic == '/clock' else DIAGNOSTICS_QOS if topic == '/diagnostics'
                    else PARAMETER_EVENTS_QOS if topic == '/parameter_events' else data_qos)
             callback = (self._tapped(topic, taps[topic]) if topic in taps
@@ -153,9 +175,15 @@ class BagRecorder:
             return self.newest_stamp.get(topic, 0)
         return raw_stamp_ns(raw, ARRAY_STAMP_OFFSET)
 
+    def _on_clock(self, raw: bytes) -> None:
+        self.sim_now = max(self.sim_now, raw_stamp_ns(raw))
+
     def on_message(self, topic: str, raw: bytes) -> None:
         with self.lock:
             if self.closed:
+                return
+            if self.logs is not None:  # an event: merged with the logs at close()
+                self.events.append((self.sim_now, topic, bytes(raw)))
                 return
             connection = self.connections.get(topic)
             if connection is None:
@@ -180,6 +208,56 @@ class BagRecorder:
             if topic in self.last_stamp:
                 self.last_stamp[topic] = max(self.last_stamp[topic], stamp)
 
+    def subscriber_counts(self) -> dict[str, int]:
+        """The subscribers this recorder adds to the fleet's topics (the start gate waits for them)."""
+        counts = {topic: 1 for topic in self.subscribed}
+        if self.logs is not None:
+            counts['/clock'] = 1
+        return counts
+
+    def note_offered_qos(self) -> None:
+        """What discovery tells of the logged topics' publishers (for the bag's metadata, as
+        of a recorder that read them): called while the fleet's nodes are up."""
+        for topic in self.types:
+            if topic not in self.subscribed:
+                self.offered[topic] = [rosbags_qos(info.qos_profile)
+                                       for info in self.node.get_publishers_info_by_topic(topic)]
+
+    def _write_logged(self) -> None:
+        """The publication logs and the events merged into the bag in log-time order (a
+        message stamped as one before it after it, as the recorder would have read them)."""
+        readers, entries = [], []  # entries: (log time, order, reader index or -1, offset or event, size)
+        for path in publication_logs(self.logs):
+            try:
+                reader = PublicationLogReader(path)
+            except ValueError as error:
+                print(f'fleet: bag: {error}; left out', file=sys.stderr, flush=True)
+                continue
+            readers.append(reader)
+            for topic, offset, size in reader.records():
+                if topic not in self.types:
+                    continue
+                stamp = self._stamp(topic, reader.data(offset, min(size, ARRAY_STAMP_OFFSET + 8)))
+                if stamp <= self.newest_stamp.get(topic, -1):
+                    self.repeats[topic] = self.repeats.get(topic, 0) + 1
+                    continue
+                self.newest_stamp[topic] = stamp
+                entries.append((stamp, len(entries), len(readers) - 1, offset, size, topic))
+        for index, (stamp, topic, _) in enumerate(self.events):
+            entries.append((stamp, len(entries), -1, index, 0, topic))
+        entries.sort()
+        for stamp, _, which, offset, size, topic in entries:
+            raw = self.events[offset][2] if which < 0 else readers[which].data(offset, size)
+            connection = self.connections.get(topic)
+            if connection is None:
+                connection = self.writer.add_connection(topic, self.types[topic], typestore=TYPESTORE,
+                                                        offered_qos_profiles=self.offered.get(topic, []))
+                self.connections[topic] = connection
+            self.writer.write(connection, stamp, raw)
+            self.counts[topic] = self.counts.get(topic, 0) + 1
+        for reader in readers:
+            reader.close()
+
     def progress_ns(self) -> int | None:
         """Stamp up to which the bag holds every recorded per-tick topic of every vehicle
         (-1: not yet; None: it records none, so it never holds the fleet back); as
@@ -195,6 +273,8 @@ class BagRecorder:
             self.closed = True
             if wall_time_s is not None:
                 self.writer.set_custom_data('fleet.wall_time_s', repr(float(wall_time_s)))
+            if self.logs is not None:
+                self._write_logged()
             self.writer.close()
         if not keep_node:
             self.node.destroy_node()

@@ -13,6 +13,7 @@ import argparse
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -21,6 +22,7 @@ import time
 import traceback
 from pathlib import Path
 
+from fleet_common.publication_log import RECORD_DIR_VARIABLE, write_recorded_topics
 from fleet_common.validation import ConfigError
 
 from .idle_spin import CHOICES as IDLE_CHOICES
@@ -97,6 +99,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     return run.exit_code
 
 
+PUBLICATION_LOGS = 'publication_logs'  # in OUT, while a recorded run flies
 ROS_RELEASE_LIMIT = 20.0  # s for the observers' nodes and ROS to shut down (FleetRun.release_ros)
 
 # Stages of a run, in order; FLEET_INTERRUPT_AT=STAGE:SIGNAL[,...] makes `fleet run` send
@@ -133,6 +136,14 @@ class FleetRun:
         self.nodes = plan_processes(self.scenario, options.mode, self.out, options.only, options.layout,
                                     options.affinity)
         self.env = child_environment(domain)
+        # a recorded lockstep run of the whole fleet: each node process logs what it
+        # publishes (fleet_common.publication_log), merged into the bag at the end
+        self.logs = self.out / PUBLICATION_LOGS if options.record and options.mode == 'lockstep' \
+            and not options.only else None
+        if self.logs is not None:
+            shutil.rmtree(self.logs, ignore_errors=True)  # an interrupted run's, not this one's
+            write_recorded_topics(self.logs, self._recorded_topics())
+            self.env[RECORD_DIR_VARIABLE] = str(self.logs)
         self.interrupted: list[int] = []
         self.stage = STAGES[0]
         self.planned_interrupts = interrupts_at(os.environ.get(INTERRUPT_AT_VARIABLE, ''))
@@ -144,7 +155,8 @@ class FleetRun:
         self.context = rclpy.Context()
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.monitor = FleetMonitor(self.scenario, options.mode, context=self.context,
-                                    onboard=runs_onboard(options.layout), read_through=self._recorded_topics())
+                                    onboard=runs_onboard(options.layout),
+                                    read_through=() if self.logs is not None else self._recorded_topics())
         self.executor = make_executor(self.context)
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(self.monitor)  # as every node does (ros_common.run_nodes)
@@ -196,7 +208,7 @@ class FleetRun:
         write_pids(self.nodes, out)
         print(f'fleet: started {len(self.nodes)} node processes: '
               + ', '.join(f'{n.name} (pid {n.pid})' for n in self.nodes), flush=True)
-        extra = {topic: 1 for topic in self.recorder.types} if self.recorder is not None else {}
+        extra = self.recorder.subscriber_counts() if self.recorder is not None else {}
         observers = [monitor] + ([self.recorder.node] if self.recorder is not None else [])
         wait_for_graph(monitor, self.nodes, self.scenario, self.interrupted, extra, observers)
         if options.only:
@@ -207,6 +219,8 @@ class FleetRun:
         # them, the other orchestrators' too with --only, so nobody sends to an observer
         # that cannot hear it yet
         wait_for_ready(monitor, self.nodes, self.scenario, options.mode, self.interrupted)
+        if self.recorder is not None:
+            self.recorder.note_offered_qos()
 
     def _recorded_topics(self) -> list[str]:
         if not self.options.record:
@@ -221,7 +235,7 @@ class FleetRun:
                                                topics=self.options.record_topics, mode=self.options.mode,
                                                scenario=self.scenario,
                                                compression=self.options.record_compression,
-                                               taps=self.monitor.taps)
+                                               taps=self.monitor.taps, logs=self.logs)
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(recorder.node)
         self.executor.add_node(recorder.node)
@@ -260,6 +274,8 @@ class FleetRun:
         if self.recorder is not None:
             self.enter('bag')
             self.recorder.close(self.wall, keep_node=True)
+            if self.logs is not None:
+                shutil.rmtree(self.logs)  # all in the bag now
         self.stop_spinning.set()
         self.spinner.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)

@@ -12,8 +12,10 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from std_msgs.msg import String
 
+from .publication_log import process_log
 from .validation import ConfigError
 from .wire import raw_stamp_ns
 
@@ -65,7 +67,9 @@ class CountingPublisher:
     repeated): counted apart, in ``REPEATED``, since a bag holds each tick's message once
     (the rule of ``fleet_bringup.bag_recorder``). ``only_when_read``: a message is sent
     only while the topic has a subscriber; none is lost, since its writer is volatile
-    (a reader never gets what was sent before it matched)."""
+    (a reader never gets what was sent before it matched). In a recorded lockstep run each
+    message of a recorded topic also goes into this process's publication log
+    (``fleet_common.publication_log``), read or not: the run's bag is made from the logs."""
 
     def __init__(self, publisher, lockstep: bool, only_when_read: bool = False) -> None:
         self.publisher = publisher
@@ -73,12 +77,19 @@ class CountingPublisher:
         self.lockstep = lockstep  # realtime stamps are wall clock: every message is new
         self.only_when_read = only_when_read
         self.last_stamp: int | None = None
+        log = process_log()
+        self.log = log if log is not None and log.records(self.topic) else None
+        self.log_index = self.log.declare(self.topic, ros_type_name(publisher.msg_type)) if self.log else -1
         PUBLISHED.setdefault(self.topic, 0)
 
     def publish(self, msg) -> None:
-        if self.only_when_read and not self.publisher.get_subscription_count():
+        if not self.only_when_read or self.publisher.get_subscription_count():
+            self.publisher.publish(msg)
+        elif self.log is None:
             return
-        self.publisher.publish(msg)
+        if self.log is not None:
+            self.log.write(self.log_index, msg if isinstance(msg, (bytes, bytearray, memoryview))
+                           else serialize_message(msg))
         stamp = message_stamp_ns(msg) if self.lockstep else None
         if stamp is not None:
             if self.last_stamp is not None and stamp <= self.last_stamp:
@@ -87,8 +98,18 @@ class CountingPublisher:
             self.last_stamp = stamp
         PUBLISHED[self.topic] += 1
 
+    def wanted(self) -> bool:
+        """Whether a message sent now goes anywhere (a subscriber, or the publication log):
+        a topic costly to build (``rotor_speeds``) is built only then."""
+        return self.log is not None or bool(self.publisher.get_subscription_count())
+
     def get_subscription_count(self) -> int:
         return self.publisher.get_subscription_count()
+
+
+def ros_type_name(msg_class) -> str:
+    """'nav_msgs/msg/Odometry' for nav_msgs.msg.Odometry."""
+    return f"{msg_class.__module__.split('.')[0]}/msg/{msg_class.__name__}"
 
 
 def message_stamp_ns(msg) -> int | None:

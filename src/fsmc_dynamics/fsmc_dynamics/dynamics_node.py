@@ -201,7 +201,7 @@ class DynamicsNode(Node):
             self.published_states += 1
         if planner_tick:
             self.throttle_pub.publish(odometry)
-        if self.rotor_pub.get_subscription_count():  # unread, it cost a fifth of a tick
+        if self.rotor_pub.wanted():  # unread and unrecorded, it cost a fifth of a tick
             speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input,
                                                  self.vehicle.inverse_mixer)
             self.rotor_pub.publish(self.rotor_wire.encode(stamp, speeds))
