@@ -2,6 +2,8 @@
 import json
 import sys
 
+import pytest
+
 from fleet_bringup.bench import median_run
 
 
@@ -44,6 +46,13 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     recorded = results['recording']  # the per-node run with its bag, side by side
     assert recorded['rtf'] == min(runs['formation_recorded']) and recorded['cpu_s_per_sim_s'] > 0
     assert recorded['cpu_ratio'] == recorded['cpu_s_per_sim_s'] / results['cpu_s_per_sim_s']
+    assert recorded['bag_close_wall_s'] > 0 and recorded['bag_close_cpu_s'] > 0  # the merge of the logs
+    median_recorded = next(m for m in (json.loads(p.read_text()) for p in
+                                       (tmp_path / 'formation_recorded').glob('run*/metrics.json'))
+                           if m['realtime_factor'] == recorded['rtf'])
+    run = median_recorded['run']  # the bag's writing counted with the flight
+    assert recorded['cpu_s_per_sim_s'] == pytest.approx(
+        (sum(run['cpu_s_run'].values()) + run['bag_close_cpu_s']) / median_recorded['duration'])
     assert recorded['slowdown'] == results['lockstep_formation_rtf'] / recorded['rtf']
     assert (tmp_path / 'formation_recorded' / 'run0' / 'bag' / 'metadata.yaml').exists()
     assert results['dds_profile_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_fastdds_defaults'])

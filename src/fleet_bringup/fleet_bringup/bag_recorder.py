@@ -113,6 +113,8 @@ class BagRecorder:
         if compression not in RECORD_COMPRESSIONS:
             raise ConfigError(f'--record-compression: expected one of {list(RECORD_COMPRESSIONS)}, '
                               f'got {compression!r}')
+        if logs is not None and mode != 'lockstep':
+            raise ValueError(f'publication logs: lockstep runs only, got mode {mode!r}')
         available = dict(types or {})
         if scenario is not None:
             available.update(scenario_topics(scenario))
@@ -142,8 +144,6 @@ class BagRecorder:
         self.last_stamp = {t: -1 for t in self.types if t.rsplit('/', 1)[-1] in PER_TICK_TOPICS and t.count('/') == 2}
         self.lock = threading.Lock()
         self.closed = False
-        if logs is not None and mode != 'lockstep':
-            raise ValueError(f'publication logs: lockstep runs only, got mode {mode!r}')
         self.logs = logs
         self.offered: dict[str, list[Qos]] = {}  # logged topics' publishers, as discovery tells (offered_qos)
         self.events: list[tuple[int, str, bytes]] = []  # logged runs: (log time, topic, message) read over DDS

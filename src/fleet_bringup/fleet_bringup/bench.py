@@ -20,8 +20,9 @@ Writes ``OUT/results.json`` and prints a table. Figures:
   and per-node on Fast DDS's own defaults (``FLEET_DDS_PROFILE=fastdds``; ratio = the gain of
   the fleet's profile, ``fleet_common/fastdds_profile.xml``);
 * ``recording``: the per-node paper formation with its bag (``--record``, every topic,
-  zstd): CPU per simulated second against the unrecorded run's (``cpu_ratio``, goal at
-  most 1.3) and how much slower it flies (``slowdown``, the RTF ratio);
+  zstd): CPU per simulated second, writing the bag included, against the unrecorded
+  run's (``cpu_ratio``, goal at most 1.3), how much slower it flies (``slowdown``, the RTF
+  ratio) and the bag's writing after the flight (``bag_close_wall_s``, ``bag_close_cpu_s``);
 * ``display_cpu_share``: the display node's CPU in the median per-node run, as a
   fraction of every process's (the orchestrator's included);
 * scale: ``lockstep_rtf_by_followers`` (the per-vehicle and single layouts at 3, 6, 12 and
@@ -142,8 +143,10 @@ def realtime_timing(metrics: dict) -> dict:
 
 
 def cpu_per_sim_s(metrics: dict) -> float:
-    """CPU seconds of the run's processes (start-up excluded) per simulated second."""
-    return sum(metrics['run']['cpu_s_run'].values()) / metrics['duration']
+    """CPU seconds of the run's processes (start-up excluded) per simulated second, a
+    recorded run's writing of its bag included."""
+    run = metrics['run']
+    return (sum(run['cpu_s_run'].values()) + run.get('bag_close_cpu_s', 0.0)) / metrics['duration']
 
 
 def cpu_per_vehicle_tick(metrics: dict) -> float:
@@ -281,7 +284,9 @@ def main(argv=None) -> int:
     recorded = median['formation_recorded']
     results['recording'] = {'rtf': recorded['realtime_factor'], 'cpu_s_per_sim_s': cpu_per_sim_s(recorded),
                             'cpu_ratio': cpu_per_sim_s(recorded) / results['cpu_s_per_sim_s'],
-                            'slowdown': results['lockstep_formation_rtf'] / recorded['realtime_factor']}
+                            'slowdown': results['lockstep_formation_rtf'] / recorded['realtime_factor'],
+                            'bag_close_wall_s': recorded['run']['bag_close_wall_s'],
+                            'bag_close_cpu_s': recorded['run']['bag_close_cpu_s']}
     # the same run on Fast DDS's defaults instead of the fleet's profile, side by side
     defaults = median['formation_fastdds_defaults']
     results['lockstep_formation_rtf_fastdds_defaults'] = defaults['realtime_factor']
@@ -334,7 +339,8 @@ def main(argv=None) -> int:
     recording = results['recording']
     rows += [('per-node, --record CPU ratio', recording['cpu_ratio'],
               f"CPU s per sim s {recording['cpu_s_per_sim_s']:.2f} recorded (goal <= 1.3); rtf {recording['rtf']:.2f}, "
-              f"{recording['slowdown']:.2f}x slower")]
+              f"{recording['slowdown']:.2f}x slower; the bag written in {recording['bag_close_wall_s']:.1f} s after "
+              'the flight')]
     rows += [('per-node, Fast DDS defaults rtf', results['lockstep_formation_rtf_fastdds_defaults'],
               f"the fleet's profile {results['dds_profile_speedup']:.2f}x faster; CPU s per sim s "
               f"{results['cpu_s_per_sim_s_fastdds_defaults']:.2f}")]

@@ -176,6 +176,7 @@ class FleetRun:
         self.spin_at_start: list[float | None] = []
         self.spin_run = 0.0
         self.codes: dict[str, int | None] = {}
+        self.bag_close: dict[str, float] = {}
 
     def _on_signal(self, signum: int, frame) -> None:
         if not self.interrupted:
@@ -273,9 +274,13 @@ class FleetRun:
             drain(self.monitor, self.recorder, limit=1.0)
         if self.recorder is not None:
             self.enter('bag')
+            wall, cpu = time.monotonic(), time.thread_time()
             self.recorder.close(self.wall, keep_node=True)
             if self.logs is not None:
                 shutil.rmtree(self.logs)  # all in the bag now
+            # a recorded run's cost includes writing its bag (with logs, the merge)
+            self.bag_close = {'bag_close_wall_s': round(time.monotonic() - wall, 3),
+                              'bag_close_cpu_s': round(time.thread_time() - cpu, 3)}
         self.stop_spinning.set()
         self.spinner.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
@@ -312,7 +317,8 @@ class FleetRun:
                    'mode': options.mode, 'cpu_s': self.cpu, 'cpu_s_run': self.cpu_run, 'layout': options.layout,
                    'cpu_idle': options.cpu_idle, 'idle_spin_cpu_s_run': round(self.spin_run, 3),
                    'cpu_affinity': {n.name: list(n.cpus) for n in nodes if n.cpus is not None},
-                   'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts}}
+                   'nodes': [n.name for n in nodes], 'restarts': {n.name: n.restarts for n in nodes if n.restarts},
+                   **self.bag_close}
         if options.mode == 'realtime':
             summary['loop_timing'] = logged_loop_timing(nodes)
         if record.leader.time.size > 1:

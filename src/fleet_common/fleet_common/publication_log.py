@@ -97,10 +97,13 @@ class PublicationLogReader:
     def __init__(self, path: Path | str) -> None:
         self.path = Path(path)
         with open(self.path, 'rb') as handle:
+            size = os.fstat(handle.fileno()).st_size
+            if size < HEADER.size:
+                raise ValueError(f'{self.path}: not a publication log ({size} bytes)')
             self._map = mmap.mmap(handle.fileno(), 0, access=mmap.ACCESS_READ)
-        if len(self._map) < HEADER.size or HEADER.unpack_from(self._map, 0)[0] != MAGIC:
+        if HEADER.unpack_from(self._map, 0)[0] != MAGIC:
             self._map.close()
-            raise ValueError(f'{self.path}: not a publication log')
+            raise ValueError(f'{self.path}: not a publication log (no magic number)')
         self.started_ns = HEADER.unpack_from(self._map, 0)[1]  # the writer's CLOCK_MONOTONIC start
         self.topics: list[tuple[str, str]] = []  # (name, type) by topic index
 
