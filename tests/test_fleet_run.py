@@ -20,6 +20,7 @@ from helpers import (
     OutputReader,
     RosProbe,
     assert_equals_offline,
+    bag_counts,
     fleet,
     leader_alone,
     metrics,
@@ -361,7 +362,7 @@ def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
 def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out',
-                               str(out_dir), '--quiet', '--restart'], ros_env)
+                               str(out_dir), '--quiet', '--restart', '--record'], ros_env)
     reader = OutputReader(process)
     reader.wait_until_flying()
     time.sleep(1.0)
@@ -390,6 +391,12 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
     assert not result['followers']['uav2']['diverged']
     assert np.all(np.isfinite(state))
     assert_all_reaped(out_dir)
+    # the bag, from the publication logs of the killed process and its successor: what
+    # the first wrote before SIGKILL is kept, the successor's repeats are not recorded twice
+    from fleet_bringup.bags import stamp_defects
+    assert stamp_defects(out_dir / 'bag') == {}
+    assert bag_counts(out_dir / 'bag')['/uav2/controller_state'] == 3000
+    assert not (out_dir / 'publication_logs').exists()
     if victim.endswith('dynamics'):
         # it carried on from the last odometry the fleet saw: no jump back to the start,
         # and the run is the offline one up to the rounding of that odometry

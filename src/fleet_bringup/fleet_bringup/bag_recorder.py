@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import sys
 import threading
+from array import array
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -225,8 +226,12 @@ class BagRecorder:
 
     def _write_logged(self) -> None:
         """The publication logs and the events merged into the bag in log-time order (a
-        message stamped as one before it after it, as the recorder would have read them)."""
-        readers, entries = [], []  # entries: (log time, order, reader index or -1, offset or event, size)
+        message stamped as one before it after it, as the recorder would have read them).
+        Where each message lies is kept in arrays, not objects: a 600 s soak logs 5 million."""
+        import numpy as np
+        readers, topics = [], list(self.types)
+        topic_ids = {topic: index for index, topic in enumerate(topics)}
+        stamps, sources, offsets, sizes, ids = (array('q'), array('i'), array('q'), array('q'), array('i'))
         for path in publication_logs(self.logs):
             try:
                 reader = PublicationLogReader(path)
@@ -234,26 +239,30 @@ class BagRecorder:
                 print(f'fleet: bag: {error}; left out', file=sys.stderr, flush=True)
                 continue
             readers.append(reader)
+            source = len(readers) - 1
             for topic, offset, size in reader.records():
-                if topic not in self.types:
+                topic_id = topic_ids.get(topic)
+                if topic_id is None:
                     continue
                 stamp = self._stamp(topic, reader.data(offset, min(size, ARRAY_STAMP_OFFSET + 8)))
                 if stamp <= self.newest_stamp.get(topic, -1):
                     self.repeats[topic] = self.repeats.get(topic, 0) + 1
                     continue
                 self.newest_stamp[topic] = stamp
-                entries.append((stamp, len(entries), len(readers) - 1, offset, size, topic))
-        for index, (stamp, topic, _) in enumerate(self.events):
-            entries.append((stamp, len(entries), -1, index, 0, topic))
-        entries.sort()
-        for stamp, _, which, offset, size, topic in entries:
-            raw = self.events[offset][2] if which < 0 else readers[which].data(offset, size)
+                for column, value in zip((stamps, sources, offsets, sizes, ids), (stamp, source, offset, size, topic_id)):
+                    column.append(value)
+        for index, (stamp, topic, _) in enumerate(self.events):  # source -1: the index of an event
+            for column, value in zip((stamps, sources, offsets, sizes, ids), (stamp, -1, index, 0, topic_ids[topic])):
+                column.append(value)
+        for i in np.argsort(np.frombuffer(stamps, dtype=np.int64), kind='stable').tolist():
+            topic, source = topics[ids[i]], sources[i]
+            raw = self.events[offsets[i]][2] if source < 0 else readers[source].data(offsets[i], sizes[i])
             connection = self.connections.get(topic)
             if connection is None:
                 connection = self.writer.add_connection(topic, self.types[topic], typestore=TYPESTORE,
                                                         offered_qos_profiles=self.offered.get(topic, []))
                 self.connections[topic] = connection
-            self.writer.write(connection, stamp, raw)
+            self.writer.write(connection, stamps[i], raw)
             self.counts[topic] = self.counts.get(topic, 0) + 1
         for reader in readers:
             reader.close()
