@@ -232,6 +232,8 @@ class BagRecorder:
         readers, topics = [], list(self.types)
         topic_ids = {topic: index for index, topic in enumerate(topics)}
         stamps, sources, offsets, sizes, ids = (array('q'), array('i'), array('q'), array('q'), array('i'))
+        arrays = {topic for topic in topics if self.types[topic] in ARRAY_TYPES}
+        newest = self.newest_stamp
         for path in publication_logs(self.logs):
             try:
                 reader = PublicationLogReader(path)
@@ -239,31 +241,42 @@ class BagRecorder:
                 print(f'fleet: bag: {error}; left out', file=sys.stderr, flush=True)
                 continue
             readers.append(reader)
-            source = len(readers) - 1
+            source, buffer = len(readers) - 1, reader.buffer
             for topic, offset, size in reader.records():
                 topic_id = topic_ids.get(topic)
                 if topic_id is None:
                     continue
-                stamp = self._stamp(topic, reader.data(offset, min(size, ARRAY_STAMP_OFFSET + 8)))
-                if stamp <= self.newest_stamp.get(topic, -1):
+                if topic not in arrays:
+                    stamp = raw_stamp_ns(buffer, 4, at=offset)
+                elif size >= ARRAY_STAMP_OFFSET + 8:
+                    stamp = raw_stamp_ns(buffer, ARRAY_STAMP_OFFSET, at=offset)
+                else:  # an empty array has no stamp
+                    stamp = newest.get(topic, 0)
+                if stamp <= newest.get(topic, -1):
                     self.repeats[topic] = self.repeats.get(topic, 0) + 1
                     continue
-                self.newest_stamp[topic] = stamp
-                for column, value in zip((stamps, sources, offsets, sizes, ids), (stamp, source, offset, size, topic_id)):
-                    column.append(value)
+                newest[topic] = stamp
+                stamps.append(stamp)
+                sources.append(source)
+                offsets.append(offset)
+                sizes.append(size)
+                ids.append(topic_id)
         for index, (stamp, topic, _) in enumerate(self.events):  # source -1: the index of an event
             for column, value in zip((stamps, sources, offsets, sizes, ids), (stamp, -1, index, 0, topic_ids[topic])):
                 column.append(value)
+        connections, counts = [None] * len(topics), [0] * len(topics)
+        write = self.writer.write
         for i in np.argsort(np.frombuffer(stamps, dtype=np.int64), kind='stable').tolist():
-            topic, source = topics[ids[i]], sources[i]
+            topic_id, source = ids[i], sources[i]
             raw = self.events[offsets[i]][2] if source < 0 else readers[source].data(offsets[i], sizes[i])
-            connection = self.connections.get(topic)
+            connection = connections[topic_id]
             if connection is None:
-                connection = self.writer.add_connection(topic, self.types[topic], typestore=TYPESTORE,
-                                                        offered_qos_profiles=self.offered.get(topic, []))
-                self.connections[topic] = connection
-            self.writer.write(connection, stamps[i], raw)
-            self.counts[topic] = self.counts.get(topic, 0) + 1
+                topic = topics[topic_id]
+                connection = connections[topic_id] = self.connections[topic] = self.writer.add_connection(
+                    topic, self.types[topic], typestore=TYPESTORE, offered_qos_profiles=self.offered.get(topic, []))
+            write(connection, stamps[i], raw)
+            counts[topic_id] += 1
+        self.counts.update({topic: count for topic, count in zip(topics, counts) if count})
         for reader in readers:
             reader.close()
 

@@ -125,6 +125,11 @@ class PublicationLogReader:
             else:
                 raise ValueError(f'{self.path}: a record of undeclared topic index {index} at byte {start}')
 
+    @property
+    def buffer(self) -> mmap.mmap:
+        """The whole log, for reading a message in place (at ``offset``)."""
+        return self._map
+
     def data(self, offset: int, size: int) -> bytes:
         return self._map[offset:offset + size]
 

@@ -47,11 +47,12 @@ _SEC_SENTINEL = 0x5A3C1E27
 _NANOSEC_SENTINEL = 0x2B4D6F18
 
 
-def raw_stamp_ns(raw: bytes | memoryview, offset: int = 4) -> int:
+def raw_stamp_ns(raw: bytes | memoryview, offset: int = 4, at: int = 0) -> int:
     """The header stamp (or a Clock's time, at the same place) in ns of a serialized
     message: 4-byte CDR encapsulation, then int32 sec and uint32 nanosec (``offset``: where
-    the stamp is in a message that does not start with it)."""
-    sec, nanosec = struct.unpack_from('<iI' if raw[1] == 1 else '>iI', raw, offset)
+    the stamp is in a message that does not start with it; ``at``: where the message starts
+    in ``raw``)."""
+    sec, nanosec = struct.unpack_from('<iI' if raw[at + 1] == 1 else '>iI', raw, at + offset)
     return sec * NS_PER_S + nanosec
 
 
