@@ -116,7 +116,7 @@ class DynamicsNode(Node):
         self.throttle_pub = counted_publisher(self, Odometry, 'odom_throttle', qos, self.mode == 'lockstep')
         self.published_states = 0  # realtime: odom_throttle carries every M-th
         self.last_odometry = odometry_array(self.vehicle.state)  # the numbers last published
-        self.rotor_pub = counted_publisher(self, JointState, 'rotor_speeds', qos, self.mode == 'lockstep')
+        self.rotor_pub = counted_publisher(self, JointState, 'rotor_speeds', qos, self.mode == 'lockstep', True)
         self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
         self.onboard_controller = None  # the ControllerNode this one steps (attach_controller)
         self.steps = WallClockSteps(self.clock_model.sample_time_ns)
