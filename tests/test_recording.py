@@ -143,6 +143,20 @@ def test_record_from_a_running_graph(recorded, tmp_path, ros_env, processes):
     assert '/clock' in counts
 
 
+def logged_messages(directory) -> int:
+    """Messages the node processes have written to their publication logs so far."""
+    from fleet_common.publication_log import PublicationLogReader, publication_logs
+    total = 0
+    for path in publication_logs(directory) if directory.exists() else []:
+        try:
+            reader = PublicationLogReader(path)
+        except ValueError:  # just created
+            continue
+        total += sum(1 for _ in reader.records())
+        reader.close()
+    return total
+
+
 def test_ctrl_c_finalizes_the_bag_and_reaps_every_node(tmp_path, ros_env, processes):
     from helpers import pid_alive
     out = tmp_path / 'run'
@@ -152,8 +166,9 @@ def test_ctrl_c_finalizes_the_bag_and_reaps_every_node(tmp_path, ros_env, proces
     while time.monotonic() < deadline:
         time.sleep(0.5)
         logs = list((out / 'logs').glob('*.log')) if (out / 'logs').exists() else []
+        # flying and recording: the nodes have logged what they published (publication logs)
         if logs and all('published' not in p.read_text() for p in logs) and (out / 'bag').exists() \
-                and any(p.stat().st_size > 0 for p in (out / 'bag').glob('*.mcap')):
+                and logged_messages(out / 'publication_logs') > 1000:
             break
     time.sleep(3.0)
     pids = list(json.loads((out / 'pids.json').read_text()).values())
