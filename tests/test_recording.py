@@ -355,3 +355,43 @@ def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, p
     from fleet_bringup.bags import stamp_defects
     assert stamp_defects(out / 'bag') == {}
     assert 'lockstep repeats not recorded twice' in output
+
+
+def stamped_messages(bag, topics) -> dict[str, dict[int, bytes]]:
+    """{topic: {stamp: the message's bytes}} of a bag (a stamp recorded twice keeps its first)."""
+    from rosbags.rosbag2 import Reader
+
+    from fleet_common.wire import raw_stamp_ns
+    found = {topic: {} for topic in topics}
+    with Reader(bag) as reader:
+        for connection, _, raw in reader.messages():
+            if connection.topic in found:
+                found[connection.topic].setdefault(raw_stamp_ns(raw), bytes(raw))
+    return found
+
+
+def test_an_outside_recorder_beside_a_recorded_run_gets_every_message_after_it_matched(tmp_path, ros_env,
+                                                                                         processes):
+    """`fleet record` joins a recorded lockstep run in flight (the run's own bag comes from
+    its nodes' publication logs, so the outside recorder is the only DDS reader of these
+    topics besides the fleet's own): from its first message on it holds every tick's,
+    the same bytes as the run's bag."""
+    from helpers import OutputReader
+    topics = ('/uav1/odom', '/uav1/controller_state')
+    out = tmp_path / 'run'
+    run = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '10', '--out', str(out),
+                           '--quiet', '--record', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+    reader = OutputReader(run)
+    reader.wait_for('flying')
+    outside = processes.start([str(BIN / 'fleet'), 'record', *topics, '--out', str(tmp_path / 'outside')], ros_env)
+    code, output = reader.process.wait(timeout=300), reader.output
+    assert code == 0, output
+    outside.send_signal(signal.SIGINT)
+    recorded, _ = outside.communicate(timeout=60)
+    assert outside.returncode == 130, recorded
+    ours, theirs = stamped_messages(out / 'bag', topics), stamped_messages(tmp_path / 'outside', topics)
+    for topic in topics:
+        joined = min(theirs[topic])
+        assert len(theirs[topic]) >= 500, (topic, len(theirs[topic]))  # it joined in flight, a second or more
+        after = {stamp: data for stamp, data in ours[topic].items() if stamp >= joined}
+        assert joined > min(ours[topic]) and theirs[topic] == after, topic
