@@ -196,3 +196,26 @@ def test_rotor_speeds_bytes_are_the_joint_state_rclpy_would_send_and_rosbags_rea
     assert list(sent.name) == list(ROTOR_NAMES) and list(sent.velocity) == speeds
     stored = fleet_typestore().deserialize_cdr(data, 'sensor_msgs/msg/JointState')
     assert stored.velocity.tolist() == speeds and len(stored.position) == len(stored.effort) == 0
+
+
+@pytest.mark.parametrize('rows', [1, 10])
+def test_controller_state_batch_bytes_are_the_message_rclpy_would_send(rows):
+    from fleet_common.messages import stamp_msg
+    from fleet_common.wire import controller_state_batch_layout
+    from fleet_msgs.msg import ControllerStateBatch
+    columns = 5
+    values = np.arange(rows * columns, dtype=float).reshape(rows, columns) * 0.5 - 3.0
+    values[0, 1] = np.nan
+    answered = 1.7e9 + np.arange(rows) * 0.002
+    data = controller_state_batch_layout('uav1/base_link', rows, columns).encode(
+        STAMP, np.concatenate((values.ravel(), answered)))
+    expected = ControllerStateBatch(columns=columns, values=values.ravel(), answered_at=answered)
+    expected.header.stamp = stamp_msg(STAMP)
+    expected.header.frame_id = 'uav1/base_link'
+    sent = deserialize_message(data, ControllerStateBatch)
+    assert sent.header == expected.header and sent.columns == columns
+    assert np.array_equal(np.array(sent.values), values.ravel(), equal_nan=True)
+    assert np.array_equal(np.array(sent.answered_at), answered)
+    from fleet_common.message_types import fleet_typestore
+    store, typename = fleet_typestore(), 'fleet_msgs/msg/ControllerStateBatch'
+    assert bytes(store.serialize_cdr(store.deserialize_cdr(data, typename), typename)) == data  # exact CDR

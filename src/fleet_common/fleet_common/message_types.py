@@ -1,6 +1,7 @@
 """Message types by name: the rclpy class of a type name, and the rosbags type store of
-the fleet's bags (ROS 2 Jazzy's types and the fleet's own, ``fleet_msgs/msg/ControllerState``,
-read from its installed definition, the one ``make setup`` generated the Python message from)."""
+the fleet's bags (ROS 2 Jazzy's types and the fleet's own, ``fleet_msgs/msg/ControllerState``
+and ``ControllerStateBatch``, read from their installed definitions, the ones ``make setup``
+generated the Python messages from)."""
 from __future__ import annotations
 
 import importlib
@@ -11,7 +12,7 @@ from pathlib import Path
 
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-OWN_TYPES = ('fleet_msgs/msg/ControllerState',)
+OWN_TYPES = ('fleet_msgs/msg/ControllerState', 'fleet_msgs/msg/ControllerStateBatch')
 
 
 class UnknownMessageType(ValueError):

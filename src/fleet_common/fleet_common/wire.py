@@ -227,6 +227,15 @@ def controller_state_layout(frame: str) -> WireLayout:
                       CONTROLLER_STATE_VALUES)
 
 
+def controller_state_batch_layout(frame: str, rows: int, columns: int) -> WireLayout:
+    """``<ns>/controller_state_batch`` of ``rows`` ticks (fleet_msgs/ControllerStateBatch):
+    the rows' ``columns`` values, row by row, then when each row was answered."""
+    from fleet_msgs.msg import ControllerStateBatch
+    template = ControllerStateBatch(columns=columns, values=[0.0] * (rows * columns), answered_at=[0.0] * rows)
+    template.header.frame_id = frame
+    return WireLayout(template, ('values', 'answered_at'))
+
+
 class Received(NamedTuple):
     stamp_ns: int
     values: np.ndarray  # in the layout's ``fields`` order

@@ -34,7 +34,7 @@ from fleet_common.lockstep import (
     realtime_stamp_verdict,
 )
 from fleet_common.loop_timing import loop_timing
-from fleet_common.messages import reference_from_pose_numbers, stamp_msg
+from fleet_common.messages import reference_from_pose_numbers
 from fleet_common.ros_common import (
     DiagnosticsReporter,
     StartGate,
@@ -49,7 +49,9 @@ from fleet_common.state_odometry import InvalidMeasurement, odometry_array, stat
 from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, SimClock
 from fleet_common.wire import (
     Received,
+    WireLayout,
     WrongFrame,
+    controller_state_batch_layout,
     controller_state_layout,
     odometry_reader,
     odometry_state,
@@ -157,6 +159,7 @@ class ControllerNode(Node):
         if self.onboard and self.mode == 'lockstep':
             self.state_rows = TickRows(len(CONTROLLER_STATE_MESSAGE_FIELDS), self.clock_model.planner_period_ticks)
             self.batch_pub = counted_publisher(self, ControllerStateBatch, 'controller_state_batch', qos, True)
+            self.batch_wires: dict[tuple[int, int], WireLayout] = {}
         # taken raw and read at the template's offsets (see fleet_common.wire): an
         # Odometry built in Python cost a third of this node's CPU
         self.odom_reader = odometry_reader(self.frame)
@@ -348,10 +351,11 @@ class ControllerNode(Node):
         if rows is None:
             return
         first_tick, values, answered_at = rows
-        msg = ControllerStateBatch(columns=values.shape[1], values=values.ravel(), answered_at=answered_at)
-        msg.header.stamp = stamp_msg(self.clock_model.stamp_ns(first_tick))
-        msg.header.frame_id = self.frame
-        self.batch_pub.publish(msg)
+        layout = self.batch_wires.get(values.shape)  # pre-serialized, one layout per row count
+        if layout is None:
+            layout = self.batch_wires[values.shape] = controller_state_batch_layout(self.frame, *values.shape)
+        self.batch_pub.publish(layout.encode(self.clock_model.stamp_ns(first_tick),
+                                             np.concatenate((values.ravel(), answered_at))))
 
     def flush_state_batch(self) -> None:
         """Lockstep on board: send the states gathered so far (the dynamics node calls
