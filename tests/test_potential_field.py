@@ -57,6 +57,19 @@ def test_repulsion_is_zero_at_or_beyond_d():
     assert np.allclose(repulsive_force(np.array([3.0, 0, 0, 0]), np.zeros(4), 2.598, 1.0), 0.0)
 
 
+def test_repulsive_force_of_several_neighbours_is_one_force_per_row():
+    p_i = np.array([0.5, 0.2, 0.0, 0.1])
+    neighbours = np.array([[0.0, 0.0, 0.1, 0.0],  # inside d
+                           [4.0, 0.0, 0.0, 0.0],  # beyond d: no force
+                           [0.5, 0.2, 0.0, 0.1]])  # coincident: no force
+    forces = repulsive_force(p_i, neighbours, 2.598, 0.4)
+    assert forces.shape == (3, 4)
+    r = math.dist(p_i, neighbours[0])  # Eq. 67 by hand
+    assert np.allclose(forces[0], -0.4 * (r - 2.598) / r * 2.0 * (p_i - neighbours[0]), rtol=1e-15, atol=0)
+    assert np.array_equal(forces[1:], np.zeros((2, 4)))
+    assert np.array_equal(forces[0], repulsive_force(p_i, neighbours[0], 2.598, 0.4))
+
+
 def test_neighbour_outside_sensing_range_is_ignored():
     params = FormationParams(radius=1.5, spacing=2.598, sensing_range=0.5, k_r=1.0)
     poses = np.array([[1.5, 0.0, 0.0, 0.0], [1.5, 1.0, 0.0, 0.0]])  # 1 m apart: inside d, outside D

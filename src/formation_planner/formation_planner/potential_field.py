@@ -54,12 +54,13 @@ def repulsive_force(p_i: np.ndarray, p_j: np.ndarray, spacing: float, k_r: float
 
     The bracket equals 2 (P_i - P_j); we keep the paper's factor of 2. Coincident agents
     get no force (the direction is undefined); the inner loops never bring them there.
+    ``p_j`` may hold several neighbours, one per row: then one force per row (a planner
+    tick evaluates every pair, and a call per pair cost a 12-follower planner 1.4 ms).
     """
     delta = np.asarray(p_i, dtype=float) - np.asarray(p_j, dtype=float)
-    r = float(np.linalg.norm(delta))  # Eq. 66
-    if r >= spacing or r == 0.0:
-        return np.zeros_like(delta)
-    return -k_r * (r - spacing) / r * (delta - (-delta))
+    r = np.sqrt(np.sum(delta * delta, axis=-1, keepdims=True))  # Eq. 66
+    inside = (r < spacing) & (r > 0.0)
+    return np.where(inside, -k_r * (r - spacing) / np.where(inside, r, 1.0), 0.0) * (delta - (-delta))
 
 
 def damping_action(velocity: np.ndarray, damping: float) -> np.ndarray:
@@ -207,15 +208,13 @@ def formation_force(index: int, poses: np.ndarray, leader_pose: np.ndarray, velo
     """
     horizontal = params.plane == 'horizontal'
     weights = np.array([1.0, 1.0, 0.0 if horizontal else 1.0, params.heading_weight])
-    p_i = poses[index] * weights
+    weighted = np.asarray(poses, dtype=float) * weights
+    p_i = weighted[index]
     force = attractive_force(p_i, leader_pose * weights, params.radius, params.k_a)
-    for j, p_j in enumerate(poses):
-        if j == index:
-            continue
-        p_j = p_j * weights
-        if np.linalg.norm(p_i - p_j) > params.sensing_range:
-            continue
-        force = force + repulsive_force(p_i, p_j, params.spacing, params.k_r)
+    others = np.delete(weighted, index, axis=0)
+    sensed = others[np.sqrt(np.sum((others - p_i) ** 2, axis=1)) <= params.sensing_range]
+    if len(sensed):
+        force = force + repulsive_force(p_i, sensed, params.spacing, params.k_r).sum(axis=0)
     if horizontal:
         force[2] = -params.k_a * (poses[index][2] - leader_pose[2])
     return force + damping_action(velocity, params.damping)
@@ -271,8 +270,7 @@ class FormationPlanner:
         self.initialised |= valid
         field_poses = (self.reference if self.params.field_at == 'reference' else poses)[members]  # one snapshot
         second_order = self.params.reference == 'second_order'
-        for i in members:
-            local = int(np.searchsorted(members, i))
+        for local, i in enumerate(members):  # local: i's row among the members
             damped = self.velocity[i] if second_order else np.zeros(4)
             force = formation_force(local, field_poses, leader_pose, damped, self.params)
             if second_order:
