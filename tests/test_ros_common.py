@@ -1,13 +1,15 @@
 """Publisher helpers of fleet_common.ros_common."""
 import time
+from types import SimpleNamespace
 
 import pytest
 import rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 
+from fleet_common import ros_common
 from fleet_common.messages import stamp_msg
-from fleet_common.ros_common import LOCKSTEP_QOS, PUBLISHED, counted_publisher
+from fleet_common.ros_common import LOCKSTEP_QOS, PUBLISHED, READ_CHECK_PERIOD, counted_publisher
 from helpers import wait_until
 
 
@@ -22,6 +24,7 @@ def test_a_per_tick_topic_is_sent_only_while_someone_reads_it(rclpy_context):
         assert PUBLISHED[publisher.topic] == 0  # no one read them: none sent, none counted
         reader.create_subscription(Header, 'unread_topic', received.append, LOCKSTEP_QOS)
         assert wait_until(lambda: publisher.get_subscription_count() == 1)
+        time.sleep(READ_CHECK_PERIOD)  # what DDS said is kept that long: then the reader is seen
         executor = rclpy.executors.SingleThreadedExecutor(context=rclpy_context)
         executor.add_node(reader)
         for tick in range(3, 6):
@@ -35,6 +38,24 @@ def test_a_per_tick_topic_is_sent_only_while_someone_reads_it(rclpy_context):
     finally:
         writer.destroy_node()
         reader.destroy_node()
+
+
+def test_whether_a_topic_is_read_is_asked_of_dds_once_per_period(rclpy_context, monkeypatch):
+    writer = rclpy.create_node('asking_writer', context=rclpy_context)
+    try:
+        publisher = counted_publisher(writer, Header, 'asked_topic', LOCKSTEP_QOS, True, only_when_read=True)
+        asked = []
+        monkeypatch.setattr(publisher, 'publisher', SimpleNamespace(
+            get_subscription_count=lambda: asked.append(1) or 0, publish=None))
+        monkeypatch.setattr(ros_common, 'READ_CHECK_PERIOD', 3600.0)
+        for _ in range(100):
+            assert not publisher.read() and not publisher.wanted()
+        assert len(asked) == 1
+        monkeypatch.setattr(ros_common, 'READ_CHECK_PERIOD', 0.0)  # the period over
+        publisher.read()
+        assert len(asked) == 2
+    finally:
+        writer.destroy_node()
 
 
 def test_only_a_volatile_writer_may_skip_unread_messages(rclpy_context):

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -56,6 +57,7 @@ TF_QOS = QoSProfile(reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolic
                     durability=DurabilityPolicy.VOLATILE)
 
 
+READ_CHECK_PERIOD = 0.02  # wall s between asking DDS whether an only_when_read topic has a subscriber
 PUBLISHED: dict[str, int] = {}  # messages this process published, per resolved topic
 REPEATED: dict[str, int] = {}  # lockstep repeats of the message before, per topic
 
@@ -66,8 +68,10 @@ class CountingPublisher:
     later than the newest sent before is a lockstep repeat (a resend, or an answer
     repeated): counted apart, in ``REPEATED``, since a bag holds each tick's message once
     (the rule of ``fleet_bringup.bag_recorder``). ``only_when_read``: a message is sent
-    only while the topic has a subscriber; none is lost, since its writer is volatile
-    (a reader never gets what was sent before it matched). In a recorded lockstep run each
+    only while the topic has a subscriber, which is asked of DDS at most every
+    ``READ_CHECK_PERIOD`` (the question cost 5 us, several times a vehicle's tick): a
+    reader matched since may miss what is sent until then, as it misses what was sent
+    before it matched (the writer is volatile). In a recorded lockstep run each
     message of a recorded topic also goes into this process's publication log
     (``fleet_common.publication_log``), read or not: the run's bag is made from the logs."""
 
@@ -80,10 +84,18 @@ class CountingPublisher:
         log = process_log()
         self.log = log if log is not None and log.records(self.topic) else None
         self.log_index = self.log.declare(self.topic, ros_type_name(publisher.msg_type)) if self.log else -1
+        self._read, self._read_checked = False, -math.inf
         PUBLISHED.setdefault(self.topic, 0)
 
+    def read(self) -> bool:
+        """Whether the topic has a subscriber, as DDS said at most ``READ_CHECK_PERIOD`` ago."""
+        now = time.monotonic()
+        if now - self._read_checked >= READ_CHECK_PERIOD:
+            self._read, self._read_checked = self.publisher.get_subscription_count() > 0, now
+        return self._read
+
     def publish(self, msg) -> None:
-        if not self.only_when_read or self.publisher.get_subscription_count():
+        if not self.only_when_read or self.read():
             self.publisher.publish(msg)
         elif self.log is None:
             return
@@ -101,7 +113,7 @@ class CountingPublisher:
     def wanted(self) -> bool:
         """Whether a message sent now goes anywhere (a subscriber, or the publication log):
         a topic costly to build (``rotor_speeds``) is built only then."""
-        return self.log is not None or bool(self.publisher.get_subscription_count())
+        return self.log is not None or self.read()
 
     def get_subscription_count(self) -> int:
         return self.publisher.get_subscription_count()

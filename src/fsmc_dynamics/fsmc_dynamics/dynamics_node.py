@@ -190,8 +190,6 @@ class DynamicsNode(Node):
         """Odometry (and the rotor speeds) now, or at the on-board step ``step_stamp``."""
         stamp = self.stamp_ns() if step_stamp is None else step_stamp
         self.last_odometry = odometry_array(self.vehicle.state)
-        odometry = self.odom_wire.encode(stamp, self.last_odometry)
-        self.odom_pub.publish(odometry)
         if self.mode == 'lockstep':
             planner_tick = self.clock_model.is_planner_tick(self.lockstep.tick)
         elif step_stamp is not None:  # on the wall grid every vehicle shares
@@ -199,8 +197,13 @@ class DynamicsNode(Node):
         else:
             planner_tick = self.published_states % self.clock_model.planner_period_ticks == 0
             self.published_states += 1
-        if planner_tick:
-            self.throttle_pub.publish(odometry)
+        sent = self.odom_pub.wanted()  # on board often no one's: then only planner ticks' are encoded
+        if sent or planner_tick:
+            odometry = self.odom_wire.encode(stamp, self.last_odometry)
+            if sent:
+                self.odom_pub.publish(odometry)
+            if planner_tick:
+                self.throttle_pub.publish(odometry)
         if self.rotor_pub.wanted():  # unread and unrecorded, it cost a fifth of a tick
             speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input,
                                                  self.vehicle.inverse_mixer)
