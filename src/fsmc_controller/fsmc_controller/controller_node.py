@@ -331,7 +331,7 @@ class ControllerNode(Node):
         self.lockstep.answered(tick, msg)
         return u
 
-    def publish(self, stamp: int, u: np.ndarray, row: np.ndarray | None, state: np.ndarray | None) -> bytes:
+    def publish(self, stamp: int, u: np.ndarray, row: np.ndarray | None, state: np.ndarray | None) -> bytes | None:
         """Send the command and the controller state: ``row`` in CONTROLLER_STATE_FIELDS
         order (None: no valid step), then the measured ``state`` (None: none usable) and
         ``u`` (CONTROLLER_STATE_MESSAGE_FIELDS). Returns the command as sent (on board, None
