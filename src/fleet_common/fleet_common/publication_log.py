@@ -35,7 +35,7 @@ MAGIC = b'FLEETPL1'
 HEADER = struct.Struct('<8sq')
 RECORD = struct.Struct('<II')
 DECLARE = 0xFFFFFFFF
-GROWTH = 32 << 20  # bytes the file grows by when full (a 2-ms-tick vehicle writes about 1.3 MB/s)
+GROWTH = 32 << 20  # bytes the file grows by when full (a dynamics node logs about 0.5 MB per simulated s)
 
 
 class PublicationLog:
