@@ -95,13 +95,14 @@ class CountingPublisher:
         return self._read
 
     def publish(self, msg) -> None:
-        if not self.only_when_read or self.read():
-            self.publisher.publish(msg)
-        elif self.log is None:
-            return
-        if self.log is not None:
+        send = not self.only_when_read or self.read()
+        if self.log is not None:  # before sending: a process killed between the two sent nothing unlogged
             self.log.write(self.log_index, msg if isinstance(msg, (bytes, bytearray, memoryview))
                            else serialize_message(msg))
+        elif not send:
+            return
+        if send:
+            self.publisher.publish(msg)
         stamp = message_stamp_ns(msg) if self.lockstep else None
         if stamp is not None:
             if self.last_stamp is not None and stamp <= self.last_stamp:

@@ -337,18 +337,20 @@ class ControllerNode(Node):
         ``u`` (CONTROLLER_STATE_MESSAGE_FIELDS). Returns the command as sent (on board, None
         when no one reads it: nothing repeats an answer there, and unread messages are
         not encoded)."""
-        msg = None
-        if not self.onboard or self.cmd_pub.wanted():  # a process per node: kept for repeats
-            msg = self.cmd_wire.encode(stamp, u)
-            self.cmd_pub.publish(msg)
         values, rows = self.state_values, len(CONTROLLER_STATE_FIELDS)
         values[:rows] = self.safe_row if row is None else row
         values[rows:rows + STATE_SIZE] = np.nan if state is None else state
         values[rows + STATE_SIZE:] = u
+        # the state first: killed between the two, this tick is answered again (the
+        # command was not sent), so no tick's state is lost with the process
         if self.state_pub.wanted():
             self.state_pub.publish(self.state_wire.encode(stamp, values))
         if self.state_rows is not None:
             self.send_state_batch(self.state_rows.add(self.clock_model.tick_of(stamp), values, time.time()))
+        msg = None
+        if not self.onboard or self.cmd_pub.wanted():  # a process per node: kept for repeats
+            msg = self.cmd_wire.encode(stamp, u)
+            self.cmd_pub.publish(msg)
         return msg
 
     def send_state_batch(self, rows: tuple[int, np.ndarray, np.ndarray] | None) -> None:
