@@ -9,6 +9,8 @@ from fleet_common.lockstep import (
     ObserverAcks,
     PlannerBarrier,
     ReferenceGuard,
+    ReferenceSchedule,
+    ScheduledReferences,
     StampSpacing,
     TickRows,
     acknowledged_planner_tick,
@@ -136,13 +138,66 @@ def test_a_second_reference_source_is_held_against_until_the_planner_is_alone_ag
     alone = [planner[-1] + k * period for k in range(1, 8)]
     verdicts = [guard.verdict(t, t) for t in alone]
     assert verdicts[:3] == ['hold'] * 3 and verdicts[-1] == 'ok' and not guard.holding
-    # stale, future, duplicate and older stamps are rejected, not counted
+    # stale and future stamps are rejected and not counted; a duplicate or an older stamp
+    # is rejected but counted (one among a window's stamps does not make a second source)
     last = alone[-1]
     assert guard.verdict(last - second, last) == 'stale'
     assert guard.verdict(last + second, last) == 'future'
-    assert guard.verdict(last, last) == 'duplicate'
-    assert guard.verdict(last - 5, last) == 'out_of_order'
-    assert guard.verdict(last + period, last + period) == 'ok'
+    assert not guard.holding
+    guard = ReferenceGuard(planner_period_ns=period, max_age_ns=second // 2)  # the default window, 25
+    stamps = [now + k * period for k in range(30)]
+    assert [guard.verdict(t, t) for t in stamps] == ['ok'] * 30
+    assert guard.verdict(stamps[-1], stamps[-1]) == 'duplicate'
+    assert guard.verdict(stamps[-1] - 5, stamps[-1]) == 'out_of_order'
+    assert guard.verdict(stamps[-1] + period, stamps[-1] + period) == 'ok' and not guard.holding
+
+
+@pytest.mark.parametrize('offset', [-15_000_000, 30_000_000], ids=['behind', 'ahead'])
+def test_a_second_source_is_held_against_whether_its_stamps_lag_or_lead_the_planners(offset):
+    """The planner's references are stamped a period or more ahead (ReferenceSchedule): a
+    stranger stamping its own clock is behind them, each of its references rejected as
+    out of order; one stamping further ahead makes the planner's rejected. Either way the
+    rejected stamps count, and the vehicle holds."""
+    period, second = 20_000_000, 1_000_000_000
+    guard = ReferenceGuard(planner_period_ns=period, max_age_ns=second // 2)
+    sent = 10 * second
+    verdicts = []
+    for k in range(60):
+        now = sent + k * period
+        verdicts.append(guard.verdict(now + period, now))  # the planner's, in effect a period on
+        verdicts.append(guard.verdict(now + period + offset, now + period // 2))  # the stranger's
+    assert 'hold' not in verdicts[:20] and verdicts[-1] == 'hold' and guard.holding
+    assert guard.spacing_ns < 0.7 * period
+
+
+def test_a_plan_takes_effect_on_the_period_grid_at_least_the_lead_after_it_is_sent():
+    period, lead = 20_000_000, 20_000_000
+    schedule = ReferenceSchedule(period, lead)
+    first = schedule.stamp_ns(1_000_003_000)  # the next grid instant at least a lead ahead
+    assert first == 1_040_000_000
+    # a timer run early or late by a little keeps the one-period spacing
+    assert schedule.stamp_ns(1_018_000_000) == 1_060_000_000
+    assert schedule.stamp_ns(1_041_000_000) == 1_080_000_000
+    # a run too late for the next instant skips to the next one far enough ahead
+    assert schedule.stamp_ns(1_085_000_000) == 1_120_000_000  # 1_100_000_000 only 15 ms ahead
+    assert schedule.stamp_ns(1_200_000_001) == 1_240_000_000
+    with pytest.raises(ConfigError, match='lead_ns'):
+        ReferenceSchedule(period, 0)
+
+
+def test_scheduled_references_take_effect_at_the_first_step_at_or_after_their_stamp():
+    scheduled = ScheduledReferences()
+    assert scheduled.due(100) is None
+    scheduled.add(200, 'a')
+    scheduled.add(220, 'b')
+    assert scheduled.due(198) is None
+    assert scheduled.due(200) == 'a'
+    assert scheduled.due(202) is None  # handed out once
+    scheduled.add(240, 'c')
+    assert scheduled.due(250) == 'c'  # a late step takes the newest due, 'b' superseded
+    scheduled.add(300, 'd')
+    scheduled.clear()
+    assert scheduled.due(400) is None
 
 
 def test_observers_may_lag_whole_planner_periods_within_half_their_history():

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from .timing import SimClock
+from .validation import ConfigError
 
 
 @dataclass
@@ -194,11 +195,14 @@ SINGLE_SOURCE_SPACING = 0.9
 @dataclass
 class ReferenceGuard:
     """Realtime references of one vehicle: the planner sends one per planner period, each
-    stamped when sent. A stamp out of range or not after the last accepted one is
-    rejected (its verdict); references whose mean stamp spacing over the last ``window``
-    falls below ``SECOND_SOURCE_SPACING`` of the period come from a second publisher, and
-    the guard holds (``holding``: the vehicle keeps its position) until the spacing is the
-    planner's again (``SINGLE_SOURCE_SPACING``)."""
+    stamped with when it takes effect (:class:`ReferenceSchedule`). A stamp out of range or
+    not after the last accepted one is rejected (its verdict); references whose stamps,
+    those not after the last accepted counted too, are spaced below ``SECOND_SOURCE_SPACING``
+    of the period on average over the last ``window`` come from a second publisher, and the
+    guard holds (``holding``: the vehicle keeps its position) until the spacing is the
+    planner's again (``SINGLE_SOURCE_SPACING``). Counting the rejected ones catches a
+    second source whatever its stamps: behind the planner's (each one rejected) or ahead of
+    them (each of the planner's rejected)."""
 
     planner_period_ns: int
     max_age_ns: int
@@ -206,24 +210,78 @@ class ReferenceGuard:
     holding: bool = False
     last_ns: int | None = None
     spacing_ns: float | None = None
-    _spacing: StampSpacing = field(default=None)
-
-    def __post_init__(self) -> None:
-        self._spacing = StampSpacing(window=self.window)
+    _stamps: deque = field(default_factory=deque)
 
     def verdict(self, stamp_ns: int, now_ns: int) -> str:
         """'ok' (use it), 'hold' (a second source: keep position), or why it is rejected
         (:func:`realtime_stamp_verdict`)."""
         verdict = realtime_stamp_verdict(stamp_ns, self.last_ns, now_ns, self.max_age_ns)
-        if verdict != 'ok':
+        if verdict in ('stale', 'future'):
             return verdict
-        self.last_ns = stamp_ns
-        spacing = self._spacing.add(stamp_ns)
-        if spacing is not None:
-            self.spacing_ns = spacing
+        if verdict == 'ok':
+            self.last_ns = stamp_ns
+        stamps = self._stamps
+        stamps.append(stamp_ns)
+        if len(stamps) > self.window:
+            stamps.popleft()
+        if len(stamps) == self.window:  # arrival order is not stamp order with two sources
+            self.spacing_ns = (max(stamps) - min(stamps)) / (self.window - 1)
             limit = SINGLE_SOURCE_SPACING if self.holding else SECOND_SOURCE_SPACING
-            self.holding = spacing < limit * self.planner_period_ns
-        return 'hold' if self.holding else 'ok'
+            self.holding = self.spacing_ns < limit * self.planner_period_ns
+        return 'hold' if self.holding else verdict
+
+
+@dataclass
+class ReferenceSchedule:
+    """Realtime, the planner: the stamp each plan's references take effect at, at least
+    ``lead_ns`` after they are sent and on the wall grid of the planner period
+    (``period_ns``), one period after the last plan's while that is far enough ahead.
+    Every vehicle steps on the wall grid of its sample time, a divisor of the period
+    (``fleet_common.timing.WallClockSteps``), so all of them apply a plan at the same step,
+    as at a lockstep planner tick: a move of the leader translates the formation rather
+    than reshaping it by how long each reference took to arrive."""
+
+    period_ns: int
+    lead_ns: int
+    last_ns: int | None = None
+
+    def __post_init__(self) -> None:
+        for name in ('period_ns', 'lead_ns'):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value <= 0:
+                raise ConfigError(f'{name}: must be a positive integer, got {value!r}')
+
+    def stamp_ns(self, now_ns: int) -> int:
+        """The stamp of the plan sent at ``now_ns``."""
+        earliest = now_ns + self.lead_ns
+        if self.last_ns is not None and self.last_ns + self.period_ns >= earliest:
+            stamp = self.last_ns + self.period_ns
+        else:  # the first plan, or a late one: the next grid instant far enough ahead
+            stamp = -(-earliest // self.period_ns) * self.period_ns
+        self.last_ns = stamp
+        return stamp
+
+
+@dataclass
+class ScheduledReferences:
+    """Realtime, a vehicle's controller: references accepted but not yet in effect, each
+    until the first step stamped at or after its stamp (:class:`ReferenceSchedule`)."""
+
+    _pending: deque = field(default_factory=deque)
+
+    def add(self, stamp_ns: int, reference) -> None:
+        self._pending.append((stamp_ns, reference))
+
+    def clear(self) -> None:
+        self._pending.clear()
+
+    def due(self, step_ns: int):
+        """The newest reference in effect at the step stamped ``step_ns`` that was not
+        handed out before (None: none); those it supersedes are dropped."""
+        found = None
+        while self._pending and self._pending[0][0] <= step_ns:
+            found = self._pending.popleft()[1]
+        return found
 
 
 @dataclass

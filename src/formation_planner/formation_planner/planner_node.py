@@ -30,7 +30,15 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
-from fleet_common.lockstep import BurstMeter, CommonInstant, ObserverAcks, PlannerBarrier, observer_lag_ticks, realtime_stamp_verdict
+from fleet_common.lockstep import (
+    BurstMeter,
+    CommonInstant,
+    ObserverAcks,
+    PlannerBarrier,
+    ReferenceSchedule,
+    observer_lag_ticks,
+    realtime_stamp_verdict,
+)
 from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import pose_numbers, stamp_msg, stamp_ns_of
 from fleet_common.ros_common import (
@@ -161,7 +169,10 @@ class PlannerNode(Node):
             self.create_subscription(ObserverAck, ACK_TOPIC, self.on_ack, ACK_QOS)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._waiting_since = time.monotonic()
-        self._started: float | None = None  # realtime: the mission's t = 0, the first plan
+        self._started: int | None = None  # realtime: the mission's t = 0, the first plan's stamp [ns]
+        # realtime: each plan stamped with when it takes effect, a period or more after it is sent
+        period_ns = self.clock_model.planner_period_ticks * self.clock_model.sample_time_ns
+        self.schedule = ReferenceSchedule(period_ns, lead_ns=period_ns)
         if self.mode == 'lockstep':
             self.create_timer(0.5, self.watchdog, clock=steady)
         else:
@@ -290,15 +301,17 @@ class PlannerNode(Node):
         taken = self.latest.take(self.vehicles, fresh)
         valid = {v: v in fresh and taken[v][2] is not None for v in self.vehicles}
         poses = {v: taken[v][2] if valid[v] else np.zeros(4) for v in self.vehicles}
+        stamp = self.schedule.stamp_ns(self.get_clock().now().nanoseconds)
         if self._started is None:
-            self._started = now
-        self.live.apply_due(now - self._started)
+            self._started = stamp
+        t = (stamp - self._started) * 1e-9  # the mission's time when these references take effect
+        self.live.apply_due(t)
         self.timing.ran(now)
         ages = [now - taken[v][1] for v in self.vehicles if valid[v]]
         if ages:
             self.timing.used(max(ages))
-        references = self.planner.update(now - self._started, poses, valid)
-        self.publish(self.get_clock().now().nanoseconds, references, clock=False)
+        references = self.planner.update(t, poses, valid)
+        self.publish(stamp, references, clock=False)
 
 
 def main(args=None) -> None:

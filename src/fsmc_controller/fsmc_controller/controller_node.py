@@ -29,6 +29,7 @@ from fleet_common.lockstep import (
     BurstMeter,
     ControllerLockstep,
     ReferenceGuard,
+    ScheduledReferences,
     StampSpacing,
     TickRows,
     realtime_stamp_verdict,
@@ -135,6 +136,7 @@ class ControllerNode(Node):
         self.reference_guard = ReferenceGuard(self.clock_model.planner_period_ticks * self.clock_model.sample_time_ns,
                                               self.max_stamp_age_ns)
         self.reference_topic = self.resolve_topic_name('reference_pose')
+        self.scheduled = ScheduledReferences()  # realtime: accepted, each until its stamp's step
         self.held_reference: np.ndarray | None = None
         self.last_state: np.ndarray | None = None  # the last state measured (realtime)
         self.safe_command = model.safe_input
@@ -198,8 +200,8 @@ class ControllerNode(Node):
             kind = None
         if kind is not None:
             self.diagnostics.report(kind, f'rejected reference_pose {problem}; holding the last good reference')
-            if self.latest_reference is None:
-                return
+            if self.latest_reference is None or self.mode == 'realtime':
+                return  # realtime: the references accepted before stay in force, each at its stamp
             reference = self.latest_reference
         if self.mode == 'realtime':
             self.on_realtime_reference(received.stamp_ns, reference)
@@ -217,6 +219,7 @@ class ControllerNode(Node):
         verdict = guard.verdict(stamp, self.get_clock().now().nanoseconds)
         if verdict == 'hold':
             if not was_holding:
+                self.scheduled.clear()
                 self.held_reference = self.hold_point()
                 held = 'nothing to hold yet' if self.held_reference is None else \
                     f'holding position {np.round(self.held_reference, 3).tolist()} (x, y, z, psi)'
@@ -231,10 +234,17 @@ class ControllerNode(Node):
             if was_holding:
                 self.diagnostics.announce('second_reference_source', 'references at the planner\'s rate again; '
                                           'following them', DiagnosticStatus.OK)
-            self.latest_reference = reference
+            self.scheduled.add(stamp, reference)
         else:
             self.diagnostics.report(f'{verdict}_reference', f'ignored reference_pose stamped {stamp} ns ({verdict}; '
                                     f'last accepted {guard.last_ns} ns)')
+
+    def reference_at(self, stamp: int) -> np.ndarray | None:
+        """Realtime: the reference in force at the step stamped ``stamp`` (None: none yet)."""
+        due = self.scheduled.due(stamp)
+        if due is not None:
+            self.latest_reference = due
+        return self.latest_reference
 
     def hold_point(self) -> np.ndarray | None:
         """(x, y, z, psi) where the vehicle last was, else its last reference."""
@@ -280,7 +290,7 @@ class ControllerNode(Node):
             return
         self.last_stamp_ns = stamp
         self.last_accepted = time.monotonic()
-        if self.latest_reference is None:
+        if self.reference_at(stamp) is None:
             return
         self.realtime_answer(stamp, self.measure(odometry), now_ns)
 
@@ -312,7 +322,7 @@ class ControllerNode(Node):
             if self.lockstep.on_odometry(stamp, state) != 'step':
                 return None
             return self.step(*self.lockstep.take())
-        if self.latest_reference is None or not self.gate.open:
+        if not self.gate.open or self.reference_at(stamp) is None:
             return None
         return self.realtime_answer(stamp, state, self.get_clock().now().nanoseconds)
 
