@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from fleet_common.lockstep import (
+    PENDING_REFERENCES,
     BurstMeter,
     CommonInstant,
     ControllerLockstep,
@@ -198,6 +199,10 @@ def test_scheduled_references_take_effect_at_the_first_step_at_or_after_their_st
     scheduled.add(300, 'd')
     scheduled.clear()
     assert scheduled.due(400) is None
+    for k in range(PENDING_REFERENCES + 10):  # a vehicle that stopped stepping
+        scheduled.add(1000 + k, k)
+    assert len(scheduled._pending) == PENDING_REFERENCES
+    assert scheduled.due(10 ** 6) == PENDING_REFERENCES + 9
 
 
 def test_observers_may_lag_whole_planner_periods_within_half_their_history():

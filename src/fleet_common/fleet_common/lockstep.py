@@ -262,12 +262,17 @@ class ReferenceSchedule:
         return stamp
 
 
+PENDING_REFERENCES = 50  # 1 s of the planner's references at 50 Hz
+
+
 @dataclass
 class ScheduledReferences:
     """Realtime, a vehicle's controller: references accepted but not yet in effect, each
-    until the first step stamped at or after its stamp (:class:`ReferenceSchedule`)."""
+    until the first step stamped at or after its stamp (:class:`ReferenceSchedule`). At
+    most ``PENDING_REFERENCES`` wait (a vehicle that stops stepping does not gather the
+    planner's references without end): beyond that the oldest goes, superseded anyway."""
 
-    _pending: deque = field(default_factory=deque)
+    _pending: deque = field(default_factory=lambda: deque(maxlen=PENDING_REFERENCES))
 
     def add(self, stamp_ns: int, reference) -> None:
         self._pending.append((stamp_ns, reference))
