@@ -163,6 +163,37 @@ def test_counting_publisher_logs_what_it_sends_and_an_unread_topic_too(tmp_path,
     assert ros_type_name(Odometry) == 'nav_msgs/msg/Odometry'
 
 
+
+def test_a_message_is_logged_before_it_is_sent(tmp_path, monkeypatch, rclpy_context):
+    """A process killed between the two steps must not have sent what its log lacks: a
+    send that never returns (here, one that raises) finds the message already logged."""
+    from rclpy.node import Node
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from fleet_common.ros_common import LOCKSTEP_QOS, counted_publisher
+
+    write_recorded_topics(tmp_path, ['/clock'])
+    monkeypatch.setenv(publication_log.RECORD_DIR_VARIABLE, str(tmp_path))
+    monkeypatch.setattr(publication_log, '_PROCESS_LOG', [])
+    node = Node('killed_publisher', context=rclpy_context)
+    try:
+        clock = counted_publisher(node, Clock, '/clock', LOCKSTEP_QOS, True)
+
+        def killed(msg):
+            raise SystemExit('killed while sending')
+        monkeypatch.setattr(clock.publisher, 'publish', killed)
+        message = Clock()
+        message.clock.nanosec = 4_000_000
+        with pytest.raises(SystemExit):
+            clock.publish(message)
+        publication_log.process_log().close()
+    finally:
+        node.destroy_node()
+    (path,) = publication_logs(tmp_path)
+    assert read_all(path) == [('/clock', serialize_message(message))]
+
+
 def write_log(path, messages) -> None:
     log = PublicationLog(path)
     for topic, msgtype, data in messages:

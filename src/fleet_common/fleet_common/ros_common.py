@@ -96,11 +96,11 @@ class CountingPublisher:
 
     def publish(self, msg) -> None:
         send = not self.only_when_read or self.read()
+        if self.log is None and not send:
+            return
         if self.log is not None:  # before sending: a process killed between the two sent nothing unlogged
             self.log.write(self.log_index, msg if isinstance(msg, (bytes, bytearray, memoryview))
                            else serialize_message(msg))
-        elif not send:
-            return
         if send:
             self.publisher.publish(msg)
         stamp = message_stamp_ns(msg) if self.lockstep else None
