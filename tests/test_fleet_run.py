@@ -230,16 +230,16 @@ def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, pr
 
 
 def realtime_run_with_a_stop(path, out, args, stopped, seconds, ros_env, processes) -> tuple[int, str]:
-    """A realtime `fleet run` of ``path`` whose process ``stopped`` (as the run names it)
-    is stopped (SIGSTOP) for ``seconds`` once the leader has climbed past 1 m; returns
-    the exit code and the output."""
+    """A realtime `fleet run` of ``path`` whose process ``stopped`` (as the run names it,
+    or 'fleet run' itself) is stopped (SIGSTOP) for ``seconds`` once the leader has climbed
+    past 1 m; returns the exit code and the output."""
     process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', *args, '--out', str(out),
                                '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
     probe = RosProbe(ros_env)
     try:
         odom = probe.listen(Odometry, '/uav0/odom_throttle', REALTIME_QOS)
         climbing = probe.spin_until(lambda: odom and odom[-1].pose.pose.position.z > 1.0, 120)
-        victim = run_pids(out)[stopped]
+        victim = process.pid if stopped == 'fleet run' else run_pids(out)[stopped]
         if climbing:
             os.kill(victim, signal.SIGSTOP)
             time.sleep(seconds)
@@ -311,6 +311,24 @@ def test_realtime_on_board_vehicle_flies_the_papers_first_waypoint_through_a_sto
     # the stop: the timer's longest interval, and steps taken up to 1 s after they fell due
     assert dynamics['interval_ms']['max'] >= 950.0 and dynamics['input_age_ms']['max'] >= 900.0, dynamics
     assert dynamics['input_age_ms']['p50'] < 5.0, dynamics  # on time otherwise
+    assert_all_reaped(out)
+
+
+def test_a_realtime_record_holds_the_ticks_its_monitor_missed(tmp_path, ros_env, processes):
+    """Realtime as shipped, the leader alone: the orchestrator itself stopped for 1.5 s,
+    its monitor's best-effort readers lose what the vehicle sent meanwhile; the record
+    takes those states from the controller's publication log, and holds every tick."""
+    out = tmp_path / 'run'
+    code, output = realtime_run_with_a_stop(leader_alone(tmp_path), out, ['--duration', '6'], 'fleet run', 1.5,
+                                            ros_env, processes)
+    assert code == 0, output
+    record = RunRecord.load(out / 'trajectory.npz')
+    recorded = np.isfinite(record.vehicles['uav0'].time)
+    from_logs = metrics(out).get('states_from_logs', {}).get('/uav0/controller_state', 0)
+    received = metrics(out)['message_counts']['/uav0/controller_state']
+    assert recorded.mean() >= 0.99 and from_logs > 0, (recorded.mean(), from_logs, received)
+    assert np.isfinite(record.vehicles['uav0'].state[recorded]).all()
+    assert not (out / 'publication_logs').exists()  # merged into the record, then removed
     assert_all_reaped(out)
 
 

@@ -91,3 +91,31 @@ def test_recorded_in_lockstep_it_reads_through_the_recorder(rclpy_context):
     finally:
         for monitor in (plain, node, realtime):
             monitor.destroy_node()
+
+
+def test_realtime_it_completes_the_record_from_the_controllers_publication_logs(rclpy_context, tmp_path):
+    """The states a busy host did not deliver are read from the controllers' logs, as sent."""
+    from fleet_common.messages import pose_message
+    from fleet_common.publication_log import PublicationLog
+    from fleet_common.wire import controller_state_layout
+    node = FleetMonitor(SCENARIO, 'realtime', context=rclpy_context, onboard=True)
+    try:
+        h = SCENARIO.clock.sample_time_ns
+        grid = 1_000_000 * h
+        node.builder.on_reference('uav1', pose_message(np.array([0.0, 0.0, 1.0, 0.0]), grid))
+        layout, rows = controller_state_layout('uav1/base_link'), state_rows(range(5))
+        log = PublicationLog(tmp_path / '1-1.publog', {'/uav1/controller_state'})
+        index = log.declare('/uav1/controller_state', 'fleet_msgs/msg/ControllerState')
+        other = log.declare('/uav1/odom', 'nav_msgs/msg/Odometry')
+        for k, row in enumerate(rows):
+            log.write(index, layout.encode(grid + k * h, row))
+            log.write(other, b'\0' * 8)  # another topic's record: not a state
+        log.close()
+        node.on_state('uav1', layout.encode(grid + 2 * h, rows[2]), {'source_timestamp': 5})
+        (tmp_path / '2-2.publog').write_bytes(b'cut')  # unreadable: left out, with a warning
+        node.complete_from_logs(tmp_path)
+        record = node.builder.records['uav1']
+        assert np.array_equal(record.state[:5], rows[:, len(CONTROLLER_STATE_FIELDS):-4])
+        assert node.builder.taken_from_logs[1, :5].tolist() == [True, True, False, True, True]
+    finally:
+        node.destroy_node()

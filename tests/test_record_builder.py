@@ -219,3 +219,28 @@ def test_on_board_a_vehicle_behind_the_others_is_named_by_its_process():
         builder.add_state(VEHICLES[2], clock.stamp_ns(tick), message_values(state, np.zeros(4)))
     assert builder.lagging() == ['/planner']  # all level: waiting for the planner
     assert builder.last_odometry(VEHICLES[2])[0] == 19
+
+
+def test_states_from_a_publication_log_fill_only_the_ticks_no_message_brought():
+    """Realtime, after the run: the controllers' logged states complete the record; a tick
+    the monitor received keeps its message (and its latency), and the counts say which is which."""
+    builder = RecordBuilder(SCENARIO, 'realtime', held_topics=('controller_state',))
+    h = SCENARIO.clock.sample_time_ns
+    grid = 1_000_000 * h
+    builder.on_reference('uav0', pose_message(np.array([0.0, 0.0, 1.0, 0.0]), grid))
+    received, logged = initial_state((0.0, 0.0, 1.0)), initial_state((0.0, 0.0, 2.0))
+    for k in (0, 2):
+        assert builder.add_state('uav0', grid + k * h, message_values(received, np.zeros(4)), sent_at=10.0 + k)
+    for k in range(4):
+        filled = builder.add_state('uav0', grid + k * h, message_values(logged, np.ones(4)), logged=True)
+        assert filled == (k in (1, 3))
+    assert not builder.add_state('uav0', grid + h, message_values(logged, np.ones(4)), logged=True)  # once
+    record = builder.records['uav0']
+    assert [record.state[k][2] for k in range(4)] == [1.0, 2.0, 1.0, 2.0]
+    assert np.isfinite(builder.answered_at[0, :4]).tolist() == [True, False, True, False]
+    assert builder.counts['/uav0/controller_state'] == 2 and builder.progress['uav0']['controller_state'] == 3
+    for name in VEHICLES[1:]:
+        builder.add_state(name, grid + 3 * h, message_values(received, np.zeros(4)))
+    meta = builder.build_record(None).meta
+    assert meta['states_from_logs'] == {'/uav0/controller_state': 2}
+    assert meta['message_counts']['/uav0/controller_state'] == 2

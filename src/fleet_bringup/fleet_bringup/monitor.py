@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import socket
+from pathlib import Path
 from typing import Iterable, NamedTuple
 
 import numpy as np
@@ -32,6 +33,7 @@ from std_msgs.msg import String
 from fleet_common.executor import BatchedSubscriptions
 from fleet_common.lockstep import acknowledged_planner_tick
 from fleet_common.messages import stamp_msg, stamp_ns_of
+from fleet_common.publication_log import PublicationLogReader, publication_logs
 from fleet_common.ros_common import (
     ACK_QOS,
     ACK_TOPIC,
@@ -174,6 +176,27 @@ class FleetMonitor(Node):
         stamp_ns = self.scenario.clock.stamp_ns
         for row in range(rows):
             self.builder.add_state(vehicle, stamp_ns(tick + row), values[row], msg.answered_at[row])
+
+    def complete_from_logs(self, directory: Path) -> None:
+        """Realtime, after the run: each controller state this monitor did not receive
+        (read best effort, on a host too busy to deliver them all) taken from the
+        controllers' publication logs in ``directory``: the record then holds every tick
+        the fleet flew, as the vehicles computed it (``RecordBuilder.add_state``)."""
+        topics = {f'/{name}/controller_state': name for name in self.readers}
+        for path in publication_logs(directory):
+            try:
+                log = PublicationLogReader(path)
+            except ValueError as error:
+                self.get_logger().warning(f'{error}; its controller states left out of the record')
+                continue
+            try:
+                for topic, offset, size in log.records():
+                    vehicle = topics.get(topic)
+                    if vehicle is not None:
+                        state = self.readers[vehicle].state.read(log.data(offset, size))
+                        self.builder.add_state(vehicle, state.stamp_ns, state.values, logged=True)
+            finally:
+                log.close()
 
     def on_odom(self, vehicle: str, data: bytes) -> None:
         odometry = self.readers[vehicle].odometry.read(data)

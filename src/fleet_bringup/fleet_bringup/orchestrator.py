@@ -99,7 +99,7 @@ def _run_on_domain(options: RunOptions, domain: int) -> int:
     return run.exit_code
 
 
-PUBLICATION_LOGS = 'publication_logs'  # in OUT, while a recorded run flies
+PUBLICATION_LOGS = 'publication_logs'  # in OUT, while a run that logs flies
 ROS_RELEASE_LIMIT = 20.0  # s for the observers' nodes and ROS to shut down (FleetRun.release_ros)
 
 # Stages of a run, in order; FLEET_INTERRUPT_AT=STAGE:SIGNAL[,...] makes `fleet run` send
@@ -136,13 +136,20 @@ class FleetRun:
         self.nodes = plan_processes(self.scenario, options.mode, self.out, options.only, options.layout,
                                     options.affinity)
         self.env = child_environment(domain)
-        # a recorded lockstep run of the whole fleet: each node process logs what it
-        # publishes (fleet_common.publication_log), merged into the bag at the end
-        self.logs = self.out / PUBLICATION_LOGS if options.record and options.mode == 'lockstep' \
-            and not options.only else None
+        # each node process logs what it publishes of some topics (fleet_common.publication_log):
+        # a recorded lockstep run of the whole fleet, the recorded topics, merged into the
+        # bag at the end; a realtime run, the controller states, which complete the record
+        self.bag_from_logs = options.record and options.mode == 'lockstep' and not options.only
+        if self.bag_from_logs:
+            logged = self._recorded_topics()
+        elif options.mode == 'realtime':
+            logged = [f'/{v.name}/controller_state' for v in self.scenario.vehicles]
+        else:
+            logged = []
+        self.logs = self.out / PUBLICATION_LOGS if logged else None
         if self.logs is not None:
             shutil.rmtree(self.logs, ignore_errors=True)  # an interrupted run's, not this one's
-            write_recorded_topics(self.logs, self._recorded_topics())
+            write_recorded_topics(self.logs, logged)
             self.env[RECORD_DIR_VARIABLE] = str(self.logs)
         self.interrupted: list[int] = []
         self.stage = STAGES[0]
@@ -156,7 +163,7 @@ class FleetRun:
         rclpy.init(context=self.context, signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
         self.monitor = FleetMonitor(self.scenario, options.mode, context=self.context,
                                     onboard=runs_onboard(options.layout),
-                                    read_through=() if self.logs is not None else self._recorded_topics())
+                                    read_through=() if self.bag_from_logs else self._recorded_topics())
         self.executor = make_executor(self.context)
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(self.monitor)  # as every node does (ros_common.run_nodes)
@@ -236,7 +243,8 @@ class FleetRun:
                                                topics=self.options.record_topics, mode=self.options.mode,
                                                scenario=self.scenario,
                                                compression=self.options.record_compression,
-                                               taps=self.monitor.taps, logs=self.logs)
+                                               taps=self.monitor.taps,
+                                               logs=self.logs if self.bag_from_logs else None)
         from fleet_common.ros_common import drop_qos_event_handlers
         drop_qos_event_handlers(recorder.node)
         self.executor.add_node(recorder.node)
@@ -272,11 +280,14 @@ class FleetRun:
         stop_spinners(self.spinners)
         if self.failure is not None:
             drain(self.monitor, self.recorder, limit=1.0)
+        if self.logs is not None and not self.bag_from_logs:
+            self.monitor.complete_from_logs(self.logs)
+            shutil.rmtree(self.logs)  # all in the record now
         if self.recorder is not None:
             self.enter('bag')
             wall, cpu = time.monotonic(), time.thread_time()
             self.recorder.close(self.wall, keep_node=True)
-            if self.logs is not None:
+            if self.bag_from_logs:
                 shutil.rmtree(self.logs)  # all in the bag now
             # a recorded run's cost includes writing its bag (with logs, the merge)
             self.bag_close = {'bag_close_wall_s': round(time.monotonic() - wall, 3),

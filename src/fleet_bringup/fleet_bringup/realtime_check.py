@@ -14,7 +14,8 @@ distributed lockstep run to 1e-9 m, ``tests/test_fleet_run.py``):
   1e-9 to 1e-8 m, and a factor between nanometres says nothing of the formation. Each
   run's ratios to lockstep are in the results, and the runs that pass without the floor
   are counted too (``strict``);
-* its record holds at least ``MIN_RECORDED`` of each vehicle's ticks.
+* its record holds at least ``MIN_RECORDED`` of each vehicle's ticks (the monitor's
+  messages, completed from the controllers' publication logs: ``states_from_logs``).
 
 Prints one line per run and ``n/N`` runs that pass; writes ``OUT/results.json`` (and each
 run's directory, with what `fleet run` printed in ``fleet_run.log``). Exit
@@ -84,6 +85,8 @@ def judge(run_dir: Path, code: int, lockstep: dict, ticks: int) -> dict:
             if value is None or not value < ERROR_FLOOR:
                 result['problems'].append(f'{key} {value} > {ERROR_FACTOR:g} x lockstep {lockstep[key]:.3g}')
     result['loop_timing'] = metrics['run'].get('loop_timing', {})
+    # the states the monitor missed, taken from the controllers' publication logs
+    result['states_from_logs'] = metrics.get('states_from_logs', {})
     result['passed'] = not result['problems']
     result['strict'] = result['passed'] and not above_factor
     return result

@@ -41,6 +41,7 @@ class RecordBuilder:
         self.progress = {v.name: dict.fromkeys(PER_TICK_TOPICS, -1) for v in scenario.vehicles}
         self.counts: dict[str, int] = {}
         self.answered_at = np.full((len(scenario.vehicles), self.ticks), np.nan)
+        self.taken_from_logs = np.zeros((len(scenario.vehicles), self.ticks), dtype=bool)  # see add_state
         self._row = {v.name: i for i, v in enumerate(scenario.vehicles)}
         self.first_stamp_ns: int | None = None
         self.last_progress_wall = time.monotonic()
@@ -58,9 +59,10 @@ class RecordBuilder:
             now -= min(max(time.time() - stamp_ns * 1e-9, 0.0), 60.0)
         self.heard_at[source] = max(now, self.heard_at.get(source, now))
 
-    def _tick(self, vehicle: str, topic: str, stamp_ns: int) -> int | None:
-        self.counts[f'/{vehicle}/{topic}'] = self.counts.get(f'/{vehicle}/{topic}', 0) + 1
-        self.heard(vehicle, stamp_ns)
+    def _tick(self, vehicle: str, topic: str, stamp_ns: int, received: bool = True) -> int | None:
+        if received:  # else read from a publication log after the run: not a message of this process
+            self.counts[f'/{vehicle}/{topic}'] = self.counts.get(f'/{vehicle}/{topic}', 0) + 1
+            self.heard(vehicle, stamp_ns)
         if self.mode == 'lockstep':
             tick = self.clock_model.tick_of(stamp_ns)
         elif self.first_stamp_ns is None:
@@ -104,15 +106,23 @@ class RecordBuilder:
         values = msg.position if hasattr(msg, 'position') else controller_state_values(msg)
         return self.add_state(vehicle, stamp_ns_of(msg.header.stamp), values)
 
-    def add_state(self, vehicle: str, stamp_ns: int, values, sent_at: float | None = None) -> bool:
+    def add_state(self, vehicle: str, stamp_ns: int, values, sent_at: float | None = None,
+                  logged: bool = False) -> bool:
         """A controller_state message's values (``CONTROLLER_STATE_MESSAGE_FIELDS``: the
         row, the measured state and the command; or the row alone, as in older bags); True
         if it was recorded. ``sent_at``: when the controller published it (wall seconds;
-        default: now), for the tick latencies."""
-        tick = self._tick(vehicle, 'controller_state', stamp_ns)
+        default: now), for the tick latencies. ``logged``: read from the controller's
+        publication log after the run, recorded only for a tick no message filled (it
+        counts in ``taken_from_logs``, not in the message counts nor the tick latencies)."""
+        tick = self._tick(vehicle, 'controller_state', stamp_ns, received=not logged)
         if tick is None or len(values) not in (len(CONTROLLER_STATE_FIELDS), len(CONTROLLER_STATE_MESSAGE_FIELDS)):
             return False
         record, columns = self.records[vehicle], len(CONTROLLER_STATE_FIELDS)
+        if logged:
+            row = self._row[vehicle]
+            if np.isfinite(self.answered_at[row, tick]) or self.taken_from_logs[row, tick]:
+                return False
+            self.taken_from_logs[row, tick] = True
         record.controller_state[tick] = values[:columns]
         if len(values) > columns:
             state, command = np.asarray(values[columns:columns + STATE_SIZE]), values[columns + STATE_SIZE:]
@@ -120,7 +130,8 @@ class RecordBuilder:
                 record.state[tick] = state
                 record.time[tick] = self.clock_model.time(tick)
             record.command[tick] = command
-        self.answered_at[self._row[vehicle], tick] = time.time() if sent_at is None else sent_at
+        if not logged:
+            self.answered_at[self._row[vehicle], tick] = time.time() if sent_at is None else sent_at
         return True
 
     def on_reference(self, vehicle: str, msg) -> None:
@@ -254,4 +265,7 @@ class RecordBuilder:
         return RunRecord(self.scenario.name, h, vehicles,
                          meta={'mode': self.mode, 'wall_time_s': wall_time, 'duration': ticks * h, **latency,
                                'planner_period': self.clock_model.planner_period_ticks * h,
-                               'message_counts': dict(sorted(self.counts.items()))})
+                               'message_counts': dict(sorted(self.counts.items())),
+                               'states_from_logs': {f'/{name}/controller_state': int(self.taken_from_logs[row].sum())
+                                                    for name, row in self._row.items()
+                                                    if self.taken_from_logs[row].any()}})
