@@ -71,9 +71,10 @@ class CountingPublisher:
     only while the topic has a subscriber, which is asked of DDS at most every
     ``READ_CHECK_PERIOD`` (the question cost 5 us, several times a vehicle's tick): a
     reader matched since may miss what is sent until then, as it misses what was sent
-    before it matched (the writer is volatile). In a recorded lockstep run each
-    message of a recorded topic also goes into this process's publication log
-    (``fleet_common.publication_log``), read or not: the run's bag is made from the logs."""
+    before it matched (the writer is volatile). Each message of a logged topic also
+    goes into this process's publication log (``fleet_common.publication_log``), read or
+    not: a recorded lockstep run's bag is made from the logs, a realtime run's record is
+    completed from them."""
 
     def __init__(self, publisher, lockstep: bool, only_when_read: bool = False) -> None:
         self.publisher = publisher
