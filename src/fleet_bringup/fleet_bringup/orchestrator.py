@@ -280,9 +280,6 @@ class FleetRun:
         stop_spinners(self.spinners)
         if self.failure is not None:
             drain(self.monitor, self.recorder, limit=1.0)
-        if self.logs is not None and not self.bag_from_logs:
-            self.monitor.complete_from_logs(self.logs)
-            shutil.rmtree(self.logs)  # all in the record now
         if self.recorder is not None:
             self.enter('bag')
             wall, cpu = time.monotonic(), time.thread_time()
@@ -295,6 +292,9 @@ class FleetRun:
         self.stop_spinning.set()
         self.spinner.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)
+        if self.logs is not None and not self.bag_from_logs:  # the monitor's callbacks have stopped
+            self.monitor.complete_from_logs(self.logs)
+            shutil.rmtree(self.logs)  # all in the record now
 
     def release_ros(self) -> None:
         """The observers' nodes destroyed and ROS shut down, once the report and the bag are
