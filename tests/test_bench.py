@@ -8,7 +8,7 @@ from fleet_bringup.bench import median_run
 
 
 def test_bench_quick_writes_results(tmp_path, ros_env, processes):
-    process = processes.start([sys.executable, '-m', 'fleet_bringup.bench', '--quick', '--repeats', '2', '--out',
+    process = processes.start([sys.executable, '-m', 'fleet_bringup.bench', '--quick', '--repeats', '1', '--out',
                                str(tmp_path)], ros_env)
     output, _ = process.communicate(timeout=600)
     assert process.returncode == 0, output
@@ -28,12 +28,12 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert results['cpu_s_per_sim_s'] > 0
     cpu = results['cpu_s_per_process']  # the display node's share, of the same run
     assert results['display_cpu_share'] == cpu['/display'] / sum(cpu.values()) and 0 < results['display_cpu_share'] < 1
-    # two interleaved runs of each lockstep configuration, the median (lower) one reported
+    # one run of each lockstep configuration (the median of several: test_median_run_is_the_middle_real_time_factor)
     runs = results['lockstep_rtf_runs']
-    splits = {'split_one_host', 'split_two_hosts'}  # quick: one run each, and no lossy link
+    splits = {'split_one_host', 'split_two_hosts'}  # quick: no lossy link
     assert set(runs) == {'formation_per-node', 'formation_recorded', 'formation_rclpy_executor', 'formation_unpinned',
                          'formation_cpu_spin', 'formation_fastdds_defaults', 'followers_3_single'} | splits
-    assert all(len(values) == (1 if name in splits else 2) for name, values in runs.items())
+    assert all(len(values) == 1 for values in runs.values()) and results['lockstep_repeats'] == 1
     assert results['split_two_hosts'] == 'measured'
     assert results['split_rtf']['split_two_hosts_vs_one_host'] == runs['split_two_hosts'][0] / runs['split_one_host'][0]
     assert results['lockstep_formation_rtf'] == min(runs['formation_per-node'])
