@@ -261,10 +261,14 @@ class PlannerNode(Node):
         self._waiting_since = time.monotonic()
 
     def publish(self, stamp: int, references: dict[str, np.ndarray], clock: bool) -> None:
-        for vehicle, reference in references.items():
-            self.reference_pubs[vehicle].publish(self.reference_wire.encode(stamp, pose_numbers(reference)))
+        """The tick's ``/clock`` first, then its references: a planner killed between them
+        has sent no reference of the tick, so its successor plans that tick again (its
+        second ``/clock`` of the tick is a repeat, recorded once); in the other order the
+        fleet would move on and the tick's ``/clock`` would never be sent."""
         if clock:
             self.clock_pub.publish(ClockMsg(clock=stamp_msg(stamp)))
+        for vehicle, reference in references.items():
+            self.reference_pubs[vehicle].publish(self.reference_wire.encode(stamp, pose_numbers(reference)))
 
     def watchdog(self) -> None:
         if self.barrier.finished or not self.gate.open:
