@@ -15,7 +15,12 @@ from pathlib import Path
 import pytest
 
 from fleet_bringup.process_lifecycle import reserve_domain
-from fleet_common.ros_common import remove_half_made_port_segments
+from fleet_common.ros_common import (
+    FASTDDS_PROFILES_FILE_VARIABLE,
+    FLEET_DDS_PROFILE_FILE,
+    MONITOR_DDS_PROFILE_FILE,
+    remove_half_made_port_segments,
+)
 from helpers import Processes, RosProbe, pid_alive, recorded_run
 
 REPO = Path(__file__).resolve().parents[1]
@@ -29,6 +34,8 @@ def ros_env():
     remove_half_made_port_segments()
     with reserve_domain() as domain:
         env = dict(os.environ)
+        if env.get(FASTDDS_PROFILES_FILE_VARIABLE) in (str(FLEET_DDS_PROFILE_FILE), str(MONITOR_DDS_PROFILE_FILE)):
+            del env[FASTDDS_PROFILES_FILE_VARIABLE]  # set by a node run in this process: each child chooses its own
         env['ROS_DOMAIN_ID'] = str(domain)
         env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         env['MPLBACKEND'] = 'Agg'

@@ -1,6 +1,8 @@
-"""The fleet's Fast DDS profile (fleet_common/fastdds_profile.xml): chosen before rclpy
-starts, a user's own profiles file kept, a file Fast DDS itself reads without error, and
-what it is for: a reliable reader gets a sample it missed back within the heartbeat."""
+"""The fleet's Fast DDS profiles (fleet_common/fastdds_profile.xml for the nodes,
+fastdds_monitor_profile.xml for `fleet run`'s own process): chosen before rclpy starts, a
+user's own profiles file kept, files Fast DDS itself reads without error, and what the
+nodes' one is for: a reliable reader gets a sample it missed back within the heartbeat.
+What the monitor's announcements are for is tested live in test_shared_graph.py."""
 import os
 import select
 import signal
@@ -12,10 +14,20 @@ from pathlib import Path
 
 import pytest
 
-from fleet_common.ros_common import FASTDDS_PROFILES_FILE_VARIABLE, FLEET_DDS_PROFILE_FILE, use_fleet_dds_profile
+from fleet_common.ros_common import (
+    FASTDDS_PROFILES_FILE_VARIABLE,
+    FLEET_DDS_PROFILE_FILE,
+    MONITOR_DDS_PROFILE_FILE,
+    node_dds_environment,
+    use_fleet_dds_profile,
+)
 from fleet_common.validation import ConfigError
 
 NAMESPACE = '{http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles}'
+
+
+def _duration_ns(element) -> int:
+    return int(element.find(f'{NAMESPACE}sec').text) * 10**9 + int(element.find(f'{NAMESPACE}nanosec').text)
 
 
 def test_the_fleet_profile_is_chosen_when_none_is_set():
@@ -24,14 +36,39 @@ def test_the_fleet_profile_is_chosen_when_none_is_set():
     assert environ == {FASTDDS_PROFILES_FILE_VARIABLE: str(FLEET_DDS_PROFILE_FILE)}
     writer = ElementTree.parse(FLEET_DDS_PROFILE_FILE).getroot().find(f'{NAMESPACE}data_writer')
     assert writer.get('is_default_profile') == 'true'  # applies to every writer rmw_fastrtps creates
-    period = writer.find(f'{NAMESPACE}times/{NAMESPACE}heartbeatPeriod')
-    assert int(period.find(f'{NAMESPACE}sec').text) * 10**9 + int(period.find(f'{NAMESPACE}nanosec').text) == 50_000_000
+    assert _duration_ns(writer.find(f'{NAMESPACE}times/{NAMESPACE}heartbeatPeriod')) == 50_000_000
+
+
+def test_a_monitor_chooses_its_own_profile_and_hands_its_nodes_theirs():
+    environ = {'ROS_DOMAIN_ID': '7'}
+    assert use_fleet_dds_profile(environ, monitor=True) == str(MONITOR_DDS_PROFILE_FILE)
+    assert node_dds_environment(environ) == {'ROS_DOMAIN_ID': '7',
+                                             FASTDDS_PROFILES_FILE_VARIABLE: str(FLEET_DDS_PROFILE_FILE)}
+    assert environ[FASTDDS_PROFILES_FILE_VARIABLE] == str(MONITOR_DDS_PROFILE_FILE)  # its own stays
+    fastdds = {'FLEET_DDS_PROFILE': 'fastdds'}
+    assert use_fleet_dds_profile(fastdds, monitor=True) is None and node_dds_environment(fastdds) == fastdds
+
+
+def test_the_monitor_profile_is_the_nodes_one_and_announces_the_participant_every_tenth_of_a_second():
+    nodes, monitor = (ElementTree.parse(path).getroot() for path in (FLEET_DDS_PROFILE_FILE, MONITOR_DDS_PROFILE_FILE))
+
+    def writer_text(root) -> str:
+        return ElementTree.canonicalize(ElementTree.tostring(root.find(f'{NAMESPACE}data_writer')), strip_text=True)
+    assert writer_text(monitor) == writer_text(nodes)
+    participant = monitor.find(f'{NAMESPACE}participant')
+    assert participant.get('is_default_profile') == 'true'
+    announcement = participant.find(f'{NAMESPACE}rtps/{NAMESPACE}builtin/{NAMESPACE}discovery_config/'
+                                    f'{NAMESPACE}leaseAnnouncement')
+    assert _duration_ns(announcement) == 100_000_000
+    assert nodes.find(f'{NAMESPACE}participant') is None  # the nodes announce on Fast DDS's 3 s
 
 
 def test_a_users_own_profiles_file_is_kept():
     environ = {FASTDDS_PROFILES_FILE_VARIABLE: '/home/me/my_profiles.xml'}
     assert use_fleet_dds_profile(environ) == '/home/me/my_profiles.xml'
     assert environ == {FASTDDS_PROFILES_FILE_VARIABLE: '/home/me/my_profiles.xml'}
+    assert use_fleet_dds_profile(environ, monitor=True) == '/home/me/my_profiles.xml'
+    assert node_dds_environment(environ) == environ  # the nodes read the user's file too
 
 
 def test_fastdds_choice_leaves_fast_dds_on_its_defaults():
@@ -56,11 +93,12 @@ def _participant_output(env, profiles_file) -> str:
     return result.stdout + result.stderr
 
 
-def test_fast_dds_reads_the_profile_without_error(ros_env, tmp_path):
-    assert 'XMLPARSER' not in _participant_output(ros_env, FLEET_DDS_PROFILE_FILE)
+@pytest.mark.parametrize('profile', [FLEET_DDS_PROFILE_FILE, MONITOR_DDS_PROFILE_FILE], ids=lambda p: p.name)
+def test_fast_dds_reads_the_profile_without_error(profile, ros_env, tmp_path):
+    assert 'XMLPARSER' not in _participant_output(ros_env, profile)
     # the check can fail: a profile Fast DDS cannot parse is reported on the same output
     broken = tmp_path / 'broken.xml'
-    broken.write_text(FLEET_DDS_PROFILE_FILE.read_text().replace('<sec>0</sec>', '<sec>zero</sec>'))
+    broken.write_text(profile.read_text().replace('<sec>0</sec>', '<sec>zero</sec>'))
     assert 'XMLPARSER' in _participant_output(ros_env, broken)
 
 

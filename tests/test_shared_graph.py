@@ -1,7 +1,9 @@
 """A shared ROS graph: a node the fleet did not start publishing on one of its input
 topics is found from the graph and ends the run, named; one admitted with
 ``--allow-publisher`` is not. The expected publishers themselves are a pure table."""
+import sys
 import time
+from pathlib import Path
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -9,7 +11,7 @@ from geometry_msgs.msg import PoseStamped
 
 from fleet_bringup.graph_guard import UNKNOWN_NODE, PublisherWatch, expected_publishers
 from fleet_common.messages import pose_message
-from fleet_common.ros_common import DIAGNOSTICS_QOS, LOCKSTEP_QOS
+from fleet_common.ros_common import DIAGNOSTICS_QOS, FASTDDS_PROFILES_FILE_VARIABLE, LOCKSTEP_QOS
 from helpers import BIN, OutputReader, RosProbe, fleet, leader_alone
 
 
@@ -82,6 +84,34 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
             for d in diagnostics for s in d.status), 10)
     finally:
         probe.close()
+    code, output = run.finish(timeout=60)
+    assert code == 1, output
+    assert 'run failed: foreign publisher' in output
+
+
+FOREIGN_PROCESS = str(Path(__file__).with_name('foreign_process.py'))
+
+
+def test_a_new_process_that_publishes_at_once_is_named_within_a_second(tmp_path, ros_env, processes):
+    """A stranger whose participant is created with its publisher, on Fast DDS's defaults,
+    beside a lockstep fleet: named in `fleet run`'s output within 1 s of its publisher's
+    creation. It sends its publisher only to participants it knows of, so this holds
+    because the monitor announces itself every 0.1 s (fastdds_monitor_profile.xml; with
+    Fast DDS's 3 s, 0.05-2.5 s: docs/failure-behaviour.md)."""
+    topic = '/uav1/reference_pose'
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60',
+                                        '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
+                                        ros_env['ROS_DOMAIN_ID']], ros_env))
+    run.wait_until_flying(120)
+    time.sleep(2.0)
+    assert run.process.poll() is None, run.output
+    stranger_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
+    stranger = OutputReader(processes.start([sys.executable, FOREIGN_PROCESS, topic], stranger_env))
+    stranger.wait_for('created ', 60)
+    created = float(next(line for _, line in stranger.lines if line.startswith('created ')).split()[1])
+    named = run.wait_for(f'/stranger on {topic}', 30)
+    print(f"a new process's publisher named {named - created:.2f} s after its creation")
+    assert named - created < 1.0, (named - created, run.output)
     code, output = run.finish(timeout=60)
     assert code == 1, output
     assert 'run failed: foreign publisher' in output

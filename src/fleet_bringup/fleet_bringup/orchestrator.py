@@ -69,7 +69,9 @@ def run_fleet(options: RunOptions) -> int:
 
 def _run_on_domain(options: RunOptions, domain: int) -> int:
     from fleet_common.ros_common import remove_half_made_port_segments, use_fleet_dds_profile
-    use_fleet_dds_profile()  # this process's writers (/fleet/start, /fleet/ack) and, inherited, the nodes'
+    # this process's writers (/fleet/start, /fleet/ack) and its participant, which announces itself
+    # often: a new process learns of the monitor at once, so its writers reach the graph watch first
+    use_fleet_dds_profile(monitor=True)
     for name in remove_half_made_port_segments():  # else a participant given that port hangs
         print(f'fleet: removed /dev/shm/{name}, a Fast DDS port segment a killed process left half made',
               file=sys.stderr, flush=True)

@@ -43,7 +43,8 @@ class Interrupted(Exception):
 
 
 def child_environment(domain: int) -> dict[str, str]:
-    env = dict(os.environ)
+    from fleet_common.ros_common import node_dds_environment
+    env = node_dds_environment(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env['PYTHONUNBUFFERED'] = '1'

@@ -338,22 +338,34 @@ DDS_PROFILE_VARIABLE = 'FLEET_DDS_PROFILE'
 DDS_PROFILES = ('fleet', 'fastdds')  # the fleet's file, or Fast DDS's own defaults
 FASTDDS_PROFILES_FILE_VARIABLE = 'FASTRTPS_DEFAULT_PROFILES_FILE'
 FLEET_DDS_PROFILE_FILE = Path(__file__).with_name('fastdds_profile.xml')
+# the same, and the participant announces itself every 0.1 s: for the process that watches the graph
+MONITOR_DDS_PROFILE_FILE = Path(__file__).with_name('fastdds_monitor_profile.xml')
 
 
-def use_fleet_dds_profile(environ=None) -> str | None:
+def use_fleet_dds_profile(environ=None, monitor: bool = False) -> str | None:
     """Point Fast DDS at the fleet's XML profile (``fastdds_profile.xml``: a reliable
-    writer's heartbeat every 50 ms) before this process's first participant exists, so
-    that its children inherit it too; returns the profiles file Fast DDS will read, if
-    any. A profiles file the user chose (``FASTRTPS_DEFAULT_PROFILES_FILE`` already set)
-    is kept; ``FLEET_DDS_PROFILE=fastdds`` leaves Fast DDS on its defaults (the bench's
+    writer's heartbeat every 50 ms; with ``monitor``, ``fastdds_monitor_profile.xml``,
+    which also announces the participant every 0.1 s) before this process's first
+    participant exists; returns the profiles file Fast DDS will read, if any. A profiles
+    file the user chose (``FASTRTPS_DEFAULT_PROFILES_FILE`` already set) is kept;
+    ``FLEET_DDS_PROFILE=fastdds`` leaves Fast DDS on its defaults (the bench's
     baseline)."""
     environ = os.environ if environ is None else environ
     choice = environ.get(DDS_PROFILE_VARIABLE, 'fleet')
     if choice not in DDS_PROFILES:
         raise ConfigError(f'{DDS_PROFILE_VARIABLE}: expected one of {list(DDS_PROFILES)}, got {choice!r}')
     if choice == 'fleet':
-        environ.setdefault(FASTDDS_PROFILES_FILE_VARIABLE, str(FLEET_DDS_PROFILE_FILE))
+        environ.setdefault(FASTDDS_PROFILES_FILE_VARIABLE,
+                           str(MONITOR_DDS_PROFILE_FILE if monitor else FLEET_DDS_PROFILE_FILE))
     return environ.get(FASTDDS_PROFILES_FILE_VARIABLE)
+
+
+def node_dds_environment(environ: dict[str, str]) -> dict[str, str]:
+    """A monitor's environment for the node processes it starts: the nodes' profile in
+    place of the monitor's (any other profiles file is theirs too)."""
+    if environ.get(FASTDDS_PROFILES_FILE_VARIABLE) == str(MONITOR_DDS_PROFILE_FILE):
+        return {**environ, FASTDDS_PROFILES_FILE_VARIABLE: str(FLEET_DDS_PROFILE_FILE)}
+    return dict(environ)
 
 
 SHM_DIRECTORY = Path('/dev/shm')

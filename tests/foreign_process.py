@@ -1,0 +1,34 @@
+"""A peer of tests/test_shared_graph.py (not a test): a new process whose node
+``/stranger`` publishes references (z = 6 m) on TOPIC as soon as its participant exists,
+on Fast DDS's own defaults, as a process the fleet knows nothing of would. It prints
+``created T`` (``time.monotonic()``, which all processes of the host share) right after
+its publisher exists, then publishes every 0.1 s until SIGINT."""
+import sys
+import time
+
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from rclpy.executors import ExternalShutdownException
+
+from fleet_common.messages import pose_message
+from fleet_common.ros_common import LOCKSTEP_QOS
+
+
+def main() -> None:
+    rclpy.init()
+    node = rclpy.create_node('stranger')
+    publisher = node.create_publisher(PoseStamped, sys.argv[1], LOCKSTEP_QOS)
+    print(f'created {time.monotonic():.6f}', flush=True)
+    publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
+    node.create_timer(0.1, lambda: publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0)))
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == '__main__':
+    main()
