@@ -1,5 +1,6 @@
 """Process planning of `fleet run` (pure parts): layouts, CPU affinity, the --only peer wait."""
 import os
+import threading
 import time
 
 import pytest
@@ -82,6 +83,7 @@ class GraphWithPeer:
     def __init__(self, appears_after):
         self.appears_at = None if appears_after is None else time.monotonic() + appears_after
         self.asked = []
+        self.intrusions = []  # what the graph watch found (none here)
 
     def observed_topics(self):
         return ['/uav0/odom', '/uav0/cmd_wrench']
@@ -108,12 +110,26 @@ def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatc
         assert 0.2 <= waited < 2.0 and warning == ''  # went on once seen, not at the limit
 
 
+def test_a_foreign_publisher_found_during_start_up_fails_it_at_once_named():
+    """The graph watch runs from before the nodes start: what it finds ends the start-up's
+    wait at its next look, not at the start-up's timeout."""
+    from fleet_bringup.process_lifecycle import RunFailed
+    graph = GraphWithPeer(None)  # a graph that never completes
+    threading.Timer(0.2, graph.intrusions.append, ['/stranger on /uav0/reference_pose']).start()
+    started = time.monotonic()
+    with pytest.raises(RunFailed, match=r"foreign publisher\(s\) on the fleet's input topics: /stranger on "
+                                        r"/uav0/reference_pose \(admit an intended one with --allow-publisher NODE\)"):
+        startup.wait_for_graph(graph, [], load_scenario('paper_formation', 1.0), [], {}, [])
+    assert time.monotonic() - started < 1.0
+
+
 class MonitorsOfTwoOrchestrators:
     """Two monitors in the graph; the other orchestrator announces its observers matched
     after ``announces_after`` seconds, or never (None)."""
 
     def __init__(self, announces_after):
         self.ready = set()
+        self.intrusions = []
         self.sent = []
         self.announces_at = None if announces_after is None else time.monotonic() + announces_after
 
@@ -140,7 +156,7 @@ def test_only_announces_its_observers_and_waits_for_the_other_orchestrators(anno
     monkeypatch.setattr(startup, 'PEER_MONITOR_WAIT', 2.0)
     monitor = MonitorsOfTwoOrchestrators(announces_after)
     started = time.monotonic()
-    startup.wait_for_peer_observers(monitor, [])
+    startup.wait_for_peer_observers(monitor, [], [])
     waited = time.monotonic() - started
     assert monitor.sent == [('/fleet/ready', f'{startup.OBSERVERS_MATCHED}{os.uname().nodename}:{os.getpid()}')]
     warning = capsys.readouterr().err

@@ -55,8 +55,14 @@ def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
     assert watch.foreign_publishers(graph) == [] and graph.named_looks == looks
 
 
-@pytest.mark.parametrize('mode, vehicle', [('lockstep', 'uav1'), ('realtime', 'uav0')])
-def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, tmp_path, ros_env, processes):
+@pytest.mark.parametrize('mode, vehicle, stage', [('lockstep', 'uav1', 'flight'), ('realtime', 'uav0', 'flight'),
+                                                   ('lockstep', 'uav1', 'start-up')])
+def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, stage, tmp_path, ros_env,
+                                                                      processes):
+    """A stranger node in a process already in the graph (this test's), in flight or while
+    the fleet starts: named within 1 s in flight (within 3 s in start-up, while the fleet's
+    own nodes flood discovery: 0.00-1.67 s measured, docs/failure-behaviour.md), on
+    /diagnostics too, and the run ends with exit 1 (a start-up it interrupts never flies)."""
     scenario = 'paper_formation' if mode == 'lockstep' else leader_alone(tmp_path)
     topic = f'/{vehicle}/reference_pose'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode', mode,
@@ -67,7 +73,9 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         run.wait_for('fleet: started', 120)
         assert probe.spin_until(lambda: probe.node.count_publishers(topic) >= 1, 120)
-        time.sleep(2.0)  # flying
+        if stage == 'flight':
+            run.wait_until_flying(120)
+            time.sleep(1.0)
         assert run.process.poll() is None, run.output
         stranger = probe.create_node('stranger')
         publisher = stranger.create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
@@ -75,10 +83,9 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
         named = run.wait_for(f'/stranger on {topic}', 30)
         print(f"foreign publisher named after {named - appeared:.2f} s")
-        # a writer of a participant already in the graph, watched every 0.1 s: named in
-        # 0.03-0.33 s as a rule, once in 1.04 s (docs/failure-behaviour.md, which also gives
-        # a new process's discovery time); 2 s bounds that tail
-        assert named - appeared < 2.0, named - appeared
+        assert named - appeared < (1.0 if stage == 'flight' else 3.0), named - appeared
+        if stage == 'start-up':
+            assert run.first('fleet: flying') is None, run.output
         assert probe.spin_until(lambda: any(
             s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR and '/stranger' in s.message
             for d in diagnostics for s in d.status), 10)

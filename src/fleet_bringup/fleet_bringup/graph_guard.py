@@ -31,6 +31,12 @@ def expected_publishers(vehicles: Iterable[str]) -> dict[str, set[str]]:
     return expected
 
 
+def intrusion_text(named: str) -> str:
+    """How the run's output names foreign publishers ("NODE on TOPIC, ...")."""
+    return (f'foreign publisher(s) on the fleet\'s input topics: {named} (admit an intended one with '
+            f'--allow-publisher NODE)')
+
+
 def qualified(namespace: str, name: str) -> str:
     return f'{namespace.rstrip("/")}/{name}'
 

@@ -89,9 +89,10 @@ class FleetMonitor(Node):
         self.observer = f'{socket.gethostname()}:{os.getpid()}'  # this fleet run, among --only's
         self.acked = -1
         self.observer_progress = None  # e.g. a recorder's: () -> ticks it holds in full
-        # the run's graph watch (supervision.watch_graph), on this node's executor thread:
+        # the run's graph watch (supervision.start_graph_watch), on this node's executor thread:
         # the orchestrator's main thread waits for the GIL behind it on a busy host
         self.graph_watch = None
+        self.intrusions: list[str] = []  # foreign publishers it found, named
         self.create_timer(GRAPH_WATCH_PERIOD, lambda: self.graph_watch and self.graph_watch())
         self.ready: set[str] = set()  # nodes whose start gate has opened (/fleet/ready)
         self.create_subscription(String, READY_TOPIC, lambda m: self.ready.add(m.data), READY_QOS)

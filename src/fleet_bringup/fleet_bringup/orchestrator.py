@@ -46,7 +46,7 @@ from .process_lifecycle import (
 from .process_plan import AFFINITIES, LAYOUTS, RECORD_COMPRESSIONS, RunOptions, plan_processes, runs_onboard
 from .scenario import load_scenario
 from .startup import publish_start, wait_for_graph, wait_for_peer_monitor, wait_for_peer_observers, wait_for_ready
-from .supervision import drain, supervise
+from .supervision import drain, start_graph_watch, supervise
 
 FLYING = 'fleet: flying:'  # the line that says the start-up is over
 
@@ -213,6 +213,7 @@ class FleetRun:
             write_json(out / 'idle_spin_pids.json', {f'cpu{cpu}': p.pid for cpu, p in zip(cpus, self.spinners)})
         if options.record:
             self._start_recorder()
+        start_graph_watch(monitor, self.scenario, options)  # a stranger is named from the start
         for node in self.nodes:
             start(node, self.env)
         write_pids(self.nodes, out)
@@ -223,7 +224,7 @@ class FleetRun:
         wait_for_graph(monitor, self.nodes, self.scenario, self.interrupted, extra, observers)
         if options.only:
             wait_for_peer_monitor(monitor, self.nodes, self.scenario, self.interrupted, extra, observers)
-            wait_for_peer_observers(monitor, self.interrupted)
+            wait_for_peer_observers(monitor, self.nodes, self.interrupted)
         publish_start(monitor, extra)
         # each node opens its start gate once its endpoints are matched: wait for all of
         # them, the other orchestrators' too with --only, so nobody sends to an observer
@@ -266,6 +267,7 @@ class FleetRun:
     def shut_down(self) -> None:
         """CPU accounting, then every child stopped by PID, the bag closed, the observers'
         executor stopped (their nodes and ROS go in :meth:`release_ros`)."""
+        self.monitor.graph_watch = None  # the fleet's own nodes leave the graph now
         self.wall = time.monotonic() - self.started
         cpu_at_end = cpu_by_process(self.nodes)
         self.cpu = {name: value for name, value in cpu_at_end.items() if name != ORCHESTRATOR}

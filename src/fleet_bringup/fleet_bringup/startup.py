@@ -34,7 +34,11 @@ def publish_start(monitor, extra: dict[str, int]) -> None:
     publisher.publish(String(data=json.dumps({'subscribers': counts})))
 
 
-def check_alive(nodes) -> None:
+def check_start_up(monitor, nodes) -> None:
+    """A foreign publisher the graph watch found, or a node that exited, fails the start-up."""
+    from .graph_guard import intrusion_text
+    if monitor.intrusions:
+        raise RunFailed(intrusion_text(monitor.intrusions[0]))
     for node in nodes:
         if node.process.poll() is not None:
             raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {node.process.returncode} '
@@ -53,7 +57,7 @@ def wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscr
     while True:
         if interrupted:
             raise interrupted_waiting(interrupted, f'the graph: {missing}')
-        check_alive(nodes)
+        check_start_up(monitor, nodes)
         complete, missing = monitor.graph_complete(extra_subscribers)
         if complete:
             missing = [f'{o.get_name()}: {m}' for o in observers for m in unmatched_endpoints(o)]
@@ -84,7 +88,7 @@ def wait_for_peer_monitor(monitor, nodes, scenario: Scenario, interrupted, extra
 OBSERVERS_MATCHED = 'observers matched: '  # on /fleet/ready, then the orchestrator's host:pid
 
 
-def wait_for_peer_observers(monitor, interrupted) -> None:
+def wait_for_peer_observers(monitor, nodes, interrupted) -> None:
     """With --only, a node starts on whichever orchestrator's /fleet/start it sees first,
     and a volatile reader drops what a writer sent before the reader had matched it: so
     every orchestrator's observers must have matched the fleet's publishers before any
@@ -102,6 +106,7 @@ def wait_for_peer_observers(monitor, interrupted) -> None:
     while True:
         if interrupted:
             raise interrupted_waiting(interrupted, "the other orchestrators' observers")
+        check_start_up(monitor, nodes)
         monitors = sum(name == monitor.get_name() for name, _ in monitor.get_node_names_and_namespaces())
         announced = sum(entry.startswith(OBSERVERS_MATCHED) for entry in list(monitor.ready))
         if announced >= monitors:
@@ -120,7 +125,7 @@ def wait_for_ready(monitor, nodes, scenario: Scenario, mode: str, interrupted) -
     while not expected <= monitor.ready:
         if interrupted:
             raise interrupted_waiting(interrupted, f'nodes ready: {sorted(expected - monitor.ready)}')
-        check_alive(nodes)
+        check_start_up(monitor, nodes)
         if time.monotonic() > deadline:
             raise RunFailed(f'nodes not ready after {scenario.timeouts.startup} s (endpoints unmatched): '
                             f'{sorted(expected - monitor.ready)}')

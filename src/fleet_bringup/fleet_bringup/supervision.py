@@ -81,31 +81,30 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
 GRAPH_CHECK_PERIOD = 0.5  # s between looks for lost vehicles
 
 
-def watch_graph(monitor, expected: dict[str, set[str]], options: RunOptions, reporter, found: list[str]):
-    """The monitor's graph watch: a publisher the fleet did not start on one of its input
-    topics is reported at once, on /diagnostics (ERROR) and in the run's output, naming
-    node and topic, and noted in ``found`` (``supervise`` then ends the run)."""
+def start_graph_watch(monitor, scenario: Scenario, options: RunOptions) -> None:
+    """The monitor's graph watch, from before the nodes start to the fleet's stop: a
+    publisher the fleet did not start on one of its input topics is reported at once, on
+    /diagnostics (ERROR) and in the run's output, naming node and topic, and noted in
+    ``monitor.intrusions`` (the start-up's waits and ``supervise`` then end the run)."""
     from diagnostic_msgs.msg import DiagnosticStatus
 
-    from .graph_guard import PublisherWatch
-    publishers = PublisherWatch(expected, options.allowed_publishers)
+    from fleet_common.ros_common import DiagnosticsReporter
+
+    from .graph_guard import PublisherWatch, expected_publishers, intrusion_text
+    publishers = PublisherWatch(expected_publishers(v.name for v in scenario.vehicles), options.allowed_publishers)
+    reporter = DiagnosticsReporter(monitor)
 
     def watch() -> None:
-        if found:
+        if monitor.intrusions:
             return
         intruders = publishers.foreign_publishers(monitor)
         if intruders:
             named = ', '.join(f'{node} on {topic}' for topic, node in intruders)
-            found.append(named)
+            monitor.intrusions.append(named)
             print(f'fleet: {intrusion_text(named)}', file=sys.stderr, flush=True)
             reporter.report('foreign_publisher', f'publishers the fleet did not start: {named}',
                             level=DiagnosticStatus.ERROR, values={'publishers': named})
-    return watch
-
-
-def intrusion_text(named: str) -> str:
-    return (f'foreign publisher(s) on the fleet\'s input topics: {named} (admit an intended one with '
-            f'--allow-publisher NODE)')
+    monitor.graph_watch = watch
 
 
 def check_vehicles(monitor, scenario: Scenario) -> None:
@@ -153,12 +152,8 @@ def graph_node_names(node) -> set[str]:
 def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupted, env, started) -> None:
     from tqdm import tqdm
 
-    from fleet_common.ros_common import DiagnosticsReporter
-
-    from .graph_guard import expected_publishers
-    expected = expected_publishers(v.name for v in scenario.vehicles)
-    reporter, graph_checked, intrusions = DiagnosticsReporter(monitor), 0.0, []
-    monitor.graph_watch = watch_graph(monitor, expected, options, reporter, intrusions)
+    from .graph_guard import intrusion_text
+    graph_checked = 0.0
     remote = remote_peers(scenario, nodes)
     # a restarted node needs a few seconds to start and catch up
     limit = scenario.timeouts.step * (3.0 if options.restart else 1.0)
@@ -172,8 +167,8 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
             if interrupted:
                 raise Interrupted(interrupted[0])
             check_processes(nodes, options, env, monitor)
-            if intrusions:
-                raise RunFailed(intrusion_text(intrusions[0]))
+            if monitor.intrusions:
+                raise RunFailed(intrusion_text(monitor.intrusions[0]))
             if time.monotonic() - graph_checked >= GRAPH_CHECK_PERIOD:
                 check_vehicles(monitor, scenario)
                 graph_checked = time.monotonic()
@@ -196,7 +191,6 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
                                 f'from {monitor.lagging()}')
             time.sleep(0.1)
     finally:
-        monitor.graph_watch = None
         bar.close()
 
 
