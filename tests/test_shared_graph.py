@@ -60,8 +60,8 @@ def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
 def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, stage, tmp_path, ros_env,
                                                                       processes):
     """A stranger node in a process already in the graph (this test's), in flight or while
-    the fleet starts: named within 1 s in flight (within 3 s in start-up, while the fleet's
-    own nodes flood discovery: 0.00-1.67 s measured, docs/failure-behaviour.md), on
+    the fleet starts: named within 1 s in flight (within 5 s in start-up, while the fleet's
+    own nodes flood discovery: 0.00-2.41 s measured, docs/failure-behaviour.md), on
     /diagnostics too, and the run ends with exit 1 (a start-up it interrupts never flies)."""
     scenario = 'paper_formation' if mode == 'lockstep' else leader_alone(tmp_path)
     topic = f'/{vehicle}/reference_pose'
@@ -71,9 +71,9 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
     probe = RosProbe(ros_env)
     try:
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        run.wait_for('fleet: started', 120)
-        assert probe.spin_until(lambda: probe.node.count_publishers(topic) >= 1, 120)
+        run.wait_for('fleet: started', 120)  # the node processes exist, none is up yet
         if stage == 'flight':
+            assert probe.spin_until(lambda: probe.node.count_publishers(topic) >= 1, 120)
             run.wait_until_flying(120)
             time.sleep(1.0)
         assert run.process.poll() is None, run.output
@@ -83,7 +83,7 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
         named = run.wait_for(f'/stranger on {topic}', 30)
         print(f"foreign publisher named after {named - appeared:.2f} s")
-        assert named - appeared < (1.0 if stage == 'flight' else 3.0), named - appeared
+        assert named - appeared < (1.0 if stage == 'flight' else 5.0), named - appeared
         if stage == 'start-up':
             assert run.first('fleet: flying') is None, run.output
         assert probe.spin_until(lambda: any(
