@@ -19,8 +19,11 @@ def main() -> None:
     node = rclpy.create_node('stranger')
     publisher = node.create_publisher(PoseStamped, sys.argv[1], LOCKSTEP_QOS)
     print(f'created {time.monotonic():.6f}', flush=True)
-    publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
-    node.create_timer(0.1, lambda: publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0)))
+
+    def send() -> None:
+        publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
+    send()
+    node.create_timer(0.1, send)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -12,6 +12,7 @@ import time
 from .node_params import node_parameters
 from .process_lifecycle import Interrupted, RunFailed, log_tail
 from .scenario import Scenario
+from .supervision import check_intrusions
 
 PEER_MONITOR_WAIT = 10.0  # s: --only, waiting to see the other orchestrator's monitor
 
@@ -36,9 +37,7 @@ def publish_start(monitor, extra: dict[str, int]) -> None:
 
 def check_start_up(monitor, nodes) -> None:
     """A foreign publisher the graph watch found, or a node that exited, fails the start-up."""
-    from .graph_guard import intrusion_text
-    if monitor.intrusions:
-        raise RunFailed(intrusion_text(monitor.intrusions[0]))
+    check_intrusions(monitor)
     for node in nodes:
         if node.process.poll() is not None:
             raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {node.process.returncode} '

@@ -107,6 +107,13 @@ def start_graph_watch(monitor, scenario: Scenario, options: RunOptions) -> None:
     monitor.graph_watch = watch
 
 
+def check_intrusions(monitor) -> None:
+    """What the graph watch found ends the run (the start-up's waits and ``supervise`` look)."""
+    from .graph_guard import intrusion_text
+    if monitor.intrusions:
+        raise RunFailed(intrusion_text(monitor.intrusions[0]))
+
+
 def check_vehicles(monitor, scenario: Scenario) -> None:
     """A vehicle that is lost for good (``metrics.vehicle_lost``) ends the run, named,
     while it happens, not after the report."""
@@ -152,7 +159,6 @@ def graph_node_names(node) -> set[str]:
 def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupted, env, started) -> None:
     from tqdm import tqdm
 
-    from .graph_guard import intrusion_text
     graph_checked = 0.0
     remote = remote_peers(scenario, nodes)
     # a restarted node needs a few seconds to start and catch up
@@ -167,8 +173,7 @@ def supervise(monitor, nodes, scenario: Scenario, options: RunOptions, interrupt
             if interrupted:
                 raise Interrupted(interrupted[0])
             check_processes(nodes, options, env, monitor)
-            if monitor.intrusions:
-                raise RunFailed(intrusion_text(monitor.intrusions[0]))
+            check_intrusions(monitor)
             if time.monotonic() - graph_checked >= GRAPH_CHECK_PERIOD:
                 check_vehicles(monitor, scenario)
                 graph_checked = time.monotonic()
