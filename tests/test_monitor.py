@@ -119,3 +119,29 @@ def test_realtime_it_completes_the_record_from_the_controllers_publication_logs(
         assert node.builder.taken_from_logs[1, :5].tolist() == [True, True, False, True, True]
     finally:
         node.destroy_node()
+
+
+WARM_MONITOR = '''
+import rclpy
+from fleet_bringup.monitor import FleetMonitor
+from fleet_bringup.scenario import load_scenario
+from fleet_common.state_odometry import checked_state_from_numbers, euler_kernel
+before = [len(k.signatures) for k in (euler_kernel, checked_state_from_numbers)]
+context = rclpy.Context()
+rclpy.init(context=context)
+node = FleetMonitor(load_scenario('paper_formation', 1.0), 'realtime', context=context)
+print(before, [len(k.signatures) for k in (euler_kernel, checked_state_from_numbers)])
+node.destroy_node()
+rclpy.try_shutdown(context=context)
+'''
+
+
+def test_a_new_monitor_has_its_callbacks_kernels_loaded(ros_env):
+    """In a fresh process: numba loads a kernel on its first call, which on a busy host held
+    the monitor's executor thread (and its graph watch) for seconds at the first reference."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, '-c', WARM_MONITOR], env=ros_env, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split('\n')[0] == '[0, 0] [1, 1]', out.stdout

@@ -123,6 +123,29 @@ def test_a_foreign_publisher_found_during_start_up_fails_it_at_once_named():
     assert time.monotonic() - started < 1.0
 
 
+def test_the_fleet_flies_only_once_every_participant_in_the_graph_has_announced_itself(monkeypatch):
+    """A participant that was in the graph first is learnt of at its next announcement:
+    the start-up lasts at least that period and the naming margin after the monitor came,
+    and what the graph watch finds meanwhile ends it at once."""
+    from fleet_bringup.process_lifecycle import Interrupted, RunFailed
+    monkeypatch.setattr(startup, 'NAMING_MARGIN', 0.1)
+    graph = GraphWithPeer(None)
+    graph.joined_graph = time.monotonic()
+    startup.wait_for_announcements(graph, [], [], period=0.4)
+    assert time.monotonic() - graph.joined_graph >= 0.5
+    started = time.monotonic()
+    startup.wait_for_announcements(graph, [], [], period=0.4)  # the period has passed: at once
+    assert time.monotonic() - started < 0.05
+    graph.joined_graph = time.monotonic()
+    threading.Timer(0.1, graph.intrusions.append, ['/stranger on /clock']).start()
+    with pytest.raises(RunFailed, match='/stranger on /clock'):
+        startup.wait_for_announcements(graph, [], [], period=60.0)
+    assert time.monotonic() - graph.joined_graph < 1.0
+    graph.intrusions.clear()
+    with pytest.raises(Interrupted):
+        startup.wait_for_announcements(graph, [], [2], period=60.0)
+
+
 class MonitorsOfTwoOrchestrators:
     """Two monitors in the graph; the other orchestrator announces its observers matched
     after ``announces_after`` seconds, or never (None)."""

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import os
 import socket
+import time
 from pathlib import Path
 from typing import Iterable, NamedTuple
 
@@ -45,6 +46,7 @@ from fleet_common.ros_common import (
     reader_qos_for,
     with_depth,
 )
+from fleet_common.state_odometry import euler_from_quaternion, state_from_odometry_numbers
 from fleet_common.wire import WireReader, controller_state_reader, odometry_reader
 from fleet_msgs.msg import ControllerState, ControllerStateBatch, ObserverAck
 from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
@@ -79,6 +81,11 @@ class FleetMonitor(Node):
     def __init__(self, scenario: Scenario, mode: str, context=None, onboard: bool = False,
                  read_through: Iterable[str] = ()) -> None:
         super().__init__('fleet_monitor', context=context)
+        self.joined_graph = time.monotonic()  # its participant came with its context, just before
+        # the kernels its callbacks call (odometry, references), loaded now: numba loads one
+        # on its first call, and on a busy host that held the executor thread for seconds
+        state_from_odometry_numbers([0.0] * 6 + [1.0] + [0.0] * 6)  # at rest, level
+        euler_from_quaternion((0.0, 0.0, 0.0, 1.0))
         self.scenario = scenario
         self.mode = mode
         self.onboard = onboard  # controllers on board: no controller reads odom, no dynamics cmd_wrench

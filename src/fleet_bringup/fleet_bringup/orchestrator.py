@@ -45,7 +45,14 @@ from .process_lifecycle import (
 )
 from .process_plan import AFFINITIES, LAYOUTS, RECORD_COMPRESSIONS, RunOptions, plan_processes, runs_onboard
 from .scenario import load_scenario
-from .startup import publish_start, wait_for_graph, wait_for_peer_monitor, wait_for_peer_observers, wait_for_ready
+from .startup import (
+    publish_start,
+    wait_for_announcements,
+    wait_for_graph,
+    wait_for_peer_monitor,
+    wait_for_peer_observers,
+    wait_for_ready,
+)
 from .supervision import drain, start_graph_watch, supervise
 
 FLYING = 'fleet: flying:'  # the line that says the start-up is over
@@ -225,6 +232,7 @@ class FleetRun:
         if options.only:
             wait_for_peer_monitor(monitor, self.nodes, self.scenario, self.interrupted, extra, observers)
             wait_for_peer_observers(monitor, self.nodes, self.interrupted)
+        wait_for_announcements(monitor, self.nodes, self.interrupted)  # no stranger unseen when it flies
         publish_start(monitor, extra)
         # each node opens its start gate once its endpoints are matched: wait for all of
         # them, the other orchestrators' too with --only, so nobody sends to an observer

@@ -15,6 +15,9 @@ from .scenario import Scenario
 from .supervision import check_intrusions
 
 PEER_MONITOR_WAIT = 10.0  # s: --only, waiting to see the other orchestrator's monitor
+# Fast DDS's default participant announcement period (leaseAnnouncement), and the time the
+# graph watch then needs to read the node names of what it learnt (0.6 s seen under load)
+FOREIGN_ANNOUNCEMENT_PERIOD, NAMING_MARGIN = 3.0, 1.0
 
 
 def interrupted_waiting(interrupted: list[int], what: str) -> Interrupted:
@@ -42,6 +45,19 @@ def check_start_up(monitor, nodes) -> None:
         if node.process.poll() is not None:
             raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {node.process.returncode} '
                             f'during start-up; log tail:\n{log_tail(node)}')
+
+
+def wait_for_announcements(monitor, nodes, interrupted, period: float = FOREIGN_ANNOUNCEMENT_PERIOD) -> None:
+    """The fleet flies only once its monitor has been in the graph for ``period`` seconds
+    and ``NAMING_MARGIN``. A participant that was in the graph before the monitor's (another
+    process's) is learnt of, with all its publishers, only at its next announcement, up to
+    ``period`` later; one made later announces itself as it starts. So a stranger's
+    publisher made during the start-up is named before any vehicle moves."""
+    while time.monotonic() < monitor.joined_graph + period + NAMING_MARGIN:
+        if interrupted:
+            raise interrupted_waiting(interrupted, "one announcement of every participant in the graph")
+        check_start_up(monitor, nodes)
+        time.sleep(0.05)
 
 
 def wait_for_graph(monitor, nodes, scenario: Scenario, interrupted, extra_subscribers: dict, observers,
