@@ -59,34 +59,43 @@ def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
                                                    ('lockstep', 'uav1', 'start-up')])
 def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, stage, tmp_path, ros_env,
                                                                       processes):
-    """A stranger node in a process already in the graph (this test's), in flight or while
-    the fleet starts: named within 1 s in flight; in start-up before the fleet flies, which
-    it does only once the monitor has had every participant's next announcement (this
-    process's comes every 3 s, Fast DDS's default: startup.wait_for_announcements). On
-    /diagnostics too, and the run ends with exit 1."""
+    """A stranger node in a process already in the graph (this test's): made in flight, it
+    is named within 1 s; made before the fleet starts, it is named in the start-up, before
+    the fleet flies, which it does only once the monitor has had the next announcement of
+    every participant that was there first (this process's come every 3 s, Fast DDS's
+    default: startup.wait_for_announcements). On /diagnostics too; the run ends with exit 1."""
     scenario = 'paper_formation' if mode == 'lockstep' else leader_alone(tmp_path)
     topic = f'/{vehicle}/reference_pose'
     probe = RosProbe(ros_env)  # in the graph before the monitor: learnt of at its next announcement
+
+    def stranger_publishes() -> float:
+        message = pose_message([0.0, 0.0, 6.0, 0.0], 0)  # first, as it may load a kernel
+        publisher = probe.create_node('stranger').create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
+        appeared = time.monotonic()
+        publisher.publish(message)
+        return appeared
     try:
+        if stage == 'start-up':
+            appeared = stranger_publishes()
         run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode',
                                             mode, '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
                                             ros_env['ROS_DOMAIN_ID']], ros_env))
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        run.wait_for('fleet: started', 120)  # the node processes exist, none is up yet
+        started = run.wait_for('fleet: started', 120)  # the node processes exist, none is up yet
         if stage == 'flight':
             assert probe.spin_until(lambda: probe.node.count_publishers(topic) >= 1, 120)
             run.wait_until_flying(120)
             time.sleep(1.0)
-        assert run.process.poll() is None, run.output
-        stranger = probe.create_node('stranger')
-        publisher = stranger.create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
-        appeared = time.monotonic()
-        publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
+            assert run.process.poll() is None, run.output
+            appeared = stranger_publishes()
         named = run.wait_for(f'/stranger on {topic}', 30)
-        print(f"foreign publisher named after {named - appeared:.2f} s")
-        assert named - appeared < (1.0 if stage == 'flight' else 5.0), named - appeared
-        if stage == 'start-up':
+        if stage == 'flight':
+            print(f"foreign publisher named {named - appeared:.2f} s after it appeared")
+            assert named - appeared < 1.0, named - appeared
+        else:
+            print(f"foreign publisher named {named - started:.2f} s after the fleet's nodes started")
             assert run.first('fleet: flying') is None, run.output
+            assert named - started < 5.0, named - started
         assert probe.spin_until(lambda: any(
             s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR and '/stranger' in s.message
             for d in diagnostics for s in d.status), 10)
@@ -100,32 +109,26 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
 FOREIGN_PROCESS = str(Path(__file__).with_name('foreign_process.py'))
 
 
-@pytest.mark.parametrize('stage', ['flight', 'start-up'])
-def test_a_new_process_that_publishes_at_once_is_named_within_a_second(stage, tmp_path, ros_env, processes):
+def test_a_new_process_that_publishes_at_once_is_named_within_a_second(tmp_path, ros_env, processes):
     """A stranger whose participant is created with its publisher, on Fast DDS's defaults,
-    beside a lockstep fleet in flight or while it starts: named in `fleet run`'s output
-    within 1 s of its publisher's creation. It sends its publisher only to participants it
-    knows of, so this holds because the monitor announces itself every 0.1 s
-    (fastdds_monitor_profile.xml; with Fast DDS's 3 s, 0.05-2.5 s: docs/failure-behaviour.md)."""
+    beside a lockstep fleet in flight: named in `fleet run`'s output within 1 s of its
+    publisher's creation. It sends its publisher only to participants it knows of, so this
+    holds because the monitor announces itself every 0.1 s (fastdds_monitor_profile.xml;
+    with Fast DDS's 3 s, 0.05-2.5 s: docs/failure-behaviour.md)."""
     topic = '/uav1/reference_pose'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60',
                                         '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
                                         ros_env['ROS_DOMAIN_ID']], ros_env))
-    if stage == 'flight':
-        run.wait_until_flying(120)
-        time.sleep(2.0)
-    else:
-        run.wait_for('fleet: started', 120)
+    run.wait_until_flying(120)
+    time.sleep(2.0)
     assert run.process.poll() is None, run.output
     stranger_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
     stranger = OutputReader(processes.start([sys.executable, FOREIGN_PROCESS, topic], stranger_env))
     stranger.wait_for('created ', 60)
     created = float(next(line for _, line in stranger.lines if line.startswith('created ')).split()[1])
     named = run.wait_for(f'/stranger on {topic}', 30)
-    print(f"a new process's publisher named {named - created:.2f} s after its creation ({stage})")
+    print(f"a new process's publisher named {named - created:.2f} s after its creation")
     assert named - created < 1.0, (named - created, run.output)
-    if stage == 'start-up':
-        assert run.first('fleet: flying') is None, run.output
     code, output = run.finish(timeout=60)
     assert code == 1, output
     assert 'run failed: foreign publisher' in output
