@@ -81,15 +81,16 @@ def _side(role: str, count: int) -> None:
                 reply.header.stamp = msg.header.stamp
                 reply.wrench.force.z = msg.pose.pose.position.z
                 publisher.publish(reply)
-                state['seen'] += 1
-                if state['seen'] == WARM_UP:
+                state['seen'] = max(state['seen'], msg.header.stamp.nanosec + 1)  # a resent ping counts once
+                if state['seen'] == WARM_UP and state['timed_from'] is None:
                     state['timed_from'] = time.process_time()
             node.create_subscription(Odometry, PING_TOPIC, answer, qos)
             while state['seen'] < total:
                 executor.spin_once(timeout_sec=1.0)
         else:
             publisher = node.create_publisher(Odometry, PING_TOPIC, qos)
-            node.create_subscription(WrenchStamped, PONG_TOPIC, lambda msg: state.update(seen=state['seen'] + 1), qos)
+            node.create_subscription(WrenchStamped, PONG_TOPIC, lambda msg: state.update(
+                seen=max(state['seen'], msg.header.stamp.nanosec + 1)), qos)
             while publisher.get_subscription_count() == 0 or node.count_publishers(PONG_TOPIC) == 0:
                 executor.spin_once(timeout_sec=0.05)
             time.sleep(0.5)  # both directions matched
@@ -100,8 +101,14 @@ def _side(role: str, count: int) -> None:
                 msg.header.stamp.nanosec = k
                 msg.pose.pose.position.z = float(k)
                 publisher.publish(msg)
+                sent = time.monotonic()
                 while state['seen'] <= k:
                     executor.spin_once(timeout_sec=1.0)
+                    if state['seen'] <= k and k < WARM_UP and time.monotonic() - sent > 1.0:
+                        # the pong's writer may match this reader after its first replies:
+                        # those are lost (volatile), so an unanswered warm-up ping is sent again
+                        publisher.publish(msg)
+                        sent = time.monotonic()
             state['wall_s'] = time.perf_counter() - wall_from
         cpu = time.process_time() - state['timed_from']
         print(json.dumps({'role': role, 'cpu_s': cpu, 'wall_s': state.get('wall_s')}), flush=True)
