@@ -76,7 +76,7 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         return appeared
     try:
         if stage == 'start-up':
-            appeared = stranger_publishes()
+            stranger_publishes()  # timed from the nodes' start below: it comes before the monitor
         run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode',
                                             mode, '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
                                             ros_env['ROS_DOMAIN_ID']], ros_env))
