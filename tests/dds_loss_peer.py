@@ -1,7 +1,8 @@
 """A peer of tests/test_dds_profile.py (not a test): ``writer BURST`` publishes BURST
-numbered messages each time a line comes on stdin; ``reader BURST`` reads them reliably
-and reports, for each burst, how long after its first message the last one arrived. Both
-choose the fleet's Fast DDS profile the way the nodes do (``FLEET_DDS_PROFILE`` decides)."""
+numbered messages each time a line comes on stdin and says when the reader has
+acknowledged them; ``reader BURST`` reads them reliably and reports, for each burst, how
+long after its first message the last one arrived. Both choose the fleet's Fast DDS profile
+the way the nodes do (``FLEET_DDS_PROFILE`` decides)."""
 import sys
 import time
 
@@ -9,6 +10,7 @@ from fleet_common.ros_common import use_fleet_dds_profile
 
 use_fleet_dds_profile()
 import rclpy  # noqa: E402
+from rclpy.duration import Duration  # noqa: E402
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy  # noqa: E402
 from std_msgs.msg import UInt32  # noqa: E402
 
@@ -29,6 +31,8 @@ def writer(node, burst: int) -> None:
             publisher.publish(UInt32(data=sent))
             sent += 1
         print(f'sent {sent}', flush=True)
+        # the next burst starts from an acknowledged history: no burst is resent with another
+        print(f'acked {sent} {publisher.wait_for_all_acked(Duration(seconds=20))}', flush=True)
 
 
 def reader(node, burst: int) -> None:

@@ -169,6 +169,7 @@ def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[flo
         os.kill(reader.pid, signal.SIGCONT)
         count, seconds = reader_lines.next('complete').split()[1:]
         assert int(count) == burst * size
+        assert writer_lines.next('acked') == f'acked {burst * size} True'
         times.append(float(seconds))
     writer.stdin.close()  # its loop ends
     reader.send_signal(signal.SIGINT)
@@ -184,6 +185,8 @@ def test_a_lost_sample_comes_back_within_the_heartbeat(ros_env, processes):
     ros_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
     with_profile = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fleet'}, processes)
     assert max(with_profile) < 1.0, with_profile  # measured here: 0.07-0.1 s
-    # the control: on Fast DDS's defaults the same bursts wait for its 3 s heartbeat
-    defaults = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fastdds'}, processes, bursts=2)
-    assert min(defaults) > 2.0, defaults
+    # the control: on Fast DDS's defaults the same bursts wait for its next heartbeat (every
+    # 3 s). Its timer is not restarted by a burst, so one can come just before it (0.15 s
+    # seen); in 4 bursts, one waits for seconds (measured here: 3-6 s, most).
+    defaults = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fastdds'}, processes)
+    assert max(defaults) > 2.0, defaults

@@ -438,9 +438,11 @@ def test_planner_realtime_leader_and_follower_loss(ros_env, processes, probe):
     odom = {v: probe.publisher(Odometry, f'/{v}/odom_throttle', REALTIME_QOS) for v in vehicles}
     positions = {'uav0': (0.0, 0.0, 1.0), 'uav1': (1.5, 0.0, 1.0), 'uav2': (-1.5, 0.5, 1.0)}
 
-    def fly(seconds: float, sending: tuple[str, ...], drift: float = 0.0) -> None:
+    def fly(seconds: float, sending: tuple[str, ...], drift: float = 0.0, until=None) -> None:
+        """Send ``sending``'s odometry for ``seconds``, or with ``until`` until it holds
+        (up to ``seconds``)."""
         end = time.monotonic() + seconds
-        while time.monotonic() < end:
+        while time.monotonic() < end and not (until and until()):
             stamp = probe.node.get_clock().now().nanoseconds
             for v in sending:
                 x, y, z = positions[v]
@@ -457,11 +459,14 @@ def test_planner_realtime_leader_and_follower_loss(ros_env, processes, probe):
     assert all(references[v] for v in vehicles)
     fly(1.0, vehicles, drift=0.002)
     fly(0.8, ('uav1', 'uav2'), drift=0.002)  # the leader goes silent
+    # stale after 0.3 s; the report is waited for, not its transit under the suite's load
+    fly(5.0, ('uav1', 'uav2'), drift=0.002, until=lambda: reported_exactly(diagnostics, '/planner: stale_uav0'))
     assert reported_exactly(diagnostics, '/planner: stale_uav0')
     held = {v: latest(v) for v in ('uav1', 'uav2')}
     fly(0.5, ('uav1', 'uav2'), drift=0.002)
     assert all((latest(v) == held[v]).all() for v in ('uav1', 'uav2'))
     fly(1.0, ('uav0', 'uav1'), drift=0.002)  # the leader is back; uav2 goes silent
+    fly(5.0, ('uav0', 'uav1'), drift=0.002, until=lambda: reported_exactly(diagnostics, '/planner: stale_uav2'))
     assert reported_exactly(diagnostics, '/planner: stale_uav2')
     held_uav2 = latest('uav2')
     before_uav1 = latest('uav1')

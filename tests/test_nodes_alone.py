@@ -9,7 +9,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from fleet_common.messages import odometry_message, pose_message, stamp_ns_of, wrench_message
-from fleet_common.ros_common import CLOCK_QOS, REALTIME_QOS
+from fleet_common.ros_common import CLOCK_QOS, REALTIME_QOS, with_depth
 from fleet_common.state_odometry import odometry_from_state
 from fleet_msgs.msg import ControllerState
 from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS
@@ -81,8 +81,11 @@ def test_node_process_runs_every_thread_on_the_cpus_it_is_given(ros_env, process
 
 def test_dynamics_node_throttles_odometry_in_realtime_too(ros_env, processes, probe):
     """Realtime: every third odometry also goes out on odom_throttle."""
-    odom = probe.listen(Odometry, '/uav7/odom', REALTIME_QOS)
-    throttled = probe.listen(Odometry, '/uav7/odom_throttle', REALTIME_QOS)
+    # best effort as the node's writers, but deep: a probe that falls behind while the
+    # suite loads both cores must not drop the odometry it compares against
+    deep = with_depth(REALTIME_QOS, 1000)
+    odom = probe.listen(Odometry, '/uav7/odom', deep)
+    throttled = probe.listen(Odometry, '/uav7/odom_throttle', deep)
     processes.start([str(BIN / 'dynamics_node'), '--ros-args', '-r', '__ns:=/uav7', '-p', 'sample_time:=0.01',
                      '-p', 'planner_period:=0.03', '-p', 'mode:=realtime'], ros_env)
     # the probe's two readers match the node one after the other: compare from the first

@@ -135,7 +135,7 @@ def test_the_fleet_flies_only_once_every_participant_in_the_graph_has_announced_
     assert time.monotonic() - graph.joined_graph >= 0.5
     started = time.monotonic()
     startup.wait_for_announcements(graph, [], [], period=0.4)  # the period has passed: at once
-    assert time.monotonic() - started < 0.05
+    assert time.monotonic() - started < 0.3  # not a wait of its own (0.5 s); slack for a loaded host
     graph.joined_graph = time.monotonic()
     threading.Timer(0.1, graph.intrusions.append, ['/stranger on /clock']).start()
     with pytest.raises(RunFailed, match='/stranger on /clock'):

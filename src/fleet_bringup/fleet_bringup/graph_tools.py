@@ -15,6 +15,7 @@ from typing import Any
 import yaml
 
 from .node_params import params_file_text
+from .startup import FOREIGN_ANNOUNCEMENT_PERIOD
 from .topic_tools import GraphClient, TopicError, run_on_graph
 
 TYPE_NAMES = {1: 'boolean', 2: 'integer', 3: 'double', 4: 'string', 5: 'byte array', 6: 'boolean array',
@@ -118,7 +119,10 @@ def describe_text(descriptor) -> str:
     return '\n'.join(lines)
 
 
-NODE_SETTLE = 2.0  # s without a new node before the list is taken as complete (discovery comes in bursts)
+# s without a new node before the list is taken as complete: discovery comes in bursts, and
+# a participant whose reply to this tool's first announcement was lost is learnt of at its
+# own next announcement
+NODE_SETTLE = FOREIGN_ANNOUNCEMENT_PERIOD + 0.5
 
 
 def node_names(client: GraphClient, timeout: float) -> list[str]:
