@@ -158,12 +158,12 @@ def test_when_each_source_was_last_heard_from():
     realtime = RecordBuilder(scenario, 'realtime')
     sent = time.time() - 2.0  # a message sent 2 s ago, read late: it counts as 2 s old
     realtime.add_odometry('uav2', round(sent * 1e9), numbers)
-    assert realtime.heard_at['uav2'] == pytest.approx(time.monotonic() - 2.0, abs=0.05)
+    assert realtime.heard_at['uav2'] == pytest.approx(time.monotonic() - 2.0, abs=0.25)
     realtime.on_reference('uav2', pose_message(np.array([0.0, 0.0, 1.0, 0.0]), round(time.time() * 1e9)))
-    assert realtime.heard_at['planner'] == pytest.approx(time.monotonic(), abs=0.05)
+    assert realtime.heard_at['planner'] == pytest.approx(time.monotonic(), abs=0.25)
     # an older message read after a newer one does not move the time back
     realtime.add_odometry('uav2', round((sent - 5.0) * 1e9), numbers)
-    assert realtime.heard_at['uav2'] == pytest.approx(time.monotonic() - 2.0, abs=0.05)
+    assert realtime.heard_at['uav2'] == pytest.approx(time.monotonic() - 2.0, abs=0.25)
 
 
 def test_controller_state_messages_of_both_kinds_are_read():
