@@ -189,6 +189,7 @@ def add_parsers(sub) -> None:
 
     node = sub.add_parser('node', help='nodes of a running graph (as ros2 node)')
     node_sub = node.add_subparsers(dest='node_command', required=True, metavar='VERB')
-    common(node_sub.add_parser('list', help='fully qualified node names'))
+    common(node_sub.add_parser('list', help=f'fully qualified node names, once no new one has appeared for '
+                                            f'{NODE_SETTLE:g} s'))
     common(node_sub.add_parser('info', help="a node's subscriptions, publications and services")).add_argument('node')
     node.set_defaults(func=lambda args: run_on_graph(cmd_node, args, 'node'))

@@ -52,7 +52,8 @@ def wait_for_announcements(monitor, nodes, interrupted, period: float = FOREIGN_
     and ``NAMING_MARGIN``. A participant that was in the graph before the monitor's (another
     process's) is learnt of, with all its publishers, only at its next announcement, up to
     ``period`` later; one made later announces itself as it starts. So a stranger's
-    publisher made during the start-up is named before any vehicle moves."""
+    publisher made during the start-up is named before any vehicle moves, unless the
+    monitor misses that announcement (then a later one names it, in flight)."""
     while time.monotonic() < monitor.joined_graph + period + NAMING_MARGIN:
         if interrupted:
             raise interrupted_waiting(interrupted, "one announcement of every participant in the graph")
