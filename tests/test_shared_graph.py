@@ -1,7 +1,9 @@
 """A shared ROS graph: a node the fleet did not start publishing on one of its input
-topics is found from the graph and ends the run, named; one admitted with
-``--allow-publisher`` is not. The expected publishers themselves are a pure table."""
+topics is found from the graph (the monitor's, or that of a fleet node reading the topic)
+and ends the run, named; one admitted with ``--allow-publisher`` is not. The expected
+publishers themselves are a pure table."""
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -9,7 +11,13 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 
-from fleet_bringup.graph_guard import UNKNOWN_NODE, PublisherWatch, expected_publishers
+from fleet_common.graph_guard import (
+    UNKNOWN_NODE,
+    PublisherWatch,
+    expected_on_inputs,
+    expected_publishers,
+    publishers_text,
+)
 from fleet_common.messages import pose_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, FASTDDS_PROFILES_FILE_VARIABLE, LOCKSTEP_QOS
 from helpers import BIN, OutputReader, RosProbe, fleet, leader_alone
@@ -22,6 +30,17 @@ def test_every_input_topic_has_the_fleets_own_publishers_only():
     assert expected['/uav0/cmd_wrench'] == {'/uav0/controller'}
     assert expected['/clock'] == {'/planner'} and expected['/fleet/ack'] == {'/fleet_monitor'}
     assert '/uav1/controller' in expected['/fleet/ready'] and '/stranger' not in expected['/fleet/ready']
+
+
+def test_a_node_expects_on_the_topics_it_reads_what_the_run_expects_there():
+    # a controller's subscriptions (its start gate's and its sim-time clock's among them)
+    expected = expected_on_inputs(['/uav3/odom', '/uav3/reference_pose', '/clock', '/fleet/start', '/parameter_events'])
+    assert expected == {'/uav3/odom': {'/uav3/dynamics'}, '/uav3/reference_pose': {'/planner'},
+                        '/clock': {'/planner'}, '/fleet/start': {'/fleet_monitor'}}
+    assert expected_on_inputs(['/uav0/odom_throttle', '/uav1/odom_throttle', '/fleet/ack']) == {
+        '/uav0/odom_throttle': {'/uav0/dynamics'}, '/uav1/odom_throttle': {'/uav1/dynamics'},
+        '/fleet/ack': {'/fleet_monitor'}}
+    assert publishers_text([('/uav0/odom', '/a'), ('/clock', '/b')]) == '/a on /uav0/odom, /b on /clock'
 
 
 class FakeGraph:
@@ -68,11 +87,14 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
     topic = f'/{vehicle}/reference_pose'
     probe = RosProbe(ros_env)  # in the graph before the monitor: learnt of at its next announcement
 
+    matched: list[float] = []  # when the stranger's publisher first matched a reader (the fleet's)
+
     def stranger_publishes() -> float:
         message = pose_message([0.0, 0.0, 6.0, 0.0], 0)  # first, as it may load a kernel
         publisher = probe.create_node('stranger').create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
         appeared = time.monotonic()
         publisher.publish(message)
+        threading.Thread(target=lambda: matched.append(first_match(publisher, 60)), daemon=True).start()
         return appeared
     try:
         if stage == 'start-up':
@@ -94,8 +116,12 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
             assert named - appeared < 1.0, named - appeared
         else:
             flew = 'after' if run.first('fleet: flying') else 'before'
-            print(f"foreign publisher named {named - started:.2f} s after the fleet's nodes started, {flew} it flew")
+            print(f"foreign publisher named {named - started:.2f} s after the fleet's nodes started, {flew} it flew, "
+                  f"{named - matched[0]:.2f} s after it first matched a reader of the fleet")
             assert named - started < 10.0, (named - started, run.output)  # three announcement periods
+            # it reaches no vehicle before its participant and one of the fleet's have met:
+            # from then on, the first of the fleet's processes that can read it names it
+            assert named - matched[0] < 1.0, (named - matched[0], run.output)
         assert probe.spin_until(lambda: any(
             s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR and '/stranger' in s.message
             for d in diagnostics for s in d.status), 10)
@@ -104,6 +130,55 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
     code, output = run.finish(timeout=60)
     assert code == 1, output
     assert 'run failed: foreign publisher' in output
+
+
+def first_match(publisher, timeout: float) -> float:
+    """When ``publisher`` first has a subscriber (time.monotonic(); inf if not within ``timeout``)."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if publisher.get_subscription_count() > 0:
+            return time.monotonic()
+        time.sleep(0.005)
+    return float('inf')
+
+
+@pytest.mark.parametrize('admitted', [False, True])
+def test_a_fleet_node_names_a_foreign_publisher_on_what_it_reads(admitted, ros_env, processes, probe):
+    """A controller, alone, watches the publishers of the topics it reads: a stranger on
+    its reference topic is reported on /diagnostics (ERROR, naming node and topic) within
+    1 s of its publisher's matching the controller, and again while it stays; one it is
+    told to admit (``allowed_publishers``, which ``--allow-publisher`` sets) is not, in the
+    3 s after the match."""
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    admit = ['-p', 'allowed_publishers:=/stranger'] if admitted else []
+    processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav8', *admit], ros_env)
+    stranger = probe.create_node('stranger')
+    publisher = stranger.create_publisher(PoseStamped, '/uav8/reference_pose', LOCKSTEP_QOS)
+    matched = first_match(publisher, 60)
+    assert matched < float('inf'), 'the controller never subscribed'
+
+    def reports():
+        return [(s, arrived) for arrived, d in arrivals for s in d.status
+                if s.name == '/uav8/controller: foreign_publisher']
+    arrivals: list = []
+    seen = 0
+
+    def arrived():
+        nonlocal seen
+        arrivals.extend((time.monotonic(), d) for d in diagnostics[seen:])
+        seen = len(diagnostics)
+        return False
+    if admitted:
+        probe.spin_until(lambda: arrived() or bool(reports()), 3.0)
+        assert reports() == []
+        return
+    assert probe.spin_until(lambda: arrived() or bool(reports()), 3.0), 'no report from the controller'
+    status, when = reports()[0]
+    print(f'named by the controller {when - matched:.2f} s after the stranger matched it')
+    assert when - matched < 1.0
+    values = {item.key: item.value for item in status.values}
+    assert status.level == DiagnosticStatus.ERROR and values['publishers'] == '/stranger on /uav8/reference_pose'
+    assert probe.spin_until(lambda: arrived() or len(reports()) >= 2, 3.0)  # said again while it stays
 
 
 FOREIGN_PROCESS = str(Path(__file__).with_name('foreign_process.py'))

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 from dataclasses import fields
-from typing import Any
+from typing import Any, Iterable
 
 import yaml
 
@@ -39,15 +39,18 @@ def controller_parameters(scenario: Scenario) -> dict[str, Any]:
     return out
 
 
-def node_parameters(scenario: Scenario, mode: str, onboard: bool = False) -> dict[str, dict[str, Any]]:
+def node_parameters(scenario: Scenario, mode: str, onboard: bool = False,
+                    allowed_publishers: Iterable[str] = ()) -> dict[str, dict[str, Any]]:
     """{fully qualified node name: parameters} for every node of the fleet; ``onboard``:
-    each vehicle's dynamics steps its controller in their one process."""
+    each vehicle's dynamics steps its controller in their one process; ``allowed_publishers``:
+    outside nodes the nodes' own graph watches admit (``--allow-publisher``)."""
     common = {'sample_time': scenario.sample_time, 'mode': mode, 'use_sim_time': mode == 'lockstep'}
+    watched = {**common, 'allowed_publishers': ','.join(allowed_publishers)}
     planner_period = scenario.clock.planner_period_ticks * scenario.sample_time
     nodes: dict[str, dict[str, Any]] = {}
     for vehicle in scenario.vehicles:
         nodes[f'/{vehicle.name}/dynamics'] = {
-            **common, **model_parameters(scenario.model), 'duration': scenario.duration,
+            **watched, **model_parameters(scenario.model), 'duration': scenario.duration,
             'initial_position': [float(v) for v in vehicle.initial_position],
             'initial_yaw': float(vehicle.initial_yaw),
             'perturbation': yaml.safe_dump(vehicle.perturbation.to_dict(), default_flow_style=True).strip(),
@@ -56,12 +59,12 @@ def node_parameters(scenario: Scenario, mode: str, onboard: bool = False) -> dic
         }
         controller = f'/{vehicle.name}/controller'
         nodes[controller] = {
-            **common, **model_parameters(scenario.model), **controller_parameters(scenario),
+            **watched, **model_parameters(scenario.model), **controller_parameters(scenario),
             'planner_period': planner_period, 'wait_for_start': True, 'onboard': onboard,
             'parameter_changes': schedule_text(changes_for(controller, scenario.parameter_changes)),
         }
     mission = scenario.source['mission']
-    planner = {**common, 'planner_period': planner_period, 'duration': scenario.duration,
+    planner = {**watched, 'planner_period': planner_period, 'duration': scenario.duration,
                'vehicles': [v.name for v in scenario.vehicles], 'leader': scenario.leader.name,
                'mission': yaml.safe_dump(mission, default_flow_style=True).strip(),
                'step_timeout': scenario.timeouts.step, 'stale_odometry': scenario.timeouts.stale_odometry,

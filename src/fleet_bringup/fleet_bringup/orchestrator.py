@@ -143,7 +143,7 @@ class FleetRun:
         from .monitor import FleetMonitor
         self.options, self.domain, self.scenario, self.out = options, domain, options.scenario, options.out
         self.nodes = plan_processes(self.scenario, options.mode, self.out, options.only, options.layout,
-                                    options.affinity)
+                                    options.affinity, options.allowed_publishers)
         self.env = child_environment(domain)
         # each node process logs what it publishes of some topics (fleet_common.publication_log):
         # a recorded lockstep run of the whole fleet, the recorded topics, merged into the

@@ -8,6 +8,7 @@ import subprocess
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Iterable
 
 from fleet_common.validation import ConfigError
 
@@ -93,7 +94,8 @@ def vehicle_cpus(groups: list[list[str]], vehicles: list[str], cpus: list[int]) 
 
 
 def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | None,
-                   layout: str = 'per-node', affinity: str = 'vehicle') -> list[NodeProcess]:
+                   layout: str = 'per-node', affinity: str = 'vehicle',
+                   allowed_publishers: Iterable[str] = ()) -> list[NodeProcess]:
     if layout not in LAYOUTS:
         raise ConfigError(f'--processes: expected one of {list(LAYOUTS)}, got {layout!r}')
     if affinity not in AFFINITIES:
@@ -104,7 +106,7 @@ def plan_processes(scenario: Scenario, mode: str, out: Path, only: list[str] | N
     logs.mkdir(parents=True, exist_ok=True)
     params_paths = {}
     onboard = runs_onboard(layout)
-    for node, parameters in node_parameters(scenario, mode, onboard).items():
+    for node, parameters in node_parameters(scenario, mode, onboard, allowed_publishers).items():
         params_paths[node] = params_dir / f'{node.strip("/").replace("/", "_")}.yaml'
         params_paths[node].write_text(params_file_text(node, parameters))
     names = list(params_paths)

@@ -85,31 +85,45 @@ def start_graph_watch(monitor, scenario: Scenario, options: RunOptions) -> None:
     """The monitor's graph watch, from before the nodes start to the fleet's stop: a
     publisher the fleet did not start on one of its input topics is reported at once, on
     /diagnostics (ERROR) and in the run's output, naming node and topic, and noted in
-    ``monitor.intrusions`` (the start-up's waits and ``supervise`` then end the run)."""
-    from diagnostic_msgs.msg import DiagnosticStatus
+    ``monitor.intrusions`` (the start-up's waits and ``supervise`` then end the run). A
+    fleet node that finds one on the topics it reads (``ros_common.watch_own_inputs``)
+    reports it on /diagnostics, and the monitor takes that report as its own finding."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-    from fleet_common.ros_common import DiagnosticsReporter
-
-    from .graph_guard import PublisherWatch, expected_publishers, intrusion_text
+    from fleet_common.graph_guard import PublisherWatch, expected_publishers, intrusion_text, publishers_text
+    from fleet_common.ros_common import DIAGNOSTICS_QOS, DiagnosticsReporter, handlerless_subscription
     publishers = PublisherWatch(expected_publishers(v.name for v in scenario.vehicles), options.allowed_publishers)
     reporter = DiagnosticsReporter(monitor)
+    own_report = f'{monitor.get_fully_qualified_name()}: foreign_publisher'
 
-    def watch() -> None:
+    def found(named: str, seen_by: str) -> None:
         if monitor.intrusions:
             return
-        intruders = publishers.foreign_publishers(monitor)
+        monitor.intrusions.append(named)
+        print(f'fleet: {intrusion_text(named)}; seen by {seen_by}', file=sys.stderr, flush=True)
+        reporter.report('foreign_publisher', f'publishers the fleet did not start: {named} (seen by {seen_by})',
+                        level=DiagnosticStatus.ERROR, values={'publishers': named, 'seen_by': seen_by})
+
+    def watch() -> None:
+        intruders = [] if monitor.intrusions else publishers.foreign_publishers(monitor)
         if intruders:
-            named = ', '.join(f'{node} on {topic}' for topic, node in intruders)
-            monitor.intrusions.append(named)
-            print(f'fleet: {intrusion_text(named)}', file=sys.stderr, flush=True)
-            reporter.report('foreign_publisher', f'publishers the fleet did not start: {named}',
-                            level=DiagnosticStatus.ERROR, values={'publishers': named})
+            found(publishers_text(intruders), monitor.get_fully_qualified_name())
+
+    def on_diagnostics(array) -> None:
+        if monitor.graph_watch is None:  # not yet, or the fleet is stopping
+            return
+        for status in array.status:
+            node, _, kind = status.name.rpartition(': ')
+            if kind == 'foreign_publisher' and status.level == DiagnosticStatus.ERROR and status.name != own_report:
+                values = {item.key: item.value for item in status.values}
+                found(values.get('publishers', status.message), node)
+    handlerless_subscription(monitor, DiagnosticArray, '/diagnostics', on_diagnostics, DIAGNOSTICS_QOS)
     monitor.graph_watch = watch
 
 
 def check_intrusions(monitor) -> None:
     """What the graph watch found ends the run (the start-up's waits and ``supervise`` look)."""
-    from .graph_guard import intrusion_text
+    from fleet_common.graph_guard import intrusion_text
     if monitor.intrusions:
         raise RunFailed(intrusion_text(monitor.intrusions[0]))
 

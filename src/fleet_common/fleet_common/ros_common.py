@@ -229,6 +229,42 @@ class DiagnosticsReporter:
         self._pub.publish(array)
 
 
+INPUT_WATCH_PERIOD = 0.2  # s: a node's look at the publishers of the topics it reads
+FOREIGN_REPEAT = 1.0  # s: a stranger still there is reported again (a report sent before the monitor matched is lost)
+
+
+def watch_own_inputs(node: Node, diagnostics: DiagnosticsReporter, period: float = INPUT_WATCH_PERIOD):
+    """The node's own graph watch over the fleet topics it reads (``graph_guard``): DDS
+    introduces a stranger's participant to each fleet process on its own, and the run's
+    monitor may learn of it later than a vehicle that it can already reach. A publisher
+    neither expected nor admitted (parameter ``allowed_publishers``, ``fleet run
+    --allow-publisher``) is logged and reported on /diagnostics (``<node>: foreign_publisher``,
+    ERROR, the value ``publishers`` naming node and topic), which the monitor reads.
+    Called once the node's subscriptions exist; returns the (steady-clock) timer."""
+    from rclpy.clock import Clock, ClockType
+
+    from .graph_guard import PublisherWatch, expected_on_inputs, publishers_text
+    from .ros_parameters import declare
+    allowed = [name.strip() for name in declare(
+        node, 'allowed_publishers', '', 'nodes outside the fleet admitted on its input topics, comma-separated '
+        '(fleet run --allow-publisher)').split(',') if name.strip()]
+    watch = PublisherWatch(expected_on_inputs(s.topic_name for s in node.subscriptions), allowed)
+    said: dict[str, Any] = {'found': [], 'at': -math.inf}
+
+    def look() -> None:
+        found = watch.foreign_publishers(node)
+        now = time.monotonic()
+        if not found or (found == said['found'] and now - said['at'] < FOREIGN_REPEAT):
+            return
+        named = publishers_text(found)
+        if found != said['found']:
+            node.get_logger().error(f'publishers the fleet did not start on the topics this node reads: {named}')
+        diagnostics.announce('foreign_publisher', f'publishers the fleet did not start: {named}',
+                             DiagnosticStatus.ERROR, {'publishers': named})
+        said.update(found=found, at=now)
+    return node.create_timer(period, look, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+
 def unmatched_endpoints(node: Node, required: dict[str, int] | None = None) -> list[str]:
     """Endpoints of ``node`` not yet matched to all their peers: a publisher to every
     subscriber its graph shows (and to at least ``required[topic]``), a subscription to

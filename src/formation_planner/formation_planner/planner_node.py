@@ -53,6 +53,7 @@ from fleet_common.ros_common import (
     qos_for,
     reader_qos_for,
     run_node,
+    watch_own_inputs,
     with_depth,
 )
 from fleet_common.ros_parameters import LiveParameters, declare, declare_fleet, declare_timing
@@ -179,6 +180,7 @@ class PlannerNode(Node):
             # its timer's intervals and the age (since arrival) of the oldest odometry it plans on
             self.timing = loop_timing(self.get_fully_qualified_name(), planner_period)
             self.create_timer(planner_period, self.realtime_step, clock=steady)
+        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
         self.get_logger().info(f'planner up: {self.mode}, leader {self.leader}, followers {followers}')
 
     def pose_of(self, vehicle: str, odometry: Received) -> np.ndarray | None:

@@ -44,6 +44,7 @@ from fleet_common.ros_common import (
     qos_for,
     reader_qos_for,
     run_node,
+    watch_own_inputs,
 )
 from fleet_common.ros_parameters import LiveParameters, declare, declare_timing
 from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
@@ -169,6 +170,7 @@ class ControllerNode(Node):
             handlerless_subscription(self, Odometry, 'odom', self.on_odometry, reader_qos_for(self.mode), raw=True)
         self.reference_reader = pose_reader()
         handlerless_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos, raw=True)
+        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
         self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
 
     def apply_parameter(self, name: str, value: float) -> float:

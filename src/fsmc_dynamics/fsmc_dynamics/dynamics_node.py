@@ -41,6 +41,7 @@ from fleet_common.ros_common import (
     qos_for,
     reader_qos_for,
     run_node,
+    watch_own_inputs,
 )
 from fleet_common.ros_parameters import declare, declare_timing
 from fleet_common.state_odometry import odometry_array
@@ -136,6 +137,7 @@ class DynamicsNode(Node):
             # the odometry it answers: the whole loop's delay)
             self.timing = loop_timing(self.get_fully_qualified_name(), sample_time)
             self.create_timer(sample_time, self.onboard_step if self.onboard else self.realtime_step, clock=steady)
+        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
         self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
 
     def stamp_ns(self) -> int:

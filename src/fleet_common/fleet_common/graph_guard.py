@@ -7,6 +7,8 @@ a vehicle's odometry its dynamics node, its command its controller, its referenc
 stranger on the same domain, or a user's node by mistake) is found from the graph (the
 publishers' node names, as discovery reports them), unless ``fleet run
 --allow-publisher NODE`` admits it. What this cannot see: a process that takes a fleet node's own name and namespace.
+The run's monitor watches every input topic; each fleet node watches those it reads
+(``ros_common.watch_own_inputs``), as DDS introduces each participant to a stranger on its own.
 """
 from __future__ import annotations
 
@@ -29,6 +31,19 @@ def expected_publishers(vehicles: Iterable[str]) -> dict[str, set[str]]:
     expected['/fleet/ready'] = ({MONITOR, '/planner', '/display'} | {f'/{v}/dynamics' for v in vehicles}
                                 | {f'/{v}/controller' for v in vehicles})
     return expected
+
+
+def expected_on_inputs(topics: Iterable[str]) -> dict[str, set[str]]:
+    """The expected publishers of those of ``topics`` (a node's own subscriptions) that are
+    input topics of the fleet; the vehicles are the namespaces the topics name."""
+    topics = set(topics)
+    vehicles = {t.split('/')[1] for t in topics if t.count('/') == 2 and not t.startswith('/fleet/')}
+    return {t: names for t, names in expected_publishers(sorted(vehicles)).items() if t in topics}
+
+
+def publishers_text(found: Iterable[tuple[str, str]]) -> str:
+    """(topic, node) pairs as the run's output and /diagnostics name them: "NODE on TOPIC, ..."."""
+    return ', '.join(f'{node} on {topic}' for topic, node in found)
 
 
 def intrusion_text(named: str) -> str:
