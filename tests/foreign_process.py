@@ -2,7 +2,8 @@
 ``/stranger`` publishes references (z = 6 m) on TOPIC as soon as its participant exists,
 on Fast DDS's own defaults, as a process the fleet knows nothing of would. It prints
 ``created T`` (``time.monotonic()``, which all processes of the host share) right after
-its publisher exists, then publishes every 0.1 s until SIGINT."""
+its publisher exists and ``matched T`` once it has its first subscriber (looked at every
+5 ms), and publishes every 0.1 s until SIGINT."""
 import sys
 import time
 
@@ -24,6 +25,12 @@ def main() -> None:
         publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))
     send()
     node.create_timer(0.1, send)
+
+    def first_match() -> None:
+        if publisher.get_subscription_count() > 0:
+            print(f'matched {time.monotonic():.6f}', flush=True)
+            node.destroy_timer(match_timer)
+    match_timer = node.create_timer(0.005, first_match)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -11,6 +11,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 
+from fleet_bringup.startup import FOREIGN_ANNOUNCEMENT_PERIOD
 from fleet_common.graph_guard import (
     UNKNOWN_NODE,
     PublisherWatch,
@@ -94,7 +95,7 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         publisher = probe.create_node('stranger').create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
         appeared = time.monotonic()
         publisher.publish(message)
-        threading.Thread(target=lambda: matched.append(first_match(publisher, 60)), daemon=True).start()
+        threading.Thread(target=lambda: matched.append(first_match(publisher, 30)), daemon=True).start()
         return appeared
     try:
         if stage == 'start-up':
@@ -116,6 +117,9 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
             assert named - appeared < 1.0, named - appeared
         else:
             flew = 'after' if run.first('fleet: flying') else 'before'
+            deadline = time.monotonic() + 35
+            while not matched and time.monotonic() < deadline:  # it may be named before it matches
+                time.sleep(0.05)
             print(f"foreign publisher named {named - started:.2f} s after the fleet's nodes started, {flew} it flew, "
                   f"{named - matched[0]:.2f} s after it first matched a reader of the fleet")
             assert named - started < 10.0, (named - started, run.output)  # three announcement periods
@@ -187,9 +191,11 @@ FOREIGN_PROCESS = str(Path(__file__).with_name('foreign_process.py'))
 def test_a_new_process_that_publishes_at_once_is_named_within_a_second(tmp_path, ros_env, processes):
     """A stranger whose participant is created with its publisher, on Fast DDS's defaults,
     beside a lockstep fleet in flight: named in `fleet run`'s output within 1 s of its
-    publisher's creation. It sends its publisher only to participants it knows of, so this
-    holds because the monitor announces itself every 0.1 s (fastdds_monitor_profile.xml;
-    with Fast DDS's 3 s, 0.05-2.5 s: docs/failure-behaviour.md)."""
+    publisher's first match with a reader of the fleet (before that none of its samples
+    reaches the fleet), and within an announcement period and 1 s of its creation. It
+    sends its publisher only to participants it knows of, and the monitor announces itself
+    every 0.1 s (fastdds_monitor_profile.xml; with Fast DDS's 3 s, 0.05-2.5 s after its
+    creation: docs/failure-behaviour.md)."""
     topic = '/uav1/reference_pose'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60',
                                         '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
@@ -199,11 +205,14 @@ def test_a_new_process_that_publishes_at_once_is_named_within_a_second(tmp_path,
     assert run.process.poll() is None, run.output
     stranger_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
     stranger = OutputReader(processes.start([sys.executable, FOREIGN_PROCESS, topic], stranger_env))
-    stranger.wait_for('created ', 60)
-    created = float(next(line for _, line in stranger.lines if line.startswith('created ')).split()[1])
+    stranger.wait_for('matched ', 60)
+    created, matched = (float(next(line for _, line in stranger.lines if line.startswith(word)).split()[1])
+                        for word in ('created ', 'matched '))
     named = run.wait_for(f'/stranger on {topic}', 30)
-    print(f"a new process's publisher named {named - created:.2f} s after its creation")
-    assert named - created < 1.0, (named - created, run.output)
+    print(f"a new process's publisher named {named - created:.2f} s after its creation, "
+          f"{named - matched:.2f} s after its first match with a reader of the fleet")
+    assert named - matched < 1.0, (named - matched, run.output)
+    assert named - created < FOREIGN_ANNOUNCEMENT_PERIOD + 1.0, (named - created, run.output)
     code, output = run.finish(timeout=60)
     assert code == 1, output
     assert 'run failed: foreign publisher' in output
