@@ -80,10 +80,10 @@ def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
 def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, stage, tmp_path, ros_env,
                                                                       processes):
     """A stranger node in a process already in the graph (this test's): made in flight, it
-    is named within 1 s; made before the fleet starts, it is named once the monitor has had
-    that participant's announcement (every 3 s here, Fast DDS's default; one the monitor
-    misses puts it off to the next: 7.6 s once in the suite, after the fleet flew).
-    On /diagnostics too; the run ends with exit 1."""
+    is named within 1 s; made before the fleet starts, each fleet process meets it at that
+    participant's next announcement (every 3 s here, Fast DDS's default), and it is named
+    within 1 s of its writer's first match with a reader of the fleet, by whichever fleet
+    process met it first. On /diagnostics too; the run ends with exit 1."""
     scenario = 'paper_formation' if mode == 'lockstep' else leader_alone(tmp_path)
     topic = f'/{vehicle}/reference_pose'
     probe = RosProbe(ros_env)  # in the graph before the monitor: learnt of at its next announcement
