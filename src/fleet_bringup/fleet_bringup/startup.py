@@ -53,7 +53,8 @@ def wait_for_announcements(monitor, nodes, interrupted, period: float = FOREIGN_
     process's) is learnt of, with all its publishers, only at its next announcement, up to
     ``period`` later; one made later announces itself as it starts. So a stranger's
     publisher made during the start-up is named before any vehicle moves, unless the
-    monitor misses that announcement (then a later one names it, in flight)."""
+    monitor misses that announcement: then the first fleet node that met the stranger
+    names it (``ros_common.watch_own_inputs``), or a later announcement does."""
     while time.monotonic() < monitor.joined_graph + period + NAMING_MARGIN:
         if interrupted:
             raise interrupted_waiting(interrupted, "one announcement of every participant in the graph")
