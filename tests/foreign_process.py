@@ -2,7 +2,7 @@
 ``/stranger`` publishes references (z = 6 m) on TOPIC as soon as its participant exists,
 on Fast DDS's own defaults, as a process the fleet knows nothing of would. It prints
 ``created T`` (``time.monotonic()``, which all processes of the host share) right after
-its publisher exists and ``matched T`` once it has its first subscriber (looked at every
+its publisher exists, ``gid HEX`` (its writer's), and ``matched T`` once it has its first subscriber (looked at every
 5 ms), and publishes every 0.1 s until SIGINT."""
 import sys
 import time
@@ -20,6 +20,8 @@ def main() -> None:
     node = rclpy.create_node('stranger')
     publisher = node.create_publisher(PoseStamped, sys.argv[1], LOCKSTEP_QOS)
     print(f'created {time.monotonic():.6f}', flush=True)
+    gid = next(i.endpoint_gid for i in node.get_publishers_info_by_topic(sys.argv[1]) if i.node_name == 'stranger')
+    print(f'gid {bytes(gid).hex()}', flush=True)
 
     def send() -> None:
         publisher.publish(pose_message([0.0, 0.0, 6.0, 0.0], 0))

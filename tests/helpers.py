@@ -150,11 +150,12 @@ class OutputReader:
     def output(self) -> str:
         return ''.join(line for _, line in self.lines)
 
-    def first(self, text: str) -> float | None:
-        """When the first line containing ``text`` arrived, if one did."""
-        return next((at for at, line in self.lines if text in line), None)
+    def first(self, text: str | tuple[str, ...]) -> float | None:
+        """When the first line containing ``text`` (or one of several) arrived, if one did."""
+        texts = (text,) if isinstance(text, str) else text
+        return next((at for at, line in self.lines if any(t in line for t in texts)), None)
 
-    def wait_for(self, text: str, timeout: float = 240.0) -> float:
+    def wait_for(self, text: str | tuple[str, ...], timeout: float = 240.0) -> float:
         deadline = time.monotonic() + timeout
         while self.first(text) is None:
             if self.process.poll() is not None or time.monotonic() > deadline:

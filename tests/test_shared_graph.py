@@ -18,6 +18,7 @@ from fleet_common.graph_guard import (
     expected_on_inputs,
     expected_publishers,
     publishers_text,
+    unnamed_writer,
 )
 from fleet_common.messages import pose_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, FASTDDS_PROFILES_FILE_VARIABLE, LOCKSTEP_QOS
@@ -45,7 +46,8 @@ def test_a_node_expects_on_the_topics_it_reads_what_the_run_expects_there():
 
 
 class FakeGraph:
-    """What a node's graph shows: publishers (namespace, name) per topic; counts looks."""
+    """What a node's graph shows: publishers (namespace, name) per topic, each writer's GID
+    made from its topic and name; counts looks."""
 
     def __init__(self, publishers):
         self.publishers, self.named_looks = publishers, 0
@@ -56,7 +58,12 @@ class FakeGraph:
     def get_publishers_info_by_topic(self, topic):
         from types import SimpleNamespace
         self.named_looks += 1
-        return [SimpleNamespace(node_namespace=ns, node_name=name) for ns, name in self.publishers.get(topic, [])]
+        return [SimpleNamespace(node_namespace=ns, node_name=name, endpoint_gid=fake_gid(topic, name))
+                for ns, name in self.publishers.get(topic, [])]
+
+
+def fake_gid(topic: str, name: str) -> list[int]:
+    return list(f'{topic}{name}'.encode()[-16:].rjust(16, b'.'))
 
 
 def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
@@ -75,6 +82,28 @@ def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
     assert watch.foreign_publishers(graph) == [] and graph.named_looks == looks
 
 
+def test_a_writer_left_unnamed_beside_the_named_expected_ones_is_foreign_after_the_grace():
+    topics = {'/uav0/reference_pose': {'/planner'}, '/uav0/odom': {'/uav0/dynamics'}, '/fleet/start': {'/fleet_monitor'}}
+    graph = FakeGraph({'/uav0/reference_pose': [('/', 'planner'), ('/', UNKNOWN_NODE)],
+                       '/uav0/odom': [('/', UNKNOWN_NODE)],  # the dynamics node's name may be late: not judged
+                       '/fleet/start': [('/', 'fleet_monitor'), ('/', UNKNOWN_NODE)]})  # a second monitor's may be
+    watch = PublisherWatch(topics, unnamed_grace=0.3)
+    assert watch.foreign_publishers(graph, now=10.0) == []
+    assert watch.foreign_publishers(graph, now=10.29) == []
+    label = unnamed_writer(fake_gid('/uav0/reference_pose', UNKNOWN_NODE))
+    assert watch.foreign_publishers(graph, now=10.3) == [('/uav0/reference_pose', label)]
+    assert label.startswith('unnamed node (writer ') and len(label) == len('unnamed node (writer )') + 32
+    graph.publishers['/uav0/reference_pose'][-1] = ('/', 'stranger')  # its name came
+    assert watch.foreign_publishers(graph, now=10.4) == [('/uav0/reference_pose', '/stranger')]
+    graph.publishers['/uav0/reference_pose'][-1] = ('/', UNKNOWN_NODE)  # seen unnamed again: a new grace
+    assert watch.foreign_publishers(graph, now=10.5) == []
+    graph.publishers['/uav0/reference_pose'].pop(0)  # the expected planner not (yet) named: cannot tell
+    assert watch.foreign_publishers(graph, now=20.0) == []
+    admitting = PublisherWatch(topics, allowed=['steering'], unnamed_grace=0.3)
+    graph.publishers['/uav0/reference_pose'].insert(0, ('/', 'planner'))
+    assert admitting.foreign_publishers(graph, now=0.0) == admitting.foreign_publishers(graph, now=5.0) == []
+
+
 @pytest.mark.parametrize('mode, vehicle, stage', [('lockstep', 'uav1', 'flight'), ('realtime', 'uav0', 'flight'),
                                                    ('lockstep', 'uav1', 'start-up')])
 def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, stage, tmp_path, ros_env,
@@ -89,11 +118,15 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
     probe = RosProbe(ros_env)  # in the graph before the monitor: learnt of at its next announcement
 
     matched: list[float] = []  # when the stranger's publisher first matched a reader (the fleet's)
+    names = [f'/stranger on {topic}']  # or by its GID, where the fleet has its writer but not yet its name
 
     def stranger_publishes() -> float:
         message = pose_message([0.0, 0.0, 6.0, 0.0], 0)  # first, as it may load a kernel
-        publisher = probe.create_node('stranger').create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
+        stranger = probe.create_node('stranger')
+        publisher = stranger.create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
         appeared = time.monotonic()
+        names.extend(f'{unnamed_writer(i.endpoint_gid)} on {topic}' for i in stranger.get_publishers_info_by_topic(topic)
+                     if i.node_name == 'stranger')
         publisher.publish(message)
         threading.Thread(target=lambda: matched.append(first_match(publisher, 30)), daemon=True).start()
         return appeared
@@ -111,7 +144,8 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
             time.sleep(1.0)
             assert run.process.poll() is None, run.output
             appeared = stranger_publishes()
-        named = run.wait_for(f'/stranger on {topic}', 30)
+        assert len(names) == 2, names
+        named = run.wait_for(tuple(names), 30)
         if stage == 'flight':
             print(f"foreign publisher named {named - appeared:.2f} s after it appeared")
             assert named - appeared < 1.0, named - appeared
@@ -121,13 +155,14 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
             while not matched and time.monotonic() < deadline:  # it may be named before it matches
                 time.sleep(0.05)
             print(f"foreign publisher named {named - started:.2f} s after the fleet's nodes started, {flew} it flew, "
-                  f"{named - matched[0]:.2f} s after it first matched a reader of the fleet")
+                  f"{named - matched[0]:.2f} s after it first matched a reader of the fleet, "
+                  f"by {'name' if run.first(names[0]) == named else 'its GID'}")
             assert named - started < 10.0, (named - started, run.output)  # three announcement periods
             # it reaches no vehicle before its participant and one of the fleet's have met:
             # from then on, the first of the fleet's processes that can read it names it
             assert named - matched[0] < 1.0, (named - matched[0], run.output)
         assert probe.spin_until(lambda: any(
-            s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR and '/stranger' in s.message
+            s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR and any(name in s.message for name in names)
             for d in diagnostics for s in d.status), 10)
     finally:
         probe.close()
@@ -186,16 +221,19 @@ def test_a_fleet_node_names_a_foreign_publisher_on_what_it_reads(admitted, ros_e
 
 
 FOREIGN_PROCESS = str(Path(__file__).with_name('foreign_process.py'))
+NAMELESS_PROFILE = Path(__file__).with_name('nameless_participant.xml')
 
 
-def test_a_new_process_that_publishes_at_once_is_named_within_a_second(tmp_path, ros_env, processes):
+@pytest.mark.parametrize('nameless', [False, True])
+def test_a_new_process_that_publishes_at_once_is_named_within_a_second(nameless, tmp_path, ros_env, processes):
     """A stranger whose participant is created with its publisher, on Fast DDS's defaults,
     beside a lockstep fleet in flight: named in `fleet run`'s output within 1 s of its
     publisher's first match with a reader of the fleet (before that none of its samples
     reaches the fleet), and within an announcement period and 1 s of its creation. It
     sends its publisher only to participants it knows of, and the monitor announces itself
     every 0.1 s (fastdds_monitor_profile.xml; with Fast DDS's 3 s, 0.05-2.5 s after its
-    creation: docs/failure-behaviour.md)."""
+    creation: docs/failure-behaviour.md). Nameless (its node names reach no one:
+    nameless_participant.xml), it is named by its writer's GID, in the same time."""
     topic = '/uav1/reference_pose'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60',
                                         '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
@@ -204,13 +242,18 @@ def test_a_new_process_that_publishes_at_once_is_named_within_a_second(tmp_path,
     time.sleep(2.0)
     assert run.process.poll() is None, run.output
     stranger_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
+    if nameless:
+        stranger_env[FASTDDS_PROFILES_FILE_VARIABLE] = str(NAMELESS_PROFILE)
     stranger = OutputReader(processes.start([sys.executable, FOREIGN_PROCESS, topic], stranger_env))
     stranger.wait_for('matched ', 60)
-    created, matched = (float(next(line for _, line in stranger.lines if line.startswith(word)).split()[1])
-                        for word in ('created ', 'matched '))
-    named = run.wait_for(f'/stranger on {topic}', 30)
+    created, gid, matched = (next(line for _, line in stranger.lines if line.startswith(word)).split()[1]
+                             for word in ('created ', 'gid ', 'matched '))
+    created, matched = float(created), float(matched)
+    by_gid = f'{unnamed_writer(bytes.fromhex(gid))} on {topic}'
+    named = run.wait_for(by_gid if nameless else (f'/stranger on {topic}', by_gid), 30)
     print(f"a new process's publisher named {named - created:.2f} s after its creation, "
-          f"{named - matched:.2f} s after its first match with a reader of the fleet")
+          f"{named - matched:.2f} s after its first match with a reader of the fleet, "
+          f"by {'its GID' if run.first(by_gid) == named else 'name'}")
     assert named - matched < 1.0, (named - matched, run.output)
     assert named - created < FOREIGN_ANNOUNCEMENT_PERIOD + 1.0, (named - created, run.output)
     code, output = run.finish(timeout=60)

@@ -9,13 +9,24 @@ publishers' node names, as discovery reports them), unless ``fleet run
 --allow-publisher NODE`` admits it. What this cannot see: a process that takes a fleet node's own name and namespace.
 The run's monitor watches every input topic; each fleet node watches those it reads
 (``ros_common.watch_own_inputs``), as DDS introduces each participant to a stranger on its own.
+
+A writer's node name comes in a sample of its participant (``ros_discovery_info``), apart
+from the writer itself; when that sample is lost, a participant on Fast DDS's defaults
+sends it again only at its next heartbeat, 3-6 s later. So a writer that stays unnamed for
+``UNNAMED_GRACE`` on a vehicle topic or ``/clock``, where the graph already shows each
+expected publisher by name, is foreign too: it is named by its GID. Not where a node is
+admitted (an admitted node cannot be told from a stranger before its name is known), and
+not on ``/fleet/*``, which several orchestrators' monitors may share.
 """
 from __future__ import annotations
 
-from typing import Iterable
+import time
+from typing import Iterable, Sequence
 
 MONITOR = '/fleet_monitor'
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # what rmw reports before a writer's node is discovered
+# a fleet node's name follows its writer within about 0.1 s (its heartbeat is 50 ms)
+UNNAMED_GRACE = 0.3
 
 
 def expected_publishers(vehicles: Iterable[str]) -> dict[str, set[str]]:
@@ -56,29 +67,45 @@ def qualified(namespace: str, name: str) -> str:
     return f'{namespace.rstrip("/")}/{name}'
 
 
+def unnamed_writer(gid: Sequence[int]) -> str:
+    """How a writer whose node is not known is named: by its GID (its participant's prefix first)."""
+    return f'unnamed node (writer {bytes(gid).hex()})'
+
+
 class PublisherWatch:
     """Looks at the fleet's input topics again and again: a topic's publishers are read
     by name only when their count differs from the last count found all expected (the
     cheap look, a graph count, is what each pass costs)."""
 
-    def __init__(self, expected: dict[str, set[str]], allowed: Iterable[str] = ()) -> None:
+    def __init__(self, expected: dict[str, set[str]], allowed: Iterable[str] = (),
+                 unnamed_grace: float = UNNAMED_GRACE) -> None:
         self.expected = expected
         self.admitted = {name if name.startswith('/') else f'/{name}' for name in allowed}
+        self.unnamed_grace = unnamed_grace
         self.clean_counts: dict[str, int] = {}
+        self.unnamed_since: dict[tuple[str, bytes], float] = {}  # (topic, GID) -> first seen unnamed
 
-    def foreign_publishers(self, node) -> list[tuple[str, str]]:
+    def foreign_publishers(self, node, now: float | None = None) -> list[tuple[str, str]]:
         """(topic, node) for every publisher ``node``'s graph shows on an input topic that
-        is neither expected there nor admitted (names with or without the leading /)."""
-        found = []
+        is neither expected there nor admitted (names with or without the leading /), and
+        for a writer left unnamed too long where that tells it from the fleet's own."""
+        now = time.monotonic() if now is None else now
+        found, unnamed_since = [], {}
         for topic, names in self.expected.items():
             count = node.count_publishers(topic)
             if self.clean_counts.get(topic) == count:
                 continue
             infos = node.get_publishers_info_by_topic(topic)
-            strangers = [qualified(i.node_namespace, i.node_name) for i in infos
-                         if i.node_name != UNKNOWN_NODE]  # unknown: discovery has the writer, not yet its node
-            strangers = [p for p in strangers if p not in names and p not in self.admitted]
+            named = {qualified(i.node_namespace, i.node_name) for i in infos if i.node_name != UNKNOWN_NODE}
+            strangers = [p for p in named if p not in names and p not in self.admitted]
             found += [(topic, p) for p in strangers]
-            if not strangers and all(i.node_name != UNKNOWN_NODE for i in infos) and len(infos) == count:
+            unnamed = [bytes(i.endpoint_gid) for i in infos if i.node_name == UNKNOWN_NODE]
+            judged = names <= named and not self.admitted and not topic.startswith('/fleet/')
+            for gid in unnamed:
+                since = unnamed_since[topic, gid] = self.unnamed_since.get((topic, gid), now)
+                if judged and now - since >= self.unnamed_grace:
+                    found.append((topic, unnamed_writer(gid)))
+            if not strangers and not unnamed and len(infos) == count:
                 self.clean_counts[topic] = count
+        self.unnamed_since = unnamed_since
         return sorted(set(found))
