@@ -25,7 +25,7 @@ from typing import Iterable, Sequence
 
 MONITOR = '/fleet_monitor'
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # what rmw reports before a writer's node is discovered
-# a fleet node's name follows its writer within about 0.1 s (its heartbeat is 50 ms)
+# a node name normally follows its writer within about 0.1 s (docs/failure-behaviour.md)
 UNNAMED_GRACE = 0.3
 
 
