@@ -19,6 +19,7 @@ from fleet_common.graph_guard import (
     expected_publishers,
     publishers_text,
     unnamed_writer,
+    writer_pid_bits,
 )
 from fleet_common.messages import pose_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, FASTDDS_PROFILES_FILE_VARIABLE, LOCKSTEP_QOS
@@ -46,8 +47,8 @@ def test_a_node_expects_on_the_topics_it_reads_what_the_run_expects_there():
 
 
 class FakeGraph:
-    """What a node's graph shows: publishers (namespace, name) per topic, each writer's GID
-    made from its topic and name; counts looks."""
+    """What a node's graph shows: publishers (namespace, name, the id of the process that
+    made the writer) per topic; counts looks."""
 
     def __init__(self, publishers):
         self.publishers, self.named_looks = publishers, 0
@@ -58,50 +59,64 @@ class FakeGraph:
     def get_publishers_info_by_topic(self, topic):
         from types import SimpleNamespace
         self.named_looks += 1
-        return [SimpleNamespace(node_namespace=ns, node_name=name, endpoint_gid=fake_gid(topic, name))
-                for ns, name in self.publishers.get(topic, [])]
+        return [SimpleNamespace(node_namespace=ns, node_name=name, endpoint_gid=fake_gid(topic, pid))
+                for ns, name, pid in self.publishers.get(topic, [])]
 
 
-def fake_gid(topic: str, name: str) -> list[int]:
-    return list(f'{topic}{name}'.encode()[-16:].rjust(16, b'.'))
+def fake_gid(topic: str, pid: int) -> list[int]:
+    """A Fast DDS writer GID: vendor, host, the process id's low 16 bits, then the rest."""
+    return [1, 15, 0x78, 0xfd, pid & 0xFF, pid >> 8 & 0xFF, 7, 7, 0, 0, 0, 0, 0, 0, len(topic), 3]
 
 
 def test_the_watch_names_strangers_and_reads_names_only_where_a_count_changed():
-    graph = FakeGraph({'/uav0/reference_pose': [('/', 'planner')], '/uav0/odom': [('/uav0', 'dynamics')]})
+    graph = FakeGraph({'/uav0/reference_pose': [('/', 'planner', 11)], '/uav0/odom': [('/uav0', 'dynamics', 12)]})
     watch = PublisherWatch({'/uav0/reference_pose': {'/planner'}, '/uav0/odom': {'/uav0/dynamics'}},
                            allowed=['steering'])
     assert watch.foreign_publishers(graph) == [] and graph.named_looks == 2
     assert watch.foreign_publishers(graph) == [] and graph.named_looks == 2  # counts unchanged: no names read
-    graph.publishers['/uav0/reference_pose'].append(('/', UNKNOWN_NODE))  # its node not discovered yet
+    graph.publishers['/uav0/reference_pose'].append(('/', UNKNOWN_NODE, 13))  # its node not discovered yet
     assert watch.foreign_publishers(graph) == []
-    graph.publishers['/uav0/reference_pose'][-1] = ('/', 'stranger')
+    graph.publishers['/uav0/reference_pose'][-1] = ('/', 'stranger', 13)
     assert watch.foreign_publishers(graph) == [('/uav0/reference_pose', '/stranger')]
-    graph.publishers['/uav0/reference_pose'][-1] = ('/', 'steering')  # admitted
+    graph.publishers['/uav0/reference_pose'][-1] = ('/', 'steering', 13)  # admitted
     assert watch.foreign_publishers(graph) == []
     looks = graph.named_looks
     assert watch.foreign_publishers(graph) == [] and graph.named_looks == looks
 
 
-def test_a_writer_left_unnamed_beside_the_named_expected_ones_is_foreign_after_the_grace():
-    topics = {'/uav0/reference_pose': {'/planner'}, '/uav0/odom': {'/uav0/dynamics'}, '/fleet/start': {'/fleet_monitor'}}
-    graph = FakeGraph({'/uav0/reference_pose': [('/', 'planner'), ('/', UNKNOWN_NODE)],
-                       '/uav0/odom': [('/', UNKNOWN_NODE)],  # the dynamics node's name may be late: not judged
-                       '/fleet/start': [('/', 'fleet_monitor'), ('/', UNKNOWN_NODE)]})  # a second monitor's may be
-    watch = PublisherWatch(topics, unnamed_grace=0.3)
+def test_a_writer_left_unnamed_is_judged_by_the_process_that_made_it():
+    topic = '/uav0/reference_pose'
+    graph = FakeGraph({topic: [('/', 'planner', 0x1_2345), ('/', UNKNOWN_NODE, 0x2_2345),  # a restarted planner
+                               ('/', UNKNOWN_NODE, 0x0777)]})  # a stranger
+    fleet_pids = {0x1_2345, 0x2_2345}
+    watch = PublisherWatch({topic: {'/planner'}}, fleet_writer=lambda gid: writer_pid_bits(gid) in
+                           {pid & 0xFFFF for pid in fleet_pids}, unnamed_grace=0.3)
     assert watch.foreign_publishers(graph, now=10.0) == []
     assert watch.foreign_publishers(graph, now=10.29) == []
-    label = unnamed_writer(fake_gid('/uav0/reference_pose', UNKNOWN_NODE))
-    assert watch.foreign_publishers(graph, now=10.3) == [('/uav0/reference_pose', label)]
-    assert label.startswith('unnamed node (writer ') and len(label) == len('unnamed node (writer )') + 32
-    graph.publishers['/uav0/reference_pose'][-1] = ('/', 'stranger')  # its name came
-    assert watch.foreign_publishers(graph, now=10.4) == [('/uav0/reference_pose', '/stranger')]
-    graph.publishers['/uav0/reference_pose'][-1] = ('/', UNKNOWN_NODE)  # seen unnamed again: a new grace
+    label = unnamed_writer(fake_gid(topic, 0x0777))
+    assert watch.foreign_publishers(graph, now=10.3) == [(topic, label)]
+    assert label == 'unnamed node (writer 010f78fd77070707000000000000' + f'{len(topic):02x}03)'
+    graph.publishers[topic][-1] = ('/', 'stranger', 0x0777)  # its name came
+    assert watch.foreign_publishers(graph, now=10.4) == [(topic, '/stranger')]
+    graph.publishers[topic][-1] = ('/', UNKNOWN_NODE, 0x0777)  # unnamed again: a new grace
     assert watch.foreign_publishers(graph, now=10.5) == []
-    graph.publishers['/uav0/reference_pose'].pop(0)  # the expected planner not (yet) named: cannot tell
-    assert watch.foreign_publishers(graph, now=20.0) == []
-    admitting = PublisherWatch(topics, allowed=['steering'], unnamed_grace=0.3)
-    graph.publishers['/uav0/reference_pose'].insert(0, ('/', 'planner'))
-    assert admitting.foreign_publishers(graph, now=0.0) == admitting.foreign_publishers(graph, now=5.0) == []
+    assert watch.foreign_publishers(graph, now=10.8) == [(topic, label)]
+    for unjudging in (PublisherWatch({topic: {'/planner'}}),  # a node's own watch
+                      PublisherWatch({topic: {'/planner'}}, allowed=['steering'], fleet_writer=lambda gid: False)):
+        assert unjudging.foreign_publishers(graph, now=0.0) == unjudging.foreign_publishers(graph, now=5.0) == []
+
+
+def test_a_writers_gid_carries_the_low_bits_of_its_process_id(rclpy_context):
+    import os
+
+    import rclpy
+    node = rclpy.create_node('gid_probe', context=rclpy_context)
+    try:
+        node.create_publisher(PoseStamped, '/uav0/reference_pose', LOCKSTEP_QOS)
+        [info] = node.get_publishers_info_by_topic('/uav0/reference_pose')
+        assert writer_pid_bits(info.endpoint_gid) == os.getpid() & 0xFFFF
+    finally:
+        node.destroy_node()
 
 
 @pytest.mark.parametrize('mode, vehicle, stage', [('lockstep', 'uav1', 'flight'), ('realtime', 'uav0', 'flight'),
@@ -256,6 +271,16 @@ def test_a_new_process_that_publishes_at_once_is_named_within_a_second(nameless,
           f"by {'its GID' if run.first(by_gid) == named else 'name'}")
     assert named - matched < 1.0, (named - matched, run.output)
     assert named - created < FOREIGN_ANNOUNCEMENT_PERIOD + 1.0, (named - created, run.output)
+    if nameless:  # the profile's own check: another participant has the writer, not its node's name
+        probe = RosProbe(ros_env)
+        try:
+            def writers():
+                return [i for i in probe.node.get_publishers_info_by_topic(topic) if bytes(i.endpoint_gid).hex() == gid]
+            assert probe.spin_until(writers, 10)
+            probe.spin_until(lambda: False, 1.0)
+            assert [i.node_name for i in writers()] == [UNKNOWN_NODE]
+        finally:
+            probe.close()
     code, output = run.finish(timeout=60)
     assert code == 1, output
     assert 'run failed: foreign publisher' in output

@@ -220,7 +220,7 @@ class FleetRun:
             write_json(out / 'idle_spin_pids.json', {f'cpu{cpu}': p.pid for cpu, p in zip(cpus, self.spinners)})
         if options.record:
             self._start_recorder()
-        start_graph_watch(monitor, self.scenario, options)  # a stranger is named from the start
+        start_graph_watch(monitor, self.scenario, options, lambda: [n.pid for n in self.nodes])  # from the start
         for node in self.nodes:
             start(node, self.env)
         write_pids(self.nodes, out)

@@ -4,9 +4,11 @@ against ``timeouts.step``, the other orchestrators' vehicles (``--only``) heard 
 within it, and in-flight messages drained at the end."""
 from __future__ import annotations
 
+import os
 import sys
 import time
 from pathlib import Path
+from typing import Callable, Iterable
 
 import yaml
 
@@ -81,18 +83,26 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
 GRAPH_CHECK_PERIOD = 0.5  # s between looks for lost vehicles
 
 
-def start_graph_watch(monitor, scenario: Scenario, options: RunOptions) -> None:
+def start_graph_watch(monitor, scenario: Scenario, options: RunOptions,
+                      fleet_pids: Callable[[], Iterable[int | None]]) -> None:
     """The monitor's graph watch, from before the nodes start to the fleet's stop: a
     publisher the fleet did not start on one of its input topics is reported at once, on
     /diagnostics (ERROR) and in the run's output, naming node and topic, and noted in
     ``monitor.intrusions`` (the start-up's waits and ``supervise`` then end the run). A
     fleet node that finds one on the topics it reads (``ros_common.watch_own_inputs``)
-    reports it on /diagnostics, and the monitor takes that report as its own finding."""
+    reports it on /diagnostics, and the monitor takes that report as its own finding.
+    ``fleet_pids()``: the node processes' ids as they are now; a writer whose node is not
+    known is the fleet's if one of them, or this process, made it (``graph_guard``)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-    from fleet_common.graph_guard import PublisherWatch, expected_publishers, intrusion_text, publishers_text
+    from fleet_common.graph_guard import PublisherWatch, expected_publishers, intrusion_text, publishers_text, writer_pid_bits
     from fleet_common.ros_common import DIAGNOSTICS_QOS, DiagnosticsReporter, handlerless_subscription
-    publishers = PublisherWatch(expected_publishers(v.name for v in scenario.vehicles), options.allowed_publishers)
+    pid_bits = {os.getpid() & 0xFFFF}  # every process of the run so far, a restarted node's earlier ones too
+
+    def fleet_writer(gid: bytes) -> bool:
+        return writer_pid_bits(gid) in pid_bits
+    publishers = PublisherWatch(expected_publishers(v.name for v in scenario.vehicles), options.allowed_publishers,
+                                None if options.only else fleet_writer)
     reporter = DiagnosticsReporter(monitor)
     own_report = f'{monitor.get_fully_qualified_name()}: foreign_publisher'
 
@@ -105,6 +115,7 @@ def start_graph_watch(monitor, scenario: Scenario, options: RunOptions) -> None:
                         level=DiagnosticStatus.ERROR, values={'publishers': named, 'seen_by': seen_by})
 
     def watch() -> None:
+        pid_bits.update(pid & 0xFFFF for pid in fleet_pids() if pid)
         intruders = [] if monitor.intrusions else publishers.foreign_publishers(monitor)
         if intruders:
             found(publishers_text(intruders), monitor.get_fully_qualified_name())

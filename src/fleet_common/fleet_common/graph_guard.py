@@ -12,16 +12,18 @@ The run's monitor watches every input topic; each fleet node watches those it re
 
 A writer's node name comes in a sample of its participant (``ros_discovery_info``), apart
 from the writer itself; when that sample is lost, a participant on Fast DDS's defaults
-sends it again only at its next heartbeat, 3-6 s later. So a writer that stays unnamed for
-``UNNAMED_GRACE`` on a vehicle topic or ``/clock``, where the graph already shows each
-expected publisher by name, is foreign too: it is named by its GID. Not where a node is
-admitted (an admitted node cannot be told from a stranger before its name is known), and
-not on ``/fleet/*``, which several orchestrators' monitors may share.
+sends it again only at its next heartbeat, 3-6 s later, and a plain DDS application never
+sends one. So the run's monitor, which knows the process id of every node process it
+started, judges a writer left unnamed for ``UNNAMED_GRACE`` by the process id in its GID
+(``writer_pid_bits``): one from no process of the fleet is foreign, named by its GID. Not
+in a run that admits a node (which cannot be told from a stranger before its name comes)
+nor in a run split over hosts (``--only``: the other hosts' process ids are not known);
+the nodes' watches do not judge unnamed writers either.
 """
 from __future__ import annotations
 
 import time
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 MONITOR = '/fleet_monitor'
 UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'  # what rmw reports before a writer's node is discovered
@@ -67,6 +69,12 @@ def qualified(namespace: str, name: str) -> str:
     return f'{namespace.rstrip("/")}/{name}'
 
 
+def writer_pid_bits(gid: Sequence[int]) -> int:
+    """The low 16 bits of the id of the process that made the writer: Fast DDS puts them in
+    bytes 4-5 of a participant's GUID prefix, little-endian (bytes 6-7 are random)."""
+    return gid[4] | gid[5] << 8
+
+
 def unnamed_writer(gid: Sequence[int]) -> str:
     """How a writer whose node is not known is named: by its GID (its participant's prefix first)."""
     return f'unnamed node (writer {bytes(gid).hex()})'
@@ -78,9 +86,12 @@ class PublisherWatch:
     cheap look, a graph count, is what each pass costs)."""
 
     def __init__(self, expected: dict[str, set[str]], allowed: Iterable[str] = (),
-                 unnamed_grace: float = UNNAMED_GRACE) -> None:
+                 fleet_writer: Callable[[bytes], bool] | None = None, unnamed_grace: float = UNNAMED_GRACE) -> None:
+        """``fleet_writer(gid)``: whether a writer is of a fleet process; without it (or with
+        a node admitted) a writer whose node is not known is not judged."""
         self.expected = expected
         self.admitted = {name if name.startswith('/') else f'/{name}' for name in allowed}
+        self.fleet_writer = None if self.admitted else fleet_writer
         self.unnamed_grace = unnamed_grace
         self.clean_counts: dict[str, int] = {}
         self.unnamed_since: dict[tuple[str, bytes], float] = {}  # (topic, GID) -> first seen unnamed
@@ -88,7 +99,7 @@ class PublisherWatch:
     def foreign_publishers(self, node, now: float | None = None) -> list[tuple[str, str]]:
         """(topic, node) for every publisher ``node``'s graph shows on an input topic that
         is neither expected there nor admitted (names with or without the leading /), and
-        for a writer left unnamed too long where that tells it from the fleet's own."""
+        for each writer unnamed for ``unnamed_grace`` that is not a fleet process's."""
         now = time.monotonic() if now is None else now
         found, unnamed_since = [], {}
         for topic, names in self.expected.items():
@@ -96,14 +107,13 @@ class PublisherWatch:
             if self.clean_counts.get(topic) == count:
                 continue
             infos = node.get_publishers_info_by_topic(topic)
-            named = {qualified(i.node_namespace, i.node_name) for i in infos if i.node_name != UNKNOWN_NODE}
-            strangers = [p for p in named if p not in names and p not in self.admitted]
+            strangers = [qualified(i.node_namespace, i.node_name) for i in infos if i.node_name != UNKNOWN_NODE]
+            strangers = [p for p in strangers if p not in names and p not in self.admitted]
             found += [(topic, p) for p in strangers]
             unnamed = [bytes(i.endpoint_gid) for i in infos if i.node_name == UNKNOWN_NODE]
-            judged = names <= named and not self.admitted and not topic.startswith('/fleet/')
             for gid in unnamed:
                 since = unnamed_since[topic, gid] = self.unnamed_since.get((topic, gid), now)
-                if judged and now - since >= self.unnamed_grace:
+                if self.fleet_writer and now - since >= self.unnamed_grace and not self.fleet_writer(gid):
                     found.append((topic, unnamed_writer(gid)))
             if not strangers and not unnamed and len(infos) == count:
                 self.clean_counts[topic] = count
