@@ -17,9 +17,11 @@ from fleet_common.graph_guard import (
     PublisherWatch,
     expected_on_inputs,
     expected_publishers,
+    parse_writers,
     publishers_text,
     unnamed_writer,
     writer_pid_bits,
+    writers_text,
 )
 from fleet_common.messages import pose_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, FASTDDS_PROFILES_FILE_VARIABLE, LOCKSTEP_QOS
@@ -95,6 +97,10 @@ def test_a_writer_left_unnamed_is_judged_by_the_process_that_made_it():
     assert watch.foreign_publishers(graph, now=10.29) == []
     label = unnamed_writer(fake_gid(topic, 0x0777))
     assert watch.foreign_publishers(graph, now=10.3) == [(topic, label)]
+    # what a node's watch, which judges none, reports for the monitor to judge
+    assert watch.long_unnamed == sorted([(topic, bytes(fake_gid(topic, 0x2_2345))), (topic, bytes(fake_gid(topic, 0x0777)))])
+    assert parse_writers(writers_text(watch.long_unnamed)) == watch.long_unnamed
+    assert parse_writers('zz on /clock, 12 on /clock, ' + writers_text(watch.long_unnamed[:1]) + ', x') == watch.long_unnamed[:1]
     assert label == 'unnamed node (writer 010f78fd77070707000000000000' + f'{len(topic):02x}03)'
     graph.publishers[topic][-1] = ('/', 'stranger', 0x0777)  # its name came
     assert watch.foreign_publishers(graph, now=10.4) == [(topic, '/stranger')]
@@ -237,6 +243,28 @@ def test_a_fleet_node_names_a_foreign_publisher_on_what_it_reads(admitted, ros_e
 
 FOREIGN_PROCESS = str(Path(__file__).with_name('foreign_process.py'))
 NAMELESS_PROFILE = Path(__file__).with_name('nameless_participant.xml')
+
+
+def test_a_fleet_node_reports_a_writer_whose_node_stays_unknown(ros_env, processes, probe):
+    """A controller, alone, with a nameless stranger (nameless_participant.xml) on its
+    reference topic: it cannot judge the writer (it knows no process ids), so it reports it
+    on /diagnostics (``unnamed_publisher``, WARN, its GID and topic) for the run's monitor to
+    judge, and reports no foreign publisher by name."""
+    diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
+    processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav8'], ros_env)
+    stranger_env = {**{k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE},
+                    FASTDDS_PROFILES_FILE_VARIABLE: str(NAMELESS_PROFILE)}
+    stranger = OutputReader(processes.start([sys.executable, FOREIGN_PROCESS, '/uav8/reference_pose'], stranger_env))
+    stranger.wait_for('matched ', 60)
+    gid = next(line for _, line in stranger.lines if line.startswith('gid ')).split()[1]
+
+    def statuses(kind):
+        return [s for d in diagnostics for s in d.status if s.name == f'/uav8/controller: {kind}']
+    assert probe.spin_until(lambda: statuses('unnamed_publisher'), 10), 'no report from the controller'
+    status = statuses('unnamed_publisher')[0]
+    values = {item.key: item.value for item in status.values}
+    assert status.level == DiagnosticStatus.WARN and values['writers'] == f'{gid} on /uav8/reference_pose'
+    assert statuses('foreign_publisher') == []
 
 
 @pytest.mark.parametrize('nameless', [False, True])

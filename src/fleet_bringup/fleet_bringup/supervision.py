@@ -90,12 +90,21 @@ def start_graph_watch(monitor, scenario: Scenario, options: RunOptions,
     /diagnostics (ERROR) and in the run's output, naming node and topic, and noted in
     ``monitor.intrusions`` (the start-up's waits and ``supervise`` then end the run). A
     fleet node that finds one on the topics it reads (``ros_common.watch_own_inputs``)
-    reports it on /diagnostics, and the monitor takes that report as its own finding.
+    reports it on /diagnostics, and the monitor takes that report as its own finding, and
+    judges the writers whose node is not known that a node reports as it judges its own.
     ``fleet_pids()``: the node processes' ids as they are now; a writer whose node is not
     known is the fleet's if one of them, or this process, made it (``graph_guard``)."""
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-    from fleet_common.graph_guard import PublisherWatch, expected_publishers, intrusion_text, publishers_text, writer_pid_bits
+    from fleet_common.graph_guard import (
+        PublisherWatch,
+        expected_publishers,
+        intrusion_text,
+        parse_writers,
+        publishers_text,
+        unnamed_writer,
+        writer_pid_bits,
+    )
     from fleet_common.ros_common import DIAGNOSTICS_QOS, DiagnosticsReporter, handlerless_subscription
     pid_bits = {os.getpid() & 0xFFFF}  # every process of the run so far, a restarted node's earlier ones too
 
@@ -125,9 +134,14 @@ def start_graph_watch(monitor, scenario: Scenario, options: RunOptions,
             return
         for status in array.status:
             node, _, kind = status.name.rpartition(': ')
+            values = {item.key: item.value for item in status.values}
             if kind == 'foreign_publisher' and status.level == DiagnosticStatus.ERROR and status.name != own_report:
-                values = {item.key: item.value for item in status.values}
                 found(values.get('publishers', status.message), node)
+            elif kind == 'unnamed_publisher' and publishers.fleet_writer is not None:
+                foreign = [(topic, unnamed_writer(gid)) for topic, gid in parse_writers(values.get('writers', ''))
+                           if not fleet_writer(gid)]
+                if foreign:
+                    found(publishers_text(foreign), node)
     handlerless_subscription(monitor, DiagnosticArray, '/diagnostics', on_diagnostics, DIAGNOSTICS_QOS)
     monitor.graph_watch = watch
 

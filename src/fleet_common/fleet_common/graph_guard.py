@@ -17,8 +17,10 @@ sends one. So the run's monitor, which knows the process id of every node proces
 started, judges a writer left unnamed for ``UNNAMED_GRACE`` by the process id in its GID
 (``writer_pid_bits``): one from no process of the fleet is foreign, named by its GID. Not
 in a run that admits a node (which cannot be told from a stranger before its name comes)
-nor in a run split over hosts (``--only``: the other hosts' process ids are not known);
-the nodes' watches do not judge unnamed writers either.
+nor in a run split over hosts (``--only``: the other hosts' process ids are not known).
+A node's watch, which knows no process ids, reports such a writer on /diagnostics
+(``unnamed_publisher``, WARN, the value ``writers``: "GID on TOPIC, ...") for the monitor to
+judge, as the monitor may meet the writer later than the node does.
 """
 from __future__ import annotations
 
@@ -59,6 +61,24 @@ def publishers_text(found: Iterable[tuple[str, str]]) -> str:
     return ', '.join(f'{node} on {topic}' for topic, node in found)
 
 
+def writers_text(writers: Iterable[tuple[str, bytes]]) -> str:
+    """(topic, GID) pairs as a node reports unnamed writers: "GID on TOPIC, ..." (GID in hex)."""
+    return ', '.join(f'{gid.hex()} on {topic}' for topic, gid in writers)
+
+
+def parse_writers(text: str) -> list[tuple[str, bytes]]:
+    """The (topic, GID) pairs of a ``writers_text``; a malformed item is left out."""
+    writers = []
+    for item in text.split(', '):
+        gid, on, topic = item.partition(' on ')
+        try:
+            if on and topic.startswith('/') and len(gid) == 32:
+                writers.append((topic, bytes.fromhex(gid)))
+        except ValueError:
+            continue
+    return writers
+
+
 def intrusion_text(named: str) -> str:
     """How the run's output names foreign publishers ("NODE on TOPIC, ...")."""
     return (f'foreign publisher(s) on the fleet\'s input topics: {named} (admit an intended one with '
@@ -95,13 +115,14 @@ class PublisherWatch:
         self.unnamed_grace = unnamed_grace
         self.clean_counts: dict[str, int] = {}
         self.unnamed_since: dict[tuple[str, bytes], float] = {}  # (topic, GID) -> first seen unnamed
+        self.long_unnamed: list[tuple[str, bytes]] = []  # unnamed for the grace at the last look, judged or not
 
     def foreign_publishers(self, node, now: float | None = None) -> list[tuple[str, str]]:
         """(topic, node) for every publisher ``node``'s graph shows on an input topic that
         is neither expected there nor admitted (names with or without the leading /), and
         for each writer unnamed for ``unnamed_grace`` that is not a fleet process's."""
         now = time.monotonic() if now is None else now
-        found, unnamed_since = [], {}
+        found, unnamed_since, long_unnamed = [], {}, []
         for topic, names in self.expected.items():
             count = node.count_publishers(topic)
             if self.clean_counts.get(topic) == count:
@@ -113,9 +134,11 @@ class PublisherWatch:
             unnamed = [bytes(i.endpoint_gid) for i in infos if i.node_name == UNKNOWN_NODE]
             for gid in unnamed:
                 since = unnamed_since[topic, gid] = self.unnamed_since.get((topic, gid), now)
-                if self.fleet_writer and now - since >= self.unnamed_grace and not self.fleet_writer(gid):
-                    found.append((topic, unnamed_writer(gid)))
+                if now - since >= self.unnamed_grace:
+                    long_unnamed.append((topic, gid))
+                    if self.fleet_writer and not self.fleet_writer(gid):
+                        found.append((topic, unnamed_writer(gid)))
             if not strangers and not unnamed and len(infos) == count:
                 self.clean_counts[topic] = count
-        self.unnamed_since = unnamed_since
+        self.unnamed_since, self.long_unnamed = unnamed_since, sorted(long_unnamed)
         return sorted(set(found))

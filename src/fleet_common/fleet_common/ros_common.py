@@ -239,21 +239,28 @@ def watch_own_inputs(node: Node, diagnostics: DiagnosticsReporter, period: float
     monitor may learn of it later than a vehicle that it can already reach. A publisher
     neither expected nor admitted (parameter ``allowed_publishers``, ``fleet run
     --allow-publisher``) is logged and reported on /diagnostics (``<node>: foreign_publisher``,
-    ERROR, the value ``publishers`` naming node and topic), which the monitor reads.
-    Called once the node's subscriptions exist; returns the (steady-clock) timer."""
+    ERROR, the value ``publishers`` naming node and topic), which the monitor reads; a
+    writer whose node stays unknown, as ``unnamed_publisher`` (WARN, the value ``writers``),
+    for the monitor to judge. Called once the node's subscriptions exist; returns the
+    (steady-clock) timer."""
     from rclpy.clock import Clock, ClockType
 
-    from .graph_guard import PublisherWatch, expected_on_inputs, publishers_text
+    from .graph_guard import PublisherWatch, expected_on_inputs, publishers_text, writers_text
     from .ros_parameters import declare
     allowed = [name.strip() for name in declare(
         node, 'allowed_publishers', '', 'nodes outside the fleet admitted on its input topics, comma-separated '
         '(fleet run --allow-publisher)').split(',') if name.strip()]
     watch = PublisherWatch(expected_on_inputs(s.topic_name for s in node.subscriptions), allowed)
-    said: dict[str, Any] = {'found': [], 'at': -math.inf}
+    said: dict[str, Any] = {'found': [], 'at': -math.inf, 'unnamed': [], 'unnamed_at': -math.inf}
 
     def look() -> None:
         found = watch.foreign_publishers(node)
         now = time.monotonic()
+        unnamed = watch.long_unnamed  # the monitor judges them by the process that made them
+        if unnamed and (unnamed != said['unnamed'] or now - said['unnamed_at'] >= FOREIGN_REPEAT):
+            diagnostics.announce('unnamed_publisher', 'writers whose node is not known on the topics this node reads',
+                                 DiagnosticStatus.WARN, {'writers': writers_text(unnamed)})
+            said.update(unnamed=unnamed, unnamed_at=now)
         if not found or (found == said['found'] and now - said['at'] < FOREIGN_REPEAT):
             return
         named = publishers_text(found)
