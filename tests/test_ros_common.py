@@ -91,3 +91,16 @@ def test_only_half_made_port_segments_past_their_age_are_removed(tmp_path):
     assert not half_made.exists() and not (tmp_path / 'sem.fastrtps_port7005_mutex').exists()
     assert made.exists() and young.exists() and lock.exists()
     assert remove_half_made_port_segments(tmp_path, now + HALF_MADE_AGE) == ['fastrtps_port7009']
+
+
+def test_a_finding_is_reported_when_it_changes_and_again_each_repeat_period():
+    report = ros_common._RepeatedReport()
+    repeat = ros_common.FOREIGN_REPEAT
+    assert not report.changed([]) and not report.due([], 0.0)  # nothing found: nothing said
+    assert report.changed(['a']) and report.due(['a'], 0.0)
+    assert not report.changed(['a']) and not report.due(['a'], 0.5 * repeat)
+    assert report.due(['a'], 1.01 * repeat)  # still there: said again, not logged again
+    assert report.changed(['a', 'b']) and report.due(['a', 'b'], 1.02 * repeat)  # changed: at once
+    assert not report.due([], 5 * repeat)
+    assert not report.changed(['a', 'b']) and not report.due(['a', 'b'], 2.0 * repeat)
+    assert report.due(['a', 'b'], 2.03 * repeat)

@@ -233,6 +233,25 @@ INPUT_WATCH_PERIOD = 0.2  # s: a node's look at the publishers of the topics it 
 FOREIGN_REPEAT = 1.0  # s: a stranger still there is reported again (a report sent before the monitor matched is lost)
 
 
+class _RepeatedReport:
+    """When a report of a list of findings is due: at once when the list changes, again every
+    ``FOREIGN_REPEAT`` seconds while it stays (a report sent before the monitor matched is
+    lost), never for an empty list."""
+
+    def __init__(self) -> None:
+        self.said: list = []
+        self.at = -math.inf
+
+    def changed(self, items: list) -> bool:
+        return bool(items) and items != self.said
+
+    def due(self, items: list, now: float) -> bool:
+        if not items or (items == self.said and now - self.at < FOREIGN_REPEAT):
+            return False
+        self.said, self.at = items, now
+        return True
+
+
 def watch_own_inputs(node: Node, diagnostics: DiagnosticsReporter, period: float = INPUT_WATCH_PERIOD):
     """The node's own graph watch over the fleet topics it reads (``graph_guard``): DDS
     introduces a stranger's participant to each fleet process on its own, and the run's
@@ -251,24 +270,22 @@ def watch_own_inputs(node: Node, diagnostics: DiagnosticsReporter, period: float
         node, 'allowed_publishers', '', 'nodes outside the fleet admitted on its input topics, comma-separated '
         '(fleet run --allow-publisher)').split(',') if name.strip()]
     watch = PublisherWatch(expected_on_inputs(s.topic_name for s in node.subscriptions), allowed)
-    said: dict[str, Any] = {'found': [], 'at': -math.inf, 'unnamed': [], 'unnamed_at': -math.inf}
+    foreign_report, unnamed_report = _RepeatedReport(), _RepeatedReport()
 
     def look() -> None:
         found = watch.foreign_publishers(node)
         now = time.monotonic()
         unnamed = watch.long_unnamed  # the monitor judges them by the process that made them
-        if unnamed and (unnamed != said['unnamed'] or now - said['unnamed_at'] >= FOREIGN_REPEAT):
+        if unnamed_report.due(unnamed, now):
             diagnostics.announce('unnamed_publisher', 'writers whose node is not known on the topics this node reads',
                                  DiagnosticStatus.WARN, {'writers': writers_text(unnamed)})
-            said.update(unnamed=unnamed, unnamed_at=now)
-        if not found or (found == said['found'] and now - said['at'] < FOREIGN_REPEAT):
-            return
-        named = publishers_text(found)
-        if found != said['found']:
-            node.get_logger().error(f'publishers the fleet did not start on the topics this node reads: {named}')
-        diagnostics.announce('foreign_publisher', f'publishers the fleet did not start: {named}',
-                             DiagnosticStatus.ERROR, {'publishers': named})
-        said.update(found=found, at=now)
+        if foreign_report.changed(found):
+            node.get_logger().error(f'publishers the fleet did not start on the topics this node reads: '
+                                    f'{publishers_text(found)}')
+        if foreign_report.due(found, now):
+            named = publishers_text(found)
+            diagnostics.announce('foreign_publisher', f'publishers the fleet did not start: {named}',
+                                 DiagnosticStatus.ERROR, {'publishers': named})
     return node.create_timer(period, look, clock=Clock(clock_type=ClockType.STEADY_TIME))
 
 
