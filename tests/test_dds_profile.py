@@ -135,6 +135,33 @@ class Lines:
                                      f'(or it ended); last output {self.buffer[-500:]!r}')
             self.buffer += chunk
 
+    def until_end(self, timeout: float) -> bool:
+        """Reads what the child still writes until it ends (a child whose pipe is full would
+        wait in its exit); whether it ended within ``timeout``."""
+        deadline = time.monotonic() + timeout
+        while (left := deadline - time.monotonic()) > 0:
+            ready, _, _ = select.select([self.process.stdout], [], [], left)
+            chunk = os.read(self.process.stdout.fileno(), 65536) if ready else b''
+            if ready and not chunk:
+                self.process.wait(timeout=max(left, 0.1))
+                return True
+            self.buffer += chunk
+        return False
+
+
+def end_peer(lines: Lines, timeout: float = 15.0) -> None:
+    """Waits for a peer told to end; one that does not is shown with its Python stacks
+    (SIGUSR1) and killed: its exit is not what the test is about, and each arm has a topic
+    of its own, so a killed peer left in discovery meets no later one."""
+    if lines.until_end(timeout):
+        return
+    os.kill(lines.process.pid, signal.SIGUSR1)
+    lines.until_end(2.0)
+    lines.process.kill()
+    lines.process.wait(timeout=10)
+    print(f'pid {lines.process.pid} did not end within {timeout} s and was killed; its last output: '
+          f'{lines.buffer[-4000:].decode(errors="replace")}')
+
 
 def shared_memory_problem() -> str | None:
     """Why Fast DDS cannot use its shared-memory transport here, or None: the overflow
@@ -149,12 +176,12 @@ def shared_memory_problem() -> str | None:
     return None
 
 
-def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[float]:
+def recovery_times(env, processes, topic: str, bursts: int = 4, size: int = 800) -> list[float]:
     """Seconds from the first to the last message of each burst, at a reader that was
     stopped while the burst was sent: its shared-memory queue (512 messages) overflowed,
     and the rest comes only once the writer's heartbeat lets it ask for them."""
-    reader = processes.start([sys.executable, PEER, 'reader', str(size)], env, stdin=subprocess.PIPE)
-    writer = processes.start([sys.executable, PEER, 'writer', str(size)], env, stdin=subprocess.PIPE)
+    reader = processes.start([sys.executable, PEER, 'reader', str(size), topic], env, stdin=subprocess.PIPE)
+    writer = processes.start([sys.executable, PEER, 'writer', str(size), topic], env, stdin=subprocess.PIPE)
     reader_lines, writer_lines = Lines(reader), Lines(writer)
     assert reader_lines.next('matched') and writer_lines.next('matched')
     segments = [path for path in Path('/dev/shm').glob('fastrtps_*') if not path.name.startswith('fastrtps_port')]
@@ -173,8 +200,8 @@ def recovery_times(env, processes, bursts: int = 4, size: int = 800) -> list[flo
         times.append(float(seconds))
     writer.stdin.close()  # its loop ends
     reader.send_signal(signal.SIGINT)
-    for process in (writer, reader):  # gone before another pair takes the topic
-        process.wait(timeout=30)
+    for lines in (writer_lines, reader_lines):
+        end_peer(lines)
     return times
 
 
@@ -183,10 +210,10 @@ def test_a_lost_sample_comes_back_within_the_heartbeat(ros_env, processes):
     assert problem is None, f'this test needs Fast DDS shared memory, which this machine lacks: {problem}'
     # each arm's choice alone decides: a profiles file set where the tests run would be kept
     ros_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
-    with_profile = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fleet'}, processes)
+    with_profile = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fleet'}, processes, '/dds_loss_fleet')
     assert max(with_profile) < 1.0, with_profile  # measured here: 0.07-0.1 s
     # the control: on Fast DDS's defaults the same bursts wait for its next heartbeat (every
     # 3 s). Its timer is not restarted by a burst, so one can come just before it (0.15 s
     # seen); in 4 bursts, one waits for seconds (measured here: 3-6 s, most).
-    defaults = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fastdds'}, processes)
+    defaults = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fastdds'}, processes, '/dds_loss_fastdds')
     assert max(defaults) > 2.0, defaults
