@@ -95,8 +95,11 @@ def test_dynamics_node_throttles_odometry_in_realtime_too(ros_env, processes, pr
         return [] if first is None else [s for s in (stamp_ns_of(m.header.stamp) for m in throttled) if s >= first]
 
     assert probe.spin_until(lambda: len(throttled_since_first_odometry()) >= 10, 40), 'too little throttled odometry'
-    sent = {stamp_ns_of(m.header.stamp) for m in odom}
     stamps = throttled_since_first_odometry()
+    # the probe takes the two topics' samples in an order of its own: the odometry may not
+    # have been taken as far as the last throttled one yet (each is sent on both at once)
+    probe.spin_until(lambda: any(stamp_ns_of(m.header.stamp) >= stamps[-1] for m in odom), 10)
+    sent = {stamp_ns_of(m.header.stamp) for m in odom}
     in_both = [stamp for stamp in stamps if stamp in sent]
     assert len(in_both) >= 0.8 * len(stamps), (len(in_both), len(stamps))
     spacing = sorted(b - a for a, b in zip(in_both, in_both[1:]))
