@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
@@ -151,16 +152,17 @@ class Lines:
 
 def end_peer(lines: Lines, timeout: float = 15.0) -> None:
     """Waits for a peer told to end; one that does not is shown with its Python stacks
-    (SIGUSR1) and killed: its exit is not what the test is about, and each arm has a topic
-    of its own, so a killed peer left in discovery meets no later one."""
+    (SIGUSR1) in a warning of the suite's summary, and killed: its exit is not what the
+    test is about, and each arm has a topic of its own, so a killed peer left in discovery
+    meets no later one."""
     if lines.until_end(timeout):
         return
     os.kill(lines.process.pid, signal.SIGUSR1)
     lines.until_end(2.0)
     lines.process.kill()
     lines.process.wait(timeout=10)
-    print(f'pid {lines.process.pid} did not end within {timeout} s and was killed; its last output: '
-          f'{lines.buffer[-4000:].decode(errors="replace")}')
+    warnings.warn(f'dds_loss_peer pid {lines.process.pid} did not end within {timeout} s and was killed; '
+                  f'its last output: {lines.buffer[-4000:].decode(errors="replace")}', stacklevel=2)
 
 
 def shared_memory_problem() -> str | None:
