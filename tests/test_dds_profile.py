@@ -219,3 +219,20 @@ def test_a_lost_sample_comes_back_within_the_heartbeat(ros_env, processes):
     # seen); in 4 bursts, one waits for seconds (measured here: 3-6 s, most).
     defaults = recovery_times({**ros_env, 'FLEET_DDS_PROFILE': 'fastdds'}, processes, '/dds_loss_fastdds')
     assert max(defaults) > 2.0, defaults
+
+
+def test_a_peer_that_does_not_end_is_shown_with_its_stacks_and_killed(ros_env, processes):
+    stuck = processes.start([sys.executable, '-c', 'import faulthandler, signal, time\n'
+                             'faulthandler.register(signal.SIGUSR1)\nprint("up", flush=True)\ntime.sleep(120)'], ros_env)
+    lines = Lines(stuck)
+    assert lines.next('up')
+    # its stacks: faulthandler's dump of the line it sleeps on
+    shown = rf'(?s)pid {stuck.pid} did not end within 0.5 s and was killed.*Current thread.*line 4 in <module>'
+    with pytest.warns(UserWarning, match=shown):
+        end_peer(lines, timeout=0.5)
+    assert stuck.returncode == -signal.SIGKILL
+    ended = processes.start([sys.executable, '-c', 'print("bye")'], ros_env)
+    with warnings.catch_warnings():
+        warnings.simplefilter('error')  # one that ends gives no warning
+        end_peer(Lines(ended), timeout=30)
+    assert ended.returncode == 0
