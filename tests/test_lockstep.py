@@ -3,6 +3,7 @@ import pytest
 
 from fleet_common.lockstep import (
     PENDING_REFERENCES,
+    SINGLE_SOURCE_TIME_NS,
     BurstMeter,
     CommonInstant,
     ControllerLockstep,
@@ -135,10 +136,12 @@ def test_a_second_reference_source_is_held_against_until_the_planner_is_alone_ag
     verdicts = [guard.verdict(t, t) for t in mixed]
     assert verdicts[-1] == 'hold' and guard.holding and guard.spacing_ns == period / 2
     assert verdicts[:2] == ['ok', 'ok']  # detection needs a window's mean, not one early stamp
-    # the stranger gone: held until a whole window is at the planner's rate again
-    alone = [planner[-1] + k * period for k in range(1, 8)]
+    # the stranger gone: held until the window's spacing has been the planner's for a second
+    alone = [planner[-1] + k * period for k in range(1, 70)]
     verdicts = [guard.verdict(t, t) for t in alone]
-    assert verdicts[:3] == ['hold'] * 3 and verdicts[-1] == 'ok' and not guard.holding
+    released = verdicts.index('ok')
+    assert set(verdicts[:released]) == {'hold'} and set(verdicts[released:]) == {'ok'} and not guard.holding
+    assert second <= alone[released] - alone[0] <= second + guard.window * period
     # stale and future stamps are rejected and not counted; a duplicate or an older stamp
     # is rejected but counted (one among a window's stamps does not make a second source)
     last = alone[-1]
@@ -151,6 +154,41 @@ def test_a_second_reference_source_is_held_against_until_the_planner_is_alone_ag
     assert guard.verdict(stamps[-1], stamps[-1]) == 'duplicate'
     assert guard.verdict(stamps[-1] - 5, stamps[-1]) == 'out_of_order'
     assert guard.verdict(stamps[-1] + period, stamps[-1] + period) == 'ok' and not guard.holding
+    for bad in ({'window': 1}, {'release_ns': -1}, {'planner_period_ns': 0.02}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            ReferenceGuard(**{'planner_period_ns': period, 'max_age_ns': second // 2, **bad})
+
+
+@pytest.mark.parametrize('release_ns', [SINGLE_SOURCE_TIME_NS, 0], ids=['held', 'without_release_time'])
+def test_a_hold_outlasts_a_stall_of_the_planner_in_which_the_second_source_sends_alone(release_ns):
+    """A stranger stamping its own clock, a period behind the planner's stamps, so each of
+    its references is out of order while the planner sends. The planner stalls for 0.6 s
+    (a loaded host): the stranger alone comes at the planner's rate, and its references
+    are in order. The hold goes on through the stall (without the release time, the
+    stranger's references are followed); once the stranger stops it ends a second after the
+    planner is alone."""
+    period, second = 20_000_000, 1_000_000_000
+    guard = ReferenceGuard(planner_period_ns=period, max_age_ns=second // 2, release_ns=release_ns)
+    start = 10 * second
+    arrivals = []  # (now, stamp, sender)
+    for k in range(200):
+        sent = start + k * period
+        if not 60 * period <= sent - start < 90 * period:  # the planner's stall
+            arrivals.append((sent, sent + period, 'planner'))
+        if k < 120:
+            arrivals.append((sent + period // 2, sent + period // 2, 'stranger'))
+    verdicts = [(now, sender, guard.verdict(stamp, now)) for now, stamp, sender in sorted(arrivals)]
+    followed = [now for now, sender, verdict in verdicts if sender == 'stranger' and verdict == 'ok']
+    held_from = next(now for now, _, verdict in verdicts if verdict == 'hold')
+    assert held_from < start + 20 * period
+    if release_ns == 0:
+        assert followed and min(followed) > start + 60 * period  # in the stall
+        return
+    assert followed == []
+    last_stranger = start + 119 * period + period // 2
+    released = next(now for now, _, verdict in verdicts if now > held_from and verdict == 'ok')
+    assert last_stranger + second <= released <= last_stranger + second + guard.window * period
+    assert not guard.holding
 
 
 @pytest.mark.parametrize('offset', [-15_000_000, 30_000_000], ids=['behind', 'ahead'])

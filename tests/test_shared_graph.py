@@ -2,6 +2,9 @@
 topics is found from the graph (the monitor's, or that of a fleet node reading the topic)
 and ends the run, named; one admitted with ``--allow-publisher`` is not. The expected
 publishers themselves are a pure table."""
+import json
+import os
+import signal
 import sys
 import threading
 import time
@@ -319,7 +322,9 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
     so that the run goes on: the controller sees the interleave (references twice as often
     as the planner sends them), reports it (ERROR) and holds the vehicle where it was for
     the 3 s it lasts (followed, the references would average 3.75 m and pull it up), then
-    follows the planner again once it is alone."""
+    follows the planner again a second after it is alone. The planner is stopped (SIGSTOP)
+    for 0.8 s of the 3 s: the stranger alone then comes at the planner's rate, and its
+    references are in order, and the hold goes on through it."""
     from nav_msgs.msg import Odometry
 
     from fleet_common.ros_common import REALTIME_QOS
@@ -343,8 +348,16 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
             pose_message([-1.0, 0.0, 6.0, 0.0], stranger.get_clock().now().nanoseconds)))
         start = len(odometry)
         assert probe.spin_until(lambda: reported(DiagnosticStatus.ERROR, 'holding position'), 10), run.output
-        probe.spin_until(lambda: False, 3.0)  # the stranger keeps sending
+        probe.spin_until(lambda: False, 1.0)  # the stranger keeps sending
+        planner = json.loads((tmp_path / 'run' / 'pids.json').read_text())['/planner']
+        os.kill(planner, signal.SIGSTOP)  # a stall: the stranger alone comes at the planner's rate
+        try:
+            probe.spin_until(lambda: False, 0.8)
+        finally:
+            os.kill(planner, signal.SIGCONT)
+        probe.spin_until(lambda: False, 1.2)
         heights = [m.pose.pose.position.z for m in odometry[start:]]
+        released_while_sent = reported(DiagnosticStatus.OK, 'following them')
         stranger.destroy_timer(timer)
         assert probe.spin_until(lambda: reported(DiagnosticStatus.OK, 'following them'), 10), run.output
     finally:
@@ -352,8 +365,11 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
     code, output = run.finish(timeout=60)
     assert code == 0, output
     z0 = odometry[start - 1].pose.pose.position.z
+    planner_timing = json.loads((tmp_path / 'run' / 'metrics.json').read_text())['run']['loop_timing']['/planner']
     print(f'z at the stranger\'s start {z0:.3f} m, then {min(heights):.3f}..{max(heights):.3f} m '
-          f'over {len(heights)} odometry messages')
+          f'over {len(heights)} odometry messages; the planner\'s longest interval '
+          f'{planner_timing["interval_ms"]["max"]} ms')
+    assert not released_while_sent, 'the hold ended while the stranger was sending'
     # held: within 0.6 m of where it was (rises of 0.24-0.41 m seen); without the hold it rose to 13.9 m
     assert len(heights) > 500 and max(heights) - z0 < 0.6 and min(heights) > 0.5
 

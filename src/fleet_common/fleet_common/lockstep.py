@@ -190,6 +190,9 @@ def realtime_stamp_verdict(stamp_ns: int, last_ns: int | None, now_ns: int, max_
 # at or above which one does again (release): one planner's timer averages 1.0
 SECOND_SOURCE_SPACING = 0.7
 SINGLE_SOURCE_SPACING = 0.9
+# how long the spacing stays a single source's before a hold ends: while the planner is
+# late or stalled (a loaded host), the second source alone sends at the planner's rate
+SINGLE_SOURCE_TIME_NS = 1_000_000_000
 
 
 @dataclass
@@ -199,18 +202,30 @@ class ReferenceGuard:
     not after the last accepted one is rejected (its verdict); references whose stamps,
     those not after the last accepted counted too, are spaced below ``SECOND_SOURCE_SPACING``
     of the period on average over the last ``window`` come from a second publisher, and the
-    guard holds (``holding``: the vehicle keeps its position) until the spacing is the
-    planner's again (``SINGLE_SOURCE_SPACING``). Counting the rejected ones catches a
-    second source whatever its stamps: behind the planner's (each one rejected) or ahead of
-    them (each of the planner's rejected)."""
+    guard holds (``holding``: the vehicle keeps its position) until the spacing has been the
+    planner's again (``SINGLE_SOURCE_SPACING``) for ``release_ns`` of this node's clock.
+    Counting the rejected ones catches a second source whatever its stamps: behind the
+    planner's (each one rejected) or ahead of them (each of the planner's rejected). The
+    release time keeps the hold through a stall of the planner, in which the second source
+    alone comes at the planner's rate."""
 
     planner_period_ns: int
     max_age_ns: int
     window: int = 25
+    release_ns: int = SINGLE_SOURCE_TIME_NS
     holding: bool = False
     last_ns: int | None = None
     spacing_ns: float | None = None
     _stamps: deque = field(default_factory=deque)
+    _single_since_ns: int | None = None  # holding: when the spacing became a single source's
+
+    def __post_init__(self) -> None:
+        for name in ('planner_period_ns', 'max_age_ns', 'window'):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value <= 1:
+                raise ConfigError(f'{name}: must be an integer above 1, got {value!r}')
+        if not isinstance(self.release_ns, int) or self.release_ns < 0:
+            raise ConfigError(f'release_ns: must be a non-negative integer, got {self.release_ns!r}')
 
     def verdict(self, stamp_ns: int, now_ns: int) -> str:
         """'ok' (use it), 'hold' (a second source: keep position), or why it is rejected
@@ -226,9 +241,20 @@ class ReferenceGuard:
             stamps.popleft()
         if len(stamps) == self.window:  # arrival order is not stamp order with two sources
             self.spacing_ns = (max(stamps) - min(stamps)) / (self.window - 1)
-            limit = SINGLE_SOURCE_SPACING if self.holding else SECOND_SOURCE_SPACING
-            self.holding = self.spacing_ns < limit * self.planner_period_ns
+            self.holding = self._hold_goes_on(now_ns) if self.holding else \
+                self.spacing_ns < SECOND_SOURCE_SPACING * self.planner_period_ns
         return 'hold' if self.holding else verdict
+
+    def _hold_goes_on(self, now_ns: int) -> bool:
+        if self.spacing_ns < SINGLE_SOURCE_SPACING * self.planner_period_ns:
+            self._single_since_ns = None
+            return True
+        if self._single_since_ns is None:
+            self._single_since_ns = now_ns
+        if now_ns - self._single_since_ns < self.release_ns:
+            return True
+        self._single_since_ns = None
+        return False
 
 
 @dataclass
