@@ -317,16 +317,24 @@ def test_realtime_on_board_vehicle_flies_the_papers_first_waypoint_through_a_sto
 def test_a_realtime_record_holds_the_ticks_its_monitor_missed(tmp_path, ros_env, processes):
     """Realtime as shipped, the leader alone: the orchestrator itself stopped for 1.5 s,
     its monitor's best-effort readers lose what the vehicle sent meanwhile; the record
-    takes those states from the controller's publication log, and holds every tick."""
+    takes those states from the controller's publication log, and holds every tick from
+    the vehicle's first step on. (The record starts at the first plan's stamp; a vehicle
+    whose first reference came late rests until it did, and has no state before:
+    docs/protocol.md, Realtime.)"""
     out = tmp_path / 'run'
     code, output = realtime_run_with_a_stop(leader_alone(tmp_path), out, ['--duration', '6'], 'fleet run', 1.5,
                                             ros_env, processes)
     assert code == 0, output
     record = RunRecord.load(out / 'trajectory.npz')
     recorded = np.isfinite(record.vehicles['uav0'].time)
+    first = int(np.argmax(recorded))
     from_logs = metrics(out).get('states_from_logs', {}).get('/uav0/controller_state', 0)
     received = metrics(out)['message_counts']['/uav0/controller_state']
-    assert recorded.mean() >= 0.99 and from_logs > 0, (recorded.mean(), from_logs, received)
+    planner = metrics(out)['run']['loop_timing']['/planner']['interval_ms']['max']
+    print(f'first step at t = {record.vehicles["uav0"].time[first]:.3f} s; the planner\'s longest interval '
+          f'{planner} ms')
+    flown = recorded[first:]
+    assert flown.mean() >= 0.99 and from_logs > 0, (flown.mean(), first, from_logs, received, planner)
     assert np.isfinite(record.vehicles['uav0'].state[recorded]).all()
     assert not (out / 'publication_logs').exists()  # merged into the record, then removed
     assert_all_reaped(out)
