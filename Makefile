@@ -34,7 +34,7 @@ check: setup
 
 test: setup
 	$(BIN)/ruff check src tests tools
-	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900
+	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=20
 
 demo: setup
 	rm -rf runs/demo
