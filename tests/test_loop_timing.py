@@ -1,7 +1,9 @@
 """fleet_common.loop_timing: a realtime loop's intervals and input ages, by hand."""
+import gc
+
 import pytest
 
-from fleet_common.loop_timing import LoopTiming, timing_from_log
+from fleet_common.loop_timing import GC_PAUSES, LOOP_TIMING, GcPauses, LoopTiming, loop_timing, timing_from_log, timing_log_line
 
 
 def test_intervals_ages_and_missed_deadlines_of_a_known_loop():
@@ -29,3 +31,38 @@ def test_a_loop_that_never_ran_twice_has_no_intervals():
 def test_the_log_line_is_read_back():
     line = 'fleet-timing {"/uav0/dynamics": {"runs": 3}}'
     assert timing_from_log(f'[INFO] up\n{line}\nfleet-published {{}}\n') == {'/uav0/dynamics': {'runs': 3}}
+
+
+def test_garbage_collections_are_counted_by_generation_while_watched():
+    pauses = GcPauses()
+    pauses.add(0, 0.001)
+    pauses.add(0, 0.003)
+    pauses.add(2, 0.040)
+    assert pauses.summary() == {'gen0': {'collections': 2, 'max_ms': 3.0, 'total_ms': 4.0},
+                                'gen1': {'collections': 0, 'max_ms': 0.0, 'total_ms': 0.0},
+                                'gen2': {'collections': 1, 'max_ms': 40.0, 'total_ms': 40.0}}
+    pauses = GcPauses()
+    pauses.watch()
+    try:
+        gc.collect(2)
+        gc.collect(1)
+    finally:
+        pauses.unwatch()
+    assert pauses.collections[2] == 1 and pauses.collections[1] >= 1 and pauses.max_s[2] > 0.0
+    assert pauses._on_phase not in gc.callbacks
+    gc.collect(2)
+    assert pauses.collections[2] == 1  # not watched any more
+
+
+def test_each_loop_of_the_log_line_carries_its_process_collections():
+    watched = GC_PAUSES.watching
+    timing = loop_timing('/test/loop', 0.01)
+    try:
+        timing.ran(0.0)
+        gc.collect(2)
+        found = timing_from_log(timing_log_line())
+    finally:
+        del LOOP_TIMING['/test/loop']
+        if not watched:
+            GC_PAUSES.unwatch()
+    assert found['/test/loop']['gc']['gen2']['collections'] >= 1 and found['/test/loop']['runs'] == 1

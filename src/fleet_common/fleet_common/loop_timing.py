@@ -4,11 +4,15 @@ stamp, the sender's wall clock).
 
 Each realtime node keeps one :class:`LoopTiming` per loop in ``LOOP_TIMING``; they are
 logged as one ``fleet-timing {json}`` line at shutdown (``ros_common.run_nodes``), and
-``fleet run`` puts them in metrics.json (``run.loop_timing``). Pure: no rclpy.
+``fleet run`` puts them in metrics.json (``run.loop_timing``). Each loop's summary also
+holds its process's garbage-collector pauses (:class:`GcPauses`, ``gc``): a collection
+holds every thread of the process, the loops' included. Pure: no rclpy.
 """
 from __future__ import annotations
 
+import gc
 import json
+import time
 
 import numpy as np
 
@@ -56,13 +60,54 @@ class LoopTiming:
                 'deadline_misses': int(self.misses), 'input_age_ms': stats(self.ages[:min(self.aged, CAPACITY)])}
 
 
+class GcPauses:
+    """The collections of Python's garbage collector in this process while ``watching``
+    (``gc.callbacks``): how many, the longest and their sum, by generation."""
+
+    def __init__(self) -> None:
+        self.collections = [0, 0, 0]
+        self.max_s = [0.0, 0.0, 0.0]
+        self.total_s = [0.0, 0.0, 0.0]
+        self._started: float | None = None
+        self.watching = False
+
+    def watch(self) -> None:
+        if not self.watching:
+            gc.callbacks.append(self._on_phase)
+            self.watching = True
+
+    def unwatch(self) -> None:
+        if self.watching:
+            gc.callbacks.remove(self._on_phase)
+            self.watching = False
+
+    def _on_phase(self, phase: str, info: dict) -> None:
+        if phase == 'start':
+            self._started = time.perf_counter()
+        elif self._started is not None:
+            self.add(info['generation'], time.perf_counter() - self._started)
+            self._started = None
+
+    def add(self, generation: int, seconds: float) -> None:
+        self.collections[generation] += 1
+        self.max_s[generation] = max(self.max_s[generation], seconds)
+        self.total_s[generation] += seconds
+
+    def summary(self) -> dict:
+        """Per generation: collections, and the longest and total pause in milliseconds."""
+        return {f'gen{g}': {'collections': self.collections[g], 'max_ms': round(self.max_s[g] * 1e3, 3),
+                            'total_ms': round(self.total_s[g] * 1e3, 3)} for g in range(3)}
+
+
 LOOP_TIMING: dict[str, LoopTiming] = {}  # this process's realtime loops, by node and loop
+GC_PAUSES = GcPauses()  # this process's, watched from its first realtime loop on
 
 
 def loop_timing(name: str, period_s: float) -> LoopTiming:
     """The process-wide :class:`LoopTiming` named ``name`` (made on first use)."""
     if name not in LOOP_TIMING:
         LOOP_TIMING[name] = LoopTiming(period_s)
+        GC_PAUSES.watch()
     return LOOP_TIMING[name]
 
 
@@ -70,7 +115,8 @@ def timing_log_line() -> str | None:
     """The ``fleet-timing`` line of this process's loops, None if it has none."""
     if not LOOP_TIMING:
         return None
-    return TIMING_LOG_PREFIX + json.dumps({name: t.summary() for name, t in sorted(LOOP_TIMING.items())})
+    pauses = GC_PAUSES.summary()
+    return TIMING_LOG_PREFIX + json.dumps({name: {**t.summary(), 'gc': pauses} for name, t in sorted(LOOP_TIMING.items())})
 
 
 def timing_from_log(text: str) -> dict[str, dict]:
