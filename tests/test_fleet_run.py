@@ -278,6 +278,8 @@ def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, 
     assert controller['interval_ms']['max'] >= 190.0 and controller['deadline_misses'] >= 1, controller
     assert dynamics['input_age_ms']['p50'] < 10.0 and dynamics['input_age_ms']['max'] <= 550.0, dynamics
     assert dynamics['period_ms'] == 2.0 and 1.0 < dynamics['interval_ms']['p50'] < 4.0, dynamics
+    # and its process's garbage-collector pauses, by generation (loop_timing.GcPauses)
+    assert set(controller['gc']) == {'gen0', 'gen1', 'gen2'}, controller
     # the display draws on its own wall-clock timer, 20 Hz from its start to its stop,
     # through the stall as well
     published = published_counts(out / 'logs')
