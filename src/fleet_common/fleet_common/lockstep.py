@@ -220,12 +220,10 @@ class ReferenceGuard:
     _single_since_ns: int | None = None  # holding: when the spacing became a single source's
 
     def __post_init__(self) -> None:
-        for name in ('planner_period_ns', 'max_age_ns', 'window'):
+        for name, least in (('planner_period_ns', 1), ('max_age_ns', 1), ('window', 2), ('release_ns', 0)):
             value = getattr(self, name)
-            if not isinstance(value, int) or value <= 1:
-                raise ConfigError(f'{name}: must be an integer above 1, got {value!r}')
-        if not isinstance(self.release_ns, int) or self.release_ns < 0:
-            raise ConfigError(f'release_ns: must be a non-negative integer, got {self.release_ns!r}')
+            if not isinstance(value, int) or value < least:
+                raise ConfigError(f'{name}: must be an integer of at least {least}, got {value!r}')
 
     def verdict(self, stamp_ns: int, now_ns: int) -> str:
         """'ok' (use it), 'hold' (a second source: keep position), or why it is rejected
@@ -246,6 +244,7 @@ class ReferenceGuard:
         return 'hold' if self.holding else verdict
 
     def _hold_goes_on(self, now_ns: int) -> bool:
+        """Holding: False once the spacing has been a single source's for ``release_ns``."""
         if self.spacing_ns < SINGLE_SOURCE_SPACING * self.planner_period_ns:
             self._single_since_ns = None
             return True
