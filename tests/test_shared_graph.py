@@ -365,10 +365,8 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
     code, output = run.finish(timeout=60)
     assert code == 0, output
     z0 = odometry[start - 1].pose.pose.position.z
-    planner_timing = json.loads((tmp_path / 'run' / 'metrics.json').read_text())['run']['loop_timing']['/planner']
     print(f'z at the stranger\'s start {z0:.3f} m, then {min(heights):.3f}..{max(heights):.3f} m '
-          f'over {len(heights)} odometry messages; the planner\'s longest interval '
-          f'{planner_timing["interval_ms"]["max"]} ms')
+          f'over {len(heights)} odometry messages')
     assert not released_while_sent, 'the hold ended while the stranger was sending'
     # held: within 0.6 m of where it was (rises of 0.24-0.41 m seen); without the hold it rose to 13.9 m
     assert len(heights) > 500 and max(heights) - z0 < 0.6 and min(heights) > 0.5
