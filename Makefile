@@ -12,7 +12,7 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE := LOCALHOST
 export MPLBACKEND := Agg
 export OPENBLAS_NUM_THREADS := 1
 
-.PHONY: setup check test demo bench realtime-check soak clean
+.PHONY: setup check test demo bench realtime-check latency-check soak clean
 
 setup: $(STAMP)
 
@@ -46,6 +46,10 @@ bench: setup
 # the paper formation in realtime, 120 s, 5 runs on the host as it is and 5 beside a busy loop (about 22 min)
 realtime-check: setup
 	$(BIN)/python -m fleet_bringup.realtime_check --out runs/realtime_check
+
+# reaction times (a kill, a foreign publisher, a stop named), 6 trials of each, 3 beside a busy loop: p50 / p95 / max
+latency-check: setup
+	$(BIN)/python -m fleet_bringup.latency_check --out runs/latency_check
 
 # the soak test of the suite, for 600 simulated seconds instead of 30 (44 min here)
 soak: setup

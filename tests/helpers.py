@@ -344,20 +344,15 @@ def finalized_bag_messages(bag: Path) -> int:
     return total
 
 
-def signal_and_time_the_stop(process, sig, pids: list[int], timeout: float = 30.0) -> tuple[float, str]:
-    """Send ``sig`` to ``process``; returns (seconds until every pid in ``pids`` was gone,
-    the process's whole output), reading the output meanwhile so no pipe fills."""
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(process.stdout), daemon=True)
-    reader.start()
-    process.send_signal(sig)
+def signal_and_time_the_stop(run: OutputReader, sig, pids: list[int], timeout: float = 30.0) -> tuple[float, str]:
+    """Send ``sig`` to the process ``run`` reads; returns (seconds until every pid in
+    ``pids`` was gone, the process's whole output)."""
+    run.process.send_signal(sig)
     sent = time.monotonic()
-    while any(pid_alive(pid) for pid in pids) and time.monotonic() - sent < timeout:
-        time.sleep(0.02)
+    assert wait_until(lambda: not any(pid_alive(pid) for pid in pids), timeout), f'children alive {timeout} s after {sig}'
     children_gone = time.monotonic() - sent
-    process.wait(timeout=timeout)
-    reader.join(timeout=10)
-    return children_gone, ''.join(lines)
+    run.finish(timeout=timeout)
+    return children_gone, run.output
 
 
 def leader_alone(tmp_path: Path, waypoint: list[float] | None = None) -> Path:

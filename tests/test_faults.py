@@ -5,24 +5,24 @@ import time
 
 import pytest
 
-from helpers import BIN, finalized_bag_messages, fleet, pid_alive, signal_and_time_the_stop
+from helpers import BIN, OutputReader, finalized_bag_messages, fleet, pid_alive, signal_and_time_the_stop
 
 
-def test_sigterm_stops_the_run_with_143(tmp_path, ros_env, processes):
+def test_sigterm_in_flight_stops_the_run_at_once_with_143(tmp_path, ros_env, processes):
     out = tmp_path / 'run'
-    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
-                               '--quiet'], ros_env)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline and not (out / 'pids.json').exists():
-        time.sleep(0.2)
-    time.sleep(5.0)
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '600', '--out',
+                                        str(out), '--quiet'], ros_env))
+    run.wait_until_flying()
     pids = list(json.loads((out / 'pids.json').read_text()).values())
-    children_gone, output = signal_and_time_the_stop(process, signal.SIGTERM, pids)
-    assert process.returncode == 143, output
-    assert children_gone < 5.0, children_gone
+    sent = time.monotonic()
+    children_gone, output = signal_and_time_the_stop(run, signal.SIGTERM, pids, timeout=60)
+    assert run.process.returncode == 143, output
+    # the flight stops at once: the whole run, report included, ends long before its 600 s
+    assert time.monotonic() - sent < 60, output
     assert not [p for p in pids if pid_alive(p)]
-    failure = json.loads((out / 'metrics.json').read_text())['run']['failure']
-    assert failure in ('interrupted by SIGTERM during flight', 'interrupted by SIGTERM during start-up'), failure
+    result = json.loads((out / 'metrics.json').read_text())
+    assert result['run']['failure'] == 'interrupted by SIGTERM during flight', result['run']['failure']
+    assert 0 < result['duration'] < 600  # what flew until the signal
 
 
 # each stage of a run interrupted as it begins (orchestrator.FLEET_INTERRUPT_AT: the run

@@ -463,14 +463,19 @@ def test_planner_realtime_leader_and_follower_loss(ros_env, processes, probe):
     fly(5.0, ('uav1', 'uav2'), drift=0.002, until=lambda: reported_exactly(diagnostics, '/planner: stale_uav0'))
     assert reported_exactly(diagnostics, '/planner: stale_uav0')
     held = {v: latest(v) for v in ('uav1', 'uav2')}
+    since = {v: len(references[v]) for v in vehicles}
     fly(0.5, ('uav1', 'uav2'), drift=0.002)
-    assert all((latest(v) == held[v]).all() for v in ('uav1', 'uav2'))
+    for v in ('uav1', 'uav2'):  # still planned and sent, at the held value
+        sent = [pose_reference(r) for r in references[v][since[v]:]]
+        assert sent and all((r == held[v]).all() for r in sent), (v, len(sent))
     fly(1.0, ('uav0', 'uav1'), drift=0.002)  # the leader is back; uav2 goes silent
     fly(5.0, ('uav0', 'uav1'), drift=0.002, until=lambda: reported_exactly(diagnostics, '/planner: stale_uav2'))
     assert reported_exactly(diagnostics, '/planner: stale_uav2')
     held_uav2 = latest('uav2')
     before_uav1 = latest('uav1')
+    since = len(references['uav2'])
     fly(0.5, ('uav0', 'uav1'), drift=0.002)
-    assert (latest('uav2') == held_uav2).all()
+    sent = [pose_reference(r) for r in references['uav2'][since:]]
+    assert sent and all((r == held_uav2).all() for r in sent), len(sent)  # sent, held
     assert not (latest('uav1') == before_uav1).all()  # uav1 is still planned
     assert node.poll() is None

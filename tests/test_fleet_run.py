@@ -186,14 +186,13 @@ def test_killed_node_is_detected_and_named(tmp_path, ros_env, processes):
     killed_at = time.monotonic()
     code, output = reader.finish(timeout=60)
     assert code == 1, output
-    named = [t for t, line in reader.lines if '/uav2/controller' in line and 'exited with code -9' in line]
-    assert named, output
-    # named within 5 s of the kill (the orchestrator polls its children every 0.1 s; under
-    # 1 s on an idle host, 3.2 s once beside a busy loop), before the report: the metrics
-    # line comes after it
-    assert named[0] - killed_at < 5.0, named[0] - killed_at
-    report = [t for t, line in reader.lines if line.startswith('{')]
-    assert not report or report[0] >= named[0]
+    named = [i for i, (_, line) in enumerate(reader.lines) if '/uav2/controller' in line and 'exited with code -9' in line]
+    assert named and reader.lines[named[0]][0] > killed_at, output
+    # named at once, before the report (the metrics line) is written (how soon after the
+    # kill: `make latency-check`)
+    report = [i for i, (_, line) in enumerate(reader.lines) if line.startswith('{')]
+    assert report and report[0] > named[0], output
+    assert 'exited with code -9' in metrics(out_dir)['run']['failure']
     assert_all_reaped(out_dir)
 
 
@@ -225,7 +224,9 @@ def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, pr
     finally:
         os.kill(victim, signal.SIGCONT) if pid_alive(victim) else None
     assert code == 1, output
-    assert 'lockstep stalled' in output and '/uav1/dynamics' in output
+    # the stall's own line names the silent node, and only it (the start-up line names every node)
+    stall = [line for line in output.splitlines() if 'lockstep stalled' in line]
+    assert stall and stall[0].endswith("from ['/uav1/dynamics']"), output
     assert_all_reaped(out_dir)
 
 

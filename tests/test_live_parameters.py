@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 from rcl_interfaces.msg import ParameterEvent
-from rclpy.parameter import Parameter
+from rclpy.parameter import Parameter, parameter_value_to_python
 
 from fleet_bringup.offline import simulate
 from fleet_bringup.run_record import RunRecord
@@ -150,8 +150,11 @@ def test_node_parameters_are_described_live_ones_set_bad_ones_refused(executable
         args += ['-r', '__ns:=/uav7']
     else:
         args += ['-p', 'vehicles:=[uav0, uav1, uav2]']
-    processes.start(args, ros_env)
+    node_process = processes.start(args, ros_env)
     probe = RosProbe(ros_env)
+
+    def value_of(name):
+        return parameter_value_to_python(_call(probe, client.get_parameters([name])).values[0])
     try:
         client = AsyncParameterClient(probe.node, node)
         assert client.wait_for_services(30.0)
@@ -161,20 +164,25 @@ def test_node_parameters_are_described_live_ones_set_bad_ones_refused(executable
         assert ours and all(d.description for d in ours), [d.name for d in ours if not d.description]
         by_name = {d.name: d for d in described}
         assert by_name[read_only].read_only
+        before = value_of(read_only)
         refused = _call(probe, client.set_parameters([Parameter(read_only, value=READ_ONLY_TRIES[read_only])]))
         assert not refused.results[0].successful and 'read-only' in refused.results[0].reason
+        assert value_of(read_only) == before != READ_ONLY_TRIES[read_only]  # read back: unchanged
         if live is None:
             assert all(d.read_only for d in ours)
+            assert node_process.poll() is None, 'the node died after a refused set'
             return
         assert not by_name[live].read_only and by_name[live].floating_point_range[0].from_value == 0.0
+        initial = value_of(live)
         bad = _call(probe, client.set_parameters([Parameter(live, value=0.0)])).results[0]
         assert not bad.successful and f'{live} = 0.0 refused' in bad.reason and 'allowed: > 0' in bad.reason
         below = _call(probe, client.set_parameters([Parameter(live, value=-1.0)])).results[0]
         assert not below.successful and 'out of range' in below.reason and 'Min: 0.0' in below.reason
+        assert value_of(live) == initial != value  # both refusals changed nothing
+        assert node_process.poll() is None, 'the node died after a refused set'
         good = _call(probe, client.set_parameters([Parameter(live, value=value)])).results[0]
         assert good.successful, good.reason
-        now = _call(probe, client.get_parameters([live])).values[0].double_value
-        assert now == value
+        assert value_of(live) == value  # and it still answers
     finally:
         probe.close()
 

@@ -158,26 +158,19 @@ def logged_messages(directory) -> int:
 
 
 def test_ctrl_c_finalizes_the_bag_and_reaps_every_node(tmp_path, ros_env, processes):
-    from helpers import pid_alive
+    from helpers import OutputReader, pid_alive, wait_until
     out = tmp_path / 'run'
-    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
-                               '--record'], ros_env)
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline:
-        time.sleep(0.5)
-        logs = list((out / 'logs').glob('*.log')) if (out / 'logs').exists() else []
-        # flying and recording: the nodes have logged what they published (publication logs)
-        if logs and all('published' not in p.read_text() for p in logs) and (out / 'bag').exists() \
-                and logged_messages(out / 'publication_logs') > 1000:
-            break
-    time.sleep(3.0)
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '600', '--out',
+                                        str(out), '--record'], ros_env))
+    run.wait_until_flying()
+    # flying and recording: the nodes have logged what they published (publication logs)
+    assert wait_until(lambda: logged_messages(out / 'publication_logs') > 1000, 120), run.output
     pids = list(json.loads((out / 'pids.json').read_text()).values())
-    children_gone, output = signal_and_time_the_stop(process, signal.SIGINT, pids)
-    assert process.returncode == 130, output
-    assert children_gone < 5.0, children_gone
+    children_gone, output = signal_and_time_the_stop(run, signal.SIGINT, pids, timeout=60)
+    assert run.process.returncode == 130, output
     assert not [p for p in pids if pid_alive(p)]
     assert finalized_bag_messages(out / 'bag') > 1000  # summary and metadata read back
-    assert (out / 'metrics.json').exists()
+    assert metrics(out)['run']['failure'] == 'interrupted by SIGINT during flight'
 
 
 def test_recorder_progress_counts_every_recorded_per_tick_topic(tmp_path, rclpy_context):

@@ -7,6 +7,7 @@ import pytest
 from fleet_bringup.scene import (
     CIRCLE_POINTS,
     LABEL_HEIGHT,
+    PENDING_FRAMES,
     DisplayParams,
     Scene,
     circle_points,
@@ -90,8 +91,45 @@ def test_a_lockstep_frame_waits_for_every_vehicle_odometry_and_reference_of_its_
 def test_a_non_finite_pose_is_not_drawn():
     scene = Scene(VEHICLES, 'uav0', MISSION, 1.5, DisplayParams(), 20 * MS)
     feed(scene, 0)
+    for i, vehicle in enumerate(VEHICLES):  # every vehicle's reference of the display tick 60 ms, odometry but uav1's
+        scene.on_reference(vehicle, 60 * MS, [i, 0.5, 1])
+        if vehicle != 'uav1':
+            scene.on_odometry(vehicle, 60 * MS, [i, 0, 1, 0, 0, 0, 1])
+    # the last datum of the tick: a finite pose would complete its frame, a NaN one does not
     assert scene.on_odometry('uav1', 60 * MS, [math.nan, 0, 1, 0, 0, 0, 1]) == []
     assert scene.latest_poses['uav1'].position == (1.0, 0.0, 1.0)
+    (frame,) = scene.on_odometry('uav1', 60 * MS, [1.5, 0, 1, 0, 0, 0, 1])
+    assert frame.stamp_ns == 60 * MS and frame.bodies['uav1'].position == (1.5, 0.0, 1.0)
+
+
+def test_a_non_finite_reference_is_not_drawn():
+    scene = Scene(VEHICLES, 'uav0', MISSION, 1.5, DisplayParams(), 20 * MS)
+    feed(scene, 0)
+    for i, vehicle in enumerate(VEHICLES):
+        scene.on_odometry(vehicle, 60 * MS, [i, 0, 1, 0, 0, 0, 1])
+        if vehicle != 'uav2':
+            scene.on_reference(vehicle, 60 * MS, [i, 0.5, 1])
+    assert scene.on_reference('uav2', 60 * MS, [2, math.inf, 1]) == []
+    assert scene.latest_references['uav2'] == (2.0, 0.5, 1.0)
+    (frame,) = scene.on_reference('uav2', 60 * MS, [2, 0.75, 1])
+    assert frame.references['uav2'] == (2.0, 0.75, 1.0)
+
+
+def test_a_vehicle_whose_data_stops_is_waited_for_at_most_pending_frames_display_ticks():
+    scene = Scene(VEHICLES, 'uav0', MISSION, 1.5, DisplayParams(rate=50), 20 * MS)  # every planner tick displayed
+    feed(scene, 0)
+    ticks = [k * 20 * MS for k in range(1, PENDING_FRAMES + 6)]
+    for stamp in ticks:  # uav2 silent: no frame completes
+        for i, vehicle in enumerate(VEHICLES[:2]):
+            assert scene.on_odometry(vehicle, stamp, [i, 0, 1, 0, 0, 0, 1]) == []
+            assert scene.on_reference(vehicle, stamp, [i, 0.5, 1]) == []
+        assert len(scene.pending) <= PENDING_FRAMES
+    assert sorted(scene.pending) == ticks[-PENDING_FRAMES:]  # the oldest given up
+    assert scene.on_odometry('uav2', ticks[0], [2, 0, 1, 0, 0, 0, 1]) == []  # a given-up tick stays given up
+    assert scene.on_reference('uav2', ticks[0], [2, 0.5, 1]) == []
+    scene.on_odometry('uav2', ticks[-1], [2, 0, 1, 0, 0, 0, 1])
+    (frame,) = scene.on_reference('uav2', ticks[-1], [2, 0.5, 1])  # a kept one still completes
+    assert frame.stamp_ns == ticks[-1] and not scene.pending  # and the older ones are past
 
 
 def test_the_realtime_frame_takes_the_newest_of_each_and_the_pose_for_a_missing_reference():

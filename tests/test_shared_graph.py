@@ -14,7 +14,6 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 
-from fleet_bringup.startup import FOREIGN_ANNOUNCEMENT_PERIOD
 from fleet_common.graph_guard import (
     UNKNOWN_NODE,
     PublisherWatch,
@@ -28,7 +27,7 @@ from fleet_common.graph_guard import (
 )
 from fleet_common.messages import pose_message
 from fleet_common.ros_common import DIAGNOSTICS_QOS, FASTDDS_PROFILES_FILE_VARIABLE, LOCKSTEP_QOS
-from helpers import BIN, OutputReader, RosProbe, fleet, leader_alone
+from helpers import BIN, OutputReader, RosProbe, leader_alone, wait_until
 
 
 def test_every_input_topic_has_the_fleets_own_publishers_only():
@@ -132,14 +131,17 @@ def test_a_writers_gid_carries_the_low_bits_of_its_process_id(rclpy_context):
                                                    ('lockstep', 'uav1', 'start-up')])
 def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, stage, tmp_path, ros_env,
                                                                       processes):
-    """A stranger node in a process already in the graph (this test's): made in flight, it
-    is named within 1 s; made before the fleet starts, each fleet process meets it at that
-    participant's next announcement (every 3 s here, Fast DDS's default), and it is named
-    within 1 s of its writer's first match with a reader of the fleet, by whichever fleet
-    process met it first. On /diagnostics too; the run ends with exit 1."""
+    """A stranger node in a process already in the graph (this test's), made in flight or
+    before the fleet starts (each fleet process then meets it at that participant's next
+    announcement, every 3 s here, Fast DDS's default), is named in the run's output and on
+    /diagnostics, and the run ends with exit 1. An admitted node (``--allow-publisher
+    /steering``) on another vehicle's reference topic all along is never named: the
+    stranger is the positive control. How soon it is named: `make latency-check`."""
     scenario = 'paper_formation' if mode == 'lockstep' else leader_alone(tmp_path)
     topic = f'/{vehicle}/reference_pose'
     probe = RosProbe(ros_env)  # in the graph before the monitor: learnt of at its next announcement
+    admitted_topic = '/uav2/reference_pose' if vehicle == 'uav1' else '/uav0/odom_throttle'
+    probe.create_node('steering').create_publisher(PoseStamped, admitted_topic, LOCKSTEP_QOS)  # sends nothing
 
     matched: list[float] = []  # when the stranger's publisher first matched a reader (the fleet's)
     names = [f'/stranger on {topic}']  # or by its GID, where the fleet has its writer but not yet its name
@@ -159,7 +161,7 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
             stranger_publishes()  # timed from the nodes' start below: it comes before the monitor
         run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode',
                                             mode, '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
-                                            ros_env['ROS_DOMAIN_ID']], ros_env))
+                                            ros_env['ROS_DOMAIN_ID'], '--allow-publisher', '/steering'], ros_env))
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         started = run.wait_for('fleet: started', 120)  # the node processes exist, none is up yet
         if stage == 'flight':
@@ -171,20 +173,11 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         assert len(names) == 2, names
         named = run.wait_for(tuple(names), 30)
         if stage == 'flight':
-            print(f"foreign publisher named {named - appeared:.2f} s after it appeared")
-            assert named - appeared < 1.0, named - appeared
+            assert named > appeared, run.output
         else:
-            flew = 'after' if run.first('fleet: flying') else 'before'
-            deadline = time.monotonic() + 35
-            while not matched and time.monotonic() < deadline:  # it may be named before it matches
-                time.sleep(0.05)
-            print(f"foreign publisher named {named - started:.2f} s after the fleet's nodes started, {flew} it flew, "
-                  f"{named - matched[0]:.2f} s after it first matched a reader of the fleet, "
-                  f"by {'name' if run.first(names[0]) == named else 'its GID'}")
-            assert named - started < 10.0, (named - started, run.output)  # three announcement periods
-            # it reaches no vehicle before its participant and one of the fleet's have met:
-            # from then on, the first of the fleet's processes that can read it names it
-            assert named - matched[0] < 1.0, (named - matched[0], run.output)
+            assert named > started, run.output
+            # it reached a reader of the fleet (the match it is judged from)
+            assert wait_until(lambda: bool(matched), 35) and matched[0] < float('inf'), run.output
         assert probe.spin_until(lambda: any(
             s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR and any(name in s.message for name in names)
             for d in diagnostics for s in d.status), 10)
@@ -193,6 +186,7 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
     code, output = run.finish(timeout=60)
     assert code == 1, output
     assert 'run failed: foreign publisher' in output
+    assert '/steering' not in output, output  # admitted, and in the graph all along
 
 
 def first_match(publisher, timeout: float) -> float:
@@ -208,40 +202,31 @@ def first_match(publisher, timeout: float) -> float:
 @pytest.mark.parametrize('admitted', [False, True])
 def test_a_fleet_node_names_a_foreign_publisher_on_what_it_reads(admitted, ros_env, processes, probe):
     """A controller, alone, watches the publishers of the topics it reads: a stranger on
-    its reference topic is reported on /diagnostics (ERROR, naming node and topic) within
-    1 s of its publisher's matching the controller, and again while it stays; one it is
-    told to admit (``allowed_publishers``, which ``--allow-publisher`` sets) is not, in the
-    3 s after the match."""
+    its reference topic is reported on /diagnostics (ERROR, naming node and topic), and
+    again while it stays. Told to admit it (``allowed_publishers``, which
+    ``--allow-publisher`` sets), it names only the other stranger beside it (the positive
+    control), never the admitted one. How soon: `make latency-check`."""
     diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
     admit = ['-p', 'allowed_publishers:=/stranger'] if admitted else []
     processes.start([str(BIN / 'controller_node'), '--ros-args', '-r', '__ns:=/uav8', *admit], ros_env)
-    stranger = probe.create_node('stranger')
-    publisher = stranger.create_publisher(PoseStamped, '/uav8/reference_pose', LOCKSTEP_QOS)
-    matched = first_match(publisher, 60)
-    assert matched < float('inf'), 'the controller never subscribed'
+    strangers = ['stranger', 'intruder'] if admitted else ['stranger']
+    publishers = [probe.create_node(name).create_publisher(PoseStamped, '/uav8/reference_pose', LOCKSTEP_QOS)
+                  for name in strangers]
+    assert all(first_match(publisher, 60) < float('inf') for publisher in publishers), 'the controller never subscribed'
+    named = '/intruder' if admitted else '/stranger'
 
     def reports():
-        return [(s, arrived) for arrived, d in arrivals for s in d.status
-                if s.name == '/uav8/controller: foreign_publisher']
-    arrivals: list = []
-    seen = 0
+        return [s for d in diagnostics for s in d.status if s.name == '/uav8/controller: foreign_publisher']
 
-    def arrived():
-        nonlocal seen
-        arrivals.extend((time.monotonic(), d) for d in diagnostics[seen:])
-        seen = len(diagnostics)
-        return False
+    def named_alone():  # the report names exactly the publishers that are not admitted
+        return [s for s in reports() if {item.key: item.value for item in s.values}.get('publishers')
+                == f'{named} on /uav8/reference_pose']
+    assert probe.spin_until(lambda: bool(named_alone()), 30), [s.message for s in reports()]
+    status = named_alone()[0]
+    assert status.level == DiagnosticStatus.ERROR
+    assert probe.spin_until(lambda: len(named_alone()) >= 2, 30)  # said again while it stays
     if admitted:
-        probe.spin_until(lambda: arrived() or bool(reports()), 3.0)
-        assert reports() == []
-        return
-    assert probe.spin_until(lambda: arrived() or bool(reports()), 3.0), 'no report from the controller'
-    status, when = reports()[0]
-    print(f'named by the controller {when - matched:.2f} s after the stranger matched it')
-    assert when - matched < 1.0
-    values = {item.key: item.value for item in status.values}
-    assert status.level == DiagnosticStatus.ERROR and values['publishers'] == '/stranger on /uav8/reference_pose'
-    assert probe.spin_until(lambda: arrived() or len(reports()) >= 2, 3.0)  # said again while it stays
+        assert all('/stranger' not in s.message for s in reports())
 
 
 FOREIGN_PROCESS = str(Path(__file__).with_name('foreign_process.py'))
@@ -271,37 +256,28 @@ def test_a_fleet_node_reports_a_writer_whose_node_stays_unknown(ros_env, process
 
 
 @pytest.mark.parametrize('nameless', [False, True])
-def test_a_new_process_that_publishes_at_once_is_named_within_a_second(nameless, tmp_path, ros_env, processes):
+def test_a_new_process_that_publishes_at_once_is_named(nameless, tmp_path, ros_env, processes):
     """A stranger whose participant is created with its publisher, on Fast DDS's defaults,
-    beside a lockstep fleet in flight: named in `fleet run`'s output within 1 s of its
-    publisher's first match with a reader of the fleet (before that none of its samples
-    reaches the fleet), and within an announcement period and 1 s of its creation. It
-    sends its publisher only to participants it knows of, and the monitor announces itself
-    every 0.1 s (fastdds_monitor_profile.xml; with Fast DDS's 3 s, 0.05-2.5 s after its
-    creation: docs/failure-behaviour.md). Nameless (its node names reach no one:
-    nameless_participant.xml), it is named by its writer's GID, in the same time."""
+    beside a lockstep fleet in flight: named in `fleet run`'s output, and the run ends
+    with exit 1. Nameless (its node names reach no one: nameless_participant.xml), it is
+    named by its writer's GID. How soon after its creation and its first match with a
+    reader of the fleet: `make latency-check`."""
     topic = '/uav1/reference_pose'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60',
                                         '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
                                         ros_env['ROS_DOMAIN_ID']], ros_env))
     run.wait_until_flying(120)
-    time.sleep(2.0)
-    assert run.process.poll() is None, run.output
     stranger_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
     if nameless:
         stranger_env[FASTDDS_PROFILES_FILE_VARIABLE] = str(NAMELESS_PROFILE)
     stranger = OutputReader(processes.start([sys.executable, FOREIGN_PROCESS, topic], stranger_env))
     stranger.wait_for('matched ', 60)
-    created, gid, matched = (next(line for _, line in stranger.lines if line.startswith(word)).split()[1]
-                             for word in ('created ', 'gid ', 'matched '))
-    created, matched = float(created), float(matched)
+    created, gid = (next(line for _, line in stranger.lines if line.startswith(word)).split()[1]
+                    for word in ('created ', 'gid '))
+    created = float(created)
     by_gid = f'{unnamed_writer(bytes.fromhex(gid))} on {topic}'
     named = run.wait_for(by_gid if nameless else (f'/stranger on {topic}', by_gid), 30)
-    print(f"a new process's publisher named {named - created:.2f} s after its creation, "
-          f"{named - matched:.2f} s after its first match with a reader of the fleet, "
-          f"by {'its GID' if run.first(by_gid) == named else 'name'}")
-    assert named - matched < 1.0, (named - matched, run.output)
-    assert named - created < FOREIGN_ANNOUNCEMENT_PERIOD + 1.0, (named - created, run.output)
+    assert named > created, run.output
     if nameless:  # the profile's own check: another participant has the writer, not its node's name
         probe = RosProbe(ros_env)
         try:
@@ -370,16 +346,3 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
     assert not released_while_sent, 'the hold ended while the stranger was sending'
     # held: within 0.6 m of where it was (rises of 0.24-0.41 m seen); without the hold it rose to 13.9 m
     assert len(heights) > 500 and max(heights) - z0 < 0.6 and min(heights) > 0.5
-
-
-def test_an_admitted_publisher_does_not_end_the_run(tmp_path, ros_env, processes):
-    probe = RosProbe(ros_env)
-    try:
-        steering = probe.create_node('steering')
-        steering.create_publisher(PoseStamped, '/uav0/reference_pose', LOCKSTEP_QOS)  # there, sends nothing
-        code, output = fleet(['run', 'paper_formation', '--duration', '2', '--out', tmp_path / 'run', '--quiet',
-                              '--allow-publisher', '/steering'], ros_env, processes)
-    finally:
-        probe.close()
-    assert code == 0, output
-    assert 'foreign publisher' not in output

@@ -5,7 +5,7 @@ import pytest
 
 from fleet_bringup.process_plan import NodeProcess
 from fleet_bringup.scenario import load_scenario
-from fleet_bringup.supervision import lost_contact, remote_peers, silent_peers
+from fleet_bringup.supervision import drain, lost_contact, remote_peers, silent_peers
 from fleet_common.process_setup import PARENT_PID_VARIABLE, stop_with_parent
 from helpers import child_ends_with_killed_parent, pid_alive
 
@@ -84,3 +84,30 @@ def test_a_ros_shutdown_that_hangs_ends_the_run_after_its_limit(processes, ros_e
     out, err = process.communicate(timeout=30)
     assert process.returncode == 1 and time.monotonic() - started < 20
     assert 'released' not in out and 'Timeout' in err and 'release_ros' in err
+
+
+class Counting:
+    """A monitor whose message count grows at every look (messages keep landing)."""
+
+    def __init__(self) -> None:
+        self.looks = 0
+
+    @property
+    def counts(self) -> dict[str, int]:
+        self.looks += 1
+        return {'/uav0/odom': self.looks}
+
+
+def test_the_drain_waits_for_quiet_up_to_its_limit_and_ends_early_on_a_signal():
+    import time
+    from types import SimpleNamespace
+    still = SimpleNamespace(counts={'/uav0/odom': 7})  # nothing lands any more
+    began = time.monotonic()
+    drain(still, None, quiet=0.2, limit=5.0)
+    assert 0.2 <= time.monotonic() - began < 5.0  # quiet for 0.2 s: done
+    began = time.monotonic()
+    drain(Counting(), None, quiet=0.2, limit=1.0)
+    assert time.monotonic() - began >= 1.0  # never quiet: the limit ends it
+    began = time.monotonic()
+    drain(Counting(), None, quiet=0.2, limit=60.0, interrupted=[2])
+    assert time.monotonic() - began < 30.0  # a signal: it ends at once, not after its 60 s

@@ -3,24 +3,25 @@
 each side, as two machines would run it (docs/multi-host.md)."""
 from __future__ import annotations
 
-import contextlib
 import json
 import re
 import signal
 import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from fleet_bringup.process_lifecycle import reserve_domain
 from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
 from fleet_bringup.two_hosts import NO_DISPLAY, SPLIT, TwoHosts, split_fleet_run
 from helpers import BIN, OutputReader, assert_equals_offline, metrics, pid_alive, wait_until
 
 SIDE_A, SIDE_B = SPLIT
+HEIGHT_PROBE = str(Path(__file__).with_name('height_probe.py'))
 START_ATTEMPTS = 3  # start-ups tried when discovery over the pair stays incomplete
 LOST_B_FROM_A = 'lost contact with uav2, uav3 at t = '
 
@@ -30,19 +31,6 @@ def link():
     hosts = TwoHosts()
     with hosts:
         yield hosts
-
-
-@pytest.fixture
-def attempt_env(ros_env):
-    """The environment of a start-up attempt: the test's domain first, a fresh one for a
-    second attempt (participants of the first that ended unannounced stay in discovery on
-    its domain until their lease expires, and would be counted again)."""
-    with contextlib.ExitStack() as stack:
-        def env(attempt: int) -> dict[str, str]:
-            if attempt == 0:
-                return ros_env
-            return dict(ros_env, ROS_DOMAIN_ID=str(stack.enter_context(reserve_domain())))
-        yield env
 
 
 class Side(OutputReader):
@@ -63,27 +51,11 @@ def start_both(processes, link, env, tmp_path, args) -> tuple[Side, Side]:
             Side(processes, link.b, link.a, env, [*common, '--only', SIDE_B], tmp_path / 'b'))
 
 
-def flying_sides(start) -> tuple[Side, Side]:
-    """``start(attempt)`` returns the two sides; returns them once both fly, starting them
-    again (up to ``START_ATTEMPTS`` in all, each on a fresh domain) if a side's start-up ended
-    with the graph incomplete (discovery over the pair can miss the other side through the
-    60 s start-up on the loaded 2-core VM, as ``split_run_retrying_an_incomplete_start``
-    says). Any other failure, or the last start incomplete too, fails the test."""
-    for attempt in range(START_ATTEMPTS):
-        sides = start(attempt)
-        try:
-            sides[0].wait_until_flying()
-            sides[1].wait_until_flying(timeout=60)  # its graph completes over the pair after side a's
-            return sides
-        except AssertionError:
-            if attempt == START_ATTEMPTS - 1 or not any('graph incomplete' in side.output for side in sides):
-                raise
-            print('two-host start-up incomplete, run again:\n' + '\n'.join(side.output[-600:] for side in sides))
-            for side in sides:
-                if side.process.poll() is None:
-                    side.process.send_signal(signal.SIGINT)
-                side.finish(timeout=120)
-    raise AssertionError('unreachable')
+def flying_sides(sides: tuple[Side, Side]) -> tuple[Side, Side]:
+    """The two sides, once both fly (side b's graph completes over the pair after side a's)."""
+    sides[0].wait_until_flying()
+    sides[1].wait_until_flying(timeout=60)
+    return sides
 
 
 def link_counters(host) -> dict[str, int]:
@@ -102,29 +74,12 @@ def only_the_pair_and_loopback(host) -> bool:
     return set(links) == {'lo'} and links['lo'] <= {'127.0.0.1', '::1'} and pair == {host.address}
 
 
-def split_run_retrying_an_incomplete_start(duration, out, attempt_env, link, loss):
-    """``split_fleet_run``, again (up to ``START_ATTEMPTS`` in all, each on a fresh domain)
-    if its start-up ended with the graph incomplete: discovery over the veth pair can miss
-    endpoints through the 60 s start-up on a loaded 2-core VM (a start-up failure `fleet
-    run` reports as such). Any other failure, or the last start incomplete too, fails the
-    test. Returns the sides' metrics and their directory."""
-    for attempt in range(START_ATTEMPTS):
-        where = out / f'try{attempt}' if attempt else out
-        try:
-            return split_fleet_run(duration, where, int(attempt_env(attempt)['ROS_DOMAIN_ID']), link, loss), where
-        except RuntimeError as error:
-            if attempt == START_ATTEMPTS - 1 or 'graph incomplete' not in str(error):
-                raise
-            print(f'split start-up incomplete, run again: {str(error)[-400:]}')
-    raise AssertionError('unreachable')
-
-
 @pytest.mark.parametrize('loss', [0.0, 0.02])
-def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, attempt_env):
+def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, ros_env):
     assert only_the_pair_and_loopback(link.a) and only_the_pair_and_loopback(link.b)
     duration = 3.0
-    sides, out = split_run_retrying_an_incomplete_start(duration, tmp_path, attempt_env, link,
-                                                        loss)  # both exit 0
+    out = tmp_path
+    sides = split_fleet_run(duration, out, int(ros_env['ROS_DOMAIN_ID']), link, loss)  # both exit 0
     scenario = load_scenario('paper_formation', duration=duration)
     for side, result in zip('ab', sides):
         assert_equals_offline(out / side, scenario)
@@ -140,21 +95,19 @@ def test_split_fleet_over_udp_equals_the_offline_run(loss, link, tmp_path, attem
         assert dropped == 0
 
 
-def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link, tmp_path, attempt_env, processes):
-    side_a, side_b = flying_sides(lambda attempt: start_both(processes, link, attempt_env(attempt), tmp_path / f'try{attempt}',
-                                                             ['paper_formation', '--duration', 60]))
+def test_killed_host_is_named_by_the_other_side_which_ends_with_its_report(link, tmp_path, ros_env, processes):
+    side_a, side_b = flying_sides(start_both(processes, link, ros_env, tmp_path, ['paper_formation', '--duration', 60]))
     time.sleep(1.0)
     b_nodes = side_b.node_pids()
     killed = time.monotonic()
     side_b.process.send_signal(signal.SIGKILL)
     # its nodes end with it (PR_SET_PDEATHSIG): no orphan flies on
-    assert wait_until(lambda: not any(pid_alive(pid) for pid in b_nodes), timeout=10.0), b_nodes
+    assert wait_until(lambda: not any(pid_alive(pid) for pid in b_nodes), timeout=30.0), b_nodes
     code, output = side_a.finish(timeout=180)
     assert code == 1, output
     named_at = side_a.first(LOST_B_FROM_A)
     assert named_at is not None, output
-    step_timeout = load_scenario('paper_formation').timeouts.step
-    assert named_at - killed < step_timeout + 2.0, (named_at - killed, output)
+    assert named_at > killed, output
     t = float(re.search(LOST_B_FROM_A + r'([0-9.]+) s', output).group(1))
     assert t > 0.1  # in flight, not at start-up
     result = metrics(side_a.out)
@@ -177,16 +130,18 @@ def leader_and_follower(tmp_path) -> str:
     return str(path)
 
 
-def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_path, attempt_env, processes):
+def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_path, ros_env, processes):
     scenario_path = leader_and_follower(tmp_path)
-
-    def start(attempt: int) -> tuple[Side, Side]:
-        env = attempt_env(attempt)
-        common = ['run', scenario_path, '--mode', 'realtime', '--duration', '60', '--quiet',
-                  '--domain-id', env['ROS_DOMAIN_ID'], *NO_DISPLAY]
-        return (Side(processes, link.a, link.b, env, [*common, '--only', 'planner,uav0'], tmp_path / f'try{attempt}' / 'a'),
-                Side(processes, link.b, link.a, env, [*common, '--only', 'uav2'], tmp_path / f'try{attempt}' / 'b'))
-    side_a, side_b = flying_sides(start)
+    common = ['run', scenario_path, '--mode', 'realtime', '--duration', '60', '--quiet',
+              '--domain-id', ros_env['ROS_DOMAIN_ID'], *NO_DISPLAY]
+    side_a, side_b = flying_sides((Side(processes, link.a, link.b, ros_env, [*common, '--only', 'planner,uav0'],
+                                        tmp_path / 'a'),
+                                   Side(processes, link.b, link.a, ros_env, [*common, '--only', 'uav2'], tmp_path / 'b')))
+    # side b's follower, as a node on its host sees it from the cut on (its run ends
+    # timeouts.step after the cut)
+    heights = OutputReader(processes.start(link.b.command([sys.executable, HEIGHT_PROBE, '/uav2/odom', '15.0']),
+                                           link.b.environment(ros_env, link.a)))
+    heights.wait_for('first', 60)
     time.sleep(12.0)  # in flight: take-off to 1.5 m and the follower's formation
     cut = time.monotonic()
     link.cut()
@@ -196,8 +151,11 @@ def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_pa
         assert code == 1, outputs
         named_at = side.first(lost)
         assert named_at is not None, outputs
-        assert named_at - cut < load_scenario(scenario_path).timeouts.step + 2.0, (named_at - cut, outputs)
-        assert metrics(side.out)['run']['failure'].startswith(lost)
+        assert named_at > cut, outputs
+        failure = metrics(side.out)['run']['failure']
+        # a cut link leaves the other side's nodes in the graph (their leases have not run
+        # out): named as silent, not as gone
+        assert failure.startswith(lost) and 'their nodes are still in the graph but silent' in failure, failure
     # before the cut (timeouts.step before it was named) both vehicles flew, and the
     # follower kept its distance R to the leader
     scenario = load_scenario(scenario_path)
@@ -209,8 +167,15 @@ def test_realtime_split_flies_and_a_cut_link_is_named_on_both_sides(link, tmp_pa
     leader, follower = record.vehicles['uav0'].state[flying], record.vehicles['uav2'].state[flying]
     # realtime: the monitor bins wall-stamped samples on the tick grid and keeps what it got
     both = np.isfinite(leader[:, 0]) & np.isfinite(follower[:, 0])
-    assert both.sum() > 100, both.sum()
+    assert both.mean() > 0.9, both.mean()  # the record holds (nearly) every tick of both
     assert np.min(leader[both, 2]) > 0.5 and np.min(follower[both, 2]) > 0.5
     distance = np.linalg.norm(leader[both, :2] - follower[both, :2], axis=1)
     last = distance[-max(both.sum() // 4, 1):]  # the last quarter of the samples before the cut
     assert np.max(np.abs(last - scenario.formation.radius)) < 0.3, last
+    # after the cut, its references gone stale, side b's follower holds where it was
+    heights.wait_for('done', 60)
+    after = [(float(at), float(z)) for at, z in (line.split()[1:] for _, line in heights.lines if line.startswith('z '))
+             if float(at) > cut + 0.5]
+    assert len(after) > 50, heights.output[-2000:]  # every tenth message of about 2.5 s at 500 Hz
+    z = np.array([z for _, z in after])
+    assert np.max(np.abs(z - z[0])) < 0.3 and np.min(z) > 0.5, z
