@@ -5,6 +5,7 @@ how long after its first message the last one arrived. Both choose the fleet's F
 profile the way the nodes do (``FLEET_DDS_PROFILE`` decides). SIGUSR1 prints the Python
 stack of every thread (for a peer that does not end)."""
 import faulthandler
+import os
 import signal
 import sys
 import time
@@ -65,6 +66,8 @@ if __name__ == '__main__':
         writer(node, size, topic) if role == 'writer' else reader(node, size, topic)
     except KeyboardInterrupt:
         pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    sys.stdout.flush()
+    # all it reports is written: end without the DDS teardown, which is not what the test
+    # measures (the nodes' own clean exit is tested in test_executor.py); a peer that does
+    # not end now is stuck in its work, and fails the test
+    os._exit(0)

@@ -9,7 +9,6 @@ import signal
 import subprocess
 import sys
 import time
-import warnings
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
@@ -150,19 +149,17 @@ class Lines:
         return False
 
 
-def end_peer(lines: Lines, timeout: float = 15.0) -> None:
-    """Waits for a peer told to end; one that does not is shown with its Python stacks
-    (SIGUSR1) in a warning of the suite's summary, and killed: its exit is not what the
-    test is about, and each arm has a topic of its own, so a killed peer left in discovery
-    meets no later one."""
+def end_peer(lines: Lines, timeout: float = 30.0) -> None:
+    """Waits for a peer told to end (it ends without its DDS teardown); one that does not
+    is killed and fails the test, with its Python stacks (SIGUSR1)."""
     if lines.until_end(timeout):
         return
     os.kill(lines.process.pid, signal.SIGUSR1)
     lines.until_end(2.0)
     lines.process.kill()
     lines.process.wait(timeout=10)
-    warnings.warn(f'dds_loss_peer pid {lines.process.pid} did not end within {timeout} s and was killed; '
-                  f'its last output: {lines.buffer[-4000:].decode(errors="replace")}', stacklevel=2)
+    raise AssertionError(f'dds_loss_peer pid {lines.process.pid} did not end within {timeout} s and was killed; '
+                         f'its last output: {lines.buffer[-4000:].decode(errors="replace")}')
 
 
 def shared_memory_problem() -> str | None:
@@ -221,18 +218,16 @@ def test_a_lost_sample_comes_back_within_the_heartbeat(ros_env, processes):
     assert max(defaults) > 2.0, defaults
 
 
-def test_a_peer_that_does_not_end_is_shown_with_its_stacks_and_killed(ros_env, processes):
+def test_a_peer_that_does_not_end_is_killed_and_fails_the_test_with_its_stacks(ros_env, processes):
     stuck = processes.start([sys.executable, '-c', 'import faulthandler, signal, time\n'
                              'faulthandler.register(signal.SIGUSR1)\nprint("up", flush=True)\ntime.sleep(120)'], ros_env)
     lines = Lines(stuck)
     assert lines.next('up')
     # its stacks: faulthandler's dump of the line it sleeps on
     shown = rf'(?s)pid {stuck.pid} did not end within 0.5 s and was killed.*Current thread.*line 4 in <module>'
-    with pytest.warns(UserWarning, match=shown):
+    with pytest.raises(AssertionError, match=shown):
         end_peer(lines, timeout=0.5)
     assert stuck.returncode == -signal.SIGKILL
     ended = processes.start([sys.executable, '-c', 'print("bye")'], ros_env)
-    with warnings.catch_warnings():
-        warnings.simplefilter('error')  # one that ends gives no warning
-        end_peer(Lines(ended), timeout=30)
+    end_peer(Lines(ended), timeout=30)  # one that ends passes
     assert ended.returncode == 0

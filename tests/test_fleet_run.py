@@ -230,10 +230,11 @@ def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, pr
     assert_all_reaped(out_dir)
 
 
-def realtime_run_with_a_stop(path, out, args, stopped, seconds, ros_env, processes) -> tuple[int, str]:
+def realtime_run_with_a_stop(path, out, args, stopped, seconds, ros_env, processes) -> tuple[int, str, tuple]:
     """A realtime `fleet run` of ``path`` whose process ``stopped`` (as the run names it,
     or 'fleet run' itself) is stopped (SIGSTOP) for ``seconds`` once the leader has climbed
-    past 1 m; returns the exit code and the output."""
+    past 1 m; returns the exit code, the output and the stop's (start, end) wall-clock time
+    (``time.time()``, as the nodes' log lines are stamped)."""
     process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', *args, '--out', str(out),
                                '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
     probe = RosProbe(ros_env)
@@ -242,14 +243,16 @@ def realtime_run_with_a_stop(path, out, args, stopped, seconds, ros_env, process
         climbing = probe.spin_until(lambda: odom and odom[-1].pose.pose.position.z > 1.0, 120)
         victim = process.pid if stopped == 'fleet run' else run_pids(out)[stopped]
         if climbing:
+            stop = time.time()
             os.kill(victim, signal.SIGSTOP)
             time.sleep(seconds)
             os.kill(victim, signal.SIGCONT)
+            resumed = time.time()
     finally:
         probe.close()
     output, _ = process.communicate(timeout=120)
     assert climbing, f'the leader never climbed above 1 m; output:\n{output}'
-    return process.returncode, output
+    return process.returncode, output, (stop, resumed)
 
 
 def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, ros_env, processes):
@@ -258,16 +261,22 @@ def test_realtime_mode_flies_on_wall_clock_through_a_controller_stall(tmp_path, 
     ``timeouts.command`` and the vehicle flies on. On the paper's first waypoint, which
     saturates the torques, a stall of 0.1 s flips the vehicle (docs/protocol.md, Realtime)."""
     out = tmp_path / 'run'
-    code, output = realtime_run_with_a_stop(leader_alone(tmp_path), out, ['--duration', '5', '--processes', 'per-node'],
+    code, output, stop = realtime_run_with_a_stop(leader_alone(tmp_path), out, ['--duration', '5', '--processes', 'per-node'],
                                             '/uav0/controller', 0.2, ros_env, processes)
     assert code == 0, output
-    assert 'command_timeout' in (out / 'logs' / 'uav0_dynamics.log').read_text()
+    # the safe input during the stall itself (a timeout at shutdown, when the controller
+    # stops first, would say nothing): the report's log stamp falls in the stop
+    stamps = [float(m.group(1)) for m in re.finditer(r'\[WARN\] \[([0-9.]+)\] \[uav0\.dynamics\]: no fresh cmd_wrench',
+                                                     (out / 'logs' / 'uav0_dynamics.log').read_text())]
+    assert any(stop[0] < at < stop[1] + 0.1 for at in stamps), (stop, stamps)
     record = RunRecord.load(out / 'trajectory.npz')
     leader = record.vehicles['uav0'].state
-    valid = leader[np.isfinite(leader[:, 2])]
-    assert valid.shape[0] > 500
+    recorded = np.isfinite(leader[:, 2])
+    assert recorded.mean() >= 0.95, recorded.mean()  # of the 5 s at 2 ms
+    valid = leader[recorded]
     assert np.min(valid[-100:, 2]) > 1.3 and np.max(valid[:, 2]) < 2.0, valid[-1]  # flies on at its waypoint
-    assert 0.3 < metrics(out)['realtime_factor'] < 1.5  # wall-clock paced, not lockstep-fast
+    # wall-clock paced (lockstep would fly this alone at several times real time)
+    assert 0.8 < metrics(out)['realtime_factor'] < 1.2, metrics(out)['realtime_factor']
     assert metrics(out)['run']['cpu_idle'] == 'sleep'  # the default
     # each loop's timing: the 0.2 s stop is the controller's longest interval between
     # steps (a missed deadline); the dynamics applies commands whose stamp (the
@@ -298,7 +307,7 @@ def test_realtime_on_board_vehicle_flies_the_papers_first_waypoint_through_a_sto
     vehicle with a process per node. The vehicle's fixed steps are taken late, in order,
     and it flies on; the record holds every tick."""
     out = tmp_path / 'run'
-    code, output = realtime_run_with_a_stop(leader_alone(tmp_path, waypoint=[1.0, 1.0, 3.0]), out,
+    code, output, stop = realtime_run_with_a_stop(leader_alone(tmp_path, waypoint=[1.0, 1.0, 3.0]), out,
                                             ['--duration', '8'], '/uav0/dynamics,/uav0/controller', 1.0, ros_env,
                                             processes)
     assert code == 0, output
@@ -325,7 +334,7 @@ def test_a_realtime_record_holds_the_ticks_its_monitor_missed(tmp_path, ros_env,
     whose first reference came late rests until it did, and has no state before:
     docs/protocol.md, Realtime.)"""
     out = tmp_path / 'run'
-    code, output = realtime_run_with_a_stop(leader_alone(tmp_path), out, ['--duration', '6'], 'fleet run', 1.5,
+    code, output, stop = realtime_run_with_a_stop(leader_alone(tmp_path), out, ['--duration', '6'], 'fleet run', 1.5,
                                             ros_env, processes)
     assert code == 0, output
     record = RunRecord.load(out / 'trajectory.npz')
