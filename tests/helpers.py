@@ -122,14 +122,22 @@ class Processes:
 
 def fleet(args, env, processes, timeout=600):
     """Run ``fleet ARGS`` as a reaped child; returns (exit code, combined output)."""
-    process = processes.start([str(BIN / 'fleet'), *map(str, args)], env)
-    try:
-        out, _ = process.communicate(timeout=timeout)
-    except subprocess.TimeoutExpired as error:
-        process.kill()
-        out, _ = process.communicate()
-        raise AssertionError(f'fleet {args} timed out; output:\n{out}') from error
-    return process.returncode, out
+    return fleets([args], env, processes, timeout)[0]
+
+
+def fleets(commands, env, processes, timeout=600) -> list[tuple[int, str]]:
+    """``fleet ARGS`` for each ARGS of ``commands``, all at once; their (exit code, output)."""
+    started = [processes.start([str(BIN / 'fleet'), *map(str, args)], env) for args in commands]
+    answers = []
+    for args, process in zip(commands, started):
+        try:
+            out, _ = process.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired as error:
+            process.kill()
+            out, _ = process.communicate()
+            raise AssertionError(f'fleet {args} timed out; output:\n{out}') from error
+        answers.append((process.returncode, out))
+    return answers
 
 
 class OutputReader:
@@ -303,7 +311,7 @@ def recorded_run(tmp_path_factory, name: str, duration: float) -> Path:
     with reserve_domain() as domain:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', MPLBACKEND='Agg')
         try:
-            code, output = fleet(['run', 'paper_formation', '--duration', str(duration), '--out', out, '--quiet',
+            code, output = fleet(['run', 'paper_formation', '--duration', str(duration), '--out', out, '--quiet', '--no-figures',
                                   '--record'], env, group)
         finally:
             group.reap()

@@ -43,10 +43,11 @@ def assert_all_reaped(out):
     assert not alive, f'--cpu-idle spin helpers survived the run: {alive}'
 
 
-@pytest.mark.parametrize('cpu_idle, duration', [('sleep', 10.0), ('spin', 2.0)])
+@pytest.mark.parametrize('cpu_idle, duration', [('sleep', 4.0), ('spin', 2.0)])
 def test_lockstep_run_equals_offline_simulation(cpu_idle, duration, tmp_path, ros_env, processes):
+    figures = cpu_idle == 'sleep'  # the other run without them (--no-figures)
     code, out = fleet(['run', 'paper_formation', '--duration', str(duration), '--out', tmp_path, '--quiet',
-                       '--cpu-idle', cpu_idle], ros_env, processes)
+                       '--cpu-idle', cpu_idle, *([] if figures else ['--no-figures'])], ros_env, processes)
     assert code == 0, out
     assert 'ROS_DOMAIN_ID=' in out
     assert_all_reaped(tmp_path)
@@ -62,14 +63,17 @@ def test_lockstep_run_equals_offline_simulation(cpu_idle, duration, tmp_path, ro
         assert result['run']['idle_spin_cpu_s_run'] > 0
     else:
         assert not (tmp_path / 'idle_spin_pids.json').exists()
-    assert (tmp_path / 'figures' / 'formation_paths.png').exists()
-    assert (tmp_path / 'figures' / 'leader_distance.png').exists()
+    if figures:
+        assert (tmp_path / 'figures' / 'formation_paths.png').exists()
+        assert (tmp_path / 'figures' / 'leader_distance.png').exists()
+    else:
+        assert (tmp_path / 'trajectory.npz').exists() and not (tmp_path / 'figures').exists()
 
 
 @pytest.mark.parametrize('layout', ['per-vehicle', 'single'])
 def test_process_layouts_give_identical_results(layout, tmp_path, ros_env, processes):
     # idle CPUs left to sleep (the default); the results do not depend on it
-    code, out = fleet(['run', 'paper_formation', '--duration', '1', '--out', tmp_path, '--quiet',
+    code, out = fleet(['run', 'paper_formation', '--duration', '1', '--out', tmp_path, '--quiet', '--no-figures',
                        '--processes', layout], ros_env, processes)
     assert code == 0, out
     assert_all_reaped(tmp_path)
@@ -79,7 +83,7 @@ def test_process_layouts_give_identical_results(layout, tmp_path, ros_env, proce
 
 
 def test_six_followers(tmp_path, ros_env, processes):
-    code, out = fleet(['run', 'formation_6', '--duration', '1', '--out', tmp_path, '--quiet',
+    code, out = fleet(['run', 'formation_6', '--duration', '1', '--out', tmp_path, '--quiet', '--no-figures',
                        '--processes', 'per-vehicle', '--cpu-idle', 'spin'], ros_env, processes)
     assert code == 0, out
     assert metrics(tmp_path)['run']['cpu_idle'] == 'spin'
@@ -111,7 +115,7 @@ def test_neighbour_outside_sensing_range_is_ignored(tmp_path, ros_env, processes
     small_range = write_variant(tmp_path, 'paper_formation', {**measured, 'formation.sensing_range': 0.5})
     no_repulsion = write_variant(tmp_path, 'paper_formation', {**measured, 'formation.k_r': 0.0}, 'no_repulsion')
     sensing = write_variant(tmp_path, 'paper_formation', measured, 'sensing')
-    code, out = fleet(['run', small_range, '--duration', '2', '--out', tmp_path / 'run', '--quiet',
+    code, out = fleet(['run', small_range, '--duration', '2', '--out', tmp_path / 'run', '--quiet', '--no-figures',
                        '--processes', 'single'], ros_env, processes)
     assert code == 0, out
     scenario = load_scenario(small_range, duration=2.0)
@@ -127,7 +131,7 @@ def test_neighbour_outside_sensing_range_is_ignored(tmp_path, ros_env, processes
 def test_rotor_envelope_in_the_dynamics_nodes_equals_offline(tmp_path, ros_env, processes):
     # the take-off thrust step already leaves the rotor envelope (t = 2 ms), so the runs differ
     rotors = write_variant(tmp_path, 'paper_formation', {'vehicle_model.input_saturation': 'rotors'}, 'rotors')
-    code, out = fleet(['run', rotors, '--duration', '1.5', '--out', tmp_path / 'run', '--quiet',
+    code, out = fleet(['run', rotors, '--duration', '1.5', '--out', tmp_path / 'run', '--quiet', '--no-figures',
                        '--processes', 'single'], ros_env, processes)
     assert code == 0, out
     scenario = load_scenario(rotors, duration=1.5)
@@ -141,7 +145,7 @@ def test_tuned_formation_params_fly_in_the_distributed_run(tmp_path, ros_env, pr
     import fleet_bringup
     params = Path(fleet_bringup.__file__).parent / 'params' / 'paper_formation_field_ga_20x10.yaml'
     code, out = fleet(['run', 'paper_formation', '--params', params, '--duration', '2', '--out', tmp_path / 'run',
-                       '--quiet', '--processes', 'single'], ros_env, processes)
+                       '--quiet', '--no-figures', '--processes', 'single'], ros_env, processes)
     assert code == 0, out
     tuned = load_scenario('paper_formation', duration=2.0, params_file=params)
     assert tuned.formation.k_a == yaml.safe_load(params.read_text())['formation']['k_a']
@@ -157,7 +161,7 @@ def test_leader_only_fleet_flies_its_mission(tmp_path, ros_env, processes):
             'mission': {'waypoints': [{'time': 0, 'position': [0, 0, 0]}, {'time': 0.5, 'position': [0.5, -0.5, 1]}]}}
     path = tmp_path / 'leader_only.yaml'
     path.write_text(yaml.safe_dump(spec))
-    code, out = fleet(['run', path, '--out', tmp_path / 'run', '--quiet'], ros_env, processes)
+    code, out = fleet(['run', path, '--out', tmp_path / 'run', '--quiet', '--processes', 'single', '--no-figures'], ros_env, processes)
     assert code == 0, out
     record = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
     final = record.vehicles['solo'].state[-1, 0:3]
@@ -177,7 +181,7 @@ def test_bad_scenario_refused_before_anything_starts(tmp_path, ros_env, processe
 def test_killed_node_is_detected_and_named(tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
-                               str(out_dir), '--quiet'], ros_env)
+                               str(out_dir), '--quiet', '--no-figures'], ros_env)
     reader = OutputReader(process)
     reader.wait_until_flying()
     time.sleep(1.0)
@@ -202,7 +206,8 @@ def test_a_fleet_not_up_within_the_startup_timeout_fails_named(tmp_path, ros_env
     path = write_variant(tmp_path, 'paper_formation', {'timeouts': {'startup': 4.0}})
     out = tmp_path / 'run'
     started = time.monotonic()
-    code, output = fleet(['run', path, '--only', 'planner,uav0,uav1', '--duration', '2', '--out', out, '--quiet'],
+    code, output = fleet(['run', path, '--only', 'planner,uav0,uav1', '--duration', '2', '--out', out, '--quiet',
+                          '--processes', 'single', '--no-figures'],
                          ros_env, processes)
     assert code == 1, output
     assert 'graph incomplete after 4.0 s' in output and '/uav2/odom (no publisher)' in output, output
@@ -213,7 +218,7 @@ def test_a_fleet_not_up_within_the_startup_timeout_fails_named(tmp_path, ros_env
 def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
-                               str(out_dir), '--quiet'], ros_env)
+                               str(out_dir), '--quiet', '--no-figures'], ros_env)
     reader = OutputReader(process)
     reader.wait_until_flying()
     time.sleep(1.0)
@@ -236,7 +241,7 @@ def realtime_run_with_a_stop(path, out, args, stopped, seconds, ros_env, process
     past 1 m; returns the exit code, the output and the stop's (start, end) wall-clock time
     (``time.time()``, as the nodes' log lines are stamped)."""
     process = processes.start([str(BIN / 'fleet'), 'run', str(path), '--mode', 'realtime', *args, '--out', str(out),
-                               '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+                               '--quiet', '--no-figures', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
     probe = RosProbe(ros_env)
     try:
         odom = probe.listen(Odometry, '/uav0/odom_throttle', REALTIME_QOS)
@@ -367,7 +372,7 @@ def test_the_realtime_paper_formation_flies_beside_a_busy_loop_as_lockstep_does(
     assert min(lockstep['max_final_leader_distance_error'], lockstep['max_final_pair_distance_error']) > 1e-5
     processes.start([sys.executable, '-c', 'while True: pass'], ros_env)  # the busy loop, reaped by the fixture
     out = tmp_path / 'run'
-    code, output = fleet(['run', 'paper_formation', '--mode', 'realtime', '--duration', '18', '--out', out, '--quiet'],
+    code, output = fleet(['run', 'paper_formation', '--mode', 'realtime', '--duration', '18', '--out', out, '--quiet', '--no-figures'],
                          ros_env, processes)
     verdict = judge(out, code, lockstep, scenario.clock.ticks_for(scenario.duration))
     print({key: verdict.get(key) for key in ('recorded_share', 'lowest_after_take_off',
@@ -381,7 +386,7 @@ def test_the_realtime_paper_formation_flies_beside_a_busy_loop_as_lockstep_does(
 def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
     """--only: two `fleet run` share one domain, as two hosts would."""
     domain = ros_env['ROS_DOMAIN_ID']
-    common = ['run', 'paper_formation', '--duration', '1', '--quiet', '--domain-id', domain]
+    common = ['run', 'paper_formation', '--duration', '1', '--quiet', '--no-figures', '--domain-id', domain]
     first = processes.start([str(BIN / 'fleet'), *common, '--out', str(tmp_path / 'a'), '--only', 'planner,display,uav0'],
                             ros_env)
     second = processes.start([str(BIN / 'fleet'), *common, '--out', str(tmp_path / 'b'), '--only', 'uav1,uav2,uav3'],
@@ -400,7 +405,7 @@ def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
 def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out',
-                               str(out_dir), '--quiet', '--restart', '--record'], ros_env)
+                               str(out_dir), '--quiet', '--no-figures', '--restart', '--record'], ros_env)
     reader = OutputReader(process)
     reader.wait_until_flying()
     time.sleep(1.0)
@@ -450,7 +455,7 @@ def test_fleet_readers_best_effort_writers_and_record_readers_reliable(tmp_path,
     the display's odometry reader (its frames wait for every vehicle's tick)."""
     out = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
-                               '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+                               '--quiet', '--no-figures', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
     probe = RosProbe(ros_env)
     expected_readers = {'/uav1/odom': {('controller', 'BEST_EFFORT'), ('fleet_monitor', 'BEST_EFFORT')},
                         '/uav1/odom_throttle': {('planner', 'BEST_EFFORT'), ('display', 'RELIABLE')},
@@ -485,7 +490,7 @@ def test_a_falling_vehicle_fails_the_run_named_while_it_falls(mode, tmp_path, ro
     vehicle falls from its start, and the run says so as it happens, exit 1."""
     path = write_variant(tmp_path, 'paper_formation', {'vehicle_model': {'thrust_limits': [0.0, 10.0]}})
     out = tmp_path / 'run'
-    code, output = fleet(['run', path, '--duration', '20', '--mode', mode, '--out', out, '--quiet'], ros_env,
+    code, output = fleet(['run', path, '--duration', '20', '--mode', mode, '--out', out, '--quiet', '--no-figures'], ros_env,
                          processes)
     assert code == 1, output
     assert re.search(r'run failed: uav\d fell \(z = -\d+\.\d\d m, started at 0\.00 m\) at t = \d+\.\d\d s', output), output

@@ -6,7 +6,7 @@ import yaml
 from std_msgs.msg import String
 
 from fleet_bringup.topic_tools import TopicError, fill_message
-from helpers import BIN, OutputReader, RosProbe, fleet
+from helpers import BIN, OutputReader, RosProbe, fleet, fleets
 
 
 def test_fill_message_sets_nested_fields_and_names_a_bad_one():
@@ -20,40 +20,46 @@ def test_fill_message_sets_nested_fields_and_names_a_bad_one():
 def test_param_node_and_topic_verbs_on_a_live_run(tmp_path, ros_env, processes):
     domain = ['--domain-id', ros_env['ROS_DOMAIN_ID']]
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '600',
-                                        '--out', str(tmp_path / 'run'), '--quiet', *domain], ros_env))
+                                        '--out', str(tmp_path / 'run'), '--quiet', '--no-figures',
+                                        *domain], ros_env))
     run.wait_until_flying(180)
 
-    code, out = fleet(['node', 'list', *domain], ros_env, processes)
+    # the verbs that only read, at once (each waits for discovery on its own)
+    answers = fleets([['node', 'list', *domain], ['node', 'info', '/uav1/controller', *domain],
+                      ['node', 'info', '/nobody', *domain], ['param', 'list', '/uav1/controller', *domain],
+                      ['param', 'get', '/uav1/controller', 'fsmc.k_z', *domain],
+                      ['param', 'describe', '/uav1/controller', 'fsmc.k_z', 'sample_time', *domain],
+                      ['topic', 'bw', '/uav0/odom', '--count', '1', *domain]], ros_env, processes)
+    code, out = answers[0]
     assert code == 0, out
     nodes = out.split()
     assert {'/planner', '/uav1/controller', '/uav1/dynamics', '/fleet_monitor'} <= set(nodes), out
-    code, out = fleet(['node', 'info', '/uav1/controller', *domain], ros_env, processes)
+    code, out = answers[1]
     assert code == 0 and '/uav1/odom: nav_msgs/msg/Odometry' in out.split('Publishers:')[0], out
     assert '/uav1/cmd_wrench: geometry_msgs/msg/WrenchStamped' in out.split('Publishers:')[1], out
-    code, out = fleet(['node', 'info', '/nobody', *domain], ros_env, processes)
+    code, out = answers[2]
     assert code == 1 and "unknown node '/nobody'" in out
-
-    code, out = fleet(['param', 'list', '/uav1/controller', *domain], ros_env, processes)
+    code, out = answers[3]
     assert code == 0 and 'fsmc.k_z' in out.split() and 'sample_time' in out.split(), out
-    code, out = fleet(['param', 'get', '/uav1/controller', 'fsmc.k_z', *domain], ros_env, processes)
+    code, out = answers[4]
     assert code == 0 and 'Double value is: 2.0' in out, out
+    code, out = answers[5]
+    assert code == 0 and 'switching gain k_z' in out and 'Read only: true' in out and 'Min value: 0.0' in out, out
+    code, out = answers[6]
+    assert code == 0 and 'B/s from' in out and 'Message size mean' in out, out
+
     code, out = fleet(['param', 'set', '/uav1/controller', 'fsmc.k_z', '3', *domain], ros_env, processes)
     assert code == 0 and 'Set parameter successful' in out, out
     code, out = fleet(['param', 'set', '/uav1/controller', 'fsmc.k_z', '0', *domain], ros_env, processes)
     assert code == 1 and 'fsmc.k_z = 0.0 refused' in out, out
     code, out = fleet(['param', 'set', '/uav1/controller', 'sample_time', '0.01', *domain], ros_env, processes)
     assert code == 1 and 'read-only' in out, out
-    code, out = fleet(['param', 'describe', '/uav1/controller', 'fsmc.k_z', 'sample_time', *domain],
-                      ros_env, processes)
-    assert code == 0 and 'switching gain k_z' in out and 'Read only: true' in out and 'Min value: 0.0' in out, out
     dump = tmp_path / 'controller.yaml'
     code, out = fleet(['param', 'dump', '/uav1/controller', '--output', dump, *domain], ros_env, processes)
     assert code == 0, out
     dumped = yaml.safe_load(dump.read_text())['/uav1/controller']['ros__parameters']
     assert dumped['fsmc']['k_z'] == 3.0 and dumped['sample_time'] == 0.002
 
-    code, out = fleet(['topic', 'bw', '/uav0/odom', '--count', '1', *domain], ros_env, processes)
-    assert code == 0 and 'B/s from' in out and 'Message size mean' in out, out
     probe = RosProbe(ros_env)
     try:
         heard = probe.listen(String, '/fleet_test/greeting')

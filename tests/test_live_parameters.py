@@ -189,7 +189,7 @@ def test_node_parameters_are_described_live_ones_set_bad_ones_refused(executable
 
 def test_scheduled_changes_in_a_distributed_run_equal_offline(tmp_path, ros_env, processes):
     sets = ['1:/uav1/controller:fsmc.k_z=3', '1.5:/uav2/controller:fsmc.alpha=0.3', '2:/planner:formation.k_a=2']
-    code, out = fleet(['run', 'paper_formation', '--duration', '3', '--out', tmp_path, '--quiet', '--record',
+    code, out = fleet(['run', 'paper_formation', '--duration', '3', '--out', tmp_path, '--quiet', '--processes', 'single', '--record',
                        *[item for text in sets for item in ('--set', text)]], ros_env, processes)
     assert code == 0, out
     scenario = load_scenario('paper_formation', duration=3.0).with_parameter_changes(
@@ -218,7 +218,8 @@ def test_a_live_change_is_applied_at_a_planner_tick_recorded_and_replayable(tmp_
     scheduled at that tick is the distributed run, bit for bit."""
     from rclpy.parameter_client import AsyncParameterClient
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6',
-                                        '--out', str(tmp_path), '--quiet', '--domain-id', ros_env['ROS_DOMAIN_ID']],
+                                        '--out', str(tmp_path), '--quiet', '--processes', 'single', '--no-figures',
+                                        '--domain-id', ros_env['ROS_DOMAIN_ID']],
                                        ros_env))
     probe = RosProbe(ros_env)
     try:

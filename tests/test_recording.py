@@ -255,7 +255,8 @@ def test_a_tap_gets_each_message_the_recorder_takes_before_it_is_recorded(tmp_pa
 def test_recording_some_topics_only_does_not_hold_the_fleet_back(tmp_path, ros_env, processes):
     """A bag without controller_state: the recorder holds none of the per-tick topics, so it never holds the planner back."""
     out = tmp_path / 'run'
-    code, output = fleet(['run', 'paper_formation', '--duration', '1', '--out', out, '--quiet', '--record',
+    code, output = fleet(['run', 'paper_formation', '--duration', '1', '--out', out, '--quiet', '--processes',
+                          'single', '--no-figures', '--record',
                           '--topics', '/uav0/odom,/clock'], ros_env, processes)
     assert code == 0, output
     counts = bag_counts(out / 'bag')
@@ -326,7 +327,7 @@ def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, p
     out = tmp_path / 'run'
     ready = probe.listen(String, READY_TOPIC, READY_QOS)  # whose start gate has opened
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out', str(out),
-                               '--quiet', '--record', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+                               '--quiet', '--no-figures', '--record', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
     # stopped before its dynamics node flies, the controller would stall nothing to resend
     assert probe.spin_until(lambda: any(m.data == '/uav1/dynamics' for m in ready), 90)
     time.sleep(1.0)
@@ -373,7 +374,8 @@ def test_an_outside_recorder_beside_a_recorded_run_gets_every_message_after_it_m
     topics = ('/uav1/odom', '/uav1/controller_state')
     out = tmp_path / 'run'
     run = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '10', '--out', str(out),
-                           '--quiet', '--record', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
+                           '--quiet', '--processes', 'single', '--no-figures', '--record', '--domain-id',
+                           ros_env['ROS_DOMAIN_ID']], ros_env)
     reader = OutputReader(run)
     reader.wait_for('flying')
     outside = processes.start([str(BIN / 'fleet'), 'record', *topics, '--out', str(tmp_path / 'outside')], ros_env)

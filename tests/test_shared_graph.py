@@ -160,7 +160,7 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         if stage == 'start-up':
             stranger_publishes()  # timed from the nodes' start below: it comes before the monitor
         run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode',
-                                            mode, '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
+                                            mode, '--out', str(tmp_path / 'run'), '--quiet', '--no-figures', '--domain-id',
                                             ros_env['ROS_DOMAIN_ID'], '--allow-publisher', '/steering'], ros_env))
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         started = run.wait_for('fleet: started', 120)  # the node processes exist, none is up yet
@@ -264,7 +264,8 @@ def test_a_new_process_that_publishes_at_once_is_named(nameless, tmp_path, ros_e
     reader of the fleet: `make latency-check`."""
     topic = '/uav1/reference_pose'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60',
-                                        '--out', str(tmp_path / 'run'), '--quiet', '--domain-id',
+                                        '--out', str(tmp_path / 'run'), '--quiet', '--processes', 'single',
+                                        '--no-figures', '--domain-id',
                                         ros_env['ROS_DOMAIN_ID']], ros_env))
     run.wait_until_flying(120)
     stranger_env = {k: v for k, v in ros_env.items() if k != FASTDDS_PROFILES_FILE_VARIABLE}
@@ -305,7 +306,7 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
 
     from fleet_common.ros_common import REALTIME_QOS
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(leader_alone(tmp_path)), '--duration', '14',
-                                        '--mode', 'realtime', '--out', str(tmp_path / 'run'), '--quiet',
+                                        '--mode', 'realtime', '--out', str(tmp_path / 'run'), '--quiet', '--no-figures',
                                         '--allow-publisher', '/stranger', '--domain-id', ros_env['ROS_DOMAIN_ID']],
                                        ros_env))
     probe = RosProbe(ros_env)

@@ -40,7 +40,7 @@ def test_soak_no_loss_no_drift_bounded_memory(tmp_path, ros_env, processes):
     out = tmp_path / 'soak'
     log = open(tmp_path / 'fleet.log', 'w')
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', str(SOAK_SECONDS),
-                               '--out', str(out), '--record', '--quiet'], ros_env, stdout=log)
+                               '--out', str(out), '--record', '--quiet', '--no-figures'], ros_env, stdout=log)
     samples: list[dict[str, float]] = []  # RSS per node, every 2 s once every node is up and flying
     flying_since = None
     while process.poll() is None:

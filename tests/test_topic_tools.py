@@ -4,19 +4,15 @@ import time
 import pytest
 import yaml
 
-from helpers import BIN, fleet, recorded_run
+from helpers import BIN, fleet
 
 
 @pytest.fixture
-def source(recorded_bag, ros_env, processes):
-    processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded_bag), '--rate', '0.05'], ros_env)
+def source(recorded, ros_env, processes):
+    """The suite's recorded run (conftest.recorded), played back slowly on the test's domain."""
+    processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--rate', '0.05'], ros_env)
     time.sleep(1.5)
-    return recorded_bag
-
-
-@pytest.fixture(scope='module')
-def recorded_bag(tmp_path_factory):
-    return recorded_run(tmp_path_factory, 'topic_source', 1.0) / 'bag'
+    return recorded / 'bag'
 
 
 def test_list_waits_for_discovery_and_shows_types(source, ros_env, processes):

@@ -123,7 +123,7 @@ def fleet_run(scenario: str | Path, duration: float, out: Path, layout: str = 'p
     fleet = str(Path(sys.executable).parent / 'fleet')
     extra = (['--cpu-idle', cpu_idle] if cpu_idle else []) + (['--record'] if record else [])
     subprocess.run([fleet, 'run', str(scenario), '--duration', str(duration), '--out', str(out), '--quiet',
-                    '--processes', layout, '--cpu-affinity', affinity, '--mode', mode, *extra], env=env,
+                    '--no-figures', '--processes', layout, '--cpu-affinity', affinity, '--mode', mode, *extra], env=env,
                    check=mode == 'lockstep', stdout=subprocess.DEVNULL)
     return json.loads((out / 'metrics.json').read_text())
 

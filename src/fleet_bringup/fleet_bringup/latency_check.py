@@ -95,7 +95,7 @@ def flying_run(out: Path, domain: int, duration: float = 600.0):
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     out.mkdir(parents=True, exist_ok=True)
     run = FleetRunLines([str(Path(sys.executable).parent / 'fleet'), 'run', 'paper_formation', '--duration',
-                         str(duration), '--out', str(out), '--quiet', '--domain-id', str(domain)], env,
+                         str(duration), '--out', str(out), '--quiet', '--no-figures', '--domain-id', str(domain)], env,
                         out.parent / f'{out.name}.log')
     try:
         run.wait_for(FLYING)

@@ -347,7 +347,7 @@ class FleetRun:
         if record.leader.time.size > 1:
             def figures_wanted() -> bool:
                 self.enter('figures')
-                return len(self.interrupted) < 2
+                return options.figures and len(self.interrupted) < 2
 
             metrics = write_report(record, self.scenario, out, extra={'run': summary, **options.extra},
                                    figures_wanted=figures_wanted)
@@ -414,6 +414,8 @@ def add_run_parser(sub) -> None:
                      help="the display node's frames per second of sim time (/fleet/markers, <ns>/pose); 0: no "
                           "display node (default: the scenario's display.rate, 20)")
     run.add_argument('--quiet', action='store_true', help='no progress bar')
+    run.add_argument('--no-figures', action='store_false', dest='figures',
+                     help='metrics.json and trajectory.npz only (`fleet report` draws the figures later from a bag)')
     run.set_defaults(func=cmd_run)
 
 
@@ -431,5 +433,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                          restart=args.restart, record=args.record, layout=args.processes,
                          affinity=args.cpu_affinity, cpu_idle=args.cpu_idle,
                          record_topics=args.topics.split(',') if args.topics else None,
-                         record_compression=args.record_compression, allowed_publishers=args.allow_publisher)
+                         record_compression=args.record_compression, allowed_publishers=args.allow_publisher,
+                         figures=args.figures)
     return run_fleet(options)

@@ -158,6 +158,7 @@ class RunOptions:
     layout: str | None = None  # None: default_layout(mode)
     affinity: str = 'vehicle'
     cpu_idle: str = IDLE_DEFAULT  # 'spin': keep idle CPUs awake (fleet_bringup.idle_spin)
+    figures: bool = True  # False: the report without its figures (--no-figures)
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:

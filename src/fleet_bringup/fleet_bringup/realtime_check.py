@@ -161,7 +161,7 @@ def check(args: argparse.Namespace) -> int:
                 run_dir.mkdir(parents=True, exist_ok=True)
                 with open(run_dir / 'fleet_run.log', 'w') as log:  # what `fleet run` printed
                     code = subprocess.run([fleet, 'run', args.scenario, '--mode', 'realtime', '--duration',
-                                           str(scenario.duration), '--out', str(run_dir), '--quiet', '--domain-id',
+                                           str(scenario.duration), '--out', str(run_dir), '--quiet', '--no-figures', '--domain-id',
                                            str(domain), *(['--processes', args.processes] if args.processes else [])],
                                           env=env, stdout=log, stderr=subprocess.STDOUT).returncode
             result = {'run': run_dir.name, 'load': load, 'wall_s': time.monotonic() - started,

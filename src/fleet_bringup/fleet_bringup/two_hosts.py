@@ -165,7 +165,7 @@ def split_fleet_run(duration: float, out: Path, domain: int, link: TwoHosts | No
     started: list[subprocess.Popen] = []
     try:
         for side, only in zip('ab', SPLIT):
-            args = [fleet, 'run', 'paper_formation', '--duration', str(duration), '--out', str(out / side), '--quiet',
+            args = [fleet, 'run', 'paper_formation', '--duration', str(duration), '--out', str(out / side), '--quiet', '--no-figures',
                     '--domain-id', str(domain), '--only', only, *NO_DISPLAY]
             env = base
             if link is not None:
