@@ -32,9 +32,14 @@ check: setup
 	$(BIN)/ruff check src tests tools
 	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=300 -m "not ros"
 
+# two at a time (pytest-xdist), then the wall-clock (serial) tests alone; both always run
 test: setup
 	$(BIN)/ruff check src tests tools
-	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=20
+	@status=0; \
+	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=20 -n 2 --dist worksteal -m "not serial" \
+		|| status=$$?; \
+	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=10 -m serial || status=$$?; \
+	exit $$status
 
 demo: setup
 	rm -rf runs/demo
@@ -51,7 +56,7 @@ realtime-check: setup
 latency-check: setup
 	$(BIN)/python -m fleet_bringup.latency_check --out runs/latency_check
 
-# the soak test of the suite, for 600 simulated seconds instead of 30 (44 min here)
+# the soak test of the suite, for 600 simulated seconds instead of 20 (44 min here)
 soak: setup
 	FLEET_SOAK_SECONDS=600 $(BIN)/python -m pytest tests/test_soak.py -q -s -p no:cacheprovider --timeout=7200
 

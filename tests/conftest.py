@@ -1,6 +1,8 @@
 """Shared fixtures: an isolated ROS 2 domain per test and a reaper for started processes
 (helpers.Processes). Tests that start processes or join a ROS graph are marked ``ros``
-(``make check`` runs the others)."""
+(``make check`` runs the others); of those, the ones that fly or step on the wall clock
+(realtime) or measure the host's timing are also marked ``serial``: `make test` runs them
+alone, after the others have run two at a time."""
 from __future__ import annotations
 
 import os
@@ -86,13 +88,18 @@ ROS_FIXTURES = {'ros_env', 'rclpy_context', 'processes', 'probe', 'spinning', 'c
 
 def pytest_configure(config) -> None:
     config.addinivalue_line('markers', 'ros: starts processes or joins a ROS graph (not in `make check`)')
+    config.addinivalue_line('markers', 'serial: on the wall clock or timing the host: run with no other test beside it')
 
 
 def pytest_collection_modifyitems(config, items) -> None:
     for item in items:
         if ROS_FIXTURES & set(getattr(item, 'fixturenames', ())) or item.module.__name__ in ROS_MODULES:
             item.add_marker(pytest.mark.ros)
+            if 'realtime' in item.nodeid or item.module.__name__ in SERIAL_MODULES:
+                item.add_marker(pytest.mark.serial)
 
 
 # modules whose tests reach a ROS graph or start processes without the fixtures above
 ROS_MODULES = {'test_reaper', 'test_ros_wheels', 'test_dds_profile', 'test_idle_spin', 'test_bench'}
+# modules whose tests time the host (heartbeat recovery, an idle spinner's CPU share)
+SERIAL_MODULES = {'test_dds_profile', 'test_idle_spin'}

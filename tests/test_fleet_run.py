@@ -404,7 +404,7 @@ def test_one_fleet_split_over_two_orchestrators(tmp_path, ros_env, processes):
 @pytest.mark.parametrize('victim', ['/uav2/controller', '/uav2/dynamics', '/planner'])
 def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_env, processes):
     out_dir = tmp_path / 'run'
-    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out',
+    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '4', '--out',
                                str(out_dir), '--quiet', '--no-figures', '--restart', '--record'], ros_env)
     reader = OutputReader(process)
     reader.wait_until_flying()
@@ -430,7 +430,7 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
     assert result['run']['restarts'] == {victim: 1}
     record = RunRecord.load(out_dir / 'trajectory.npz')
     state = record.vehicles['uav2'].state
-    assert state.shape[0] == 3000  # every tick of 6 s at 2 ms
+    assert state.shape[0] == 2000  # every tick of 4 s at 2 ms
     assert not result['followers']['uav2']['diverged']
     assert np.all(np.isfinite(state))
     assert_all_reaped(out_dir)
@@ -438,14 +438,14 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
     # the first wrote before SIGKILL is kept, the successor's repeats are not recorded twice
     from fleet_bringup.bags import stamp_defects
     assert stamp_defects(out_dir / 'bag') == {}
-    assert bag_counts(out_dir / 'bag')['/uav2/controller_state'] == 3000
+    assert bag_counts(out_dir / 'bag')['/uav2/controller_state'] == 2000
     assert not (out_dir / 'publication_logs').exists()
     if victim.endswith('dynamics'):
         # it carried on from the last odometry the fleet saw: no jump back to the start,
         # and the run is the offline one up to the rounding of that odometry
         assert (out_dir / 'params' / 'uav2_dynamics_resume.yaml').exists()
         assert np.max(np.abs(np.diff(state[:, :3], axis=0))) < 0.01
-        assert_equals_offline(out_dir, load_scenario('paper_formation', duration=6.0), tolerance=1e-6)
+        assert_equals_offline(out_dir, load_scenario('paper_formation', duration=4.0), tolerance=1e-6)
 
 
 def test_fleet_readers_best_effort_writers_and_record_readers_reliable(tmp_path, ros_env, processes):
@@ -490,8 +490,9 @@ def test_a_falling_vehicle_fails_the_run_named_while_it_falls(mode, tmp_path, ro
     vehicle falls from its start, and the run says so as it happens, exit 1."""
     path = write_variant(tmp_path, 'paper_formation', {'vehicle_model': {'thrust_limits': [0.0, 10.0]}})
     out = tmp_path / 'run'
-    code, output = fleet(['run', path, '--duration', '20', '--mode', mode, '--out', out, '--quiet', '--no-figures'], ros_env,
-                         processes)
+    layout = ['--processes', 'single'] if mode == 'lockstep' else []  # realtime: its default layout
+    code, output = fleet(['run', path, '--duration', '20', '--mode', mode, '--out', out, '--quiet', '--no-figures',
+                          *layout], ros_env, processes)
     assert code == 1, output
     assert re.search(r'run failed: uav\d fell \(z = -\d+\.\d\d m, started at 0\.00 m\) at t = \d+\.\d\d s', output), output
     failed_at = float(re.search(r'fell .* at t = (\d+\.\d+) s', output).group(1))

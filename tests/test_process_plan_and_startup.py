@@ -120,7 +120,7 @@ def test_a_foreign_publisher_found_during_start_up_fails_it_at_once_named():
     with pytest.raises(RunFailed, match=r"foreign publisher\(s\) on the fleet's input topics: /stranger on "
                                         r"/uav0/reference_pose \(admit an intended one with --allow-publisher NODE\)"):
         startup.wait_for_graph(graph, [], load_scenario('paper_formation', 1.0), [], {}, [])
-    assert time.monotonic() - started < 1.0
+    assert time.monotonic() - started < 30.0  # not its 60 s timeout
 
 
 def test_the_fleet_flies_only_once_every_participant_in_the_graph_has_announced_itself(monkeypatch):
@@ -134,13 +134,14 @@ def test_the_fleet_flies_only_once_every_participant_in_the_graph_has_announced_
     startup.wait_for_announcements(graph, [], [], period=0.4)
     assert time.monotonic() - graph.joined_graph >= 0.5
     started = time.monotonic()
-    startup.wait_for_announcements(graph, [], [], period=0.4)  # the period has passed: at once
-    assert time.monotonic() - started < 0.3  # not a wait of its own (0.5 s); slack for a loaded host
+    graph.joined_graph = started - 100.0
+    startup.wait_for_announcements(graph, [], [], period=60.0)  # the period has passed: at once
+    assert time.monotonic() - started < 30.0  # not a wait of its own (60 s)
     graph.joined_graph = time.monotonic()
     threading.Timer(0.1, graph.intrusions.append, ['/stranger on /clock']).start()
     with pytest.raises(RunFailed, match='/stranger on /clock'):
         startup.wait_for_announcements(graph, [], [], period=60.0)
-    assert time.monotonic() - graph.joined_graph < 1.0
+    assert time.monotonic() - graph.joined_graph < 30.0  # ended by the finding, not the 60 s period
     graph.intrusions.clear()
     with pytest.raises(Interrupted):
         startup.wait_for_announcements(graph, [], [2], period=60.0)

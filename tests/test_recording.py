@@ -118,9 +118,10 @@ def test_bag_play_republishes_with_clock(recorded, ros_env, processes):
         odom = probe.listen(Odometry, '/uav0/odom', with_depth(LOCKSTEP_QOS, 2000))
         clock = probe.listen(Clock, '/clock')
         player = processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--rate', '1',
-                                  '--topics', '/uav0/odom,/clock', '--wait-for-subscribers', '10'], ros_env)
+                                  '--topics', '/uav0/odom,/clock', '--wait-for-subscribers', '60'], ros_env)
         started = time.monotonic()
-        assert probe.spin_until(lambda: player.poll() is not None and len(odom) > 900, 60)
+        assert probe.spin_until(lambda: player.poll() is not None and len(odom) > 900, 120), \
+            (player.poll(), len(odom), player.poll() is not None and player.stdout.read())
         assert len(clock) == bag_counts(recorded / 'bag')['/clock']
         # original timing: 2 s of bag at rate 1 take 2 s after discovery (1 s)
         assert time.monotonic() - started > 2.9
@@ -161,7 +162,7 @@ def test_ctrl_c_finalizes_the_bag_and_reaps_every_node(tmp_path, ros_env, proces
     from helpers import OutputReader, pid_alive, wait_until
     out = tmp_path / 'run'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '600', '--out',
-                                        str(out), '--record'], ros_env))
+                                        str(out), '--record', '--processes', 'single', '--no-figures'], ros_env))
     run.wait_until_flying()
     # flying and recording: the nodes have logged what they published (publication logs)
     assert wait_until(lambda: logged_messages(out / 'publication_logs') > 1000, 120), run.output

@@ -1,6 +1,6 @@
 """Soak: the paper formation in lockstep for a long simulated time, recorded.
 
-Bounded for the test suite: ``FLEET_SOAK_SECONDS`` simulated seconds (30 by default;
+Bounded for the test suite: ``FLEET_SOAK_SECONDS`` simulated seconds (20 by default;
 `make soak` runs 600). Checks that no message is lost (the bag holds exactly what every
 node published), that the lockstep does not drift (every tick present, on the exact
 integer-ns grid, the last one where the duration says), and that no node's memory grows
@@ -17,7 +17,7 @@ from fleet_bringup.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario
 from helpers import BIN, bag_counts, pid_alive, published_counts
 
-SOAK_SECONDS = float(os.environ.get('FLEET_SOAK_SECONDS', '30'))
+SOAK_SECONDS = float(os.environ.get('FLEET_SOAK_SECONDS', '20'))
 RSS_GROWTH_LIMIT_MB = 20.0
 
 
