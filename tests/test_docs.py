@@ -193,11 +193,12 @@ def test_no_file_of_the_product_narrates_its_development():
     assert not NARRATION.search('nodes run in sessions of their own')
 
 
-def readme_fleet_commands() -> list[list[str]]:
-    """The `fleet` command lines of the README's command block, comments and `...` cut."""
-    block = section('The `fleet` command').split('```')[1]
+def fleet_commands() -> list[list[str]]:
+    """The `fleet` command lines of the README's command block and of docs/cli.md's,
+    comments and `...` cut."""
+    blocks = [section('The `fleet` command').split('```')[1], (REPO / 'docs' / 'cli.md').read_text().split('```')[1]]
     commands = []
-    for line in block.splitlines():
+    for line in '\n'.join(blocks).splitlines():
         for command in line.split('#', 1)[0].split(';'):
             words = [word for word in shlex.split(command) if word != '...']
             if words[:1] == ['fleet']:
@@ -205,21 +206,21 @@ def readme_fleet_commands() -> list[list[str]]:
     return commands
 
 
-def test_every_fleet_command_of_the_readme_parses_and_names_a_shipped_scenario():
+def test_every_fleet_command_of_the_docs_parses_and_names_a_shipped_scenario():
     from fleet_bringup.cli import build_parser
     from fleet_bringup.scenario import shipped_scenarios
 
-    commands = readme_fleet_commands()
-    assert len(commands) > 15
+    commands = fleet_commands()
+    assert len(commands) > 25
     parser = build_parser()
     shipped = set(shipped_scenarios())
     for words in commands:
         try:
             args = parser.parse_args(words)
         except SystemExit as error:
-            raise AssertionError(f'README: `fleet {shlex.join(words)}` does not parse') from error
+            raise AssertionError(f'docs: `fleet {shlex.join(words)}` does not parse') from error
         scenario = getattr(args, 'scenario', None)
         if scenario is not None and scenario.islower():  # SCENARIO is a placeholder
-            assert scenario in shipped, f'README: `fleet {shlex.join(words)}`: no such scenario'
+            assert scenario in shipped, f'docs: `fleet {shlex.join(words)}`: no such scenario'
     with pytest.raises(SystemExit):
         parser.parse_args(['run', 'paper_formation', '--no-such-option'])

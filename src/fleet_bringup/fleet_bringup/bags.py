@@ -116,11 +116,18 @@ def _qos_from_offered(connection):
 
 
 PLAY_SETTLE_S = 0.5
+DEFAULT_WAIT_FOR_ALL_ACKED_MS = 10_000
 
 
-def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for_subscribers: float = 0.0) -> int:
-    """Republish the bag's serialized messages with their original spacing (``/clock`` too)."""
+def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for_subscribers: float = 0.0,
+         wait_for_all_acked_ms: int = DEFAULT_WAIT_FOR_ALL_ACKED_MS) -> int:
+    """Republish the bag's serialized messages with their original spacing (``/clock`` too);
+    at the end, wait up to ``wait_for_all_acked_ms`` (0: for ever, < 0: not at all) until
+    every reliable subscriber has acknowledged every message, so that what a busy reader
+    lost in transit is resent before the player's writers go."""
     import rclpy
+    from rclpy.duration import Duration
+    from rclpy.qos import ReliabilityPolicy
 
     from fleet_common.ros_common import use_fleet_dds_profile
     if rate <= 0:
@@ -150,6 +157,14 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
                     time.sleep(delay)
                 publishers[connection.id].publish(bytes(raw))
                 published += 1
+            if wait_for_all_acked_ms >= 0:
+                timeout = Duration(seconds=1e9) if wait_for_all_acked_ms == 0 else Duration(
+                    nanoseconds=wait_for_all_acked_ms * 1_000_000)
+                for publisher in publishers.values():
+                    if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE \
+                            and not publisher.wait_for_all_acked(timeout):
+                        print(f'{publisher.topic_name}: not acknowledged by every subscriber within '
+                              f'{wait_for_all_acked_ms} ms', file=sys.stderr)
     except KeyboardInterrupt:
         pass
     finally:
@@ -209,7 +224,8 @@ def cmd_bag(args: argparse.Namespace) -> int:
         for topic, found in sorted(defects.items()):
             print(f"Stamps:            {topic}: {found['duplicates']} duplicates, {found['gaps']} gaps")
         return 0
-    return play(Path(args.bag), args.rate, args.topics.split(',') if args.topics else None, args.wait_for_subscribers)
+    return play(Path(args.bag), args.rate, args.topics.split(',') if args.topics else None, args.wait_for_subscribers,
+                args.wait_for_all_acked)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -278,6 +294,10 @@ def add_parsers(sub) -> None:
     replay.add_argument('--wait-for-subscribers', type=float, default=0.0, metavar='S',
                         help='wait up to S seconds until every topic has a matched subscriber (then '
                              f'{PLAY_SETTLE_S} s more, for it to match back)')
+    replay.add_argument('--wait-for-all-acked', type=int, default=DEFAULT_WAIT_FOR_ALL_ACKED_MS, metavar='MS',
+                        help='at the end, wait up to MS ms until every reliable subscriber has acknowledged every '
+                             'message (0: for ever; as ros2 bag play, whose default, unlike this one\'s '
+                             f'{DEFAULT_WAIT_FOR_ALL_ACKED_MS}, is not to wait; -1: do not wait)')
     replay.set_defaults(func=cmd_bag)
 
     record = sub.add_parser('record', help='record topics of a running ROS 2 graph into a bag')
