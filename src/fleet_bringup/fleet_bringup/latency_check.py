@@ -124,7 +124,7 @@ def foreign_named(out: Path, domain: int) -> float:
         try:
             node.create_publisher(PoseStamped, '/uav1/reference_pose', LOCKSTEP_QOS)
             appeared = time.monotonic()
-            return run.wait_for(' on /uav1/reference_pose; seen by') - appeared  # by name or by GID
+            return run.wait_for("foreign publisher(s) on the fleet's input topics") - appeared  # by name or by GID
         finally:
             node.destroy_node()
             rclpy.try_shutdown(context=context)
