@@ -176,3 +176,40 @@ def test_hold_metrics_of_a_record_that_ends_in_unfilled_ticks():
     empty = hold_metrics(time, r_errors, r_errors, pairs, ['uav1'], 5.0, 6.0)  # after the record ends
     assert empty['peak_excursion'] == {'uav1': None} and empty['end_leader_distance_error'] is None
     assert empty['min_pair_distance'] is None and empty['settle_time'] is None
+
+
+def test_flight_starts_when_every_vehicle_is_half_a_metre_up():
+    from fleet_bringup.metrics import flight_start
+    heights = np.array([[0.0, 0.2, 0.6, 0.9, 1.0], [0.1, 0.1, 0.5, 0.7, 1.0]])
+    assert flight_start(heights) == 3  # the second starts at 0.1: airborne from 0.6 on
+    assert flight_start(np.array([[np.nan, 0.0, 0.4, 0.6]])) == 3  # from its first measured height
+    assert flight_start(np.zeros((2, 4))) is None
+
+
+def test_the_closest_pair_counts_flight_only_and_says_when_and_which(tmp_path):
+    import yaml
+
+    from fleet_bringup.metrics import run_metrics
+    from fleet_bringup.run_record import RunRecord
+    from fleet_bringup.scenario import load_scenario, resolve_scenario_path
+    spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
+    spec.update(vehicles=spec['vehicles'][:3], duration=1.0)
+    (tmp_path / 'three.yaml').write_text(yaml.safe_dump(spec))
+    scenario = load_scenario(str(tmp_path / 'three.yaml'))
+    n = 100
+    height = np.minimum(np.arange(n) * 0.02, 1.0)  # 0.5 m up at sample 25
+    records = {}
+    for name, role, x in (('uav0', 'leader', 0.0), ('uav1', 'follower', 1.0), ('uav2', 'follower', 2.0)):
+        record = record_with(np.zeros((n, 3)))
+        record.name, record.role = name, role
+        record.state[:, 0], record.state[:, 2] = x, height
+        records[name] = record
+    records['uav2'].state[:25, 0] = 1.2  # 0.2 m from uav1 on the ground: not counted
+    records['uav2'].state[60, 0] = 1.7  # 0.7 m in flight, at t = 0.6 s
+    metrics = run_metrics(RunRecord('three', 0.01, records), scenario)
+    assert metrics['flight_start'] == 0.25
+    assert metrics['min_pair_distance'] == pytest.approx(0.7) and metrics['min_pair'] == 'uav1-uav2'
+    assert metrics['min_pair_time'] == pytest.approx(0.6)
+    assert metrics['min_leader_distance'] == 1.0 and metrics['min_leader_distance_follower'] == 'uav1'
+    hold = metrics['holds'][0]
+    assert hold['min_pair_distance'] == pytest.approx(0.7) and hold['min_pair'] == 'uav1-uav2'

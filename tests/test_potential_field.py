@@ -14,6 +14,7 @@ from formation_planner.potential_field import (
     formation_spacing,
     repulsive_force,
     repulsive_potential,
+    within_lead,
 )
 
 
@@ -123,7 +124,7 @@ def test_inconsistent_radius_and_spacing_are_refused():
 
 
 def _single(**options) -> FormationPlanner:
-    values = dict(radius=1.5, spacing=2.598, k_a=2.0, max_speed=10.0, tracking_integral=0.0)
+    values = dict(radius=1.5, spacing=2.598, k_a=2.0, max_speed=10.0, tracking_integral=0.0, max_lead=0.0)
     values.update(options)
     return FormationPlanner(FormationParams(**values), 1, period=0.02)
 
@@ -185,6 +186,8 @@ def test_tracking_integral_learns_a_steady_offset_inside_its_window_only():
     ('field_at', 'leader', "field_at: expected one of ['measured', 'reference'], got 'leader'"),
     ('leader_feedforward', 'yes', "leader_feedforward: expected true or false, got 'yes'"),
     ('tracking_integral', -1.0, 'tracking_integral'),
+    ('repulsion_at', 'leader', "repulsion_at: expected one of ['field_at', 'measured', 'reference'], got 'leader'"),
+    ('max_lead', -0.5, 'max_lead'),
 ])
 def test_bad_reference_options_are_refused_by_name(key, value, message):
     with pytest.raises(ConfigError) as error:
@@ -221,3 +224,56 @@ def test_a_follower_not_yet_heard_from_starts_its_point_where_it_is_first_measur
         reference = planner.update(reference, moved)
     spacing = [np.linalg.norm(reference[i, :3] - reference[j, :3]) for i, j in ((0, 1), (0, 2), (1, 2))]
     assert min(spacing) == pytest.approx(2.598, abs=0.01), spacing
+
+
+def _pair(**options) -> tuple[FormationPlanner, np.ndarray]:
+    """Two followers settled on the circle R = 1.5 around the origin, d = 2.598 apart."""
+    values = dict(radius=1.5, spacing=2.598, k_a=4.0, k_r=2.0, max_speed=10.0, tracking_integral=0.0,
+                  reference='gradient_flow', field_at='reference', leader_feedforward=False)
+    values.update(options)
+    planner = FormationPlanner(FormationParams(**values), 2, period=0.02)
+    settled = np.array([[1.5, 0.0, 0.0, 0.0], [-1.5, 0.0, 0.0, 0.0]])
+    planner.update(settled, np.zeros(4))
+    return planner, settled
+
+
+def test_repulsion_on_measured_positions_moves_a_neighbours_point_away_from_a_vehicle_that_comes_close():
+    planner, settled = _pair(repulsion_at='measured', max_lead=0.0)
+    pushed = settled.copy()
+    pushed[1, 0] = -0.5  # the second vehicle knocked 1 m towards the first; both points still settled
+    reference = planner.update(pushed, np.zeros(4))
+    # one period of Eq. 67 on the measured positions, r_ij = 2.0 < d: F = -k_r (r - d) 2 (P_i - P_j) / r
+    force = -2.0 * (2.0 - 2.598) * 2.0 * np.array([2.0, 0.0, 0.0, 0.0]) / 2.0
+    assert np.allclose(reference[0], settled[0] + force * 0.02)
+    assert np.allclose(reference[1], settled[1] - force * 0.02)  # and the pushed one's point away from the first
+
+
+def test_repulsion_on_the_reference_points_ignores_the_vehicles():
+    planner, settled = _pair(repulsion_at='reference', max_lead=0.0)
+    pushed = settled.copy()
+    pushed[1, 0] = -0.5
+    assert np.allclose(planner.update(pushed, np.zeros(4)), settled)
+
+
+def test_measured_repulsion_takes_the_headings_of_the_reference_points():
+    """A yaw the vehicles wobble by must not push the points' headings apart (Eq. 66's
+    heading term): the points' own headings enter the distance."""
+    planner, settled = _pair(repulsion_at='measured', max_lead=0.0)
+    pushed = settled.copy()
+    pushed[1, 0], pushed[1, 3] = -0.5, 0.3
+    reference = planner.update(pushed, np.zeros(4))
+    assert reference[0, 3] == 0.0 and reference[1, 3] == 0.0
+
+
+def test_within_lead_moves_a_point_onto_the_circle_around_its_vehicle():
+    assert np.allclose(within_lead(np.array([3.0, 4.0]), np.zeros(2), 1.0), [0.6, 0.8])
+    assert np.allclose(within_lead(np.array([0.3, 0.4]), np.zeros(2), 1.0), [0.3, 0.4])
+
+
+def test_a_point_never_leads_its_vehicle_by_more_than_max_lead_horizontally():
+    planner, settled = _pair(repulsion_at='reference', max_lead=0.5)
+    away = settled.copy()
+    away[0, :3] = [1.5, 2.0, 1.0]  # the first vehicle 2 m off its point in y, 1 m in z
+    reference = planner.update(away, np.zeros(4))
+    assert np.linalg.norm(reference[0, :2] - away[0, :2]) == pytest.approx(0.5)
+    assert reference[0, 2] == settled[0, 2]  # height is left to the field

@@ -7,7 +7,10 @@ Conventions (documented in the README):
 * step response of z: the first mission step of z; rise time 10 % to 90 %, settling
   time to the 2 % band, overshoot in % of the step;
 * ``control_effort``: integral of |u_i - u_i,hover| per input (u1 about m g) and total;
-* formation band ``FORMATION_BAND`` (m) for the settle and relocation times.
+* formation band ``FORMATION_BAND`` (m) for the settle and relocation times;
+* flight: from the first sample at which every vehicle is ``AIRBORNE_HEIGHT`` above its
+  start height; the closest-approach figures count flight only (the vehicles start on
+  the ground closer than in flight).
 """
 from __future__ import annotations
 
@@ -27,6 +30,28 @@ CROSSING_HYSTERESIS = 0.01  # m: a zero crossing of r - R counts from 1 cm on ei
 RINGING_PENALTY = 1.0  # formation_cost per extra crossing: about 1 m s of distance error
 PAIR_PENALTY = 100.0  # formation_cost per metre closer than the start spacing
 SETTLING_BAND = 0.02
+AIRBORNE_HEIGHT = 0.5  # m above its start height
+
+
+def flight_start(heights: np.ndarray) -> int | None:
+    """The first sample at which every vehicle (rows of ``heights``, (n, T)) is
+    ``AIRBORNE_HEIGHT`` above its first measured height; None if that never happens."""
+    heights = np.asarray(heights, dtype=float)
+    starts = np.array([row[np.isfinite(row)][0] if np.isfinite(row).any() else np.nan for row in heights])
+    with np.errstate(invalid='ignore'):
+        airborne = np.all(heights >= starts[:, None] + AIRBORNE_HEIGHT, axis=0)
+    found = np.flatnonzero(airborne)
+    return int(found[0]) if found.size else None
+
+
+def closest(time: np.ndarray, distances: np.ndarray, names: list[str]) -> dict[str, Any]:
+    """The smallest finite entry of ``distances`` (T, k), when and between whom (column
+    names); Nones if there is none."""
+    finite = np.where(np.isfinite(distances), distances, np.inf)
+    if not finite.size or not np.isfinite(finite).any():
+        return {'distance': None, 'time': None, 'between': None}
+    sample, column = np.unravel_index(int(np.argmin(finite)), finite.shape)
+    return {'distance': float(finite[sample, column]), 'time': float(time[sample]), 'between': names[column]}
 
 
 def integral_absolute_error(record: VehicleRecord, axes=('x', 'y', 'z')) -> dict[str, float]:
@@ -239,11 +264,20 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
         else np.zeros((time.size, 1))
     all_distances = np.stack([pair_distance[p] for p in all_pairs], axis=1) if all_pairs \
         else np.zeros((time.size, 0))
-    metrics['min_pair_distance'] = float(min(np.min(d) for d in pair_distance.values())) if all_pairs else None
+    first = flight_start(np.vstack([leader.state[:, 2], positions[:, :, 2]]))
+    flying = np.arange(time.size) >= (time.size if first is None else first)
+    metrics['flight_start'] = float(time[first]) if first is not None else None
+    pair_names = [f'{names[i]}-{names[j]}' for i, j in all_pairs]
+    all_distances = np.where(flying[:, None], all_distances, np.nan)  # flight only from here on
+    nearest = closest(time, all_distances, pair_names)
+    metrics['min_pair_distance'], metrics['min_pair_time'], metrics['min_pair'] = nearest.values()
+    nearest = closest(time, np.where(flying[:, None], leader_distance.T, np.nan), names)
+    metrics['min_leader_distance'], metrics['min_leader_distance_time'], metrics['min_leader_distance_follower'] = \
+        nearest.values()
     step = float(time[1] - time[0]) if time.size > 1 else 0.0
     metrics['distance_iae'] = float(step * (np.abs(r_errors).sum() + (np.abs(d_errors).sum() if pairs else 0.0)))
     bounds = [0.0] + steps + [end + 1e-9]
-    metrics['holds'] = [hold_metrics(time, r_errors, d_errors, all_distances, names, t0, t1)
+    metrics['holds'] = [hold_metrics(time, r_errors, d_errors, all_distances, names, t0, t1, pair_names)
                         for t0, t1 in zip(bounds[:-1], bounds[1:])]
     return metrics
 
@@ -272,11 +306,12 @@ def zero_crossings(errors: np.ndarray, hysteresis: float = CROSSING_HYSTERESIS) 
 
 
 def hold_metrics(time: np.ndarray, r_errors: np.ndarray, d_errors: np.ndarray, pair_distances: np.ndarray,
-                 names: list[str], t0: float, t1: float) -> dict[str, Any]:
+                 names: list[str], t0: float, t1: float, pair_names: list[str] | None = None) -> dict[str, Any]:
     """One hold [t0, t1) between leader steps: settle times into the band (followers'
     |r - R|, neighbours' |r_ij - d|, both), zero crossings of r - R and the peak |r - R|
-    per follower, the closest pair and the errors at the hold's last sample. A hold with
-    no sample (a run that ended, or lost its record, before it) has None for each."""
+    per follower, the closest pair (NaN distances, such as samples before the flight,
+    do not count) with when and which, and the errors at the hold's last sample. A hold
+    with no sample (a run that ended, or lost its record, before it) has None for each."""
     window = (time >= t0) & (time < t1)
     time_to_R, time_to_d = _settle_time(time, r_errors, t0, t1), _settle_time(time, d_errors, t0, t1)
     samples = np.flatnonzero(window)
@@ -286,16 +321,15 @@ def hold_metrics(time: np.ndarray, r_errors: np.ndarray, d_errors: np.ndarray, p
         finite = np.abs(values[np.isfinite(values)])
         return float(np.max(finite)) if finite.size else None
 
-    def smallest(values: np.ndarray) -> float | None:
-        finite = values[np.isfinite(values)]
-        return float(np.min(finite)) if finite.size else None
+    pair_names = pair_names or [f'pair{k}' for k in range(pair_distances.shape[1] if pair_distances.ndim > 1 else 0)]
+    nearest = closest(time[window], pair_distances[window], pair_names)
     return {
         'start': float(t0), 'end': float(time[last]) if last is not None else None,
         'time_to_R': time_to_R, 'time_to_d': time_to_d,
         'settle_time': None if time_to_R is None or time_to_d is None else max(time_to_R, time_to_d),
         'crossings': {name: zero_crossings(r_errors[window, i]) for i, name in enumerate(names)},
         'peak_excursion': {name: worst(r_errors[window, i]) for i, name in enumerate(names)},
-        'min_pair_distance': smallest(pair_distances[window]) if pair_distances.size else None,
+        'min_pair_distance': nearest['distance'], 'min_pair_time': nearest['time'], 'min_pair': nearest['between'],
         'end_leader_distance_error': worst(r_errors[last]) if last is not None else None,
         'end_pair_distance_error': worst(d_errors[last]) if last is not None else None,
     }

@@ -63,6 +63,14 @@ def repulsive_force(p_i: np.ndarray, p_j: np.ndarray, spacing: float, k_r: float
     return np.where(inside, -k_r * (r - spacing) / np.where(inside, r, 1.0), 0.0) * (delta - (-delta))
 
 
+def within_lead(point: np.ndarray, vehicle: np.ndarray, max_lead: float) -> np.ndarray:
+    """``point`` moved onto the circle of radius ``max_lead`` around ``vehicle`` if it lies
+    outside it (a safety term on top of Eq. 50, not in the paper)."""
+    gap = np.asarray(point, dtype=float) - np.asarray(vehicle, dtype=float)
+    distance = float(np.linalg.norm(gap))
+    return vehicle + gap * (max_lead / distance) if distance > max_lead else np.asarray(point, dtype=float)
+
+
 def damping_action(velocity: np.ndarray, damping: float) -> np.ndarray:
     """Da = -c v: the damping term of Eq. 50, on the follower's reference velocity."""
     return -damping * np.asarray(velocity, dtype=float)
@@ -70,6 +78,7 @@ def damping_action(velocity: np.ndarray, damping: float) -> np.ndarray:
 
 REFERENCE_METHODS = ('second_order', 'gradient_flow')
 FIELD_POINTS = ('measured', 'reference')
+REPULSION_POINTS = ('field_at', 'measured', 'reference')  # 'field_at': where the attraction is
 TRACKING_INTEGRAL_WINDOW = 0.05  # m: the tracking integral learns steady offsets, not transients
 
 
@@ -82,10 +91,15 @@ class FormationParams:
     ``'gradient_flow'`` makes F the point's velocity (k_a, k_r in 1/s; the damping term
     is not used), ``'second_order'`` makes F its acceleration (k_a, k_r in 1/s^2, Da =
     -``damping`` v, clipped to ``max_acceleration``); both clip the velocity to
-    ``max_speed``. ``field_at`` is where F is evaluated: at the followers' ``'measured'``
-    poses (the inner loops' lag then sits inside the field's loop) or at the
-    ``'reference'`` points themselves. ``leader_feedforward`` moves every point with the
-    leader's measured displacement since the last planner tick, so a leader step
+    ``max_speed``. ``field_at`` is where the attraction is evaluated: at the followers'
+    ``'measured'`` poses (the inner loops' lag then sits inside the field's loop) or at
+    the ``'reference'`` points themselves; ``repulsion_at`` the same for the repulsion
+    (``'field_at'``, the default: where the attraction is; ``'measured'`` with the
+    attraction on the reference points: a vehicle pushed towards a neighbour pushes that
+    neighbour's reference away). ``max_lead`` [m] (0 = off) keeps each point within that
+    horizontal distance of its measured vehicle, so a vehicle knocked off its point is
+    never asked to chase a point that runs from it. ``leader_feedforward`` moves
+    every point with the leader's measured displacement since the last planner tick, so a leader step
     translates the formation instead of reshaping it. ``tracking_integral`` [s] (0 = off)
     integrates each follower's reference-minus-measured error while it is inside
     ``TRACKING_INTEGRAL_WINDOW`` and adds it to the reference, removing the inner loop's
@@ -105,6 +119,8 @@ class FormationParams:
     plane: str = '3d'
     reference: str = 'gradient_flow'
     field_at: str = 'reference'
+    repulsion_at: str = 'field_at'
+    max_lead: float = 0.0
     leader_feedforward: bool = True
     tracking_integral: float = 1.0
 
@@ -115,7 +131,10 @@ class FormationParams:
             raise ConfigError(f'reference: expected one of {list(REFERENCE_METHODS)}, got {self.reference!r}')
         if self.field_at not in FIELD_POINTS:
             raise ConfigError(f'field_at: expected one of {list(FIELD_POINTS)}, got {self.field_at!r}')
+        if self.repulsion_at not in REPULSION_POINTS:
+            raise ConfigError(f'repulsion_at: expected one of {list(REPULSION_POINTS)}, got {self.repulsion_at!r}')
         require_non_negative('tracking_integral', self.tracking_integral)
+        require_non_negative('max_lead', self.max_lead)
         if not isinstance(self.leader_feedforward, bool):
             raise ConfigError(f'leader_feedforward: expected true or false, got {self.leader_feedforward!r}')
         require_positive('radius', self.radius)
@@ -153,6 +172,7 @@ LIVE_FORMATION_RANGES: dict[str, tuple[float, float, str]] = {
     'k_a': (0.0, math.inf, '> 0'), 'k_r': (0.0, math.inf, '>= 0'), 'damping': (0.0, math.inf, '>= 0'),
     'max_speed': (0.0, math.inf, '> 0'), 'max_acceleration': (0.0, math.inf, '> 0'),
     'heading_weight': (0.0, math.inf, '>= 0'), 'tracking_integral': (0.0, math.inf, '>= 0 (0 = off)'),
+    'max_lead': (0.0, math.inf, '>= 0 (0 = off)'),
 }
 FORMATION_DESCRIPTIONS: dict[str, str] = {
     'radius': 'R, distance of each follower to the leader (Eq. 47) [m]; a change sets d by Eq. 47',
@@ -165,9 +185,11 @@ FORMATION_DESCRIPTIONS: dict[str, str] = {
     'max_acceleration': "acceleration limit of the reference point, second order only [m/s^2]",
     'heading_weight': 'weight of the heading difference in the distances of Eqs. 55, 66 [m/rad]',
     'tracking_integral': 'time constant of the tracking integral [s], 0 = off',
+    'max_lead': "largest horizontal distance of a follower's reference point from its vehicle [m], 0 = off",
     'plane': "'3d' (Eqs. 55, 66 on x, y, z, psi) or 'horizontal' (x, y, psi and an altitude spring)",
     'reference': "how the force becomes the reference: 'gradient_flow' or 'second_order'",
-    'field_at': "where the field is evaluated: 'reference' points or 'measured' poses",
+    'field_at': "where the attraction (Eq. 64) is evaluated: 'reference' points or 'measured' poses",
+    'repulsion_at': "where the repulsion (Eq. 67) is evaluated: 'field_at' (as the attraction), 'measured' or 'reference'",
     'leader_feedforward': "the points move with the leader's measured displacement",
 }
 
@@ -195,11 +217,13 @@ def formation_with(params: FormationParams, followers: int, name: str, value: fl
 
 
 def formation_force(index: int, poses: np.ndarray, leader_pose: np.ndarray, velocity: np.ndarray,
-                    params: FormationParams) -> np.ndarray:
+                    params: FormationParams, repulsion_poses: np.ndarray | None = None) -> np.ndarray:
     """F = F_o + sum_j F_ij + Da (Eq. 50) for follower ``index``.
 
-    ``poses`` is (n, 4) of all followers' P = [x, y, z, psi]. Neighbours farther than the
-    sensing range D are ignored; the leader is always sensed.
+    ``poses`` is (n, 4) of all followers' P = [x, y, z, psi], where the attraction F_o
+    acts; ``repulsion_poses`` (default ``poses``) the same rows where the repulsion F_ij
+    acts (measured poses, while the attraction acts on reference points). Neighbours
+    farther than the sensing range D are ignored; the leader is always sensed.
 
     ``plane = '3d'`` is the paper's field on the 4-D distance of Eq. 55. With
     ``'horizontal'`` the distances leave out z and a spring -k_a (z_i - z_o) holds the
@@ -209,9 +233,10 @@ def formation_force(index: int, poses: np.ndarray, leader_pose: np.ndarray, velo
     horizontal = params.plane == 'horizontal'
     weights = np.array([1.0, 1.0, 0.0 if horizontal else 1.0, params.heading_weight])
     weighted = np.asarray(poses, dtype=float) * weights
-    p_i = weighted[index]
-    force = attractive_force(p_i, leader_pose * weights, params.radius, params.k_a)
-    others = np.delete(weighted, index, axis=0)
+    force = attractive_force(weighted[index], leader_pose * weights, params.radius, params.k_a)
+    repelled = weighted if repulsion_poses is None else np.asarray(repulsion_poses, dtype=float) * weights
+    p_i = repelled[index]
+    others = np.delete(repelled, index, axis=0)
     sensed = others[np.sqrt(np.sum((others - p_i) ** 2, axis=1)) <= params.sensing_range]
     if len(sensed):
         force = force + repulsive_force(p_i, sensed, params.spacing, params.k_r).sum(axis=0)
@@ -251,6 +276,16 @@ class FormationPlanner:
         self.last_leader = None
         self.initialised[:] = True
 
+    def _repulsion_poses(self, field_poses: np.ndarray, measured: np.ndarray, points: np.ndarray) -> np.ndarray:
+        where = self.params.field_at if self.params.repulsion_at == 'field_at' else self.params.repulsion_at
+        if where == self.params.field_at:
+            return field_poses
+        if where == 'reference':
+            return points
+        # measured positions with the points' headings: a yaw the vehicles wobble by must
+        # not push the points' headings apart through Eq. 66's heading term
+        return np.concatenate([measured[:, :3], points[:, 3:]], axis=1)
+
     def update(self, follower_poses: np.ndarray, leader_pose: np.ndarray,
                valid: np.ndarray | None = None) -> np.ndarray:
         """References (n, 4) for this period. ``valid[i]`` False holds follower i's
@@ -269,10 +304,11 @@ class FormationPlanner:
         self.reference[starting] = poses[starting]
         self.initialised |= valid
         field_poses = (self.reference if self.params.field_at == 'reference' else poses)[members]  # one snapshot
+        repulsion_poses = self._repulsion_poses(field_poses, poses[members], self.reference[members])
         second_order = self.params.reference == 'second_order'
         for local, i in enumerate(members):  # local: i's row among the members
             damped = self.velocity[i] if second_order else np.zeros(4)
-            force = formation_force(local, field_poses, leader_pose, damped, self.params)
+            force = formation_force(local, field_poses, leader_pose, damped, self.params, repulsion_poses)
             if second_order:
                 norm = float(np.linalg.norm(force))
                 if norm > self.params.max_acceleration:
@@ -285,6 +321,8 @@ class FormationPlanner:
                 velocity = velocity * (self.params.max_speed / speed)
             self.velocity[i] = velocity
             self.reference[i] = self.reference[i] + velocity * self.period
+            if self.params.max_lead > 0.0:
+                self.reference[i, :2] = within_lead(self.reference[i, :2], poses[i, :2], self.params.max_lead)
             if self.params.tracking_integral > 0.0:
                 error = self.reference[i] - poses[i]
                 error[3] = math.remainder(error[3], math.tau)

@@ -1,8 +1,7 @@
-# Section IV-C: leader + 3 followers, Table 2 (GA) gains, k = (2, 5, 5, 10),
-# R = 1.5 m, n = 3, d = 2 R sin(pi / n) = 2.598 m. The leader steps through the
-# paper's waypoints; the hold per waypoint (20 s) is our choice (the paper reports
-# ~13 s to relocate after each move). Sample time 2 ms: with Table 2's k the sampled
-# boundary layers stay bounded (README, "Time"), and it halves the lockstep traffic.
+# An extension of Section IV-C: leader + 6 followers on a hexagon, R = 1.5 m, n = 6,
+# d = 2 R sin(pi / 6) = R = 1.5 m (Eq. 47), with the paper formation's Table 2 gains,
+# mission and 2 ms sample time. The field is level (plane: horizontal): on the paper's
+# 4-D distance six points at R spread out in 3-D instead of forming a ring.
 name: formation_6
 description: Leader + 6 followers on a hexagon (R = d = 1.5 m by Eq. 47), same mission and gains; level field (plane horizontal, an extension)
 duration: 120.0
