@@ -19,6 +19,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,6 +66,25 @@ def unavailable_reason() -> str | None:
     return f'iproute2 missing: {missing}' if missing else None
 
 
+LINK_UP_TIMEOUT = 10.0  # s
+
+
+def wait_until_up(host: Host, timeout: float = LINK_UP_TIMEOUT) -> None:
+    """Until the kernel reports ``host``'s end of the pair up with its carrier: a DDS
+    participant opens its sockets per interface once, when it is created, and a `fleet
+    run` started the moment the pair came up sometimes had none on it (docs/multi-host.md)."""
+    deadline = time.monotonic() + timeout
+    while True:
+        result = subprocess.run(['ip', '-n', host.namespace, '-j', 'link', 'show', 'dev', host.device],
+                                capture_output=True, text=True)
+        link = json.loads(result.stdout)[0] if result.returncode == 0 and result.stdout.strip() else {}
+        if link.get('operstate') == 'UP' and 'LOWER_UP' in link.get('flags', []):
+            return
+        if time.monotonic() > deadline:
+            raise NamespacesUnavailable(f'{host.device} in {host.namespace}: not up after {timeout} s ({link})')
+        time.sleep(0.01)
+
+
 class TwoHosts:
     """``with TwoHosts() as (a, b):`` creates the namespaces and the link, and removes
     both (the pair goes with its namespaces) on every way out."""
@@ -90,6 +110,8 @@ class TwoHosts:
                 _run([*ns, 'addr', 'add', f'{host.address}/{NETMASK_BITS}', 'dev', host.device])
                 _run([*ns, 'link', 'set', host.device, 'up'])
                 _run([*ns, 'link', 'set', 'lo', 'up'])
+            for host in (self.a, self.b):
+                wait_until_up(host)
         except BaseException:
             self.close()
             raise
