@@ -1,7 +1,7 @@
 """Shared fixtures: an isolated ROS 2 domain per test and a reaper for started processes
 (helpers.Processes). Tests that start processes or join a ROS graph are marked ``ros``
 (``make check`` runs the others); of those, the ones that fly or step on the wall clock
-(realtime) or measure the host's timing are also marked ``serial``: `make test` runs them
+(realtime), measure the host's timing or cross the two-host link are also marked ``serial``: `make test` runs them
 alone, after the others have run two at a time."""
 from __future__ import annotations
 
@@ -101,5 +101,7 @@ def pytest_collection_modifyitems(config, items) -> None:
 
 # modules whose tests reach a ROS graph or start processes without the fixtures above
 ROS_MODULES = {'test_reaper', 'test_ros_wheels', 'test_dds_profile', 'test_idle_spin', 'test_bench'}
-# modules whose tests time the host (heartbeat recovery, an idle spinner's CPU share)
-SERIAL_MODULES = {'test_dds_profile', 'test_idle_spin'}
+# modules whose tests time the host (heartbeat recovery, an idle spinner's CPU share), or
+# fly over the lossy two-host link, where a side starved by a test beside it stays silent
+# past the step timeout (timeouts.step) and is named lost
+SERIAL_MODULES = {'test_dds_profile', 'test_idle_spin', 'test_two_hosts'}
