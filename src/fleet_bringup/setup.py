@@ -23,7 +23,7 @@ setup(
     maintainer_email='fleet@example.org',
     description='The fleet CLI: scenarios, orchestration, offline simulation, recording, topic tools and reports.',
     license='Apache-2.0',
-    entry_points={'console_scripts': ['fleet = fleet_bringup.cli:main',
+    entry_points={'console_scripts': ['fleet = fleet_bringup.cli:entry',
                                      'fleet_container = fleet_bringup.container:main',
                                      'display_node = fleet_bringup.display_node:main']},
 )

@@ -179,5 +179,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 128 + signal.SIGINT
 
 
+def entry() -> None:
+    """The ``fleet`` executable: ``main``, then the end of the process without the
+    interpreter's teardown (about a second here after a run; everything is written by then)."""
+    from fleet_common.process_setup import end_without_teardown
+    end_without_teardown(main())
+
+
 if __name__ == '__main__':
-    sys.exit(main())
+    entry()

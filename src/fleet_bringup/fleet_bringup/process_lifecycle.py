@@ -43,12 +43,13 @@ class Interrupted(Exception):
 
 
 def child_environment(domain: int) -> dict[str, str]:
-    from fleet_common.ros_common import node_dds_environment
+    from fleet_common.ros_common import FAST_EXIT_VARIABLE, node_dds_environment
     env = node_dds_environment(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     env['PYTHONUNBUFFERED'] = '1'
     env[PARENT_PID_VARIABLE] = str(os.getpid())  # the nodes end with this process (process_setup)
+    env[FAST_EXIT_VARIABLE] = '1'
     return env
 
 

@@ -15,6 +15,7 @@
 """
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import faulthandler
 import os
@@ -24,6 +25,21 @@ from typing import MutableMapping
 CPU_AFFINITY_VARIABLE = 'FLEET_CPU_AFFINITY'
 PARENT_PID_VARIABLE = 'FLEET_PARENT_PID'
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+# set by `fleet run` for its node processes: once a node has shut down cleanly, the
+# interpreter's own teardown (about 0.6 s of CPU per process here) only delays the run's end
+FAST_EXIT_VARIABLE = 'FLEET_FAST_EXIT'
+
+
+def end_without_teardown(code: int = 0) -> None:
+    """Run the exit handlers (a publication log's close), flush, and end the process
+    without the interpreter's teardown of its modules."""
+    import atexit
+    import sys
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(ValueError, OSError):  # closed (a reader that went away)
+            stream.flush()
+    os._exit(code)
 
 
 def apply_cpu_affinity(environ: MutableMapping[str, str] | None = None) -> set[int] | None:

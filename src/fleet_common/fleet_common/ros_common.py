@@ -16,6 +16,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.serialization import serialize_message
 from std_msgs.msg import String
 
+from .process_setup import FAST_EXIT_VARIABLE, end_without_teardown
 from .publication_log import process_log
 from .validation import ConfigError
 from .wire import raw_stamp_ns
@@ -500,3 +501,5 @@ def run_nodes(factories, args=None, link=None) -> None:
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+    if os.environ.get(FAST_EXIT_VARIABLE) == '1':
+        end_without_teardown()

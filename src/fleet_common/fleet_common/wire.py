@@ -18,7 +18,13 @@ deserializer, so a message from another source is still read and checked in full
 """
 from __future__ import annotations
 
+import hashlib
+import importlib.metadata
+import os
 import struct
+import sys
+import tempfile
+from pathlib import Path
 from typing import Any, Callable, NamedTuple, Sequence
 
 import numpy as np
@@ -75,6 +81,34 @@ def _exact_cdr(data: bytes, msg_type) -> bytes:
     raise ValueError(f'{typename}: rclpy\'s serialization could not be read back')
 
 
+# exact template bytes by message content: building the rosbags type store and its
+# serializers costs a node process about 0.2 s of CPU at start-up, for the same few
+# templates every time
+TEMPLATE_CACHE = Path(__file__).with_name('__pycache__') / 'wire_templates'
+ROSBAGS_VERSION = importlib.metadata.version('rosbags')
+
+
+def exact_template_bytes(template) -> bytes:
+    """The exact CDR bytes of ``template`` (``_exact_cdr`` of rclpy's serialization),
+    cached on disk by the message's type and every field value (its full repr)."""
+    with np.printoptions(threshold=sys.maxsize):  # no '...' in the repr of a long array
+        text = f'{type(template).__module__}.{type(template).__name__}\n{ROSBAGS_VERSION}\n{template!r}'
+    path = TEMPLATE_CACHE / f'{hashlib.sha256(text.encode()).hexdigest()}.cdr'
+    try:
+        return path.read_bytes()
+    except OSError:
+        pass
+    data = _exact_cdr(serialize_message(template), type(template))
+    try:  # a cache that cannot be written only costs the next process the same time
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, delete=False) as handle:
+            handle.write(data)
+        os.replace(handle.name, path)
+    except OSError:
+        pass
+    return data
+
+
 def _step(msg, part: str):
     """``msg.part``, where a part may index a sequence: ``markers[3]``."""
     name, _, index = part.partition('[')
@@ -115,7 +149,7 @@ class WireLayout:
             owner, name = _resolve(template, path)
             getattr(owner, name).sec = _SEC_SENTINEL
             getattr(owner, name).nanosec = _NANOSEC_SENTINEL
-        data = _exact_cdr(serialize_message(template), self.msg_type)
+        data = exact_template_bytes(template)
         self.size = len(data)
         value_offsets = [self._find(data, np.float64(value).tobytes(), f'{self.msg_type.__name__} value {i}')
                          for i, value in enumerate(sentinels)]
