@@ -5,7 +5,6 @@ import json
 from pathlib import Path
 from typing import Any, Callable
 
-from .figures import formation_figures, single_vehicle_figures
 from .metrics import run_metrics
 from .run_record import RunRecord
 from .scenario import Scenario
@@ -21,6 +20,9 @@ def write_report(record: RunRecord, scenario: Scenario, out: Path, extra: dict[s
         metrics.update(extra)
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2, sort_keys=True) + '\n')
     record.save(out / 'trajectory.npz')
+    if not figures_wanted():
+        return metrics
+    from .figures import formation_figures, single_vehicle_figures  # matplotlib: only a run that draws loads it
     figures = out / 'figures'
     if record.followers and scenario.formation is not None and figures_wanted():
         formation_figures(record, scenario.formation.radius, scenario.formation.spacing, figures,
