@@ -202,8 +202,8 @@ def test_a_batch_slower_than_its_writer_does_not_starve_the_executor(context, mo
         flooder.start()
         time.sleep(0.3)  # the queue fills
         spinner.start()
-        time.sleep(1.5)
-        assert len(ticks) >= 10, ticks  # 30 due in 1.5 s
+        # without the limit the first batch never ends and no tick comes
+        assert wait_until(lambda: len(ticks) >= 10, timeout=60), ticks
     finally:
         sending.set()
         flooder.join(timeout=5)

@@ -66,8 +66,8 @@ def test_odometry_past_a_planner_tick_counts_as_its_reference_not_yet_received()
 
 def test_the_record_is_quiet_once_no_vehicle_moves():
     builder = builder_with({}, [0, 1])
-    assert not builder.wait_until_quiet(quiet=0.3, timeout=0.1)
-    assert builder.wait_until_quiet(quiet=0.1, timeout=1.0)
+    assert not builder.wait_until_quiet(quiet=60.0, timeout=0.1)  # not quiet for a minute yet
+    assert builder.wait_until_quiet(quiet=0.1, timeout=30.0)
 
 
 def test_observers_hold_a_tick_once_every_per_tick_topic_of_every_vehicle_is_in():

@@ -374,17 +374,22 @@ def test_an_outside_recorder_beside_a_recorded_run_gets_every_message_after_it_m
     from helpers import OutputReader
     topics = ('/uav1/odom', '/uav1/controller_state')
     out = tmp_path / 'run'
-    run = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '10', '--out', str(out),
+    # 60 s of flight: several times what the recorder needs to start beside a loaded host
+    run = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
                            '--quiet', '--processes', 'single', '--no-figures', '--record', '--domain-id',
                            ros_env['ROS_DOMAIN_ID']], ros_env)
     reader = OutputReader(run)
     reader.wait_for('flying')
-    outside = processes.start([str(BIN / 'fleet'), 'record', *topics, '--out', str(tmp_path / 'outside')], ros_env)
-    code, output = reader.process.wait(timeout=300), reader.output
+    outside = OutputReader(processes.start([str(BIN / 'fleet'), 'record', *topics, '--out', str(tmp_path / 'outside')],
+                                           ros_env))
+    outside.wait_for('fleet record: recording', 120)
+    assert reader.process.poll() is None, 'the run ended before the recorder joined it:\n' + reader.output
+    code, output = reader.process.wait(timeout=600), reader.output
     assert code == 0, output
+    outside = outside.process
     outside.send_signal(signal.SIGINT)
-    recorded, _ = outside.communicate(timeout=60)
-    assert outside.returncode == 130, recorded
+    outside.wait(timeout=60)
+    assert outside.returncode == 130
     ours, theirs = stamped_messages(out / 'bag', topics), stamped_messages(tmp_path / 'outside', topics)
     for topic in topics:
         joined = min(theirs[topic])

@@ -163,8 +163,8 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
                                             mode, '--out', str(tmp_path / 'run'), '--quiet', '--no-figures', '--domain-id',
                                             ros_env['ROS_DOMAIN_ID'], '--allow-publisher', '/steering'], ros_env))
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
-        started = run.wait_for('fleet: started', 120)  # the node processes exist, none is up yet
         if stage == 'flight':
+            run.wait_for('fleet: started', 120)  # the node processes exist, none is up yet
             assert probe.spin_until(lambda: probe.node.count_publishers(topic) >= 1, 120)
             run.wait_until_flying(120)
             time.sleep(1.0)
@@ -174,8 +174,8 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         named = run.wait_for(tuple(names), 30)
         if stage == 'flight':
             assert named > appeared, run.output
-        else:
-            assert named > started, run.output
+        else:  # in the graph before the fleet: named in start-up or in flight, as its next announcement
+            # (up to 3 s) comes before or after the fleet's start-up ends
             # it reached a reader of the fleet (the match it is judged from)
             assert wait_until(lambda: bool(matched), 35) and matched[0] < float('inf'), run.output
         assert probe.spin_until(lambda: any(

@@ -269,6 +269,8 @@ def cmd_record(args: argparse.Namespace) -> int:
                            compression=args.record_compression)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder.node)
+    print(f'fleet record: recording {len(recorder.subscribed)} topic(s) to {args.out}',
+          flush=True)
     started = time.monotonic()
     try:
         while not stop and (args.duration is None or time.monotonic() - started < args.duration):
