@@ -11,7 +11,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from fleet_common.process_setup import CPU_AFFINITY_VARIABLE, PARENT_PID_VARIABLE
+from fleet_common.process_setup import CPU_AFFINITY_VARIABLE, FAST_EXIT_VARIABLE, PARENT_PID_VARIABLE
 
 from .process_plan import NodeProcess
 
@@ -43,7 +43,7 @@ class Interrupted(Exception):
 
 
 def child_environment(domain: int) -> dict[str, str]:
-    from fleet_common.ros_common import FAST_EXIT_VARIABLE, node_dds_environment
+    from fleet_common.ros_common import node_dds_environment
     env = node_dds_environment(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain)
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
