@@ -117,15 +117,9 @@ def test_a_vehicle_is_lost_when_it_falls_below_its_start_and_reference_or_flips(
 
 
 def test_formation_metrics_of_one_follower_which_has_no_neighbours(tmp_path):
-    import yaml
-
     from fleet_bringup.metrics import run_metrics
     from fleet_bringup.run_record import RunRecord
-    from fleet_bringup.scenario import load_scenario, resolve_scenario_path
-    spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
-    spec.update(vehicles=spec['vehicles'][:2], duration=1.0)
-    (tmp_path / 'pair.yaml').write_text(yaml.safe_dump(spec))
-    scenario = load_scenario(str(tmp_path / 'pair.yaml'))
+    scenario = formation_of(tmp_path, 2)
     n = 100
     leader = record_with(np.zeros((n, 3)))
     follower = record_with(np.zeros((n, 3)))
@@ -180,22 +174,28 @@ def test_hold_metrics_of_a_record_that_ends_in_unfilled_ticks():
 
 def test_flight_starts_when_every_vehicle_is_half_a_metre_up():
     from fleet_bringup.metrics import flight_start
-    heights = np.array([[0.0, 0.2, 0.6, 0.9, 1.0], [0.1, 0.1, 0.5, 0.7, 1.0]])
-    assert flight_start(heights) == 3  # the second starts at 0.1: airborne from 0.6 on
-    assert flight_start(np.array([[np.nan, 0.0, 0.4, 0.6]])) == 3  # from its first measured height
+    heights = np.array([[0.0, 0.2, 0.6, 0.9, 1.0], [0.1, 0.1, 0.4, 0.7, 1.0]])
+    assert flight_start(heights) == 3
+    assert flight_start(np.array([[np.nan, 0.0, 0.4, 0.6]])) == 3  # an unfilled sample is not flight
+    assert flight_start(np.full((2, 3), 3.0)) == 0  # started in the air
     assert flight_start(np.zeros((2, 4))) is None
 
 
-def test_the_closest_pair_counts_flight_only_and_says_when_and_which(tmp_path):
+def formation_of(tmp_path, vehicles: int):
+    """paper_formation with its first ``vehicles`` vehicles, 1 s long."""
     import yaml
 
-    from fleet_bringup.metrics import run_metrics
-    from fleet_bringup.run_record import RunRecord
     from fleet_bringup.scenario import load_scenario, resolve_scenario_path
     spec = yaml.safe_load(resolve_scenario_path('paper_formation').read_text())
-    spec.update(vehicles=spec['vehicles'][:3], duration=1.0)
-    (tmp_path / 'three.yaml').write_text(yaml.safe_dump(spec))
-    scenario = load_scenario(str(tmp_path / 'three.yaml'))
+    spec.update(vehicles=spec['vehicles'][:vehicles], duration=1.0)
+    (tmp_path / 'formation.yaml').write_text(yaml.safe_dump(spec))
+    return load_scenario(str(tmp_path / 'formation.yaml'))
+
+
+def test_the_closest_pair_counts_flight_only_and_says_when_and_which(tmp_path):
+    from fleet_bringup.metrics import run_metrics
+    from fleet_bringup.run_record import RunRecord
+    scenario = formation_of(tmp_path, 3)
     n = 100
     height = np.minimum(np.arange(n) * 0.02, 1.0)  # 0.5 m up at sample 25
     records = {}

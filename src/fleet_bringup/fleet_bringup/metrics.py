@@ -8,9 +8,9 @@ Conventions (documented in the README):
   time to the 2 % band, overshoot in % of the step;
 * ``control_effort``: integral of |u_i - u_i,hover| per input (u1 about m g) and total;
 * formation band ``FORMATION_BAND`` (m) for the settle and relocation times;
-* flight: from the first sample at which every vehicle is ``AIRBORNE_HEIGHT`` above its
-  start height; the closest-approach figures count flight only (the vehicles start on
-  the ground closer than in flight).
+* flight: from the first sample at which every vehicle is ``AIRBORNE_HEIGHT`` above the
+  ground (z = 0); the closest-approach figures count flight only (the vehicles start on
+  the ground closer than they fly).
 """
 from __future__ import annotations
 
@@ -30,16 +30,14 @@ CROSSING_HYSTERESIS = 0.01  # m: a zero crossing of r - R counts from 1 cm on ei
 RINGING_PENALTY = 1.0  # formation_cost per extra crossing: about 1 m s of distance error
 PAIR_PENALTY = 100.0  # formation_cost per metre closer than the start spacing
 SETTLING_BAND = 0.02
-AIRBORNE_HEIGHT = 0.5  # m above its start height
+AIRBORNE_HEIGHT = 0.5  # m above the ground (z = 0, where the scenarios' vehicles start)
 
 
 def flight_start(heights: np.ndarray) -> int | None:
     """The first sample at which every vehicle (rows of ``heights``, (n, T)) is
-    ``AIRBORNE_HEIGHT`` above its first measured height; None if that never happens."""
-    heights = np.asarray(heights, dtype=float)
-    starts = np.array([row[np.isfinite(row)][0] if np.isfinite(row).any() else np.nan for row in heights])
+    ``AIRBORNE_HEIGHT`` above the ground; None if that never happens."""
     with np.errstate(invalid='ignore'):
-        airborne = np.all(heights >= starts[:, None] + AIRBORNE_HEIGHT, axis=0)
+        airborne = np.all(np.asarray(heights, dtype=float) >= AIRBORNE_HEIGHT, axis=0)
     found = np.flatnonzero(airborne)
     return int(found[0]) if found.size else None
 
