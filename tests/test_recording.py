@@ -365,17 +365,20 @@ def stamped_messages(bag, topics) -> dict[str, dict[int, bytes]]:
     return found
 
 
+@pytest.mark.serial
 def test_an_outside_recorder_beside_a_recorded_run_gets_every_message_after_it_matched(tmp_path, ros_env,
                                                                                          processes):
     """`fleet record` joins a recorded lockstep run in flight (the run's own bag comes from
     its nodes' publication logs, so the outside recorder is the only DDS reader of these
     topics besides the fleet's own): from its first message on it holds every tick's,
-    the same bytes as the run's bag."""
+    the same bytes as the run's bag. Serial: the fleet does not wait for an outside
+    reader, which keeps up only on a host not loaded by another test (as with `ros2 bag
+    record`, one that falls a writer's history behind loses messages)."""
     from helpers import OutputReader
     topics = ('/uav1/odom', '/uav1/controller_state')
     out = tmp_path / 'run'
-    # 60 s of flight: several times what the recorder needs to start beside a loaded host
-    run = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out', str(out),
+    # 30 s of flight: several times what the recorder needs to start
+    run = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '30', '--out', str(out),
                            '--quiet', '--processes', 'single', '--no-figures', '--record', '--domain-id',
                            ros_env['ROS_DOMAIN_ID']], ros_env)
     reader = OutputReader(run)

@@ -178,9 +178,11 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
             # (up to 3 s) comes before or after the fleet's start-up ends
             # it reached a reader of the fleet (the match it is judged from)
             assert wait_until(lambda: bool(matched), 35) and matched[0] < float('inf'), run.output
-        assert probe.spin_until(lambda: any(
-            s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR and any(name in s.message for name in names)
-            for d in diagnostics for s in d.status), 10)
+        if stage == 'flight':  # /diagnostics is volatile and a start-up failure ends the run at once: a
+            # listener matched only as the stranger was found may miss the one report
+            assert probe.spin_until(lambda: any(
+                s.name == '/fleet_monitor: foreign_publisher' and s.level == s.ERROR
+                and any(name in s.message for name in names) for d in diagnostics for s in d.status), 10)
     finally:
         probe.close()
     code, output = run.finish(timeout=60)
