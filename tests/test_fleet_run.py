@@ -497,7 +497,9 @@ def test_a_falling_vehicle_fails_the_run_named_while_it_falls(mode, tmp_path, ro
     assert re.search(r'run failed: uav\d fell \(z = -\d+\.\d\d m, started at 0\.00 m\) at t = \d+\.\d\d s', output), output
     failed_at = float(re.search(r'fell .* at t = (\d+\.\d+) s', output).group(1))
     # 0.5 m below the start after about 0.9 s of falling at 3 m/s^2: at 2.3 s of simulated
-    # time in lockstep; in realtime t is wall time since the start, and the fall begins with
-    # the first command, which waits for the planner's first reference (later on a busy host)
-    assert failed_at < (3.0 if mode == 'lockstep' else 8.0), failed_at
+    # time in lockstep, named in flight (the look comes every 0.5 s of wall time, so how much
+    # later in simulated time depends on the fleet's speed), before the run's 20 s are over;
+    # in realtime t is wall time since the start, and the fall begins with the first command,
+    # which waits for the planner's first reference (later on a busy host)
+    assert failed_at < (20.0 if mode == 'lockstep' else 8.0), failed_at
     assert_all_reaped(out)

@@ -149,8 +149,8 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
     def stranger_publishes() -> float:
         message = pose_message([0.0, 0.0, 6.0, 0.0], 0)  # first, as it may load a kernel
         stranger = probe.create_node('stranger')
+        appeared = time.monotonic()  # before its publisher: a fleet node may name it as it is made
         publisher = stranger.create_publisher(PoseStamped, topic, LOCKSTEP_QOS)
-        appeared = time.monotonic()
         names.extend(f'{unnamed_writer(i.endpoint_gid)} on {topic}' for i in stranger.get_publishers_info_by_topic(topic)
                      if i.node_name == 'stranger')
         publisher.publish(message)
