@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from fleet_bringup.process_lifecycle import reserve_domain
-from fleet_common.ros_common import (
+from fleet_bringup.run.process_lifecycle import reserve_domain
+from fleet_common.dds_profile import (
     FASTDDS_PROFILES_FILE_VARIABLE,
     FLEET_DDS_PROFILE_FILE,
     MONITOR_DDS_PROFILE_FILE,

@@ -10,7 +10,7 @@ import signal
 import sys
 import time
 
-from fleet_common.ros_common import use_fleet_dds_profile
+from fleet_common.dds_profile import use_fleet_dds_profile
 
 use_fleet_dds_profile()
 import rclpy  # noqa: E402

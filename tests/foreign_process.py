@@ -12,7 +12,7 @@ from geometry_msgs.msg import PoseStamped
 from rclpy.executors import ExternalShutdownException
 
 from fleet_common.messages import pose_message
-from fleet_common.ros_common import LOCKSTEP_QOS
+from fleet_common.qos import LOCKSTEP_QOS
 
 
 def main() -> None:

@@ -8,7 +8,7 @@ import time
 import rclpy
 from nav_msgs.msg import Odometry
 
-from fleet_common.ros_common import REALTIME_QOS
+from fleet_common.qos import REALTIME_QOS
 
 
 def main() -> None:

@@ -220,8 +220,8 @@ def assert_equals_offline(out, scenario, tolerance=1e-9) -> None:
     """A `fleet run`'s trajectory.npz is the offline simulation's, position and command."""
     import numpy as np
 
-    from fleet_bringup.offline import simulate
-    from fleet_bringup.run_record import RunRecord
+    from fleet_bringup.record.run_record import RunRecord
+    from fleet_bringup.sim.offline import simulate
     distributed = RunRecord.load(Path(out) / 'trajectory.npz')
     offline = simulate(scenario)
     assert set(distributed.vehicles) == set(offline.vehicles)
@@ -267,13 +267,13 @@ class RosProbe:
         return node
 
     def listen(self, msg_type, topic: str, qos=None):
-        from fleet_common.ros_common import LOCKSTEP_QOS
+        from fleet_common.qos import LOCKSTEP_QOS
         self.received[topic] = []
         self.node.create_subscription(msg_type, topic, self.received[topic].append, qos or LOCKSTEP_QOS)
         return self.received[topic]
 
     def publisher(self, msg_type, topic: str, qos=None):
-        from fleet_common.ros_common import LOCKSTEP_QOS
+        from fleet_common.qos import LOCKSTEP_QOS
         return self.node.create_publisher(msg_type, topic, qos or LOCKSTEP_QOS)
 
     def spin_until(self, predicate, timeout: float = 30.0) -> bool:
@@ -304,7 +304,7 @@ def recorded_run(tmp_path_factory, name: str, duration: float) -> Path:
     """A `fleet run --record` of ``name`` on a domain of its own, all processes reaped."""
     import os
 
-    from fleet_bringup.process_lifecycle import reserve_domain
+    from fleet_bringup.run.process_lifecycle import reserve_domain
 
     out = tmp_path_factory.mktemp(name)
     group = Processes()

@@ -1,10 +1,10 @@
-"""The animation's pure parts (fleet_bringup.animation): R through the run, frame choice."""
+"""The animation's pure parts (fleet_bringup.analysis.animation): R through the run, frame choice."""
 import math
 
 import numpy as np
 import pytest
 
-from fleet_bringup.animation import frame_indices, radius_schedule, value_at
+from fleet_bringup.analysis.animation import frame_indices, radius_schedule, value_at
 from formation_planner.potential_field import formation_radius
 
 

@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from fleet_bringup.bench import median_run
+from fleet_bringup.bench.speed_bench import median_run
 
 
 def test_bench_quick_writes_results(tmp_path, ros_env, processes):

@@ -1,9 +1,9 @@
 """The sampled controller converges to the continuous-time (solve_ivp) reference."""
 import numpy as np
 
-from fleet_bringup.continuous import simulate_continuous
-from fleet_bringup.offline import simulate
 from fleet_bringup.scenario import load_scenario
+from fleet_bringup.sim.continuous import simulate_continuous
+from fleet_bringup.sim.offline import simulate
 
 # The paper's timing up to 12 s: z step at 1 s, x = y = sin(0.086 pi t) from 10 s.
 SHORT = {}

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet_common.ros_common import (
+from fleet_common.dds_profile import (
     FASTDDS_PROFILES_FILE_VARIABLE,
     FLEET_DDS_PROFILE_FILE,
     MONITOR_DDS_PROFILE_FILE,
@@ -231,3 +231,28 @@ def test_a_peer_that_does_not_end_is_killed_and_fails_the_test_with_its_stacks(r
     ended = processes.start([sys.executable, '-c', 'print("bye")'], ros_env)
     end_peer(Lines(ended), timeout=30)  # one that ends passes
     assert ended.returncode == 0
+
+
+def test_only_half_made_port_segments_past_their_age_are_removed(tmp_path):
+    """A port segment whose state word is not "initialized" 10 s after it was written is
+    removed (with its mutex); made ones, young ones and lock files stay."""
+    import os
+
+    from fleet_common.dds_profile import HALF_MADE_AGE, SEGMENT_INITIALIZED, remove_half_made_port_segments
+    now = time.time()
+
+    def segment(name: str, state: int, age: float):
+        path = tmp_path / name
+        path.write_bytes(state.to_bytes(4, 'little') + bytes(60))
+        os.utime(path, (now - age, now - age))
+        return path
+
+    made = segment('fastrtps_port7001', SEGMENT_INITIALIZED, 3600.0)
+    half_made = segment('fastrtps_port7005', 0, HALF_MADE_AGE + 1.0)
+    (tmp_path / 'sem.fastrtps_port7005_mutex').write_bytes(bytes(32))
+    young = segment('fastrtps_port7009', 0, 1.0)
+    lock = segment('fastrtps_port7001_el', 0, 3600.0)
+    assert remove_half_made_port_segments(tmp_path, now) == ['fastrtps_port7005']
+    assert not half_made.exists() and not (tmp_path / 'sem.fastrtps_port7005_mutex').exists()
+    assert made.exists() and young.exists() and lock.exists()
+    assert remove_half_made_port_segments(tmp_path, now + HALF_MADE_AGE) == ['fastrtps_port7009']

@@ -8,11 +8,11 @@ from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
 from visualization_msgs.msg import Marker, MarkerArray
 
-from fleet_bringup.bag_recorder import TYPESTORE
-from fleet_bringup.display_node import build_markers, markers_layout
-from fleet_bringup.scene import DisplayParams, Scene, slot_numbers
+from fleet_bringup.record.bag_recorder import TYPESTORE
 from fleet_common.messages import transforms_message
 from fleet_common.wire import transforms_layout
+from fleet_display.display_node import build_markers, markers_layout
+from fleet_display.scene import DisplayParams, Scene, slot_numbers
 from formation_planner.mission import LeaderMission
 from tf2_msgs.msg import TFMessage
 
@@ -130,7 +130,7 @@ def test_the_shipped_rviz_and_foxglove_configs_show_the_display_topics():
 
     import yaml
 
-    from fleet_bringup.display_node import MARKERS_TOPIC, TF_TOPIC
+    from fleet_display.display_node import MARKERS_TOPIC, TF_TOPIC
     config = files('fleet_bringup') / 'config'
     rviz = yaml.safe_load((config / 'fleet.rviz').read_text())['Visualization Manager']
     assert rviz['Global Options']['Fixed Frame'] == 'world'

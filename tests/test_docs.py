@@ -207,7 +207,7 @@ def fleet_commands() -> list[list[str]]:
 
 
 def test_every_fleet_command_of_the_docs_parses_and_names_a_shipped_scenario():
-    from fleet_bringup.cli import build_parser
+    from fleet_bringup.cli.main import build_parser
     from fleet_bringup.scenario import shipped_scenarios
 
     commands = fleet_commands()

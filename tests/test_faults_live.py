@@ -15,7 +15,7 @@ from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
 
 from fleet_common.messages import odometry_message, pose_message, pose_reference, stamp_ns_of, wrench_message
-from fleet_common.ros_common import DIAGNOSTICS_QOS, REALTIME_QOS
+from fleet_common.qos import DIAGNOSTICS_QOS, REALTIME_QOS
 from fleet_common.state_odometry import odometry_from_state, state_from_odometry
 from fleet_msgs.msg import ControllerState
 from fsmc_controller.config import ControllerConfig

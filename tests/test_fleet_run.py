@@ -11,10 +11,10 @@ import pytest
 import yaml
 from nav_msgs.msg import Odometry
 
-from fleet_bringup.offline import simulate
-from fleet_bringup.run_record import RunRecord
+from fleet_bringup.record.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
-from fleet_common.ros_common import REALTIME_QOS
+from fleet_bringup.sim.offline import simulate
+from fleet_common.qos import REALTIME_QOS
 from helpers import (
     BIN,
     OutputReader,
@@ -365,8 +365,8 @@ def test_the_realtime_paper_formation_flies_beside_a_busy_loop_as_lockstep_does(
     the lockstep run's, which are 0.1-0.5 mm here, far above the check's 1 um floor)."""
     import sys
 
-    from fleet_bringup.metrics import run_metrics
-    from fleet_bringup.realtime_check import judge
+    from fleet_bringup.analysis.metrics import run_metrics
+    from fleet_bringup.bench.realtime_check import judge
     scenario = load_scenario('paper_formation', 18.0)
     lockstep = run_metrics(simulate(scenario), scenario)
     assert min(lockstep['max_final_leader_distance_error'], lockstep['max_final_pair_distance_error']) > 1e-5
@@ -436,7 +436,7 @@ def test_killed_node_is_restarted_and_the_run_completes(victim, tmp_path, ros_en
     assert_all_reaped(out_dir)
     # the bag, from the publication logs of the killed process and its successor: what
     # the first wrote before SIGKILL is kept, the successor's repeats are not recorded twice
-    from fleet_bringup.bags import stamp_defects
+    from fleet_bringup.record.bags import stamp_defects
     assert stamp_defects(out_dir / 'bag') == {}
     assert bag_counts(out_dir / 'bag')['/uav2/controller_state'] == 2000
     assert not (out_dir / 'publication_logs').exists()

@@ -8,10 +8,10 @@ follower per hold, no pair closer than the start (1 m), end-of-hold errors at mo
 """
 import pytest
 
-from fleet_bringup import formation_study
-from fleet_bringup.metrics import run_metrics
-from fleet_bringup.offline import simulate
+from fleet_bringup.analysis import formation_study
+from fleet_bringup.analysis.metrics import run_metrics
 from fleet_bringup.scenario import load_scenario
+from fleet_bringup.sim.offline import simulate
 
 
 @pytest.fixture(scope='module', params=['paper_formation', 'paper_formation_perturbed', 'formation_6'])

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import yaml
 
-from fleet_bringup.metrics import run_metrics
-from fleet_bringup.offline import simulate
+from fleet_bringup.analysis.metrics import run_metrics
 from fleet_bringup.scenario import parse_scenario, resolve_scenario_path
+from fleet_bringup.sim.offline import simulate
 from helpers import assert_equals_offline, fleet
 
 PUSH = 9.7  # m/s^2

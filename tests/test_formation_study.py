@@ -1,5 +1,5 @@
-"""fleet_bringup.formation_study: every reference method flown and judged by the same rows."""
-from fleet_bringup import formation_study
+"""fleet_bringup.analysis.formation_study: every reference method flown and judged by the same rows."""
+from fleet_bringup.analysis import formation_study
 
 
 def test_the_study_tells_the_methods_apart():

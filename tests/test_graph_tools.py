@@ -5,7 +5,7 @@ import pytest
 import yaml
 from std_msgs.msg import String
 
-from fleet_bringup.topic_tools import TopicError, fill_message
+from fleet_bringup.cli.topic_tools import TopicError, fill_message
 from helpers import BIN, OutputReader, RosProbe, fleet, fleets
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet_bringup import idle_spin
+from fleet_bringup.run import idle_spin
 from helpers import child_ends_with_killed_parent, pid_alive, wait_until
 
 CPU = sorted(os.sched_getaffinity(0))[-1]
@@ -62,14 +62,14 @@ def test_spinner_gives_its_cpu_to_any_other_process():
 
 def test_spinner_ends_when_its_parent_is_killed():
     parent = ['-c', 'import sys, time\n'
-              'from fleet_bringup.idle_spin import start_spinners\n'
+              'from fleet_bringup.run.idle_spin import start_spinners\n'
               f'print(start_spinners([{CPU}])[0].pid, flush=True)\n'
               'time.sleep(600)']
     assert child_ends_with_killed_parent(parent, ready=spinner_ready), 'spinner outlived its parent'
 
 
 def test_spinner_ends_after_its_lifetime():
-    process = subprocess.Popen([sys.executable, '-m', 'fleet_bringup.idle_spin', str(CPU), '--lifetime', '0.5'])
+    process = subprocess.Popen([sys.executable, '-m', 'fleet_bringup.run.idle_spin', str(CPU), '--lifetime', '0.5'])
     try:
         assert process.wait(timeout=30) == 0
     finally:
@@ -80,7 +80,7 @@ def test_spinner_ends_after_its_lifetime():
 
 @pytest.mark.parametrize('args, message', [(['4096'], 'cpu: 4096'), ([str(CPU), '--lifetime', '0'], '--lifetime')])
 def test_bad_arguments_are_named(args, message):
-    result = subprocess.run([sys.executable, '-m', 'fleet_bringup.idle_spin', *args], capture_output=True,
+    result = subprocess.run([sys.executable, '-m', 'fleet_bringup.run.idle_spin', *args], capture_output=True,
                             text=True, timeout=30)
     assert result.returncode == 2
     assert message in result.stderr

@@ -7,9 +7,9 @@ import pytest
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.parameter import Parameter, parameter_value_to_python
 
-from fleet_bringup.offline import simulate
-from fleet_bringup.run_record import RunRecord
+from fleet_bringup.record.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario
+from fleet_bringup.sim.offline import simulate
 from fleet_common.parameter_changes import (
     ChangeSchedule,
     ParameterChange,
@@ -201,7 +201,7 @@ def test_scheduled_changes_in_a_distributed_run_equal_offline(tmp_path, ros_env,
     # the bag has them on /parameter_events and /diagnostics: `fleet report` finds the same
     from rosbags.rosbag2 import Reader
 
-    from fleet_bringup.bag_recorder import TYPESTORE
+    from fleet_bringup.record.bag_recorder import TYPESTORE
     with Reader(tmp_path / 'bag') as reader:
         events = [c for c in reader.connections if c.topic == '/parameter_events']
         changed = [(TYPESTORE.deserialize_cdr(raw, c.msgtype)) for c, _, raw in reader.messages(connections=events)]

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from fleet_bringup.metrics import (
+from fleet_bringup.analysis.metrics import (
     DIVERGENCE_LIMIT,
     FLIP_LIMIT,
     TRACK_LOSS_LIMIT,
@@ -11,7 +11,7 @@ from fleet_bringup.metrics import (
     step_response,
     vehicle_lost,
 )
-from fleet_bringup.run_record import VehicleRecord
+from fleet_bringup.record.run_record import VehicleRecord
 from fsmc_controller.law import CONTROLLER_STATE_FIELDS
 
 
@@ -117,8 +117,8 @@ def test_a_vehicle_is_lost_when_it_falls_below_its_start_and_reference_or_flips(
 
 
 def test_formation_metrics_of_one_follower_which_has_no_neighbours(tmp_path):
-    from fleet_bringup.metrics import run_metrics
-    from fleet_bringup.run_record import RunRecord
+    from fleet_bringup.analysis.metrics import run_metrics
+    from fleet_bringup.record.run_record import RunRecord
     scenario = formation_of(tmp_path, 2)
     n = 100
     leader = record_with(np.zeros((n, 3)))
@@ -139,7 +139,7 @@ def test_formation_metrics_of_one_follower_which_has_no_neighbours(tmp_path):
 
 
 def test_zero_crossings_count_ringing_not_noise():
-    from fleet_bringup.metrics import zero_crossings
+    from fleet_bringup.analysis.metrics import zero_crossings
     assert zero_crossings([0.5, -0.3, 0.2, -0.1, 0.0]) == 3
     assert zero_crossings([0.004, -0.004, 0.003, -0.002]) == 0  # inside the 1 cm hysteresis
     assert zero_crossings([0.5, 0.005, -0.005, 0.3]) == 0  # dips into the hysteresis and back
@@ -147,7 +147,7 @@ def test_zero_crossings_count_ringing_not_noise():
 
 
 def test_hold_metrics_by_hand():
-    from fleet_bringup.metrics import hold_metrics
+    from fleet_bringup.analysis.metrics import hold_metrics
     time = np.arange(10) * 1.0
     r_errors = np.array([0.0, 0.0, 0.5, -0.2, 0.1, 0.02, 0.0, 0.0, 0.03, 0.01])[:, None]
     d_errors = np.array([0.0, 0.0, 0.1, 0.06, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])[:, None]
@@ -160,7 +160,7 @@ def test_hold_metrics_by_hand():
 
 
 def test_hold_metrics_of_a_record_that_ends_in_unfilled_ticks():
-    from fleet_bringup.metrics import hold_metrics
+    from fleet_bringup.analysis.metrics import hold_metrics
     time = np.array([0.0, 1.0, 2.0, np.nan, np.nan])  # a realtime record cut short
     r_errors = np.array([0.3, 0.2, 0.01, np.nan, np.nan])[:, None]
     pairs = np.array([2.0, 1.5, 1.8, np.nan, np.nan])[:, None]
@@ -173,7 +173,7 @@ def test_hold_metrics_of_a_record_that_ends_in_unfilled_ticks():
 
 
 def test_flight_starts_when_every_vehicle_is_half_a_metre_up():
-    from fleet_bringup.metrics import flight_start
+    from fleet_bringup.analysis.metrics import flight_start
     heights = np.array([[0.0, 0.2, 0.6, 0.9, 1.0], [0.1, 0.1, 0.4, 0.7, 1.0]])
     assert flight_start(heights) == 3
     assert flight_start(np.array([[np.nan, 0.0, 0.4, 0.6]])) == 3  # an unfilled sample is not flight
@@ -193,8 +193,8 @@ def formation_of(tmp_path, vehicles: int):
 
 
 def test_the_closest_pair_counts_flight_only_and_says_when_and_which(tmp_path):
-    from fleet_bringup.metrics import run_metrics
-    from fleet_bringup.run_record import RunRecord
+    from fleet_bringup.analysis.metrics import run_metrics
+    from fleet_bringup.record.run_record import RunRecord
     scenario = formation_of(tmp_path, 3)
     n = 100
     height = np.minimum(np.arange(n) * 0.02, 1.0)  # 0.5 m up at sample 25

@@ -1,8 +1,8 @@
-"""The orchestrator's monitor (fleet_bringup.monitor): what it reads in each layout."""
+"""The orchestrator's monitor (fleet_bringup.run.monitor): what it reads in each layout."""
 import numpy as np
 import pytest
 
-from fleet_bringup.monitor import FleetMonitor
+from fleet_bringup.run.monitor import FleetMonitor
 from fleet_bringup.scenario import load_scenario
 from fleet_common.messages import stamp_msg
 from fleet_msgs.msg import ControllerStateBatch
@@ -123,7 +123,7 @@ def test_realtime_it_completes_the_record_from_the_controllers_publication_logs(
 
 WARM_MONITOR = '''
 import rclpy
-from fleet_bringup.monitor import FleetMonitor
+from fleet_bringup.run.monitor import FleetMonitor
 from fleet_bringup.scenario import load_scenario
 from fleet_common.state_odometry import checked_state_from_numbers, euler_kernel
 before = [len(k.signatures) for k in (euler_kernel, checked_state_from_numbers)]

@@ -9,7 +9,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from fleet_common.messages import odometry_message, pose_message, stamp_ns_of, wrench_message
-from fleet_common.ros_common import CLOCK_QOS, REALTIME_QOS, with_depth
+from fleet_common.qos import CLOCK_QOS, REALTIME_QOS, with_depth
 from fleet_common.state_odometry import odometry_from_state
 from fleet_msgs.msg import ControllerState
 from fsmc_controller.law import CONTROLLER_STATE_MESSAGE_FIELDS

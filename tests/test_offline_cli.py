@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from fleet_bringup.offline import simulate
 from fleet_bringup.scenario import load_scenario
+from fleet_bringup.sim.offline import simulate
 from helpers import fleet, metrics
 
 SINGLE_KEYS = ('iae', 'iae_x', 'iae_y', 'iae_z', 'rise_time_z', 'settling_time_z', 'overshoot_z',
@@ -69,7 +69,7 @@ def test_batched_fleet_equals_each_vehicle_alone():
 
 @pytest.mark.parametrize('name', ['paper_formation', 'formation_6'])
 def test_formation_metrics_keys(name):
-    from fleet_bringup.metrics import run_metrics
+    from fleet_bringup.analysis.metrics import run_metrics
     scenario = load_scenario(name, duration=2.0)
     result = run_metrics(simulate(scenario), scenario)
     for key in ('max_final_leader_distance_error', 'max_final_pair_distance_error', 'holds',
@@ -83,7 +83,7 @@ def test_shipped_single_vehicle_inputs_are_smooth():
     """Fig. 7's smooth inputs: the shipped sample time keeps h k / eps below the sampled
     boundary layer's bound 2 on every axis, and the control effort is within 1.5 times
     that of a 0.25 ms run (at 1 ms, h k / eps = 2 and u1 chatters: 30 times the effort)."""
-    from fleet_bringup.metrics import run_metrics
+    from fleet_bringup.analysis.metrics import run_metrics
     shipped = load_scenario('paper_single')
     gains = shipped.controller.fsmc
     for k in (gains.k_z, gains.k_phi, gains.k_theta, gains.k_psi):

@@ -1,7 +1,7 @@
-"""fleet_bringup.process_lifecycle: domain reservation."""
+"""fleet_bringup.run.process_lifecycle: domain reservation."""
 import random
 
-from fleet_bringup.process_lifecycle import reserve_domain
+from fleet_bringup.run.process_lifecycle import reserve_domain
 
 
 def test_domains_are_tried_from_a_random_one_and_a_held_one_is_passed_over(monkeypatch):

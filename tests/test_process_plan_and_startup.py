@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from fleet_bringup import startup
-from fleet_bringup.process_plan import RunOptions, group_nodes, plan_processes, vehicle_cpus
+from fleet_bringup.run import startup
+from fleet_bringup.run.process_plan import RunOptions, group_nodes, plan_processes, vehicle_cpus
 from fleet_bringup.scenario import load_scenario
 from fleet_common.process_setup import apply_cpu_affinity
 from fleet_common.validation import ConfigError
@@ -113,7 +113,7 @@ def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatc
 def test_a_foreign_publisher_found_during_start_up_fails_it_at_once_named():
     """The graph watch runs from before the nodes start: what it finds ends the start-up's
     wait at its next look, not at the start-up's timeout."""
-    from fleet_bringup.process_lifecycle import RunFailed
+    from fleet_bringup.run.process_lifecycle import RunFailed
     graph = GraphWithPeer(None)  # a graph that never completes
     threading.Timer(0.2, graph.intrusions.append, ['/stranger on /uav0/reference_pose']).start()
     started = time.monotonic()
@@ -127,7 +127,7 @@ def test_the_fleet_flies_only_once_every_participant_in_the_graph_has_announced_
     """A participant that was in the graph first is learnt of at its next announcement:
     the start-up lasts at least that period and the naming margin after the monitor came,
     and what the graph watch finds meanwhile ends it at once."""
-    from fleet_bringup.process_lifecycle import Interrupted, RunFailed
+    from fleet_bringup.run.process_lifecycle import Interrupted, RunFailed
     monkeypatch.setattr(startup, 'NAMING_MARGIN', 0.1)
     graph = GraphWithPeer(None)
     graph.joined_graph = time.monotonic()

@@ -1,5 +1,5 @@
 """fleet_common.publication_log: a process's record of what it publishes, and the bag
-merged from such logs (fleet_bringup.bag_recorder)."""
+merged from such logs (fleet_bringup.record.bag_recorder)."""
 import os
 import signal
 import struct
@@ -139,7 +139,8 @@ def test_counting_publisher_logs_what_it_sends_and_an_unread_topic_too(tmp_path,
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
-    from fleet_common.ros_common import LOCKSTEP_QOS, counted_publisher, ros_type_name
+    from fleet_common.publishers import counted_publisher, ros_type_name
+    from fleet_common.qos import LOCKSTEP_QOS
 
     write_recorded_topics(tmp_path, ['/uav0/odom', '/clock'])
     monkeypatch.setenv(publication_log.RECORD_DIR_VARIABLE, str(tmp_path))
@@ -171,7 +172,8 @@ def test_a_message_is_logged_before_it_is_sent(tmp_path, monkeypatch, rclpy_cont
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
-    from fleet_common.ros_common import LOCKSTEP_QOS, counted_publisher
+    from fleet_common.publishers import counted_publisher
+    from fleet_common.qos import LOCKSTEP_QOS
 
     write_recorded_topics(tmp_path, ['/clock'])
     monkeypatch.setenv(publication_log.RECORD_DIR_VARIABLE, str(tmp_path))
@@ -207,7 +209,7 @@ def test_bag_from_logs_keeps_each_stamp_once_in_log_time_order(tmp_path, rclpy_c
     in stamp order. Events read over DDS go in at the sim time they came."""
     from rosbags.rosbag2 import Reader
 
-    from fleet_bringup.bag_recorder import BagRecorder
+    from fleet_bringup.record.bag_recorder import BagRecorder
 
     odom, cmd = 'nav_msgs/msg/Odometry', 'geometry_msgs/msg/WrenchStamped'
     logs = tmp_path / 'logs'
@@ -241,7 +243,7 @@ def test_bag_from_logs_keeps_each_stamp_once_in_log_time_order(tmp_path, rclpy_c
 def test_a_bad_log_is_named_and_the_rest_recorded(tmp_path, rclpy_context, capsys):
     from rosbags.rosbag2 import Reader
 
-    from fleet_bringup.bag_recorder import BagRecorder
+    from fleet_bringup.record.bag_recorder import BagRecorder
 
     logs = tmp_path / 'logs'
     logs.mkdir()

@@ -1,13 +1,13 @@
-"""fleet_bringup.realtime_check: each realtime run judged against the lockstep run."""
+"""fleet_bringup.bench.realtime_check: each realtime run judged against the lockstep run."""
 import json
 
 import numpy as np
 import pytest
 
-from fleet_bringup.metrics import run_metrics
-from fleet_bringup.offline import simulate
-from fleet_bringup.realtime_check import judge, lowest_after_take_off
+from fleet_bringup.analysis.metrics import run_metrics
+from fleet_bringup.bench.realtime_check import judge, lowest_after_take_off
 from fleet_bringup.scenario import load_scenario
+from fleet_bringup.sim.offline import simulate
 
 
 def test_the_lowest_height_counts_from_take_off_and_skips_missing_samples():
@@ -67,7 +67,7 @@ def test_the_check_writes_its_lockstep_reference_and_refuses_a_negative_count(tm
     it judges against are written, and a bad count is refused naming the option."""
     import pytest
 
-    from fleet_bringup.realtime_check import main
+    from fleet_bringup.bench.realtime_check import main
     assert main(['paper_formation', '--duration', '2', '--idle', '0', '--busy', '0', '--out', str(tmp_path)]) == 0
     summary = json.loads((tmp_path / 'results.json').read_text())
     assert summary['runs'] == [] and summary['passed'] == 0 and summary['duration'] == 2.0

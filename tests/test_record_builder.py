@@ -1,9 +1,9 @@
-"""RecordBuilder bookkeeping the orchestrator acts on (fleet_bringup.record_builder)."""
+"""RecordBuilder bookkeeping the orchestrator acts on (fleet_bringup.record.record_builder)."""
 import numpy as np
 import pytest
 
-from fleet_bringup.record_builder import RecordBuilder
-from fleet_bringup.run_record import CONTROLLER_STATE_FIELDS
+from fleet_bringup.record.record_builder import RecordBuilder
+from fleet_bringup.record.run_record import CONTROLLER_STATE_FIELDS
 from fleet_bringup.scenario import load_scenario
 from fleet_common.messages import odometry_message, pose_message
 from fleet_common.state_odometry import odometry_from_state, odometry_values

@@ -12,7 +12,7 @@ from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from fleet_common.ros_common import LOCKSTEP_QOS, READY_QOS, READY_TOPIC, with_depth
+from fleet_common.qos import LOCKSTEP_QOS, READY_QOS, READY_TOPIC, with_depth
 from helpers import (
     BIN,
     RosProbe,
@@ -180,7 +180,7 @@ def test_recorder_progress_counts_every_recorded_per_tick_topic(tmp_path, rclpy_
     from geometry_msgs.msg import WrenchStamped
     from rclpy.serialization import serialize_message
 
-    from fleet_bringup.bag_recorder import BagRecorder
+    from fleet_bringup.record.bag_recorder import BagRecorder
     from fleet_bringup.scenario import load_scenario
     from fleet_common.messages import stamp_msg
     from fleet_msgs.msg import ControllerState
@@ -218,7 +218,7 @@ def test_a_tap_gets_each_message_the_recorder_takes_before_it_is_recorded(tmp_pa
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
 
-    from fleet_bringup.bag_recorder import BagRecorder
+    from fleet_bringup.record.bag_recorder import BagRecorder
     from fleet_bringup.scenario import load_scenario
     from fleet_common.state_odometry import odometry_array
     from fleet_common.wire import odometry_layout
@@ -278,8 +278,8 @@ def synthetic_odometry(stamp_ns: int) -> bytes:
 @pytest.mark.parametrize('compression, chunk_compression', [('zstd', 'zstd'), ('none', '')])
 def test_recorder_compresses_chunks_and_records_each_stamp_once(compression, chunk_compression, tmp_path,
                                                                  rclpy_context):
-    from fleet_bringup.bag_recorder import BagRecorder
-    from fleet_bringup.bags import stamp_defects
+    from fleet_bringup.record.bag_recorder import BagRecorder
+    from fleet_bringup.record.bags import stamp_defects
     from fleet_bringup.scenario import load_scenario
 
     recorder = BagRecorder(tmp_path / 'bag', context=rclpy_context, topics=['/uav0/odom'],
@@ -303,7 +303,7 @@ def test_recorder_compresses_chunks_and_records_each_stamp_once(compression, chu
 def test_bag_info_reports_duplicates_and_gaps(tmp_path, ros_env, processes):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from fleet_bringup.bag_recorder import TYPESTORE
+    from fleet_bringup.record.bag_recorder import TYPESTORE
     from fleet_bringup.scenario import load_scenario
 
     bag = tmp_path / 'bag'
@@ -347,7 +347,7 @@ def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, p
     published, in_bag = published_counts(out / 'logs'), bag_counts(out / 'bag')
     for topic in ('/uav1/odom', '/uav1/cmd_wrench', '/uav1/controller_state', '/uav1/reference_pose', '/clock'):
         assert in_bag[topic] == published[topic], topic
-    from fleet_bringup.bags import stamp_defects
+    from fleet_bringup.record.bags import stamp_defects
     assert stamp_defects(out / 'bag') == {}
     assert 'lockstep repeats not recorded twice' in output
 

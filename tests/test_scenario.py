@@ -102,7 +102,7 @@ def test_spec_is_not_mutated_by_parsing():
 
 
 def test_the_display_node_is_a_node_of_the_fleet_unless_its_rate_is_zero():
-    from fleet_bringup.node_params import node_parameters
+    from fleet_bringup.run.node_params import node_parameters
     nodes = node_parameters(parse_scenario(base()), 'lockstep')
     display = nodes['/display']
     assert display['display.rate'] == 20.0 and display['formation.radius'] == 1.5 and display['use_sim_time']

@@ -1,10 +1,11 @@
-"""The display's scene (fleet_bringup.scene): display ticks, geometry, frames, marker numbers."""
+"""The display's scene (fleet_display.scene): display ticks, geometry, frames, marker numbers."""
 import math
 
 import numpy as np
 import pytest
 
-from fleet_bringup.scene import (
+from fleet_common.validation import ConfigError
+from fleet_display.scene import (
     CIRCLE_POINTS,
     LABEL_HEIGHT,
     PENDING_FRAMES,
@@ -16,7 +17,6 @@ from fleet_bringup.scene import (
     padded_trail,
     slot_numbers,
 )
-from fleet_common.validation import ConfigError
 from formation_planner.mission import LeaderMission
 
 MS = 1_000_000

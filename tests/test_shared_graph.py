@@ -14,6 +14,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 
+from fleet_common.dds_profile import FASTDDS_PROFILES_FILE_VARIABLE
 from fleet_common.graph_guard import (
     UNKNOWN_NODE,
     PublisherWatch,
@@ -26,7 +27,7 @@ from fleet_common.graph_guard import (
     writers_text,
 )
 from fleet_common.messages import pose_message
-from fleet_common.ros_common import DIAGNOSTICS_QOS, FASTDDS_PROFILES_FILE_VARIABLE, LOCKSTEP_QOS
+from fleet_common.qos import DIAGNOSTICS_QOS, LOCKSTEP_QOS
 from helpers import BIN, OutputReader, RosProbe, leader_alone, wait_until
 
 
@@ -306,7 +307,7 @@ def test_a_realtime_vehicle_holds_position_against_a_second_reference_source(tmp
     references are in order, and the hold goes on through it."""
     from nav_msgs.msg import Odometry
 
-    from fleet_common.ros_common import REALTIME_QOS
+    from fleet_common.qos import REALTIME_QOS
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(leader_alone(tmp_path)), '--duration', '14',
                                         '--mode', 'realtime', '--out', str(tmp_path / 'run'), '--quiet', '--no-figures',
                                         '--allow-publisher', '/stranger', '--domain-id', ros_env['ROS_DOMAIN_ID']],

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fleet_bringup.run_record import RunRecord
+from fleet_bringup.record.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario
 from helpers import BIN, bag_counts, pid_alive, published_counts
 

@@ -9,7 +9,9 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Int32, String
 
 from fleet_common.executor import PlainCallbackExecutor
-from fleet_common.ros_common import READY_QOS, READY_TOPIC, START_QOS, START_TOPIC, StartGate, unmatched_endpoints
+from fleet_common.graph_watch import unmatched_endpoints
+from fleet_common.qos import READY_QOS, READY_TOPIC, START_QOS, START_TOPIC
+from fleet_common.start_gate import StartGate
 from helpers import wait_until
 
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

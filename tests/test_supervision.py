@@ -3,9 +3,9 @@ count as lost and how they are named; a node process ending with its orchestrato
 
 import pytest
 
-from fleet_bringup.process_plan import NodeProcess
+from fleet_bringup.run.process_plan import NodeProcess
+from fleet_bringup.run.supervision import drain, lost_contact, remote_peers, silent_peers
 from fleet_bringup.scenario import load_scenario
-from fleet_bringup.supervision import drain, lost_contact, remote_peers, silent_peers
 from fleet_common.process_setup import PARENT_PID_VARIABLE, stop_with_parent
 from helpers import child_ends_with_killed_parent, pid_alive
 
@@ -64,7 +64,7 @@ def test_parent_pid_variable_is_checked():
 RELEASE_HANGS = '''
 import time
 from types import SimpleNamespace
-from fleet_bringup import orchestrator
+from fleet_bringup.run import orchestrator
 orchestrator.ROS_RELEASE_LIMIT = 1.0
 hanging = SimpleNamespace(destroy_node=lambda: time.sleep(60))  # as Fast DDS waiting on a half-made segment
 run = SimpleNamespace(monitor=hanging, recorder=None, context=None)

@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import yaml
 
-from fleet_bringup import tuning
-from fleet_bringup.metrics import formation_cost, run_metrics
-from fleet_bringup.offline import simulate
+from fleet_bringup.analysis.metrics import formation_cost, run_metrics
 from fleet_bringup.scenario import load_scenario
-from fleet_bringup.tuning import DIVERGED_COST, candidate_costs
+from fleet_bringup.sim.offline import simulate
+from fleet_bringup.tune import tuning
+from fleet_bringup.tune.tuning import DIVERGED_COST, candidate_costs
 from fleet_common.validation import ConfigError
 from helpers import fleet
 

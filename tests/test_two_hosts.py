@@ -1,5 +1,5 @@
 """One fleet over two hosts: two network namespaces joined by a veth pair
-(fleet_bringup.two_hosts), DDS over UDP on that pair only, one `fleet run --only` on
+(fleet_bringup.run.two_hosts), DDS over UDP on that pair only, one `fleet run --only` on
 each side, as two machines would run it (docs/multi-host.md)."""
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 import yaml
 
-from fleet_bringup.run_record import RunRecord
+from fleet_bringup.record.run_record import RunRecord
+from fleet_bringup.run.two_hosts import NO_DISPLAY, SPLIT, TwoHosts, split_fleet_run
 from fleet_bringup.scenario import load_scenario, resolve_scenario_path
-from fleet_bringup.two_hosts import NO_DISPLAY, SPLIT, TwoHosts, split_fleet_run
 from helpers import BIN, OutputReader, assert_equals_offline, metrics, pid_alive, wait_until
 
 SIDE_A, SIDE_B = SPLIT

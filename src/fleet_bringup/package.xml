@@ -11,6 +11,7 @@
   <exec_depend>fsmc_dynamics</exec_depend>
   <exec_depend>fsmc_controller</exec_depend>
   <exec_depend>formation_planner</exec_depend>
+  <exec_depend>fleet_display</exec_depend>
   <exec_depend>nav_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

@@ -17,13 +17,12 @@ import yaml
 from fleet_common.parameter_changes import ParameterChange, changes_from_spec
 from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_SAMPLE_TIME, DEFAULT_STALE_ODOMETRY, DEFAULT_STEP_TIMEOUT, SimClock
 from fleet_common.validation import ConfigError, dataclass_from, require_finite, require_mapping, require_positive, require_vector
+from fleet_display.scene import DisplayParams
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import FormationParams, formation_with
 from fsmc_controller.config import ControllerConfig
 from fsmc_dynamics.model import QuadrotorParams
 from fsmc_dynamics.perturbation import Perturbation
-
-from .scene import DisplayParams
 
 SCENARIO_DIR = Path(__file__).parent / 'scenarios'
 NAME_PATTERN = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')

@@ -14,6 +14,9 @@ import numpy as np
 
 def main() -> None:
     started = time.perf_counter()
+    from fleet_bringup.scenario import load_scenario
+    from fleet_bringup.sim.offline import simulate
+    from fleet_bringup.tune.tuning import candidate_costs
     from fleet_common.state_odometry import (
         odometry_array,
         odometry_from_state,
@@ -22,10 +25,6 @@ def main() -> None:
     )
     from fsmc_controller.fsmc import ControllerConfig, FsmcController
     from fsmc_dynamics.model import Quadrotor, QuadrotorParams, initial_state, state_derivative
-
-    from .offline import simulate
-    from .scenario import load_scenario
-    from .tuning import candidate_costs
 
     params = QuadrotorParams()
     hover = initial_state((0.0, 0.0, 1.0))

@@ -1,7 +1,7 @@
 <?xml version="1.0" encoding="UTF-8" ?>
 <!--
   Fast DDS settings of the fleet's processes: every node, `fleet run` and `fleet bag play`
-  (ros_common.use_fleet_dds_profile sets FASTRTPS_DEFAULT_PROFILES_FILE to this file unless it is
+  (dds_profile.use_fleet_dds_profile sets FASTRTPS_DEFAULT_PROFILES_FILE to this file unless it is
   set already; FLEET_DDS_PROFILE=fastdds leaves Fast DDS on its own defaults). rmw_fastrtps still sets every ROS QoS (reliability,
   history, depth, durability) from the node's code; only what ROS QoS does not cover is here.
 

@@ -8,7 +8,7 @@ stranger on the same domain, or a user's node by mistake) is found from the grap
 publishers' node names, as discovery reports them), unless ``fleet run
 --allow-publisher NODE`` admits it. What this cannot see: a process that takes a fleet node's own name and namespace.
 The run's monitor watches every input topic; each fleet node watches those it reads
-(``ros_common.watch_own_inputs``), as DDS introduces each participant to a stranger on its own.
+(``graph_watch.watch_own_inputs``), as DDS introduces each participant to a stranger on its own.
 
 A writer's node name comes in a sample of its participant (``ros_discovery_info``), apart
 from the writer itself; when that sample is lost, a participant on Fast DDS's defaults

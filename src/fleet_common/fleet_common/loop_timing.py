@@ -3,7 +3,7 @@ period, and the age of the input it acted on (its receive time minus the input's
 stamp, the sender's wall clock).
 
 Each realtime node keeps one :class:`LoopTiming` per loop in ``LOOP_TIMING``; they are
-logged as one ``fleet-timing {json}`` line at shutdown (``ros_common.run_nodes``), and
+logged as one ``fleet-timing {json}`` line at shutdown (``node_main.run_nodes``), and
 ``fleet run`` puts them in metrics.json (``run.loop_timing``). Each loop's summary also
 holds its process's garbage-collector pauses (:class:`GcPauses`, ``gc``): a collection
 holds every thread of the process, the loops' included. Pure: no rclpy.

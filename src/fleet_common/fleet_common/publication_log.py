@@ -1,12 +1,12 @@
 """A process's own record of what it publishes, for a bag made without a DDS reader.
 
 A recorded lockstep ``fleet run`` gives each node process a directory
-(``FLEET_RECORD_DIR``). Every :class:`~fleet_common.ros_common.CountingPublisher` of a
+(``FLEET_RECORD_DIR``). Every :class:`~fleet_common.publishers.CountingPublisher` of a
 recorded topic then appends each message it sends, as the serialized bytes it sends, to
 its process's log; the orchestrator merges the logs into one rosbag2 bag when the run
-ends (``fleet_bringup.bag_recorder``). A realtime run logs the controller states: the
+ends (``fleet_bringup.record.bag_recorder``). A realtime run logs the controller states: the
 monitor reads them best effort, and takes those it lost from the logs
-(``fleet_bringup.monitor.FleetMonitor.complete_from_logs``). A bag recorder reading over DDS cost each writer
+(``fleet_bringup.run.monitor.FleetMonitor.complete_from_logs``). A bag recorder reading over DDS cost each writer
 a reliable reader's bookkeeping per sample and the orchestrator a delivery per message
 (recording raised the fleet's CPU per simulated second by about half); an append here
 is a copy into memory.

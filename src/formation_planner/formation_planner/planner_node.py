@@ -30,6 +30,8 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
+from fleet_common.diagnostics import DiagnosticsReporter
+from fleet_common.graph_watch import watch_own_inputs
 from fleet_common.lockstep import (
     BurstMeter,
     CommonInstant,
@@ -41,22 +43,11 @@ from fleet_common.lockstep import (
 )
 from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import pose_numbers, stamp_msg, stamp_ns_of
-from fleet_common.ros_common import (
-    ACK_QOS,
-    ACK_TOPIC,
-    CLOCK_QOS,
-    LOCKSTEP_QOS,
-    DiagnosticsReporter,
-    StartGate,
-    counted_publisher,
-    handlerless_subscription,
-    qos_for,
-    reader_qos_for,
-    run_node,
-    watch_own_inputs,
-    with_depth,
-)
+from fleet_common.node_main import run_node
+from fleet_common.publishers import counted_publisher, handlerless_subscription
+from fleet_common.qos import ACK_QOS, ACK_TOPIC, CLOCK_QOS, LOCKSTEP_QOS, qos_for, reader_qos_for, with_depth
 from fleet_common.ros_parameters import LiveParameters, declare, declare_fleet, declare_timing
+from fleet_common.start_gate import StartGate
 from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
 from fleet_common.timing import (
     DEFAULT_MAX_STAMP_AGE,

@@ -5,7 +5,7 @@ Subscribes ``odom`` and ``reference_pose``; publishes ``cmd_wrench`` and
 raw inputs, flags, measured state and command; see README). Gains come from ``fsmc.*`` and ``pd.*`` parameters (a params
 YAML), the rest of :class:`ControllerConfig` likewise; ``planner_period`` tells the
 lockstep which ticks carry a new reference; ``wait_for_start`` holds every answer until
-``/fleet/start`` and matched endpoints (:class:`fleet_common.ros_common.StartGate`);
+``/fleet/start`` and matched endpoints (:class:`fleet_common.start_gate.StartGate`);
 ``onboard``: no ``odom`` subscription, the vehicle's dynamics node in this process
 calls :meth:`ControllerNode.onboard_step` with each odometry instead; in lockstep it also
 sends the ticks' controller states between two planner ticks as one
@@ -25,6 +25,8 @@ from geometry_msgs.msg import PoseStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
 
+from fleet_common.diagnostics import DiagnosticsReporter
+from fleet_common.graph_watch import watch_own_inputs
 from fleet_common.lockstep import (
     BurstMeter,
     ControllerLockstep,
@@ -36,17 +38,11 @@ from fleet_common.lockstep import (
 )
 from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import reference_from_pose_numbers
-from fleet_common.ros_common import (
-    DiagnosticsReporter,
-    StartGate,
-    counted_publisher,
-    handlerless_subscription,
-    qos_for,
-    reader_qos_for,
-    run_node,
-    watch_own_inputs,
-)
+from fleet_common.node_main import run_node
+from fleet_common.publishers import counted_publisher, handlerless_subscription
+from fleet_common.qos import qos_for, reader_qos_for
 from fleet_common.ros_parameters import LiveParameters, declare, declare_timing
+from fleet_common.start_gate import StartGate
 from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
 from fleet_common.timing import DEFAULT_MAX_STAMP_AGE, SimClock
 from fleet_common.wire import (

@@ -31,19 +31,15 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
+from fleet_common.diagnostics import DiagnosticsReporter
+from fleet_common.graph_watch import watch_own_inputs
 from fleet_common.lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
 from fleet_common.loop_timing import loop_timing
-from fleet_common.ros_common import (
-    DiagnosticsReporter,
-    StartGate,
-    counted_publisher,
-    handlerless_subscription,
-    qos_for,
-    reader_qos_for,
-    run_node,
-    watch_own_inputs,
-)
+from fleet_common.node_main import run_node
+from fleet_common.publishers import counted_publisher, handlerless_subscription
+from fleet_common.qos import qos_for, reader_qos_for
 from fleet_common.ros_parameters import declare, declare_timing
+from fleet_common.start_gate import StartGate
 from fleet_common.state_odometry import odometry_array
 from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_MAX_STAMP_AGE, SimClock, WallClockSteps
 from fleet_common.wire import Received, odometry_layout, rotor_speeds_layout, wrench_reader

@@ -1,0 +1,2 @@
+"""The offline simulator: the same equations as the nodes, in one process, tick for tick
+(``offline``), and the continuous-time reference run (``continuous``)."""
