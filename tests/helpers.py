@@ -377,3 +377,15 @@ def leader_alone(tmp_path: Path, waypoint: list[float] | None = None) -> Path:
     path = Path(tmp_path) / 'leader_alone.yaml'
     path.write_text(yaml.safe_dump(spec))
     return path
+
+
+def synthetic_odometry(stamp_ns: int) -> bytes:
+    """A serialized Odometry stamped ``stamp_ns``, for a bag written by hand."""
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+
+    from fleet_common.messages import stamp_msg
+    message = Odometry()
+    message.header.stamp = stamp_msg(stamp_ns)
+    message.pose.pose.position.x = float(stamp_ns % 7)  # some content to compress
+    return serialize_message(message)

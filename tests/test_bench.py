@@ -43,6 +43,13 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert results['cpu_affinity_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_unpinned'])
     assert results['cpu_idle_spin_speedup'] == min(runs['formation_cpu_spin']) / results['lockstep_formation_rtf']
     assert results['idle_spin_cpu_s_per_sim_s'] > 0  # the side-by-side runs spun
+    check_the_recorded_run(results, runs, tmp_path)
+    check_the_host_calibration_and_realtime(results, cpu, output)
+    assert 'offline_single_rtf' in output and 'display node CPU share' in output
+
+
+
+def check_the_recorded_run(results: dict, runs: dict, tmp_path) -> None:
     recorded = results['recording']  # the per-node run with its bag, side by side
     assert recorded['rtf'] == min(runs['formation_recorded']) and recorded['cpu_s_per_sim_s'] > 0
     assert recorded['cpu_ratio'] == recorded['cpu_s_per_sim_s'] / results['cpu_s_per_sim_s']
@@ -56,6 +63,9 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     assert recorded['slowdown'] == results['lockstep_formation_rtf'] / recorded['rtf']
     assert (tmp_path / 'formation_recorded' / 'run0' / 'bag' / 'metadata.yaml').exists()
     assert results['dds_profile_speedup'] == results['lockstep_formation_rtf'] / min(runs['formation_fastdds_defaults'])
+
+
+def check_the_host_calibration_and_realtime(results: dict, cpu: dict, output: str) -> None:
     # the host's own exchange, measured in the same run, and each layout against it
     calibration = results['host_calibration']
     assert calibration['python_loop_iterations_per_s'] > 0
@@ -69,7 +79,6 @@ def test_bench_quick_writes_results(tmp_path, ros_env, processes):
     for layout, found in results['realtime_formation'].items():
         assert set(found['loop_timing']) == {'dynamics', 'controller', 'planner'}, layout
         assert found['loop_timing']['dynamics']['runs'] > 100 and found['loop_timing']['dynamics']['interval_p99_ms'] > 0.0
-    assert 'offline_single_rtf' in output and 'display node CPU share' in output
 
 
 def test_median_run_is_the_middle_real_time_factor():

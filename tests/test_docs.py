@@ -1,8 +1,9 @@
 """The documentation's pointers stay true: every function the equation table names can
 be imported, every file the layout lists exists and every module is listed, every test
 the failure table cites is defined, every file a document links to is there, and every
-`fleet` command the README shows parses. A rename that forgets the docs fails here; so
-does a README past 15 KB or a document that narrates how the project was built."""
+`fleet` command the README shows parses, and the layout's subpackages are the tree's. A
+rename that forgets the docs fails here; so does a README past 10 KB, docs past 80 KB,
+or a document that narrates how the project was built."""
 from __future__ import annotations
 
 import ast
@@ -19,7 +20,9 @@ README = (REPO / 'README.md').read_text()
 DOCS = REPO / 'docs'
 ARCHITECTURE = (DOCS / 'architecture.md').read_text()
 FAILURES = (DOCS / 'failure-behaviour.md').read_text()
-PACKAGES = ('fleet_common', 'fsmc_dynamics', 'fsmc_controller', 'formation_planner', 'fleet_bringup')
+PACKAGES = ('fleet_common', 'fsmc_dynamics', 'fsmc_controller', 'formation_planner', 'fleet_display', 'fleet_bringup')
+README_LIMIT = 10_000  # bytes: a five-minute read
+DOCS_LIMIT = 80_000  # bytes, every document of docs/ together
 DOCUMENTS = [REPO / 'README.md', *sorted(DOCS.glob('*.md'))]
 
 
@@ -112,12 +115,31 @@ def layout_files() -> list[tuple[str, str]]:
     return files
 
 
+def package_folder(folder: str) -> Path:
+    """Where a layout folder's files live: src/pkg/ and src/pkg/sub/ are in the Python
+    package (src/pkg/pkg/, src/pkg/pkg/sub/); other folders (docs/, tools/) are themselves."""
+    parts = Path(folder).parts
+    if parts[0] == 'src' and len(parts) >= 2 and (REPO / 'src' / parts[1] / parts[1]).is_dir():
+        return REPO / 'src' / parts[1] / parts[1] / Path(*parts[2:])
+    return REPO / folder
+
+
 def listed_file_exists(folder: str, name: str) -> bool:
-    """A package folder's files live in its Python package (src/pkg/pkg/...); a name with a
-    folder of its own (docs/...) is relative to the repository."""
-    package = Path(folder).name
-    candidates = (f'{folder}{name}', f'{folder}{package}/{name}', name)
-    return any(list(REPO.glob(candidate)) for candidate in candidates)
+    """A listed name is in its folder's package, in the folder itself, or (docs/...)
+    relative to the repository."""
+    return any(list(base.glob(name)) for base in (package_folder(folder), REPO / folder, REPO))
+
+
+def layout_folders() -> list[str]:
+    block = section('Packages and modules', ARCHITECTURE).split('```')[1]
+    return [line.split(' ', 1)[0] for line in block.splitlines() if line.split(' ', 1)[0].endswith('/')]
+
+
+def test_the_layout_lists_every_subpackage_and_no_other():
+    listed = {folder.rstrip('/') for folder in layout_folders() if len(Path(folder).parts) == 3}
+    tree = {f'src/{path.parents[2].name}/{path.parent.name}' for path in REPO.glob('src/*/*/*/__init__.py')}
+    assert tree, 'no subpackage found'
+    assert listed == tree, f'subpackages listed in docs/architecture.md: {sorted(listed)}; in the tree: {sorted(tree)}'
 
 
 def test_every_file_of_the_layout_exists():
@@ -130,8 +152,9 @@ def test_every_file_of_the_layout_exists():
 
 def test_every_module_is_in_the_layout():
     listed = {name for _, name in layout_files()}
-    modules = [path for path in sorted(REPO.glob('src/*/*/*.py'))
-               if path.name != '__init__.py' and path.parent.name == path.parents[1].name]
+    modules = [path for path in sorted(REPO.glob('src/*/*/*.py')) + sorted(REPO.glob('src/*/*/*/*.py'))
+               if path.name not in ('__init__.py', '__main__.py') and REPO / 'src' / path.relative_to(REPO).parts[1]
+               / path.relative_to(REPO).parts[1] in path.parents]
     assert len(modules) > 30
     unlisted = [str(path.relative_to(REPO)) for path in modules if path.name not in listed]
     assert not unlisted, f'modules the layout of docs/architecture.md does not list: {unlisted}'
@@ -163,9 +186,18 @@ def test_every_linked_file_exists(document):
 
 
 def test_the_readme_links_every_document_and_stays_a_five_minute_read():
-    assert len(README.encode()) <= 15_000, f'README.md is {len(README.encode())} bytes'
+    assert len(README.encode()) <= README_LIMIT, f'README.md is {len(README.encode())} bytes, over {README_LIMIT}'
     links = set(re.findall(r'\]\(([^)#]+)', README))
     assert {f'docs/{d.name}' for d in DOCS.glob('*.md')} <= links
+
+
+def test_the_docs_hold_the_present_within_their_size():
+    sizes = {d.name: len(d.read_bytes()) for d in DOCS.glob('*.md')}
+    assert sum(sizes.values()) <= DOCS_LIMIT, f'docs/ is {sum(sizes.values())} bytes, over {DOCS_LIMIT}: {sizes}'
+    # the present only: no table of earlier runs, no earlier benches
+    past = [name for name in sizes if re.search(r'(?im)^#+ .*\b(earlier|history|changes tried|past runs)\b',
+                                                (DOCS / name).read_text())]
+    assert not past, f'documents with a section of the past: {past}'
 
 
 # How a project narrates its own making: rounds of work, issue numbers, incidents. The

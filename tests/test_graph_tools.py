@@ -17,19 +17,8 @@ def test_fill_message_sets_nested_fields_and_names_a_bad_one():
         fill_message(PoseStamped(), {'pose': {'positon': {'z': 2}}})
 
 
-def test_param_node_and_topic_verbs_on_a_live_run(tmp_path, ros_env, processes):
-    domain = ['--domain-id', ros_env['ROS_DOMAIN_ID']]
-    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '600',
-                                        '--out', str(tmp_path / 'run'), '--quiet', '--no-figures',
-                                        *domain], ros_env))
-    run.wait_until_flying(180)
-
-    # the verbs that only read, at once (each waits for discovery on its own)
-    answers = fleets([['node', 'list', *domain], ['node', 'info', '/uav1/controller', *domain],
-                      ['node', 'info', '/nobody', *domain], ['param', 'list', '/uav1/controller', *domain],
-                      ['param', 'get', '/uav1/controller', 'fsmc.k_z', *domain],
-                      ['param', 'describe', '/uav1/controller', 'fsmc.k_z', 'sample_time', *domain],
-                      ['topic', 'bw', '/uav0/odom', '--count', '1', *domain]], ros_env, processes)
+def check_the_read_only_answers(answers: list[tuple[int, str]]) -> None:
+    """node list, node info (a node and nobody), param list, get, describe, topic bw."""
     code, out = answers[0]
     assert code == 0, out
     nodes = out.split()
@@ -47,6 +36,22 @@ def test_param_node_and_topic_verbs_on_a_live_run(tmp_path, ros_env, processes):
     assert code == 0 and 'switching gain k_z' in out and 'Read only: true' in out and 'Min value: 0.0' in out, out
     code, out = answers[6]
     assert code == 0 and 'B/s from' in out and 'Message size mean' in out, out
+
+
+def test_param_node_and_topic_verbs_on_a_live_run(tmp_path, ros_env, processes):
+    domain = ['--domain-id', ros_env['ROS_DOMAIN_ID']]
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '600',
+                                        '--out', str(tmp_path / 'run'), '--quiet', '--no-figures',
+                                        *domain], ros_env))
+    run.wait_until_flying(180)
+
+    # the verbs that only read, at once (each waits for discovery on its own)
+    answers = fleets([['node', 'list', *domain], ['node', 'info', '/uav1/controller', *domain],
+                      ['node', 'info', '/nobody', *domain], ['param', 'list', '/uav1/controller', *domain],
+                      ['param', 'get', '/uav1/controller', 'fsmc.k_z', *domain],
+                      ['param', 'describe', '/uav1/controller', 'fsmc.k_z', 'sample_time', *domain],
+                      ['topic', 'bw', '/uav0/odom', '--count', '1', *domain]], ros_env, processes)
+    check_the_read_only_answers(answers)
 
     code, out = fleet(['param', 'set', '/uav1/controller', 'fsmc.k_z', '3', *domain], ros_env, processes)
     assert code == 0 and 'Set parameter successful' in out, out

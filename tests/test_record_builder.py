@@ -207,6 +207,31 @@ def test_a_realtime_record_starts_at_the_first_reference_on_the_vehicles_grid():
     assert 0 in builder.references['uav2']
 
 
+def test_a_stalled_lockstep_names_the_node_it_waits_on_not_the_controllers_waiting_for_the_planner():
+    """Per node: at a planner tick the others' controllers wait for their reference, which
+    waits for the stopped vehicle's odometry; they are not named, nor is a controller
+    that has its reference. Between planner ticks a controller behind its odometry is."""
+    builder = RecordBuilder(SCENARIO, held_topics=('controller_state',))
+    clock, period = SCENARIO.clock, SCENARIO.clock.planner_period_ticks
+    state, numbers = initial_state((1.0, 2.0, 3.0)), odometry_values(odometry_from_state(initial_state((1.0, 2.0, 3.0))))
+    stuck, others = VEHICLES[1], [name for name in VEHICLES if name != VEHICLES[1]]
+    for name in VEHICLES:  # every tick before the planner tick answered
+        for tick in range(period):
+            builder.add_odometry(name, clock.stamp_ns(tick), numbers)
+            builder.add_state(name, clock.stamp_ns(tick), message_values(state, np.zeros(4)))
+    for name in others:  # their odometry of the planner tick is out; the stuck one's is not
+        builder.add_odometry(name, clock.stamp_ns(period), numbers)
+    assert builder.lagging() == [f'/{stuck}/dynamics']
+    builder.add_odometry(stuck, clock.stamp_ns(period), numbers)
+    assert builder.lagging() == ['/planner']  # every odometry in, no reference out
+    builder.on_reference(others[0], pose_message(np.array([0.0, 0.0, 1.0, 0.0]), clock.stamp_ns(period)))
+    assert builder.lagging() == [f'/{others[0]}/controller']  # it has its reference and does not answer
+    for name in VEHICLES:
+        builder.add_state(name, clock.stamp_ns(period), message_values(state, np.zeros(4)))
+        builder.add_odometry(name, clock.stamp_ns(period + 1), numbers)
+    assert builder.lagging() == [f'/{name}/controller' for name in VEHICLES]  # between planner ticks
+
+
 def test_on_board_a_vehicle_behind_the_others_is_named_by_its_process():
     builder = RecordBuilder(SCENARIO, held_topics=('controller_state',), pairs_onboard=True)
     clock = SCENARIO.clock

@@ -195,24 +195,8 @@ def set_dotted(spec: dict[str, Any], key: str, value: Any) -> None:
     node[parts[-1]] = value
 
 
-def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
-    require_mapping('scenario', spec, TOP_LEVEL_KEYS)
-    name = spec.get('name', 'scenario')
-    if not isinstance(name, str) or not name:
-        raise ConfigError(f'name: expected a non-empty string, got {name!r}')
-    duration = require_positive('duration', spec.get('duration', 0.0))
-    sample_time = require_positive('sample_time', spec.get('sample_time', DEFAULT_SAMPLE_TIME))
-    planner_period = require_positive('planner_period', spec.get('planner_period', sample_time))
-    clock = SimClock.from_seconds(sample_time, planner_period)
-    model = dataclass_from(QuadrotorParams, 'vehicle_model', spec.get('vehicle_model'))
-    controller_spec = dict(spec.get('controller') or {})
-    controller_spec['sample_time'] = sample_time
-    controller = ControllerConfig.from_dict(controller_spec)
-    timeouts = dataclass_from(Timeouts, 'timeouts', spec.get('timeouts'))
-    for item in fields(Timeouts):
-        require_positive(f'timeouts.{item.name}', getattr(timeouts, item.name))
-
-    raw_vehicles = spec.get('vehicles')
+def parse_vehicles(raw_vehicles: Any) -> list[VehicleSpec]:
+    """The fleet: ROS names, each once, one leader."""
     if not isinstance(raw_vehicles, list) or not raw_vehicles:
         raise ConfigError(f'vehicles: expected a non-empty list, got {raw_vehicles!r}')
     vehicles = []
@@ -238,11 +222,11 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
     leaders = [v.name for v in vehicles if v.role == 'leader']
     if len(leaders) != 1:
         raise ConfigError(f'vehicles: exactly one vehicle must have role leader, found {leaders}')
+    return vehicles
 
-    if 'mission' not in spec:
-        raise ConfigError('mission: missing; the leader needs waypoints')
-    mission = LeaderMission.from_dict(spec['mission'])
 
+def parse_formation(spec: Mapping[str, Any], vehicles: list[VehicleSpec]) -> FormationParams | None:
+    """The formation the followers fly (none without followers, though its keys are checked)."""
     followers = [v for v in vehicles if v.role == 'follower']
     formation = None
     if followers:
@@ -256,6 +240,33 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
             raise ConfigError(f'formation: {error}') from None
     elif spec.get('formation') is not None:
         require_mapping('formation', spec.get('formation'), FORMATION_KEYS)
+    return formation
+
+
+def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
+    require_mapping('scenario', spec, TOP_LEVEL_KEYS)
+    name = spec.get('name', 'scenario')
+    if not isinstance(name, str) or not name:
+        raise ConfigError(f'name: expected a non-empty string, got {name!r}')
+    duration = require_positive('duration', spec.get('duration', 0.0))
+    sample_time = require_positive('sample_time', spec.get('sample_time', DEFAULT_SAMPLE_TIME))
+    planner_period = require_positive('planner_period', spec.get('planner_period', sample_time))
+    clock = SimClock.from_seconds(sample_time, planner_period)
+    model = dataclass_from(QuadrotorParams, 'vehicle_model', spec.get('vehicle_model'))
+    controller_spec = dict(spec.get('controller') or {})
+    controller_spec['sample_time'] = sample_time
+    controller = ControllerConfig.from_dict(controller_spec)
+    timeouts = dataclass_from(Timeouts, 'timeouts', spec.get('timeouts'))
+    for item in fields(Timeouts):
+        require_positive(f'timeouts.{item.name}', getattr(timeouts, item.name))
+
+    vehicles = parse_vehicles(spec.get('vehicles'))
+
+    if 'mission' not in spec:
+        raise ConfigError('mission: missing; the leader needs waypoints')
+    mission = LeaderMission.from_dict(spec['mission'])
+
+    formation = parse_formation(spec, vehicles)
 
     display = dataclass_from(DisplayParams, 'display', spec.get('display'))
     display.check_against(planner_period)

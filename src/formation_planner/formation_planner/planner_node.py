@@ -32,20 +32,13 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from fleet_common.diagnostics import DiagnosticsReporter
 from fleet_common.graph_watch import watch_own_inputs
-from fleet_common.lockstep import (
-    BurstMeter,
-    CommonInstant,
-    ObserverAcks,
-    PlannerBarrier,
-    ReferenceSchedule,
-    observer_lag_ticks,
-    realtime_stamp_verdict,
-)
+from fleet_common.lockstep import BurstMeter, ObserverAcks, PlannerBarrier, observer_lag_ticks
 from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import pose_numbers, stamp_msg, stamp_ns_of
 from fleet_common.node_main import run_node
 from fleet_common.publishers import counted_publisher, handlerless_subscription
 from fleet_common.qos import ACK_QOS, ACK_TOPIC, CLOCK_QOS, LOCKSTEP_QOS, qos_for, reader_qos_for, with_depth
+from fleet_common.realtime_inputs import CommonInstant, ReferenceSchedule, realtime_stamp_verdict
 from fleet_common.ros_parameters import LiveParameters, declare, declare_fleet, declare_timing
 from fleet_common.start_gate import StartGate
 from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
@@ -76,6 +69,30 @@ class PlannerNode(Node):
         sample_time, planner_period = declare_timing(self)
         duration = declare(self, 'duration', 0.0, 'lockstep: stop after this much sim time [s], 0 = never')
         self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (owns /clock) or 'realtime' (wall clock)")
+        self._declare_input_limits()
+        # lockstep under `fleet run`: do not run ahead of the observers (monitor, recorder)
+        wait_for_observers = declare(self, 'wait_for_observers', False,
+                                     'lockstep under fleet run: wait for the monitor and recorder')
+        wait_for_start = declare(self, 'wait_for_start', False,
+                                 'under fleet run: publish nothing before /fleet/start and every endpoint matched')
+        followers = self._make_planner(mission, sample_time, planner_period)
+        self._resume_where_asked(duration)
+        self.diagnostics = DiagnosticsReporter(self)
+        self.live.diagnostics = self.diagnostics  # applied changes announced there too
+        self.gate = StartGate(self, wait_for_start)
+        self._make_publishers()
+        self._subscribe_odometry()
+        self.acks = ObserverAcks()
+        self.plan_pending = False
+        self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'
+        self.observer_lag = observer_lag_ticks(self.clock_model.planner_period_ticks, LOCKSTEP_QOS.depth)
+        if self.wait_for_observers:
+            self.create_subscription(ObserverAck, ACK_TOPIC, self.on_ack, ACK_QOS)
+        self._start_loop(planner_period)
+        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
+        self.get_logger().info(f'planner up: {self.mode}, leader {self.leader}, followers {followers}')
+
+    def _declare_input_limits(self) -> None:
         self.step_timeout = declare(self, 'step_timeout', DEFAULT_STEP_TIMEOUT,
                                     'lockstep: a tick waiting longer than this is reported stalled [s]')
         self.stale_odometry = declare(self, 'stale_odometry', DEFAULT_STALE_ODOMETRY,
@@ -85,11 +102,10 @@ class PlannerNode(Node):
             'realtime: odometry stamped further than this from our clock is not trusted [s]') * 1e9)
         self.last_stamp_ns: dict[str, int] = {}
         self.repeats = BurstMeter(limit=40)  # each dynamics node re-sends at most at 4 Hz
-        # lockstep under `fleet run`: do not run ahead of the observers (monitor, recorder)
-        wait_for_observers = declare(self, 'wait_for_observers', False,
-                                     'lockstep under fleet run: wait for the monitor and recorder')
-        wait_for_start = declare(self, 'wait_for_start', False,
-                                 'under fleet run: publish nothing before /fleet/start and every endpoint matched')
+
+    def _make_planner(self, mission: LeaderMission, sample_time: float, planner_period: float) -> list[str]:
+        """The formation's parameters (the live ones through ``self.live``) and the
+        planner; returns the followers."""
         values = {k: declare(self, f'formation.{k}', v, FORMATION_DESCRIPTIONS[k])
                   for k, v in FORMATION_DEFAULTS.items() if k not in LIVE_FORMATION_RANGES}
         self.live = LiveParameters(
@@ -109,9 +125,12 @@ class PlannerNode(Node):
         # load the compiled kernels now, not on the first odometry
         mission.reference(0.0)
         state_from_odometry_numbers(odometry_array(np.zeros(12)))
+        return followers
+
+    def _resume_where_asked(self, duration: float) -> None:
+        """The barrier, at tick 0 or, for a restarted planner, at the planner tick the fleet
+        is waiting at; its reference points take up from the references last published."""
         ticks = self.clock_model.ticks_for(duration) if duration else 2 ** 62
-        # a restarted planner collects the planner tick the fleet is waiting at; its
-        # reference points take up from the references last published (resume_references)
         resume_tick = declare(self, 'resume_tick', 0, 'a restarted planner: the planner tick to resume at')
         if resume_tick % self.clock_model.planner_period_ticks:
             raise ValueError(f'resume_tick: must be a planner tick, got {resume_tick!r}')
@@ -132,9 +151,8 @@ class PlannerNode(Node):
             '{vehicle: [x, y, z, psi]}; its reference points take up from them')) or {}
         if resume_references:
             self.planner.resume({v: np.array(r, dtype=float) for v, r in resume_references.items()})
-        self.diagnostics = DiagnosticsReporter(self)
-        self.live.diagnostics = self.diagnostics  # applied changes announced there too
-        self.gate = StartGate(self, wait_for_start)
+
+    def _make_publishers(self) -> None:
         qos = qos_for(self.mode)
         self.reference_pubs = {v: counted_publisher(self, PoseStamped, f'/{v}/reference_pose', qos, self.mode == 'lockstep')
                                for v in self.vehicles}
@@ -142,27 +160,26 @@ class PlannerNode(Node):
         # sent pre-serialized (see fleet_common.wire): building and converting a
         # PoseStamped per vehicle was most of a planner tick, on the fleet's barrier
         self.reference_wire = pose_layout()
+
+    def _subscribe_odometry(self) -> None:
+        """Only planner ticks' odometry, on its own topic (every odometry woke the planner
+        for the one in M it uses; in realtime, 2000 a second cost it more CPU than a
+        vehicle), taken raw and read at the template's offsets (see fleet_common.wire). In
+        lockstep only the newest is kept: a vehicle blocked at a planner tick sent that one last."""
         self.latest = CommonInstant()  # realtime: each vehicle's last planner-tick odometry
-        # taken raw and read at the template's offsets (see fleet_common.wire). Only
-        # planner ticks' odometry, on its own topic (every odometry woke the planner for the
-        # one in M it uses; in realtime, 2000 a second cost it more CPU than a vehicle), and
-        # in lockstep only the newest is kept: a vehicle blocked at a planner tick sent that one last
         self.odom_readers = {v: odometry_reader(f'{v}/base_link') for v in self.vehicles}
         lockstep = self.mode == 'lockstep'
         odom_qos = with_depth(reader_qos_for(self.mode), 1) if lockstep else reader_qos_for(self.mode)
         for vehicle in self.vehicles:
             handlerless_subscription(self, Odometry, f'/{vehicle}/odom_throttle',
-                              lambda data, v=vehicle: self.on_odometry(v, data), odom_qos, raw=True)
-        self.acks = ObserverAcks()
-        self.plan_pending = False
-        self.wait_for_observers = wait_for_observers and self.mode == 'lockstep'
-        self.observer_lag = observer_lag_ticks(self.clock_model.planner_period_ticks, LOCKSTEP_QOS.depth)
-        if self.wait_for_observers:
-            self.create_subscription(ObserverAck, ACK_TOPIC, self.on_ack, ACK_QOS)
+                                     lambda data, v=vehicle: self.on_odometry(v, data), odom_qos, raw=True)
+
+    def _start_loop(self, planner_period: float) -> None:
+        """Lockstep: a watchdog over a tick that waits too long. Realtime: the planner's
+        own timer, each plan stamped with when it takes effect, a period or more after it is sent."""
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._waiting_since = time.monotonic()
         self._started: int | None = None  # realtime: the mission's t = 0, the first plan's stamp [ns]
-        # realtime: each plan stamped with when it takes effect, a period or more after it is sent
         period_ns = self.clock_model.planner_period_ticks * self.clock_model.sample_time_ns
         self.schedule = ReferenceSchedule(period_ns, lead_ns=period_ns)
         if self.mode == 'lockstep':
@@ -171,8 +188,6 @@ class PlannerNode(Node):
             # its timer's intervals and the age (since arrival) of the oldest odometry it plans on
             self.timing = loop_timing(self.get_fully_qualified_name(), planner_period)
             self.create_timer(planner_period, self.realtime_step, clock=steady)
-        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
-        self.get_logger().info(f'planner up: {self.mode}, leader {self.leader}, followers {followers}')
 
     def pose_of(self, vehicle: str, odometry: Received) -> np.ndarray | None:
         try:

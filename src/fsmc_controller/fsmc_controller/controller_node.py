@@ -27,20 +27,13 @@ from rclpy.node import Node
 
 from fleet_common.diagnostics import DiagnosticsReporter
 from fleet_common.graph_watch import watch_own_inputs
-from fleet_common.lockstep import (
-    BurstMeter,
-    ControllerLockstep,
-    ReferenceGuard,
-    ScheduledReferences,
-    StampSpacing,
-    TickRows,
-    realtime_stamp_verdict,
-)
+from fleet_common.lockstep import BurstMeter, ControllerLockstep, TickRows
 from fleet_common.loop_timing import loop_timing
 from fleet_common.messages import reference_from_pose_numbers
 from fleet_common.node_main import run_node
 from fleet_common.publishers import counted_publisher, handlerless_subscription
 from fleet_common.qos import qos_for, reader_qos_for
+from fleet_common.realtime_inputs import ReferenceGuard, ScheduledReferences, StampSpacing, realtime_stamp_verdict
 from fleet_common.ros_parameters import LiveParameters, declare, declare_timing
 from fleet_common.start_gate import StartGate
 from fleet_common.state_odometry import InvalidMeasurement, odometry_array, state_from_odometry_numbers
@@ -60,38 +53,10 @@ from fleet_msgs.msg import ControllerState, ControllerStateBatch
 from fsmc_dynamics.model import STATE_SIZE
 from fsmc_dynamics.model_parameters import declare_model
 
-from .config import LIVE_PARAMETERS, PARAMETER_DESCRIPTIONS, PARAMETER_RANGES, ControllerConfig
+from .config import LIVE_PARAMETERS, PARAMETER_DESCRIPTIONS, PARAMETER_RANGES
+from .controller_parameters import declare_controller_config
 from .fsmc import FsmcController
 from .law import CONTROLLER_STATE_FIELDS, CONTROLLER_STATE_MESSAGE_FIELDS, SAFE_MODE_COLUMN
-
-CONFIG_DESCRIPTIONS = {
-    'reference_bandwidth': 'bandwidth of the x, y, z, psi reference filters [rad/s]',
-    'reference_damping': 'damping ratio of the reference filters [1]',
-    'attitude_filter_bandwidth': 'bandwidth of the theta_d, phi_d filter and differentiator [rad/s]',
-    'attitude_filter_damping': 'damping ratio of the attitude filter [1]',
-    'max_tilt': 'limit of theta_d and phi_d [rad]',
-    'fractional_method': "D^alpha by 'oustaloup' or 'grunwald_letnikov'",
-    'oustaloup_order': 'Oustaloup order N (2N + 1 pole/zero pairs) [1]',
-    'oustaloup_band': 'Oustaloup band [w_b, w_h] [rad/s]',
-    'gl_memory': 'Grunwald-Letnikov memory [samples], 0 = full',
-}
-
-
-def declare_controller_config(node: Node, sample_time: float) -> ControllerConfig:
-    """Declare every ControllerConfig field as a parameter (nested as ``fsmc.lambda_z``):
-    the gains live (``config.LIVE_PARAMETERS``, taken by :class:`LiveParameters`), the rest
-    read-only."""
-    defaults = ControllerConfig(sample_time=sample_time).to_dict()
-    spec: dict = {}
-    for key, value in defaults.items():
-        if key == 'sample_time' or isinstance(value, dict):
-            continue
-        if value is None:  # gl_memory: 0 means full memory
-            spec[key] = declare(node, key, 0, CONFIG_DESCRIPTIONS[key]) or None
-        else:
-            spec[key] = declare(node, key, value, CONFIG_DESCRIPTIONS[key])
-    spec['sample_time'] = sample_time
-    return ControllerConfig.from_dict(spec)
 
 
 class ControllerNode(Node):
@@ -108,8 +73,33 @@ class ControllerNode(Node):
         self.onboard = declare(self, 'onboard', False, "stepped by this vehicle's dynamics node in this process "
                                '(on board), not on odom')
         self.onboard_dynamics = None  # that node (DynamicsNode.attach_controller)
-        self.config = config = declare_controller_config(self, sample_time)
-        # the gains, live: each change takes effect at the next planner tick (or as scheduled)
+        self._make_controller(model, sample_time)
+        self.clock_model = SimClock.from_seconds(sample_time, planner_period)
+        self.lockstep = ControllerLockstep(self.clock_model)
+        self.repeats = BurstMeter(limit=20)  # the dynamics re-sends at 4 Hz; more is a flood
+        self.last_stamp_ns: int | None = None
+        self.last_accepted = -1e9  # monotonic time of the last odometry accepted (realtime)
+        self.odometry_spacing = StampSpacing()
+        # realtime: the intervals between its steps and the age of the odometry each used
+        self.timing = loop_timing(self.get_fully_qualified_name(), sample_time) if self.mode == 'realtime' else None
+        self._track_references()
+        self.last_state: np.ndarray | None = None  # the last state measured (realtime)
+        self.safe_command = model.safe_input
+        namespace = self.get_namespace().strip('/')
+        self.frame = f'{namespace}/base_link' if namespace else 'base_link'
+        self.diagnostics = DiagnosticsReporter(self)
+        self.live.diagnostics = self.diagnostics  # applied changes announced there too
+        self.gate = StartGate(self, wait_for_start)
+        self._make_publishers()
+        self._subscribe_inputs()
+        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
+        self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {self.config.fsmc.alpha}')
+
+    def _make_controller(self, model, sample_time: float) -> None:
+        """The controller from its parameters; the gains live, each change taking effect at
+        the next planner tick (or as scheduled)."""
+        config = declare_controller_config(self, sample_time)
+        self.config = config
         self.live = LiveParameters(
             self, {name: (config.parameter_value(name), PARAMETER_DESCRIPTIONS[name], PARAMETER_RANGES[name])
                    for name in LIVE_PARAMETERS},
@@ -120,14 +110,8 @@ class ControllerNode(Node):
         # load the compiled kernels now, not on the first odometry (it would arrive late)
         FsmcController(model, config).step(np.zeros(12), np.zeros(4))
         state_from_odometry_numbers(odometry_array(np.zeros(12)))
-        self.clock_model = SimClock.from_seconds(sample_time, planner_period)
-        self.lockstep = ControllerLockstep(self.clock_model)
-        self.repeats = BurstMeter(limit=20)  # the dynamics re-sends at 4 Hz; more is a flood
-        self.last_stamp_ns: int | None = None
-        self.last_accepted = -1e9  # monotonic time of the last odometry accepted (realtime)
-        self.odometry_spacing = StampSpacing()
-        # realtime: the intervals between its steps and the age of the odometry each used
-        self.timing = loop_timing(self.get_fully_qualified_name(), sample_time) if self.mode == 'realtime' else None
+
+    def _track_references(self) -> None:
         self.latest_reference: np.ndarray | None = None
         # realtime: references checked for a second publisher (held against while one sends)
         self.reference_guard = ReferenceGuard(self.clock_model.planner_period_ticks * self.clock_model.sample_time_ns,
@@ -135,13 +119,8 @@ class ControllerNode(Node):
         self.reference_topic = self.resolve_topic_name('reference_pose')
         self.scheduled = ScheduledReferences()  # realtime: accepted, each until its stamp's step
         self.held_reference: np.ndarray | None = None
-        self.last_state: np.ndarray | None = None  # the last state measured (realtime)
-        self.safe_command = model.safe_input
-        namespace = self.get_namespace().strip('/')
-        self.frame = f'{namespace}/base_link' if namespace else 'base_link'
-        self.diagnostics = DiagnosticsReporter(self)
-        self.live.diagnostics = self.diagnostics  # applied changes announced there too
-        self.gate = StartGate(self, wait_for_start)
+
+    def _make_publishers(self) -> None:
         qos = qos_for(self.mode)
         # sent while someone reads them (on board, maybe no one: counted_publisher)
         self.cmd_pub = counted_publisher(self, WrenchStamped, 'cmd_wrench', qos, self.mode == 'lockstep', True)
@@ -159,15 +138,16 @@ class ControllerNode(Node):
             self.state_rows = TickRows(len(CONTROLLER_STATE_MESSAGE_FIELDS), self.clock_model.planner_period_ticks)
             self.batch_pub = counted_publisher(self, ControllerStateBatch, 'controller_state_batch', qos, True)
             self.batch_wires: dict[tuple[int, int], WireLayout] = {}
-        # taken raw and read at the template's offsets (see fleet_common.wire): an
-        # Odometry built in Python cost a third of this node's CPU
+
+    def _subscribe_inputs(self) -> None:
+        """Odometry (unless stepped on board) and references, taken raw and read at the
+        template's offsets (see fleet_common.wire): an Odometry built in Python cost a
+        third of this node's CPU."""
         self.odom_reader = odometry_reader(self.frame)
         if not self.onboard:
             handlerless_subscription(self, Odometry, 'odom', self.on_odometry, reader_qos_for(self.mode), raw=True)
         self.reference_reader = pose_reader()
-        handlerless_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos, raw=True)
-        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
-        self.get_logger().info(f'controller up: {self.mode}, h = {sample_time} s, alpha = {config.fsmc.alpha}')
+        handlerless_subscription(self, PoseStamped, 'reference_pose', self.on_reference, qos_for(self.mode), raw=True)
 
     def apply_parameter(self, name: str, value: float) -> float:
         """A live gain takes effect from the next step on; returns the old value."""
@@ -212,7 +192,7 @@ class ControllerNode(Node):
 
     def on_realtime_reference(self, stamp: int, reference: np.ndarray) -> None:
         """A reference that a second publisher's interleave shows as too frequent is not
-        followed: the vehicle holds the position it had when that began (fleet_common.lockstep.ReferenceGuard)."""
+        followed: the vehicle holds the position it had when that began (fleet_common.realtime_inputs.ReferenceGuard)."""
         guard, was_holding = self.reference_guard, self.reference_guard.holding
         verdict = guard.verdict(stamp, self.get_clock().now().nanoseconds)
         if verdict == 'hold':

@@ -33,11 +33,12 @@ from sensor_msgs.msg import JointState
 
 from fleet_common.diagnostics import DiagnosticsReporter
 from fleet_common.graph_watch import watch_own_inputs
-from fleet_common.lockstep import BurstMeter, DynamicsLockstep, realtime_stamp_verdict
+from fleet_common.lockstep import BurstMeter, DynamicsLockstep
 from fleet_common.loop_timing import loop_timing
 from fleet_common.node_main import run_node
 from fleet_common.publishers import counted_publisher, handlerless_subscription
 from fleet_common.qos import qos_for, reader_qos_for
+from fleet_common.realtime_inputs import realtime_stamp_verdict
 from fleet_common.ros_parameters import declare, declare_timing
 from fleet_common.start_gate import StartGate
 from fleet_common.state_odometry import odometry_array
@@ -63,13 +64,7 @@ class DynamicsNode(Node):
         sample_time, planner_period = declare_timing(self, 'integration step h [s]')
         duration = declare(self, 'duration', 0.0, 'lockstep: stop after this much sim time [s], 0 = never')
         self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (on /clock ticks) or 'realtime' (wall clock)")
-        self.max_stamp_age_ns = round(declare(
-            self, 'max_stamp_age', DEFAULT_MAX_STAMP_AGE,
-            'realtime: commands stamped further than this from our clock are not applied [s]') * 1e9)
-        # holding a saturated torque through a controller stall flips the vehicle
-        self.command_timeout = declare(self, 'command_timeout', DEFAULT_COMMAND_TIMEOUT,
-                                       'realtime: a command held longer than this is replaced by the safe input '
-                                       '[wall s]')
+        self._declare_command_limits()
         resend_period = declare(self, 'resend_period', 0.25, 'lockstep: odometry re-sent this often while '
                                 'waiting for a command [s]')
         substeps = declare(self, 'substeps', 1, 'RK4 steps per sample [1]')
@@ -79,20 +74,9 @@ class DynamicsNode(Node):
                                'physics (a flight controller on board), not over odom and cmd_wrench')
         if self.mode not in ('lockstep', 'realtime'):
             raise ValueError(f"mode: expected 'lockstep' or 'realtime', got {self.mode!r}")
-
-        resume_tick = declare(self, 'resume_tick', 0, 'a restarted dynamics node: the tick to resume at')
-        resume_state = list(declare(self, 'resume_state', [0.0], 'a restarted dynamics node: its state at '
-                                    'resume_tick (12 values)'))
         self.clock_model = SimClock.from_seconds(sample_time, planner_period)
-        start = initial_state(tuple(position), yaw)
-        if resume_tick:
-            if len(resume_state) != 12 or not all(math.isfinite(v) for v in resume_state):
-                raise ValueError(f'resume_state: expected 12 finite values, got {resume_state!r}')
-            start = np.array(resume_state, dtype=float)
-        self.vehicle = Quadrotor(model, start, perturbation, substeps)
-        # load the compiled kernels now, not on the first command (it would be answered late)
-        Quadrotor(model, self.vehicle.state, perturbation, substeps).advance(0.0, sample_time, np.zeros(4))
-        odometry_array(self.vehicle.state)
+        resume_tick = self._make_vehicle(model, initial_state(tuple(position), yaw), perturbation, substeps,
+                                         sample_time)
         self.lockstep = DynamicsLockstep(self.clock_model, self.clock_model.ticks_for(duration) if duration else 0,
                                          tick=resume_tick)
         self.command = np.zeros(4)  # motors off until the first command
@@ -103,6 +87,46 @@ class DynamicsNode(Node):
         namespace = self.get_namespace().strip('/')
         self.child_frame = f'{namespace}/base_link' if namespace else 'base_link'
         self.diagnostics = DiagnosticsReporter(self)
+        self._make_publishers()
+        self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
+        self.onboard_controller = None  # the ControllerNode this one steps (attach_controller)
+        self.steps = WallClockSteps(self.clock_model.sample_time_ns)
+        if not self.onboard:
+            handlerless_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, reader_qos_for(self.mode),
+                                     raw=True)
+        self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
+        self.gate = StartGate(self, wait_for_start, on_open=self.on_gate_open)
+        self._start_loop(sample_time, resend_period)
+        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
+        self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
+
+    def _declare_command_limits(self) -> None:
+        self.max_stamp_age_ns = round(declare(
+            self, 'max_stamp_age', DEFAULT_MAX_STAMP_AGE,
+            'realtime: commands stamped further than this from our clock are not applied [s]') * 1e9)
+        # holding a saturated torque through a controller stall flips the vehicle
+        self.command_timeout = declare(self, 'command_timeout', DEFAULT_COMMAND_TIMEOUT,
+                                       'realtime: a command held longer than this is replaced by the safe input '
+                                       '[wall s]')
+
+    def _make_vehicle(self, model, start: np.ndarray, perturbation: Perturbation, substeps: int,
+                      sample_time: float) -> int:
+        """The vehicle at its start, or (a restarted node) at the state it had at the tick
+        it resumes at; returns that tick."""
+        resume_tick = declare(self, 'resume_tick', 0, 'a restarted dynamics node: the tick to resume at')
+        resume_state = list(declare(self, 'resume_state', [0.0], 'a restarted dynamics node: its state at '
+                                    'resume_tick (12 values)'))
+        if resume_tick:
+            if len(resume_state) != 12 or not all(math.isfinite(v) for v in resume_state):
+                raise ValueError(f'resume_state: expected 12 finite values, got {resume_state!r}')
+            start = np.array(resume_state, dtype=float)
+        self.vehicle = Quadrotor(model, start, perturbation, substeps)
+        # load the compiled kernels now, not on the first command (it would be answered late)
+        Quadrotor(model, self.vehicle.state, perturbation, substeps).advance(0.0, sample_time, np.zeros(4))
+        odometry_array(self.vehicle.state)
+        return resume_tick
+
+    def _make_publishers(self) -> None:
         qos = qos_for(self.mode)
         # sent while someone reads it (on board, maybe no one: counted_publisher)
         self.odom_pub = counted_publisher(self, Odometry, 'odom', qos, self.mode == 'lockstep', True)
@@ -114,27 +138,20 @@ class DynamicsNode(Node):
         self.published_states = 0  # realtime: odom_throttle carries every M-th
         self.last_odometry = odometry_array(self.vehicle.state)  # the numbers last published
         self.rotor_pub = counted_publisher(self, JointState, 'rotor_speeds', qos, self.mode == 'lockstep', True)
-        self.cmd_reader = wrench_reader(self.child_frame)  # taken raw: see wire.py
-        self.onboard_controller = None  # the ControllerNode this one steps (attach_controller)
-        self.steps = WallClockSteps(self.clock_model.sample_time_ns)
-        if not self.onboard:
-            handlerless_subscription(self, WrenchStamped, 'cmd_wrench', self.on_command, reader_qos_for(self.mode),
-                                     raw=True)
+
+    def _start_loop(self, sample_time: float, resend_period: float) -> None:
+        """Lockstep: the first odometry (once the gate is open) and the resend timer.
+        Realtime: the integration timer, its intervals and the age of each command it
+        applies (stamped with the odometry it answers: the whole loop's delay) measured."""
         steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.commanded = False  # realtime: the vehicle rests on its start pose until commanded
-        self.gate = StartGate(self, wait_for_start, on_open=self.on_gate_open)
         if self.mode == 'lockstep':
             self._progress_seen = -1
             self.create_timer(resend_period, self.resend_if_stalled, clock=steady)
             if self.gate.open:
                 self.publish_state()
         else:
-            # its timer's intervals and the age of each command it applies (stamped with
-            # the odometry it answers: the whole loop's delay)
             self.timing = loop_timing(self.get_fully_qualified_name(), sample_time)
             self.create_timer(sample_time, self.onboard_step if self.onboard else self.realtime_step, clock=steady)
-        self.input_watch = watch_own_inputs(self, self.diagnostics)  # once its subscriptions exist
-        self.get_logger().info(f'dynamics up: {self.mode}, h = {sample_time} s, start {list(position)}')
 
     def stamp_ns(self) -> int:
         if self.mode == 'lockstep':

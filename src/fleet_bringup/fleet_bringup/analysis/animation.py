@@ -55,28 +55,18 @@ def frame_indices(times: np.ndarray, fps: float, speed: float) -> np.ndarray:
     return np.unique(np.append(indices, finite[-1]))
 
 
-def write_animation(record: RunRecord, scenario: Scenario, path: Path, changes: Sequence[dict[str, Any]] = (),
-                    fps: float = 10.0, speed: float = 5.0, trail: float = 2.0, progress: bool = False) -> int:
-    """Writes the animation to ``path`` (.gif or .mp4); returns its number of frames."""
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    from matplotlib import animation
-
-    kind = path.suffix.lstrip('.')
+def check_animation(kind: str, fps: float, speed: float, animation) -> None:
     if kind not in ANIMATION_FORMATS:
         raise ConfigError(f'--animation-format: expected one of {list(ANIMATION_FORMATS)}, got {kind!r}')
     if not (fps > 0 and speed > 0 and math.isfinite(fps * speed)):
         raise ConfigError(f'animation: fps and speed must be > 0, got {fps!r} and {speed!r}')
     if kind == 'mp4' and not animation.writers.is_available('ffmpeg'):
         raise ConfigError('--animation-format: mp4 needs ffmpeg on the PATH, which is not there; use gif')
+
+
+def top_view_axes(plt, record: RunRecord):
+    """A square figure framing every vehicle's and reference's path, seen from above."""
     vehicles = list(record.vehicles.values())
-    leader = record.leader
-    times = leader.time
-    indices = frame_indices(times, fps, speed)
-    trail_samples = max(1, round(trail / record.sample_time))
-    radii = (radius_schedule(scenario.formation.radius, len(record.followers), changes)
-             if scenario.formation is not None else None)
     positions = np.concatenate([v.state[:, :2] for v in vehicles] + [v.reference[:, :2] for v in vehicles])
     low, high = np.nanmin(positions, axis=0), np.nanmax(positions, axis=0)
     margin = max(0.5, 0.1 * float(np.max(high - low)))
@@ -87,14 +77,42 @@ def write_animation(record: RunRecord, scenario: Scenario, path: Path, changes: 
     axes.set_xlabel('x [m]')
     axes.set_ylabel('y [m]')
     axes.grid(True, alpha=0.3)
+    return figure, axes
+
+
+def vehicle_artists(axes, record: RunRecord) -> dict[str, dict]:
+    """Per kind (body, heading, trail, reference), each vehicle's line, in its colour."""
     palette = [f'tab:{c}' for c in ('blue', 'orange', 'green', 'purple', 'brown', 'pink', 'gray', 'olive', 'cyan')]
     colors = {v.name: 'tab:red' if v.role == 'leader' else palette[i % len(palette)]
               for i, v in enumerate(record.followers)}
-    colors[leader.name] = 'tab:red'
-    bodies = {v.name: axes.plot([], [], 'o', color=colors[v.name], label=v.name)[0] for v in vehicles}
-    headings = {v.name: axes.plot([], [], '-', color=colors[v.name], linewidth=2)[0] for v in vehicles}
-    trails = {v.name: axes.plot([], [], '-', color=colors[v.name], linewidth=0.8, alpha=0.6)[0] for v in vehicles}
-    references = {v.name: axes.plot([], [], 'x', color=colors[v.name], alpha=0.7)[0] for v in vehicles}
+    colors[record.leader.name] = 'tab:red'
+    vehicles = list(record.vehicles.values())
+    return {'bodies': {v.name: axes.plot([], [], 'o', color=colors[v.name], label=v.name)[0] for v in vehicles},
+            'headings': {v.name: axes.plot([], [], '-', color=colors[v.name], linewidth=2)[0] for v in vehicles},
+            'trails': {v.name: axes.plot([], [], '-', color=colors[v.name], linewidth=0.8, alpha=0.6)[0]
+                       for v in vehicles},
+            'references': {v.name: axes.plot([], [], 'x', color=colors[v.name], alpha=0.7)[0] for v in vehicles}}
+
+
+def write_animation(record: RunRecord, scenario: Scenario, path: Path, changes: Sequence[dict[str, Any]] = (),
+                    fps: float = 10.0, speed: float = 5.0, trail: float = 2.0, progress: bool = False) -> int:
+    """Writes the animation to ``path`` (.gif or .mp4); returns its number of frames."""
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+
+    kind = path.suffix.lstrip('.')
+    check_animation(kind, fps, speed, animation)
+    vehicles = list(record.vehicles.values())
+    leader = record.leader
+    times = leader.time
+    indices = frame_indices(times, fps, speed)
+    trail_samples = max(1, round(trail / record.sample_time))
+    radii = (radius_schedule(scenario.formation.radius, len(record.followers), changes)
+             if scenario.formation is not None else None)
+    figure, axes = top_view_axes(plt, record)
+    artists = vehicle_artists(axes, record)
     circle = axes.plot([], [], '--', color='tab:green', linewidth=0.8)[0]
     waypoint = axes.plot([], [], 's', color='tab:red', fillstyle='none', markersize=10, label='waypoint')[0]
     title = axes.set_title('')
@@ -105,19 +123,19 @@ def write_animation(record: RunRecord, scenario: Scenario, path: Path, changes: 
         for vehicle in vehicles:
             state = vehicle.state[index]
             name = vehicle.name
-            bodies[name].set_data([state[0]], [state[1]])
+            artists['bodies'][name].set_data([state[0]], [state[1]])
             tip = state[:2] + 0.3 * np.array([math.cos(state[5]), math.sin(state[5])])
-            headings[name].set_data([state[0], tip[0]], [state[1], tip[1]])
+            artists['headings'][name].set_data([state[0], tip[0]], [state[1], tip[1]])
             path_xy = vehicle.state[max(0, index - trail_samples):index + 1, :2]
-            trails[name].set_data(path_xy[:, 0], path_xy[:, 1])
-            references[name].set_data([vehicle.reference[index, 0]], [vehicle.reference[index, 1]])
+            artists['trails'][name].set_data(path_xy[:, 0], path_xy[:, 1])
+            artists['references'][name].set_data([vehicle.reference[index, 0]], [vehicle.reference[index, 1]])
         if radii is not None:
             ring = circle_points(leader.state[index, :3], value_at(radii, t))
             circle.set_data(ring[:, 0], ring[:, 1])
         target = scenario.mission.waypoint_at(t).position
         waypoint.set_data([target[0]], [target[1]])
         title.set_text(f'{record.scenario}: t = {t:6.2f} s')
-        return [*bodies.values(), *headings.values(), *trails.values(), *references.values(), circle, waypoint, title]
+        return [line for kind_lines in artists.values() for line in kind_lines.values()] + [circle, waypoint, title]
 
     writer = animation.PillowWriter(fps=fps) if kind == 'gif' else animation.FFMpegWriter(fps=fps)
     movie = animation.FuncAnimation(figure, draw, frames=[int(i) for i in indices], blit=False)

@@ -216,6 +216,24 @@ def _settle_time(time: np.ndarray, errors: np.ndarray, t_from: float, t_to: floa
     return float(t[outside[-1] + 1] - t_from)
 
 
+def closest_approaches(time: np.ndarray, heights: np.ndarray, leader_distance: np.ndarray,
+                       pair_distances: np.ndarray, names: list[str], pair_names: list[str]) -> tuple[dict, np.ndarray]:
+    """The flight's start (``heights``: the leader's row first, then each follower's) and,
+    from then on, the closest approach of any two followers and of a follower to the
+    leader (on the ground the start spacing is no approach). Returns them and the pair
+    distances, NaN before the flight."""
+    first = flight_start(heights)
+    flying = np.arange(time.size) >= (time.size if first is None else first)
+    found: dict[str, Any] = {'flight_start': float(time[first]) if first is not None else None}
+    pair_distances = np.where(flying[:, None], pair_distances, np.nan)
+    found['min_pair_distance'], found['min_pair_time'], found['min_pair'] = closest(
+        time, pair_distances, pair_names).values()
+    (found['min_leader_distance'], found['min_leader_distance_time'],
+     found['min_leader_distance_follower']) = closest(time, np.where(flying[:, None], leader_distance.T, np.nan),
+                                                      names).values()
+    return found, pair_distances
+
+
 def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
     leader = record.leader
     followers = record.followers
@@ -261,16 +279,10 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
         else np.zeros((time.size, 1))
     all_distances = np.stack([pair_distance[p] for p in all_pairs], axis=1) if all_pairs \
         else np.zeros((time.size, 0))
-    first = flight_start(np.vstack([leader.state[:, 2], positions[:, :, 2]]))
-    flying = np.arange(time.size) >= (time.size if first is None else first)
-    metrics['flight_start'] = float(time[first]) if first is not None else None
     pair_names = [f'{names[i]}-{names[j]}' for i, j in all_pairs]
-    all_distances = np.where(flying[:, None], all_distances, np.nan)  # flight only from here on
-    nearest = closest(time, all_distances, pair_names)
-    metrics['min_pair_distance'], metrics['min_pair_time'], metrics['min_pair'] = nearest.values()
-    nearest = closest(time, np.where(flying[:, None], leader_distance.T, np.nan), names)
-    metrics['min_leader_distance'], metrics['min_leader_distance_time'], metrics['min_leader_distance_follower'] = \
-        nearest.values()
+    found, all_distances = closest_approaches(time, np.vstack([leader.state[:, 2], positions[:, :, 2]]),
+                                              leader_distance, all_distances, names, pair_names)
+    metrics.update(found)
     step = float(time[1] - time[0]) if time.size > 1 else 0.0
     metrics['distance_iae'] = float(step * (np.abs(r_errors).sum() + (np.abs(d_errors).sum() if pairs else 0.0)))
     bounds = [0.0] + steps + [end + 1e-9]

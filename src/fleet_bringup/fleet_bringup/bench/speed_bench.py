@@ -176,7 +176,7 @@ def followers_scenario(count: int, path: Path) -> Path:
     return path
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--out', default='runs/bench')
     parser.add_argument('--lockstep-duration', type=float, default=4.0)
@@ -186,15 +186,35 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.repeats < 1:
         parser.error(f'--repeats: must be >= 1, got {args.repeats}')
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    results: dict = {}
-    results.update(offline_single(10.0 if args.quick else 50.0))
-    results.update(ga_throughput(2.0 if args.quick else 5.0, 20 if args.quick else 100))
-    duration = 1.0 if args.quick else args.lockstep_duration
-    layout_names = ('per-node',) if args.quick else ('per-node', 'per-vehicle', 'single')
-    counts = (3,) if args.quick else (3, 6, 12, 24)
-    scale_layouts = ('single',) if args.quick else SCALE_LAYOUTS
+    return args
+
+
+def lockstep_configs(layout_names: tuple[str, ...], counts: tuple[int, ...], scale_layouts: tuple[str, ...],
+                     tmp: Path) -> dict[str, tuple]:
+    """Each lockstep configuration: (scenario, layout, environment, affinity, cpu_idle, record)."""
+    configs = {f'formation_{layout}': ('paper_formation', layout, None, 'vehicle', None, False)
+               for layout in layout_names}
+    # the same run with its bag (every topic, --record), side by side
+    configs['formation_recorded'] = ('paper_formation', 'per-node', None, 'vehicle', None, True)
+    configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', {'FLEET_EXECUTOR': 'rclpy'}, 'vehicle',
+                                           None, False)
+    configs['formation_unpinned'] = ('paper_formation', 'per-node', None, 'none', None, False)
+    configs['formation_cpu_spin'] = ('paper_formation', 'per-node', None, 'vehicle', 'spin', False)
+    configs['formation_fastdds_defaults'] = ('paper_formation', 'per-node', {'FLEET_DDS_PROFILE': 'fastdds'},
+                                             'vehicle', None, False)
+    for count, layout in itertools.product(counts, scale_layouts):
+        configs[f'followers_{count}_{layout}'] = (followers_scenario(count, tmp / f'f{count}.yaml'), layout,
+                                                  None, 'vehicle', None, False)
+    return configs
+
+
+def fly_every_configuration(args: argparse.Namespace, out: Path, duration: float, plan: dict,
+                            results: dict) -> tuple[dict[str, list[dict]], dict[str, tuple], str | None]:
+    """The host calibration, then every configuration once per round, rounds interleaved
+    (this machine's speed drifts, and the median of runs spread over the whole bench is
+    what is reported), then the realtime runs. Returns the runs, the splits flown and why
+    the two-namespace split was not (None if it was)."""
+    from fleet_bringup.bench.calibration import exchange, python_loop_rate
     from fleet_bringup.run.process_lifecycle import reserve_domain
     from fleet_bringup.run.two_hosts import TwoHosts, split_fleet_run, unavailable_reason
     namespaces_missing = unavailable_reason()
@@ -203,7 +223,6 @@ def main(argv=None) -> int:
         if link is not None:
             stack.enter_context(link)
         domain = stack.enter_context(reserve_domain())
-        from fleet_bringup.bench.calibration import exchange, python_loop_rate
         results['host_calibration'] = {
             'python_loop_iterations_per_s': python_loop_rate(),
             'exchange': exchange(500 if args.quick else 3000,
@@ -213,21 +232,7 @@ def main(argv=None) -> int:
             splits['split_two_hosts'] = (link, 0.0)
             if not args.quick:
                 splits['split_two_hosts_loss'] = (link, SPLIT_LOSS)
-        # every configuration once per round, rounds interleaved: this machine's speed
-        # drifts, and the median of runs spread over the whole bench is what is reported
-        configs = {f'formation_{layout}': ('paper_formation', layout, None, 'vehicle', None, False)
-                   for layout in layout_names}
-        # the same run with its bag (every topic, --record), side by side
-        configs['formation_recorded'] = ('paper_formation', 'per-node', None, 'vehicle', None, True)
-        configs['formation_rclpy_executor'] = ('paper_formation', 'per-node', {'FLEET_EXECUTOR': 'rclpy'}, 'vehicle',
-                                               None, False)
-        configs['formation_unpinned'] = ('paper_formation', 'per-node', None, 'none', None, False)
-        configs['formation_cpu_spin'] = ('paper_formation', 'per-node', None, 'vehicle', 'spin', False)
-        configs['formation_fastdds_defaults'] = ('paper_formation', 'per-node', {'FLEET_DDS_PROFILE': 'fastdds'},
-                                                 'vehicle', None, False)
-        for count, layout in itertools.product(counts, scale_layouts):
-            configs[f'followers_{count}_{layout}'] = (followers_scenario(count, Path(tmp) / f'f{count}.yaml'), layout,
-                                             None, 'vehicle', None, False)
+        configs = lockstep_configs(plan['layouts'], plan['counts'], plan['scale_layouts'], Path(tmp))
         runs: dict[str, list[dict]] = {name: [] for name in configs}
         for round_index in range(args.repeats):
             for name, (scenario, layout, environment, affinity, cpu_idle, record) in configs.items():
@@ -243,8 +248,10 @@ def main(argv=None) -> int:
                                       mode='realtime') for layout in ('per-vehicle', 'per-node')}
     results['realtime_formation'] = {layout: {'failure': found['run']['failure'], 'loop_timing': realtime_timing(found)}
                                      for layout, found in realtime.items()}
-    median = {name: median_run(found) for name, found in runs.items()}
-    rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
+    return runs, splits, namespaces_missing
+
+
+def summarise_layouts(results: dict, median: dict, rtf_runs: dict, layout_names: tuple[str, ...]) -> None:
     layouts = {}
     exchange_cpu = results['host_calibration']['exchange']['cpu_s_per_round_trip']
     for layout in layout_names:
@@ -256,7 +263,6 @@ def main(argv=None) -> int:
                            'tick_latency_ms_p99': metrics.get('tick_latency_ms_p99'), 'cpu_s': cpu,
                            'cpu_s_per_sim_s': cpu_per_sim_s(metrics), 'cpu_s_per_vehicle_tick': per_vehicle_tick,
                            'cpu_per_vehicle_tick_vs_exchange': per_vehicle_tick / exchange_cpu}
-    results['lockstep_repeats'] = args.repeats
     results['lockstep_formation_rtf'] = layouts['per-node']['rtf']
     results['tick_latency_ms_median'] = layouts['per-node']['tick_latency_ms_median']
     results['tick_latency_ms_p99'] = layouts['per-node']['tick_latency_ms_p99']
@@ -266,14 +272,18 @@ def main(argv=None) -> int:
     results['display_cpu_share'] = layouts['per-node']['cpu_s'].get('/display', 0.0) / sum(
         layouts['per-node']['cpu_s'].values())
     results['lockstep_layouts'] = layouts
-    # the same run on rclpy's SingleThreadedExecutor, side by side
+
+
+def summarise_side_by_side(results: dict, median: dict) -> None:
+    """The per-node run against itself with one thing changed, each in the same bench."""
+    # the same run on rclpy's SingleThreadedExecutor
     results['lockstep_formation_rtf_rclpy_executor'] = median['formation_rclpy_executor']['realtime_factor']
     results['plain_executor_speedup'] = (results['lockstep_formation_rtf']
                                         / results['lockstep_formation_rtf_rclpy_executor'])
-    # the same run with the scheduler placing every process, side by side
+    # the same run with the scheduler placing every process
     results['lockstep_formation_rtf_unpinned'] = median['formation_unpinned']['realtime_factor']
     results['cpu_affinity_speedup'] = results['lockstep_formation_rtf'] / results['lockstep_formation_rtf_unpinned']
-    # the same run with idle CPUs kept awake (--cpu-idle spin), side by side
+    # the same run with idle CPUs kept awake (--cpu-idle spin)
     spinning = median['formation_cpu_spin']
     results['lockstep_formation_rtf_cpu_spin'] = spinning['realtime_factor']
     results['cpu_s_per_sim_s_cpu_spin'] = cpu_per_sim_s(spinning)
@@ -286,16 +296,18 @@ def main(argv=None) -> int:
                             'slowdown': results['lockstep_formation_rtf'] / recorded['realtime_factor'],
                             'bag_close_wall_s': recorded['run']['bag_close_wall_s'],
                             'bag_close_cpu_s': recorded['run']['bag_close_cpu_s']}
-    # the same run on Fast DDS's defaults instead of the fleet's profile, side by side
+    # the same run on Fast DDS's defaults instead of the fleet's profile
     defaults = median['formation_fastdds_defaults']
     results['lockstep_formation_rtf_fastdds_defaults'] = defaults['realtime_factor']
     results['cpu_s_per_sim_s_fastdds_defaults'] = cpu_per_sim_s(defaults)
     results['dds_profile_speedup'] = (results['lockstep_formation_rtf']
                                       / results['lockstep_formation_rtf_fastdds_defaults'])
+
+
+def summarise_scale(results: dict, median: dict, counts: tuple[int, ...], scale_layouts: tuple[str, ...]) -> None:
     by_followers = {layout: {count: median[f'followers_{count}_{layout}']['realtime_factor'] for count in counts}
                     for layout in scale_layouts}
     results['lockstep_rtf_by_followers'] = by_followers
-    results['lockstep_rtf_runs'] = rtf_runs
     cost = {layout: {count: cpu_per_sim_s(median[f'followers_{count}_{layout}']) / (count + 1) for count in counts}
             for layout in scale_layouts}
     results['lockstep_cost_per_vehicle'] = {
@@ -305,63 +317,39 @@ def main(argv=None) -> int:
         fastest = max(scale_layouts, key=lambda layout: by_followers[layout][12])
         results['scale_12_vs_per_node'] = {'layout': fastest, 'ratio': by_followers[fastest][12]
                                            / results['lockstep_formation_rtf']}
+
+
+def summarise_splits(results: dict, median: dict, splits: dict, namespaces_missing: str | None) -> None:
     results['split_rtf'] = {name: median[name]['realtime_factor'] for name in splits}
     results['split_two_hosts'] = namespaces_missing or 'measured'
     for name in splits:
         results['split_rtf'][f'{name}_vs_one_host'] = median[name]['realtime_factor'] / results['split_rtf'][
             'split_one_host']
+
+
+def main(argv=None) -> int:
+    from fleet_bringup.bench.bench_table import print_table
+    args = parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict = {}
+    results.update(offline_single(10.0 if args.quick else 50.0))
+    results.update(ga_throughput(2.0 if args.quick else 5.0, 20 if args.quick else 100))
+    duration = 1.0 if args.quick else args.lockstep_duration
+    plan = {'layouts': ('per-node',) if args.quick else ('per-node', 'per-vehicle', 'single'),
+            'counts': (3,) if args.quick else (3, 6, 12, 24),
+            'scale_layouts': ('single',) if args.quick else SCALE_LAYOUTS}
+    runs, splits, namespaces_missing = fly_every_configuration(args, out, duration, plan, results)
+    median = {name: median_run(found) for name, found in runs.items()}
+    rtf_runs = {name: [m['realtime_factor'] for m in found] for name, found in runs.items()}
+    results['lockstep_repeats'] = args.repeats
+    summarise_layouts(results, median, rtf_runs, plan['layouts'])
+    summarise_side_by_side(results, median)
+    summarise_scale(results, median, plan['counts'], plan['scale_layouts'])
+    results['lockstep_rtf_runs'] = rtf_runs
+    summarise_splits(results, median, splits, namespaces_missing)
     (out / 'results.json').write_text(json.dumps(results, indent=2, default=str) + '\n')
-    calibration = results['host_calibration']
-    rows = [('host: python loop [Mit/s]', calibration['python_loop_iterations_per_s'] * 1e-6, 'fixed pure-Python loop'),
-            ('host: rclpy exchange [1/s]', calibration['exchange']['round_trips_per_s'],
-             f"odom -> wrench round trips; CPU {calibration['exchange']['cpu_s_per_round_trip'] * 1e3:.3f} ms each "
-             f"(a plain rclpy vehicle tick)")]
-    rows += [('offline_single_rtf', results['offline_single_rtf'], 'x real time (goal >= 100)'),
-            ('ga_candidates_per_s (batch)', results['ga_candidates_per_s'],
-             f"{results['ga_batch_speedup']:.2f}x one at a time"),
-            ('ga paper config projected [s]', results['ga_paper_config_projected_wall_s'], 'goal <= 900 s'),
-            ('lockstep_formation_rtf', results['lockstep_formation_rtf'], 'x real time (goal >= 1)'),
-            ('tick_latency_ms_median', results['tick_latency_ms_median'], f"p99 {results['tick_latency_ms_p99']:.2f} ms")]
-    rows += [('CPU s per simulated s (per-node)', results['cpu_s_per_sim_s'], '2 cores: 1.0x needs <= 2')]
-    rows += [('display node CPU share (per-node)', results['display_cpu_share'],
-              "of the run's processes' CPU (goal < 0.05)")]
-    rows += [(f'layout {k} rtf', v['rtf'], f"CPU s per sim s {v['cpu_s_per_sim_s']:.2f}; per vehicle tick "
-              f"{v['cpu_s_per_vehicle_tick'] * 1e3:.3f} ms = {v['cpu_per_vehicle_tick_vs_exchange']:.2f}x the bare exchange")
-             for k, v in layouts.items()]
-    rows += [('per-node, rclpy executor rtf', results['lockstep_formation_rtf_rclpy_executor'],
-              f"PlainCallbackExecutor {results['plain_executor_speedup']:.2f}x faster")]
-    rows += [('per-node, --cpu-affinity none rtf', results['lockstep_formation_rtf_unpinned'],
-              f"pinned {results['cpu_affinity_speedup']:.2f}x faster")]
-    rows += [('per-node, --cpu-idle spin rtf', results['lockstep_formation_rtf_cpu_spin'],
-              f"{results['cpu_idle_spin_speedup']:.2f}x the default; CPU s per sim s "
-              f"{results['cpu_s_per_sim_s_cpu_spin']:.2f}, the spinners {results['idle_spin_cpu_s_per_sim_s']:.2f} more")]
-    recording = results['recording']
-    rows += [('per-node, --record CPU ratio', recording['cpu_ratio'],
-              f"CPU s per sim s {recording['cpu_s_per_sim_s']:.2f} recorded (goal <= 1.3); rtf {recording['rtf']:.2f}, "
-              f"{recording['slowdown']:.2f}x slower; the bag written in {recording['bag_close_wall_s']:.1f} s after "
-              'the flight')]
-    rows += [('per-node, Fast DDS defaults rtf', results['lockstep_formation_rtf_fastdds_defaults'],
-              f"the fleet's profile {results['dds_profile_speedup']:.2f}x faster; CPU s per sim s "
-              f"{results['cpu_s_per_sim_s_fastdds_defaults']:.2f}")]
-    per_vehicle = results['lockstep_cost_per_vehicle']
-    rows += [(f'followers {n} {layout} rtf', v, f"CPU per vehicle x{per_vehicle[layout][n]['vs_3_followers']:.2f} of "
-              "3 followers'") for layout, found in by_followers.items() for n, v in found.items()]
-    if 'scale_12_vs_per_node' in results:
-        rows += [('12 followers vs paper per-node', results['scale_12_vs_per_node']['ratio'],
-                  f"{results['scale_12_vs_per_node']['layout']} (goal >= 1)")]
-    rows += [(f'{name} runs', min(values), f'to {max(values):.3g} ({len(values)} runs)')
-             for name, values in rtf_runs.items() if len(values) > 1]
-    rows += [(f'{name} rtf', results['split_rtf'][name],
-              f"{results['split_rtf'][name + '_vs_one_host']:.2f}x the one-host split") for name in splits]
-    if namespaces_missing:
-        rows += [('split over two namespaces', float('nan'), f'not measured: {namespaces_missing}')]
-    rows += [(f'realtime {layout} {kind} interval p99 [ms]', t['interval_p99_ms'],
-              f"missed {t['deadline_misses']} of {t['runs']}; input age p99 {t['input_age_p99_ms']:.1f} ms")
-             for layout, found in results['realtime_formation'].items() for kind, t in found['loop_timing'].items()]
-    rows += [(f'realtime formation {layout}', float('nan'), found['failure'] or 'flew')
-             for layout, found in results['realtime_formation'].items()]
-    for name, value, note in rows:
-        print(f'{name:34s} {value:10.4g}  {note}')
+    print_table(results, namespaces_missing)
     print(f'results in {out}/results.json')
     return 0
 

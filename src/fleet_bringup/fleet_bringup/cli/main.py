@@ -147,11 +147,10 @@ def build_parser() -> argparse.ArgumentParser:
     scenarios.set_defaults(func=cmd_scenarios)
 
     from fleet_bringup.analysis import formation_study
-    from fleet_bringup.cli import graph_tools, topic_tools
+    from fleet_bringup.cli import graph_tools, run_verb, topic_tools
     from fleet_bringup.record import bags
-    from fleet_bringup.run import orchestrator
     from fleet_bringup.tune import tuning
-    orchestrator.add_run_parser(sub)
+    run_verb.add_run_parser(sub)
     tuning.add_tune_parser(sub)
     formation_study.add_parser(sub)
     bags.add_parsers(sub)

@@ -232,11 +232,14 @@ class RecordBuilder:
             newest = max(p['controller_state'] for p in self.progress.values())
             return [f'/{vehicle}/dynamics,/{vehicle}/controller' for vehicle, p in self.progress.items()
                     if p['controller_state'] < newest] or ['/planner']
+        # at a planner tick a controller waits for its reference, which the planner sends
+        # once every vehicle's odometry of that tick is in: it is stuck only with the reference
+        planner_tick = done % self.clock_model.planner_period_ticks == 0
         names = []
         for vehicle, progress in self.progress.items():
             if progress['odom'] < done:
                 names.append(f'/{vehicle}/dynamics')
-            elif progress['controller_state'] < done:
+            elif progress['controller_state'] < done and (not planner_tick or done in self.references[vehicle]):
                 names.append(f'/{vehicle}/controller')
         return names or ['/planner']
 

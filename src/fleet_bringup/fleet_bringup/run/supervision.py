@@ -83,6 +83,31 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
 GRAPH_CHECK_PERIOD = 0.5  # s between looks for lost vehicles
 
 
+def nodes_findings_listener(monitor, publishers, fleet_writer: Callable[[bytes], bool],
+                            found: Callable[[str, str], None]) -> Callable:
+    """The monitor's reader of /diagnostics: a stranger a fleet node reports is the
+    monitor's finding too, and a writer a node could not name is judged by its GID."""
+    from diagnostic_msgs.msg import DiagnosticStatus
+
+    from fleet_common.graph_guard import parse_writers, publishers_text, unnamed_writer
+    own_report = f'{monitor.get_fully_qualified_name()}: foreign_publisher'
+
+    def on_diagnostics(array) -> None:
+        if monitor.graph_watch is None:  # not yet, or the fleet is stopping
+            return
+        for status in array.status:
+            node, _, kind = status.name.rpartition(': ')
+            values = {item.key: item.value for item in status.values}
+            if kind == 'foreign_publisher' and status.level == DiagnosticStatus.ERROR and status.name != own_report:
+                found(values.get('publishers', status.message), node)
+            elif kind == 'unnamed_publisher' and publishers.fleet_writer is not None:
+                foreign = [(topic, unnamed_writer(gid)) for topic, gid in parse_writers(values.get('writers', ''))
+                           if not fleet_writer(gid)]
+                if foreign:
+                    found(publishers_text(foreign), node)
+    return on_diagnostics
+
+
 def start_graph_watch(monitor, scenario: Scenario, options: RunOptions,
                       fleet_pids: Callable[[], Iterable[int | None]]) -> None:
     """The monitor's graph watch, from before the nodes start to the fleet's stop: a
@@ -97,15 +122,7 @@ def start_graph_watch(monitor, scenario: Scenario, options: RunOptions,
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
     from fleet_common.diagnostics import DiagnosticsReporter
-    from fleet_common.graph_guard import (
-        PublisherWatch,
-        expected_publishers,
-        intrusion_text,
-        parse_writers,
-        publishers_text,
-        unnamed_writer,
-        writer_pid_bits,
-    )
+    from fleet_common.graph_guard import PublisherWatch, expected_publishers, intrusion_text, publishers_text, writer_pid_bits
     from fleet_common.publishers import handlerless_subscription
     from fleet_common.qos import DIAGNOSTICS_QOS
     pid_bits = {os.getpid() & 0xFFFF}  # every process of the run so far, a restarted node's earlier ones too
@@ -115,7 +132,6 @@ def start_graph_watch(monitor, scenario: Scenario, options: RunOptions,
     publishers = PublisherWatch(expected_publishers(v.name for v in scenario.vehicles), options.allowed_publishers,
                                 None if options.only else fleet_writer)
     reporter = DiagnosticsReporter(monitor)
-    own_report = f'{monitor.get_fully_qualified_name()}: foreign_publisher'
 
     def found(named: str, seen_by: str) -> None:
         if monitor.intrusions:
@@ -131,20 +147,8 @@ def start_graph_watch(monitor, scenario: Scenario, options: RunOptions,
         if intruders:
             found(publishers_text(intruders), monitor.get_fully_qualified_name())
 
-    def on_diagnostics(array) -> None:
-        if monitor.graph_watch is None:  # not yet, or the fleet is stopping
-            return
-        for status in array.status:
-            node, _, kind = status.name.rpartition(': ')
-            values = {item.key: item.value for item in status.values}
-            if kind == 'foreign_publisher' and status.level == DiagnosticStatus.ERROR and status.name != own_report:
-                found(values.get('publishers', status.message), node)
-            elif kind == 'unnamed_publisher' and publishers.fleet_writer is not None:
-                foreign = [(topic, unnamed_writer(gid)) for topic, gid in parse_writers(values.get('writers', ''))
-                           if not fleet_writer(gid)]
-                if foreign:
-                    found(publishers_text(foreign), node)
-    handlerless_subscription(monitor, DiagnosticArray, '/diagnostics', on_diagnostics, DIAGNOSTICS_QOS)
+    handlerless_subscription(monitor, DiagnosticArray, '/diagnostics',
+                             nodes_findings_listener(monitor, publishers, fleet_writer, found), DIAGNOSTICS_QOS)
     monitor.graph_watch = watch
 
 
