@@ -4,7 +4,7 @@ import sys
 
 import pytest
 
-from fleet_bringup.bench.speed_bench import median_run
+from fleet_bringup.bench.speed_bench import failure_line, median_run, summarise_splits
 
 
 def test_bench_quick_writes_results(tmp_path, ros_env, processes):
@@ -85,3 +85,15 @@ def test_median_run_is_the_middle_real_time_factor():
     runs = [{'realtime_factor': value, 'index': i} for i, value in enumerate([0.5, 0.3, 0.9, 0.4])]
     assert median_run(runs)['index'] == 3  # 0.3 0.4 | 0.5 0.9: the lower middle
     assert median_run(runs[:3])['index'] == 0
+
+
+def test_a_split_none_of_whose_runs_flew_has_no_figure_and_says_why():
+    error = 'split run, side a: exit 1\nfleet: flying\nfleet: run failed: lost contact with uav2 at t = 3.96 s\n'
+    assert failure_line(error) == 'fleet: run failed: lost contact with uav2 at t = 3.96 s'
+    assert failure_line('no output') == 'no output'
+    results: dict = {}
+    median = {'split_one_host': {'realtime_factor': 0.8}, 'split_two_hosts': {'realtime_factor': 0.4}}
+    splits = dict.fromkeys(('split_one_host', 'split_two_hosts', 'split_two_hosts_loss'))
+    summarise_splits(results, median, splits, None)
+    assert results['split_rtf'] == {'split_one_host': 0.8, 'split_two_hosts': 0.4, 'split_one_host_vs_one_host': 1.0,
+                                    'split_two_hosts_vs_one_host': 0.5}

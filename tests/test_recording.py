@@ -252,15 +252,35 @@ def stamped_messages(bag, topics) -> dict[str, dict[int, bytes]]:
     return found
 
 
+JOIN_TRANSIENT_NS = 1_000_000_000  # simulated ns after a new reader's first message
+
+
+def joined_in_full(ours: dict[int, bytes], theirs: dict[int, bytes]) -> int | None:
+    """The earliest stamp from which ``theirs`` holds every message of ``ours`` to the end."""
+    complete_from = None
+    for stamp in sorted(ours, reverse=True):
+        if stamp not in theirs:
+            return complete_from
+        complete_from = stamp
+    return complete_from
+
+
+def test_joined_in_full_is_the_start_of_the_complete_tail():
+    ours = {k: bytes([k]) for k in range(10)}
+    assert joined_in_full(ours, {k: ours[k] for k in (3, 5, 6, 7, 8, 9)}) == 5
+    assert joined_in_full(ours, {k: ours[k] for k in range(8)}) is None  # the end missing
+
+
 @pytest.mark.serial
-def test_an_outside_recorder_beside_a_recorded_run_gets_every_message_after_it_matched(tmp_path, ros_env,
-                                                                                         processes):
+def test_an_outside_recorder_beside_a_recorded_run_gets_every_message_once_it_has_joined(tmp_path, ros_env,
+                                                                                          processes):
     """`fleet record` joins a recorded lockstep run in flight (the run's own bag comes from
     its nodes' publication logs, so the outside recorder is the only DDS reader of these
-    topics besides the fleet's own): from its first message on it holds every tick's,
-    the same bytes as the run's bag. Serial: the fleet does not wait for an outside
-    reader, which keeps up only on a host not loaded by another test (as with `ros2 bag
-    record`, one that falls a writer's history behind loses messages)."""
+    topics besides the fleet's own): every message it holds is the run's, the same bytes,
+    and from at most 1 s (simulated) after its first message on it holds every tick's.
+    While DDS completes the match of a new reader, a burst of samples can miss it (as with
+    `ros2 bag record`). Serial: the fleet does not wait for an outside reader, which
+    keeps up only on a host not loaded by another test."""
     from helpers import OutputReader
     topics = ('/uav1/odom', '/uav1/controller_state')
     out = tmp_path / 'run'
@@ -284,5 +304,7 @@ def test_an_outside_recorder_beside_a_recorded_run_gets_every_message_after_it_m
     for topic in topics:
         joined = min(theirs[topic])
         assert len(theirs[topic]) >= 500, (topic, len(theirs[topic]))  # it joined in flight, a second or more
-        after = {stamp: data for stamp, data in ours[topic].items() if stamp >= joined}
-        assert joined > min(ours[topic]) and theirs[topic] == after, topic
+        assert joined > min(ours[topic]), topic
+        assert all(ours[topic].get(stamp) == data for stamp, data in theirs[topic].items()), topic
+        complete_from = joined_in_full(ours[topic], theirs[topic])
+        assert complete_from is not None and complete_from - joined <= JOIN_TRANSIENT_NS, (topic, joined, complete_from)

@@ -55,7 +55,10 @@ def scale_and_split_rows(results: dict, namespaces_missing: str | None) -> list[
              for name, values in results['lockstep_rtf_runs'].items() if len(values) > 1]
     splits = [name for name in results['split_rtf'] if not name.endswith('_vs_one_host')]
     rows += [(f'{name} rtf', results['split_rtf'][name],
-              f"{results['split_rtf'][name + '_vs_one_host']:.2f}x the one-host split") for name in splits]
+              f"{results['split_rtf'].get(name + '_vs_one_host', float('nan')):.2f}x the one-host split")
+             for name in splits]
+    rows += [(f'{name} failed', float(len(reasons)), reasons[0])
+             for name, reasons in results.get('split_failures', {}).items()]
     if namespaces_missing:
         rows += [('split over two namespaces', float('nan'), f'not measured: {namespaces_missing}')]
     return rows

@@ -241,8 +241,11 @@ def fly_every_configuration(args: argparse.Namespace, out: Path, duration: float
             for name, (hosts, loss) in splits.items():
                 if args.quick and round_index > 0:
                     break  # quick: one run of each split (two fleet runs each)
-                runs.setdefault(name, []).append(split_fleet_run(duration, out / name / f'run{round_index}', domain,
-                                                                 hosts, loss)[0])
+                try:
+                    runs.setdefault(name, []).append(split_fleet_run(duration, out / name / f'run{round_index}',
+                                                                     domain, hosts, loss)[0])
+                except RuntimeError as error:  # a failed split is a finding of the bench, not its end
+                    results.setdefault('split_failures', {}).setdefault(name, []).append(failure_line(str(error)))
         # the paper formation in realtime: how each loop keeps time (and whether it flew)
         realtime = {layout: fleet_run('paper_formation', duration, out / f'realtime_formation_{layout}', layout,
                                       mode='realtime') for layout in ('per-vehicle', 'per-node')}
@@ -319,10 +322,19 @@ def summarise_scale(results: dict, median: dict, counts: tuple[int, ...], scale_
                                            / results['lockstep_formation_rtf']}
 
 
+def failure_line(error: str) -> str:
+    """The line of a failed split run's output that says why (its first line if none does)."""
+    lines = error.splitlines()
+    return next((line for line in lines if 'run failed' in line), lines[0] if lines else error)
+
+
 def summarise_splits(results: dict, median: dict, splits: dict, namespaces_missing: str | None) -> None:
-    results['split_rtf'] = {name: median[name]['realtime_factor'] for name in splits}
+    """Each split's median RTF and its ratio to the one-host split's; a split none of whose
+    runs flew has no figure (its failures are in ``split_failures``)."""
+    flown = [name for name in splits if name in median]
+    results['split_rtf'] = {name: median[name]['realtime_factor'] for name in flown}
     results['split_two_hosts'] = namespaces_missing or 'measured'
-    for name in splits:
+    for name in flown if 'split_one_host' in flown else ():
         results['split_rtf'][f'{name}_vs_one_host'] = median[name]['realtime_factor'] / results['split_rtf'][
             'split_one_host']
 
