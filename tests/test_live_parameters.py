@@ -217,7 +217,9 @@ def test_a_live_change_is_applied_at_a_planner_tick_recorded_and_replayable(tmp_
     node's log and metrics.json at a planner tick, and the offline run with that change
     scheduled at that tick is the distributed run, bit for bit."""
     from rclpy.parameter_client import AsyncParameterClient
-    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6',
+    # 30 s of flight (5-30 s of wall time composed): the probe must find the node's
+    # services while it flies, and a short flight can end first on a fast host
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '30',
                                         '--out', str(tmp_path), '--quiet', '--processes', 'single', '--no-figures',
                                         '--domain-id', ros_env['ROS_DOMAIN_ID']],
                                        ros_env))
@@ -238,9 +240,9 @@ def test_a_live_change_is_applied_at_a_planner_tick_recorded_and_replayable(tmp_
     changes = metrics(tmp_path)['parameter_changes']
     assert [(c['node'], c['name'], c['old'], c['new']) for c in changes] == [('/uav1/controller', 'fsmc.k_z', 2.0, 3.0)]
     t = changes[0]['time']
-    scenario = load_scenario('paper_formation', duration=6.0)
+    scenario = load_scenario('paper_formation', duration=30.0)
     period = scenario.clock.planner_period_ticks * scenario.sample_time
-    assert 0.0 < t < 6.0 and abs(t / period - round(t / period)) < 1e-9  # a planner tick
+    assert 0.0 < t < 30.0 and abs(t / period - round(t / period)) < 1e-9  # a planner tick
     replay = scenario.with_parameter_changes([ParameterChange(t, '/uav1/controller', 'fsmc.k_z', 3.0)])
     assert_equals_offline(tmp_path, replay, tolerance=0.0)
     distributed = RunRecord.load(tmp_path / 'trajectory.npz')
