@@ -4,6 +4,7 @@ import os
 import re
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -30,14 +31,20 @@ def test_bad_scenario_refused_before_anything_starts(tmp_path, ros_env, processe
     assert not (tmp_path / 'run').exists()
 
 
-def test_killed_node_is_detected_and_named(tmp_path, ros_env, processes):
+def flying_run(tmp_path, ros_env, processes, node: str) -> tuple[OutputReader, Path, int]:
+    """A 60 s per-node paper_formation run, in flight: its output, its folder and the PID
+    of ``node``."""
     out_dir = tmp_path / 'run'
     process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
                                str(out_dir), '--quiet', '--no-figures'], ros_env)
     reader = OutputReader(process)
     reader.wait_until_flying()
-    time.sleep(1.0)
-    victim = run_pids(out_dir)['/uav2/controller']
+    time.sleep(1.0)  # a second into the flight; what follows waits on events
+    return reader, out_dir, run_pids(out_dir)[node]
+
+
+def test_killed_node_is_detected_and_named(tmp_path, ros_env, processes):
+    reader, out_dir, victim = flying_run(tmp_path, ros_env, processes, '/uav2/controller')
     os.kill(victim, signal.SIGKILL)
     killed_at = time.monotonic()
     code, output = reader.finish(timeout=60)
@@ -68,13 +75,7 @@ def test_a_fleet_not_up_within_the_startup_timeout_fails_named(tmp_path, ros_env
 
 
 def test_unresponsive_node_is_named_after_the_step_timeout(tmp_path, ros_env, processes):
-    out_dir = tmp_path / 'run'
-    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '60', '--out',
-                               str(out_dir), '--quiet', '--no-figures'], ros_env)
-    reader = OutputReader(process)
-    reader.wait_until_flying()
-    time.sleep(1.0)
-    victim = run_pids(out_dir)['/uav1/dynamics']
+    reader, out_dir, victim = flying_run(tmp_path, ros_env, processes, '/uav1/dynamics')
     os.kill(victim, signal.SIGSTOP)  # alive but silent
     try:
         code, output = reader.finish(timeout=60)

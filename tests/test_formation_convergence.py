@@ -3,7 +3,7 @@
 The distributed lockstep run is bit-identical to the offline simulator
 (test_fleet_run.py), so the full 120 s missions are checked here, in one process,
 against the formation targets of docs/formation-control.md: every relocation inside the
-5 cm band within 13 s of the leader's step, at most 2 zero crossings of r - R per
+5 cm band within 10 s of the leader's step, at most 2 zero crossings of r - R per
 follower per hold, no pair closer than the start (1 m), end-of-hold errors at most 2 cm.
 """
 import pytest
@@ -25,7 +25,7 @@ def test_every_relocation_settles_without_ringing(flown):
     holds = metrics['holds']
     assert [h['start'] for h in holds] == [0.0] + scenario.mission.step_times()
     for hold in holds[1:]:
-        assert hold['settle_time'] is not None and hold['settle_time'] <= 13.0, hold
+        assert hold['settle_time'] is not None and hold['settle_time'] <= 10.0, hold
         assert max(hold['crossings'].values()) <= 2, hold
         assert hold['end_leader_distance_error'] <= 0.02, hold
         assert hold['end_pair_distance_error'] <= 0.02, hold

@@ -5,6 +5,7 @@ import pytest
 
 from fleet_common.validation import ConfigError
 from formation_planner.potential_field import (
+    SAFETY_BAND,
     FormationParams,
     FormationPlanner,
     attractive_force,
@@ -12,6 +13,7 @@ from formation_planner.potential_field import (
     formation_force,
     formation_radius,
     formation_spacing,
+    measured_repulsion_offsets,
     repulsive_force,
     repulsive_potential,
     within_lead,
@@ -124,7 +126,8 @@ def test_inconsistent_radius_and_spacing_are_refused():
 
 
 def _single(**options) -> FormationPlanner:
-    values = dict(radius=1.5, spacing=2.598, k_a=2.0, max_speed=10.0, tracking_integral=0.0, max_lead=0.0)
+    values = dict(radius=1.5, spacing=2.598, k_a=2.0, max_speed=10.0, tracking_integral=0.0, max_lead=0.0,
+                  measured_repulsion=0.0)
     values.update(options)
     return FormationPlanner(FormationParams(**values), 1, period=0.02)
 
@@ -188,6 +191,8 @@ def test_tracking_integral_learns_a_steady_offset_inside_its_window_only():
     ('tracking_integral', -1.0, 'tracking_integral'),
     ('repulsion_at', 'leader', "repulsion_at: expected one of ['field_at', 'measured', 'reference'], got 'leader'"),
     ('max_lead', -0.5, 'max_lead'),
+    ('measured_repulsion', -0.5, 'measured_repulsion'),
+    ('measured_repulsion_reach', float('nan'), 'measured_repulsion_reach'),
 ])
 def test_bad_reference_options_are_refused_by_name(key, value, message):
     with pytest.raises(ConfigError) as error:
@@ -209,7 +214,7 @@ def test_a_follower_not_yet_heard_from_starts_its_point_where_it_is_first_measur
     both start at the placeholder pose: coincident points feel no repulsion and stay
     together."""
     params = FormationParams(radius=1.5, spacing=2.598, k_r=8.0, k_a=4.0, reference='gradient_flow',
-                             field_at='reference', leader_feedforward=True)
+                             field_at='reference', leader_feedforward=True, measured_repulsion=0.0)
     planner = FormationPlanner(params, 3, period=0.02)
     leader = np.array([0.0, 0.0, 0.0, 0.0])
     placeholder = np.zeros((3, 4))
@@ -229,7 +234,7 @@ def test_a_follower_not_yet_heard_from_starts_its_point_where_it_is_first_measur
 def _pair(**options) -> tuple[FormationPlanner, np.ndarray]:
     """Two followers settled on the circle R = 1.5 around the origin, d = 2.598 apart."""
     values = dict(radius=1.5, spacing=2.598, k_a=4.0, k_r=2.0, max_speed=10.0, tracking_integral=0.0,
-                  reference='gradient_flow', field_at='reference', leader_feedforward=False)
+                  reference='gradient_flow', field_at='reference', leader_feedforward=False, measured_repulsion=0.0)
     values.update(options)
     planner = FormationPlanner(FormationParams(**values), 2, period=0.02)
     settled = np.array([[1.5, 0.0, 0.0, 0.0], [-1.5, 0.0, 0.0, 0.0]])
@@ -277,3 +282,53 @@ def test_a_point_never_leads_its_vehicle_by_more_than_max_lead_horizontally():
     reference = planner.update(away, np.zeros(4))
     assert np.linalg.norm(reference[0, :2] - away[0, :2]) == pytest.approx(0.5)
     assert reference[0, 2] == settled[0, 2]  # height is left to the field
+
+
+def test_measured_repulsion_is_eq_67_on_the_measured_positions_below_d_less_the_band():
+    params = FormationParams(radius=1.5, spacing=2.598, measured_repulsion=0.5)
+    near = np.array([[1.5, 0.0, 0.0, 0.0], [-0.5, 0.0, 0.0, 0.0]])  # r_ij = 2.0, the leader at the origin
+    offsets = measured_repulsion_offsets(near, np.array([-4.0, 0.0, 0.0, 0.0]), params, np.array([True, True]))
+    gap = 2.598 - SAFETY_BAND - 2.0
+    # F = -k (r - d') 2 (P_i - P_j) / r with k = 0.5: each reference moved by the gap, away from the other
+    assert np.allclose(offsets, [[gap, 0.0, 0.0], [-gap, 0.0, 0.0]])
+    inside_band = np.array([[1.5, 0.0, 0.0, 0.0], [1.5 - 2.598 + 0.04, 0.0, 0.0, 0.0]])
+    assert np.allclose(measured_repulsion_offsets(inside_band, np.array([-4.0, 0, 0, 0]), params,
+                                                  np.array([True, True])), 0.0)
+
+
+def test_the_measured_leader_counts_as_a_neighbour_at_r():
+    params = FormationParams(radius=1.5, spacing=2.598, measured_repulsion=0.5)
+    one = np.array([[1.0, 0.0, 0.0, 0.0], [-9.0, 0.0, 0.0, 0.0]])  # the second far from everyone
+    offsets = measured_repulsion_offsets(one, np.zeros(4), params, np.array([True, True]))
+    assert np.allclose(offsets[0], [1.5 - SAFETY_BAND - 1.0, 0.0, 0.0]) and np.allclose(offsets[1], 0.0)
+
+
+def test_an_invalid_or_out_of_range_neighbour_repels_nobody():
+    params = FormationParams(radius=1.5, spacing=2.598, measured_repulsion=0.5, sensing_range=1.5)
+    near = np.array([[1.5, 0.0, 0.0, 0.0], [-0.5, 0.0, 0.0, 0.0]])
+    far_leader = np.array([-9.0, 0.0, 0.0, 0.0])
+    assert np.allclose(measured_repulsion_offsets(near, far_leader, params, np.array([True, False])), 0.0)
+    assert np.allclose(measured_repulsion_offsets(near, far_leader, params, np.array([True, True])), 0.0)  # r > D
+
+
+def test_the_measured_repulsion_moves_the_published_references_within_reach():
+    planner, settled = _pair(measured_repulsion=0.5, measured_repulsion_reach=0.7)
+    pushed = settled.copy()
+    pushed[1, 0] = -0.5  # the second vehicle 1 m towards the first: r_ij = 2.0
+    reference = planner.update(pushed, np.zeros(4))
+    gap = 2.598 - SAFETY_BAND - 2.0
+    assert np.allclose(reference[0], settled[0] + [gap, 0, 0, 0])  # the neighbour gives way by the gap
+    # the knocked vehicle is already 1 m off its point, beyond reach: its reference stays
+    assert np.allclose(reference[1], settled[1])
+    planner, settled = _pair(measured_repulsion=5.0, measured_repulsion_reach=0.3)
+    reference = planner.update(pushed, np.zeros(4))
+    assert np.linalg.norm(reference[0] - pushed[0]) == pytest.approx(0.3)  # shortened to the reach
+
+
+def test_an_invalid_follower_keeps_its_offset_with_its_reference():
+    planner, settled = _pair(measured_repulsion=0.5)
+    pushed = settled.copy()
+    pushed[1, 0] = -0.5
+    held = planner.update(pushed, np.zeros(4)).copy()
+    again = planner.update(np.full_like(pushed, np.nan), np.zeros(4), valid=np.array([False, False]))
+    assert np.array_equal(again, held)

@@ -127,14 +127,20 @@ def test_formation_genes_need_a_formation(tmp_path):
         tuning.load_tuning(str(spec), load_scenario('paper_single'))
 
 
-def test_shipped_formation_ga_result_reproduces_its_cost():
-    """`fleet tune paper_formation` (20 x 10) was run once; its field flies to the cost it found."""
+@pytest.mark.parametrize('scenario, params_name, before', [
+    ('paper_formation', 'paper_formation_field_ga_20x10.yaml', {}),  # the hand-tuned field it ships
+    ('paper_formation_as_written', 'paper_formation_as_written_ga_20x10.yaml',  # a sweep's best, before the GA
+     {'formation.k_a': 2.0, 'formation.k_r': 4.0, 'formation.damping': 2.8, 'formation.max_speed': 1.5}),
+])
+def test_shipped_formation_ga_result_reproduces_its_cost(scenario, params_name, before):
+    """`fleet tune SCENARIO` (20 x 10) was run once; its field flies to the cost it found,
+    below that of the field it started from."""
     import fleet_bringup
-    params = Path(fleet_bringup.__file__).parent / 'params' / 'paper_formation_field_ga_20x10.yaml'
+    params = Path(fleet_bringup.__file__).parent / 'params' / params_name
     meta = yaml.safe_load(params.read_text())['meta']
     assert meta['population'] == 20 and meta['generations'] == 10 and meta['evaluations'] == 200
-    tuned = load_scenario('paper_formation', params_file=params)
+    tuned = load_scenario(scenario, params_file=params)
     cost = formation_cost(run_metrics(simulate(tuned), tuned))
     assert abs(cost - meta['best_formation_cost']) <= 1e-12 * cost
-    hand = load_scenario('paper_formation')
+    hand = load_scenario(scenario, overrides=before)
     assert cost < formation_cost(run_metrics(simulate(hand), hand))

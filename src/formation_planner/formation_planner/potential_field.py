@@ -71,6 +71,27 @@ def within_lead(point: np.ndarray, vehicle: np.ndarray, max_lead: float) -> np.n
     return vehicle + gap * (max_lead / distance) if distance > max_lead else np.asarray(point, dtype=float)
 
 
+def measured_repulsion_offsets(positions: np.ndarray, leader_position: np.ndarray, params: 'FormationParams',
+                               valid: np.ndarray) -> np.ndarray:
+    """The safety term on top of Eq. 50 (n, 3): Eq. 67 on the followers' measured positions
+    (P_i, P_j within D, pairs closer than d - ``SAFETY_BAND``), the measured leader counted
+    as one more neighbour at R - ``SAFETY_BAND``, with the gain ``params.measured_repulsion``
+    (dimensionless: the result displaces each reference, it is not a velocity). At 0.5 a
+    follower a gap g too close to a neighbour has its reference moved g away from it.
+    Zero in formation, where no neighbour is nearer than d and the leader not nearer than R."""
+    weights = np.array([1.0, 1.0, 0.0 if params.plane == 'horizontal' else 1.0])
+    weighted = np.asarray(positions, dtype=float)[:, :3] * weights
+    leader = np.asarray(leader_position, dtype=float)[:3] * weights
+    gain = params.measured_repulsion
+    offsets = np.zeros((weighted.shape[0], 3))
+    for i in np.flatnonzero(valid):
+        others = weighted[np.flatnonzero(valid)]
+        others = others[np.sqrt(np.sum((others - weighted[i]) ** 2, axis=1)) <= params.sensing_range]
+        offsets[i] = repulsive_force(weighted[i], others, params.spacing - SAFETY_BAND, gain).sum(axis=0)  # itself: r = 0
+        offsets[i] += repulsive_force(weighted[i], leader, params.radius - SAFETY_BAND, gain)
+    return offsets
+
+
 def damping_action(velocity: np.ndarray, damping: float) -> np.ndarray:
     """Da = -c v: the damping term of Eq. 50, on the follower's reference velocity."""
     return -damping * np.asarray(velocity, dtype=float)
@@ -80,6 +101,7 @@ REFERENCE_METHODS = ('second_order', 'gradient_flow')
 FIELD_POINTS = ('measured', 'reference')
 REPULSION_POINTS = ('field_at', 'measured', 'reference')  # 'field_at': where the attraction is
 TRACKING_INTEGRAL_WINDOW = 0.05  # m: the tracking integral learns steady offsets, not transients
+SAFETY_BAND = 0.05  # m: the measured repulsion leaves errors inside the formation's band to the field
 
 
 @dataclass(frozen=True)
@@ -98,7 +120,11 @@ class FormationParams:
     attraction on the reference points: a vehicle pushed towards a neighbour pushes that
     neighbour's reference away). ``max_lead`` [m] (0 = off) keeps each point within that
     horizontal distance of its measured vehicle, so a vehicle knocked off its point is
-    never asked to chase a point that runs from it. ``leader_feedforward`` moves
+    never asked to chase a point that runs from it. ``measured_repulsion`` (0 = off) adds
+    to each published reference the safety term of :func:`measured_repulsion_offsets`,
+    the repulsion on the vehicles' measured positions, shortened so that it never takes
+    a reference farther than ``measured_repulsion_reach`` [m] from its vehicle (a vehicle
+    knocked farther off is left to its own loop). ``leader_feedforward`` moves
     every point with the leader's measured displacement since the last planner tick, so a leader step
     translates the formation instead of reshaping it. ``tracking_integral`` [s] (0 = off)
     integrates each follower's reference-minus-measured error while it is inside
@@ -121,6 +147,8 @@ class FormationParams:
     field_at: str = 'reference'
     repulsion_at: str = 'field_at'
     max_lead: float = 0.0
+    measured_repulsion: float = 0.5
+    measured_repulsion_reach: float = 0.7
     leader_feedforward: bool = True
     tracking_integral: float = 1.0
 
@@ -135,6 +163,8 @@ class FormationParams:
             raise ConfigError(f'repulsion_at: expected one of {list(REPULSION_POINTS)}, got {self.repulsion_at!r}')
         require_non_negative('tracking_integral', self.tracking_integral)
         require_non_negative('max_lead', self.max_lead)
+        require_non_negative('measured_repulsion', self.measured_repulsion)
+        require_non_negative('measured_repulsion_reach', self.measured_repulsion_reach)
         if not isinstance(self.leader_feedforward, bool):
             raise ConfigError(f'leader_feedforward: expected true or false, got {self.leader_feedforward!r}')
         require_positive('radius', self.radius)
@@ -172,7 +202,8 @@ LIVE_FORMATION_RANGES: dict[str, tuple[float, float, str]] = {
     'k_a': (0.0, math.inf, '> 0'), 'k_r': (0.0, math.inf, '>= 0'), 'damping': (0.0, math.inf, '>= 0'),
     'max_speed': (0.0, math.inf, '> 0'), 'max_acceleration': (0.0, math.inf, '> 0'),
     'heading_weight': (0.0, math.inf, '>= 0'), 'tracking_integral': (0.0, math.inf, '>= 0 (0 = off)'),
-    'max_lead': (0.0, math.inf, '>= 0 (0 = off)'),
+    'max_lead': (0.0, math.inf, '>= 0 (0 = off)'), 'measured_repulsion': (0.0, math.inf, '>= 0 (0 = off)'),
+    'measured_repulsion_reach': (0.0, math.inf, '>= 0'),
 }
 FORMATION_DESCRIPTIONS: dict[str, str] = {
     'radius': 'R, distance of each follower to the leader (Eq. 47) [m]; a change sets d by Eq. 47',
@@ -186,6 +217,8 @@ FORMATION_DESCRIPTIONS: dict[str, str] = {
     'heading_weight': 'weight of the heading difference in the distances of Eqs. 55, 66 [m/rad]',
     'tracking_integral': 'time constant of the tracking integral [s], 0 = off',
     'max_lead': "largest horizontal distance of a follower's reference point from its vehicle [m], 0 = off",
+    'measured_repulsion': 'gain of the repulsion on measured positions, added to each reference (Eq. 67), 0 = off',
+    'measured_repulsion_reach': "the measured repulsion never takes a reference farther than this from its vehicle [m]",
     'plane': "'3d' (Eqs. 55, 66 on x, y, z, psi) or 'horizontal' (x, y, psi and an altitude spring)",
     'reference': "how the force becomes the reference: 'gradient_flow' or 'second_order'",
     'field_at': "where the attraction (Eq. 64) is evaluated: 'reference' points or 'measured' poses",
@@ -262,6 +295,7 @@ class FormationPlanner:
         self.reference = np.zeros((followers, 4))
         self.velocity = np.zeros((followers, 4))
         self.bias = np.zeros((followers, 4))
+        self.offset = np.zeros((followers, 4))  # the measured repulsion, this period
         self.last_leader: np.ndarray | None = None
         # per follower: its point has started (two started at a placeholder pose would
         # coincide, and coincident points feel no repulsion)
@@ -328,4 +362,15 @@ class FormationPlanner:
                 error[3] = math.remainder(error[3], math.tau)
                 if np.linalg.norm(error) < TRACKING_INTEGRAL_WINDOW:
                     self.bias[i] += error * (self.period / self.params.tracking_integral)
-        return self.reference + self.bias
+        sensed = valid & self.initialised  # an invalid follower keeps its last offset with its reference
+        self.offset[sensed] = 0.0
+        if self.params.measured_repulsion > 0.0:
+            offsets = measured_repulsion_offsets(poses, leader_pose, self.params, sensed)
+            # a vehicle already knocked off its reference is not asked to go farther (its
+            # inner loop is then near its limit): the offset keeps its error within reach
+            error = np.linalg.norm((self.reference + self.bias - poses)[:, :3], axis=1)
+            room = np.maximum(self.params.measured_repulsion_reach - error, 0.0)
+            length = np.linalg.norm(offsets, axis=1)
+            scale = np.where(length > room, room / np.where(length > 0.0, length, 1.0), 1.0)
+            self.offset[sensed, :3] = (offsets * scale[:, None])[sensed]
+        return self.reference + self.bias + self.offset

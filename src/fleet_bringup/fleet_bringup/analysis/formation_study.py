@@ -20,31 +20,35 @@ from fleet_bringup.analysis.metrics import run_metrics
 from fleet_bringup.scenario import load_scenario
 from fleet_bringup.sim.offline import simulate
 
-# the target each relocation must meet (settle within 13 s, the paper's figure)
-TARGET_SETTLE = 13.0
+# the target each relocation must meet (settle within 10 s; the paper reports about 13 s)
+TARGET_SETTLE = 10.0
 TARGET_CROSSINGS = 2
 TARGET_MIN_PAIR = 1.0  # m: the start is 1 m apart, so 'at least' allows rounding (1e-9 m)
 TARGET_END_ERROR = 0.02
 
+# each method alone (no measured repulsion) but the last, the shipped one
 VARIANTS: dict[str, dict[str, Any]] = {
     'second order on measured poses (k_a 2, k_r 4, c 2.8)': {
         'reference': 'second_order', 'field_at': 'measured', 'leader_feedforward': False,
-        'tracking_integral': 0.0, 'k_a': 2.0, 'k_r': 4.0, 'damping': 2.8},
+        'tracking_integral': 0.0, 'k_a': 2.0, 'k_r': 4.0, 'damping': 2.8, 'measured_repulsion': 0.0},
     'gradient flow on measured poses': {
         'reference': 'gradient_flow', 'field_at': 'measured', 'leader_feedforward': False,
-        'tracking_integral': 0.0},
+        'tracking_integral': 0.0, 'measured_repulsion': 0.0},
     'gradient flow on measured poses + leader feed-forward': {
         'reference': 'gradient_flow', 'field_at': 'measured', 'leader_feedforward': True,
-        'tracking_integral': 0.0},
+        'tracking_integral': 0.0, 'measured_repulsion': 0.0},
     'second order on reference points + leader feed-forward': {
         'reference': 'second_order', 'field_at': 'reference', 'leader_feedforward': True,
-        'tracking_integral': 0.0},
+        'tracking_integral': 0.0, 'measured_repulsion': 0.0},
     'gradient flow on reference points + leader feed-forward': {
         'reference': 'gradient_flow', 'field_at': 'reference', 'leader_feedforward': True,
-        'tracking_integral': 0.0},
-    'gradient flow on reference points + leader feed-forward + tracking integral (default)': {
+        'tracking_integral': 0.0, 'measured_repulsion': 0.0},
+    'gradient flow on reference points + leader feed-forward + tracking integral': {
         'reference': 'gradient_flow', 'field_at': 'reference', 'leader_feedforward': True,
-        'tracking_integral': 1.0},
+        'tracking_integral': 1.0, 'measured_repulsion': 0.0},
+    'the same + repulsion on measured positions (default)': {
+        'reference': 'gradient_flow', 'field_at': 'reference', 'leader_feedforward': True,
+        'tracking_integral': 1.0, 'measured_repulsion': 0.5},
 }
 SCENARIOS = ('paper_formation', 'paper_formation_perturbed', 'formation_6')
 PLANES = ('3d', 'horizontal')

@@ -1,17 +1,19 @@
 formation:
-  k_a: 8.700199762323923
+  k_a: 8.226067272402588
   k_r: 19.90438185208882
-  max_speed: 2.835108789890624
+  max_speed: 2.872359187344413
   tracking_integral: 1.0431469788922834
 meta:
   scenario: paper_formation
   optimizer: ga
-  best_formation_cost: 14.814747152311147
+  best_formation_cost: 16.004427429967134
   evaluations: 200
-  wall_time_s: 466.65638630800095
+  wall_time_s: 289.82798396
   population: 20
   generations: 10
   seed: 0
+  sample_time: 0.002
+  duration: 120.0
   bounds:
     k_a:
     - 0.5
