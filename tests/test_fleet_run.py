@@ -83,7 +83,7 @@ def test_neighbour_outside_sensing_range_is_ignored(tmp_path, ros_env, processes
     # on the reference points they would flow within D in 0.2 s.
     measured = {'formation.reference': 'second_order', 'formation.field_at': 'measured',
                 'formation.leader_feedforward': False, 'formation.tracking_integral': 0.0,
-                'formation.k_a': 2.0, 'formation.k_r': 4.0}
+                'formation.k_a': 2.0, 'formation.k_r': 4.0, 'formation.measured_repulsion': 0.0}
     small_range = write_variant(tmp_path, 'paper_formation', {**measured, 'formation.sensing_range': 0.5})
     no_repulsion = write_variant(tmp_path, 'paper_formation', {**measured, 'formation.k_r': 0.0}, 'no_repulsion')
     sensing = write_variant(tmp_path, 'paper_formation', measured, 'sensing')
@@ -101,14 +101,15 @@ def test_neighbour_outside_sensing_range_is_ignored(tmp_path, ros_env, processes
 
 
 def test_rotor_envelope_in_the_dynamics_nodes_equals_offline(tmp_path, ros_env, processes):
-    # the take-off thrust step already leaves the rotor envelope (t = 2 ms), so the runs differ
+    # the take-off thrust step already leaves the rotor envelope (t = 2 ms), so the runs differ;
+    # 0.6 s: with the rotors' authority uav3 falls from t = 0.84 s (docs/formation-control.md)
     rotors = write_variant(tmp_path, 'paper_formation', {'vehicle_model.input_saturation': 'rotors'}, 'rotors')
-    code, out = fleet(['run', rotors, '--duration', '1.5', '--out', tmp_path / 'run', '--quiet', '--no-figures',
+    code, out = fleet(['run', rotors, '--duration', '0.6', '--out', tmp_path / 'run', '--quiet', '--no-figures',
                        '--processes', 'single'], ros_env, processes)
     assert code == 0, out
-    scenario = load_scenario(rotors, duration=1.5)
+    scenario = load_scenario(rotors, duration=0.6)
     assert_equals_offline(tmp_path / 'run', scenario)
-    wrench = simulate(load_scenario('paper_formation', duration=1.5))
+    wrench = simulate(load_scenario('paper_formation', duration=0.6))
     distributed = RunRecord.load(tmp_path / 'run' / 'trajectory.npz')
     assert not np.array_equal(distributed.vehicles['uav1'].state, wrench.vehicles['uav1'].state)
 

@@ -18,6 +18,7 @@ from fleet_common.parameter_changes import ParameterChange, changes_from_spec
 from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_SAMPLE_TIME, DEFAULT_STALE_ODOMETRY, DEFAULT_STEP_TIMEOUT, SimClock
 from fleet_common.validation import ConfigError, dataclass_from, require_finite, require_mapping, require_positive, require_vector
 from fleet_display.scene import DisplayParams
+from formation_planner.commands import Command, FlightVolume, commands_from_spec
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import FormationParams, formation_with
 from fsmc_controller.config import ControllerConfig
@@ -28,7 +29,7 @@ SCENARIO_DIR = Path(__file__).parent / 'scenarios'
 NAME_PATTERN = re.compile(r'^[A-Za-z][A-Za-z0-9_]*$')
 TOP_LEVEL_KEYS = {'name', 'description', 'duration', 'sample_time', 'planner_period',
                   'vehicle_model', 'controller', 'vehicles', 'mission', 'formation', 'timeouts',
-                  'sweep_defaults', 'parameter_changes', 'display'}
+                  'sweep_defaults', 'parameter_changes', 'display', 'commands', 'flight_volume'}
 VEHICLE_KEYS = {'name', 'role', 'initial_position', 'initial_yaw', 'perturbation'}
 FORMATION_KEYS = {item.name for item in fields(FormationParams)}
 
@@ -70,6 +71,8 @@ class Scenario:
     source: Mapping[str, Any]
     parameter_changes: tuple[ParameterChange, ...] = ()
     display: DisplayParams = DisplayParams()  # the display node's (rate 0: none)
+    commands: tuple[Command, ...] = ()  # scheduled on top of the mission's (a run's, replayed)
+    flight_volume: FlightVolume = FlightVolume()
 
     @property
     def sample_time(self) -> float:
@@ -272,7 +275,16 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
     display.check_against(planner_period)
     parameter_changes = changes_from_spec(spec.get('parameter_changes'))
     check_parameter_changes(parameter_changes, vehicles, controller, formation)
+    commands = tuple(commands_from_spec(spec.get('commands')))
+    names = {v.name for v in vehicles}
+    for i, command in enumerate(commands):
+        if command.vehicle and command.vehicle not in names:
+            raise ConfigError(f'commands[{i}].vehicle: {command.vehicle!r} is not one of {sorted(names)}')
+    flight_volume = FlightVolume.from_dict(spec.get('flight_volume'))
+    for i, waypoint in enumerate(mission.waypoints):
+        flight_volume.check(f'mission.waypoints[{i}].position', waypoint.position)
     return Scenario(name=name, description=str(spec.get('description', '')), duration=duration,
                     clock=clock, model=model, controller=controller, vehicles=tuple(vehicles),
                     mission=mission, formation=formation, timeouts=timeouts, source=spec,
-                    parameter_changes=parameter_changes, display=display)
+                    parameter_changes=parameter_changes, display=display, commands=commands,
+                    flight_volume=flight_volume)

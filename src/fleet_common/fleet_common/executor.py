@@ -238,6 +238,19 @@ class PlainCallbackExecutor(Executor):
                 _run(self._take_guard_condition(guard))
         for waitable in ready_waitables:
             _run(self._take_waitable(waitable))
+        if self._tasks:
+            self._run_tasks()
+
+    def _run_tasks(self) -> None:
+        """Tasks made by ``create_task`` (an action server's goal executions): each runs
+        until it waits on a future again; a waiting one is tried at every wake-up."""
+        with self._tasks_lock:
+            tasks = [entry[0] for entry in self._tasks]
+        for task in tasks:
+            if not task.done():
+                task()
+        with self._tasks_lock:
+            self._tasks = [entry for entry in self._tasks if not entry[0].done()]
 
     def _wait(self, entities: tuple, timeout_sec: Optional[float]) -> tuple:
         subscriptions, timers, services, clients, guards, waitables = entities

@@ -1,33 +1,57 @@
-"""One planner step for the whole fleet: the leader's mission and the followers' field.
+"""One planner step for the whole fleet: the commands due, the leader's reference and the
+followers' field.
 
 Used unchanged by the planner node and by the offline simulator.
 """
 from __future__ import annotations
 
+import copy
 from typing import Mapping, Sequence
 
 import numpy as np
 
 from fleet_common.validation import ConfigError
 
+from .commands import Command, CommandedFleet, FlightVolume, commands_from_mission
 from .mission import LeaderMission
 from .potential_field import FormationParams, FormationPlanner, formation_with
 
 
 class FleetPlanner:
-    def __init__(self, mission: LeaderMission, leader: str, followers: Sequence[str],
-                 formation: FormationParams | None, period: float) -> None:
-        self.mission = mission
+    def __init__(self, mission: LeaderMission | None, leader: str, followers: Sequence[str],
+                 formation: FormationParams | None, period: float, commands: Sequence[Command] = (),
+                 volume: FlightVolume | None = None) -> None:
         self.leader = leader
         self.followers = tuple(followers)
         self.formation = (FormationPlanner(formation, len(self.followers), period)
                           if self.followers and formation is not None else None)
-        self.last = {}
+        sines = mission._sine_table if mission is not None else np.zeros((0, 4))
+        self.fleet = CommandedFleet(leader, self.followers, volume or FlightVolume(), sines)
+        # the mission's, then the scheduled ones (a replay's), each at its time; live ones queue
+        self.scheduled = sorted([*commands_from_mission(mission), *commands], key=lambda c: c.time)
+        self.live: list[Command] = []
+        self.refused: list[tuple[Command, str]] = []
+        self.last: dict[str, np.ndarray] = {}
+        self.time = 0.0  # the last update's planner time
+        self.caught_up = 0  # applied commands a restarted planner's predecessor applied
+        self.resumed_points = False
+        self.held: dict[str, np.ndarray] = {}  # each vehicle's pose when first seen: where it stands
 
     def resume(self, references: Mapping[str, np.ndarray]) -> None:
         """A restarted planner takes up from the references last published (by vehicle)."""
         if self.formation is not None and all(name in references for name in self.followers):
             self.formation.resume(np.array([references[name] for name in self.followers]))
+            self.resumed_points = True
+        self.last = {name: np.asarray(value, dtype=float) for name, value in references.items()}
+
+    def catch_up(self, t: float, tick: int) -> None:
+        """A restarted planner at planner time ``t``: the scheduled commands up to it, as
+        its predecessor applied them (counted in ``caught_up``, not applied again); resumed
+        reference points stay where they were."""
+        self._apply_due(t, tick)
+        self.caught_up = len(self.fleet.applied)
+        if self.resumed_points:
+            self.fleet.rejoining.clear()
 
     def set_formation_parameter(self, name: str, value: float) -> float:
         """``formation.NAME`` becomes ``value`` from the next update on (R and d keep Eq. 47);
@@ -39,8 +63,30 @@ class FleetPlanner:
         self.formation.params = formation_with(params, len(self.followers), key, value)
         return float(getattr(params, key))
 
+    def command(self, command: Command) -> None:
+        """A live command, applied at the next update (a planner tick). ConfigError naming
+        the field and the value if the fleet, as the commands already waiting leave it,
+        refuses it; then nothing is queued."""
+        trial = copy.deepcopy(self.fleet)
+        for waiting in [*self.live, command]:
+            trial.apply(waiting, self.time, 0, self.last)
+        self.live.append(command)
+
+    def _apply_due(self, t: float, tick: int) -> None:
+        due = 0
+        while due < len(self.scheduled) and self.scheduled[due].time <= t + 1e-9:
+            due += 1
+        commands, self.scheduled = self.scheduled[:due], self.scheduled[due:]
+        commands += self.live
+        self.live = []
+        for command in commands:
+            try:
+                self.fleet.apply(command, t, tick, self.last)
+            except ConfigError as error:  # refused at its tick (checked when it came): nothing changes
+                self.refused.append((command, str(error)))
+
     def update(self, t: float, poses: Mapping[str, np.ndarray],
-               valid: Mapping[str, bool] | None = None) -> dict[str, np.ndarray]:
+               valid: Mapping[str, bool] | None = None, tick: int = 0) -> dict[str, np.ndarray]:
         """References (x, y, z, psi) at planner time ``t`` from the poses (x, y, z, psi).
 
         A follower marked invalid (stale or bad odometry) keeps its last reference and is
@@ -48,15 +94,36 @@ class FleetPlanner:
         its last reference: the formation has nothing trustworthy to form around.
         """
         valid = dict(valid or {})
-        references = {self.leader: self.mission.reference(t)}
+        for name in (self.leader, *self.followers):
+            if name not in self.held and valid.get(name, True):
+                self.held[name] = np.asarray(poses[name], dtype=float).copy()
+                self.last.setdefault(name, self.held[name])
+        self.time = t
+        self._apply_due(t, tick)
+        self.fleet.settle(t)
+        references = {self.leader: self.fleet.leader_reference(t, self.held.get(self.leader, np.zeros(4)))}
         if self.formation is not None:
-            leader_ok = valid.get(self.leader, True)
-            if not leader_ok and self.last:
-                references.update({name: self.last[name] for name in self.followers})
-            else:
-                follower_poses = np.array([poses[name] for name in self.followers])
-                mask = np.array([valid.get(name, True) for name in self.followers])
-                result = self.formation.update(follower_poses, np.asarray(poses[self.leader]), mask)
-                references.update({name: result[i] for i, name in enumerate(self.followers)})
+            references.update(self._follower_references(t, poses, valid))
         self.last = references
+        return references
+
+    def _follower_references(self, t: float, poses: Mapping[str, np.ndarray],
+                             valid: Mapping[str, bool]) -> dict[str, np.ndarray]:
+        fleet = self.fleet
+        for name in fleet.rejoining:  # a follower taking off starts its point where it is
+            self.formation.initialised[self.followers.index(name)] = False
+        fleet.rejoining.clear()
+        in_formation = [fleet.flying(name) for name in self.followers]
+        references = {}
+        if any(in_formation):
+            if not valid.get(self.leader, True) and self.last:
+                return {name: self.last[name] for name in self.followers}
+            follower_poses = np.array([poses[name] for name in self.followers])
+            mask = np.array([valid.get(name, True) and flying for name, flying in zip(self.followers, in_formation)])
+            result = self.formation.update(follower_poses, np.asarray(poses[self.leader]), mask)
+            references = {name: result[i] for i, name in enumerate(self.followers) if in_formation[i]}
+        for name in self.followers:
+            if name not in references:
+                segment = fleet.follower_segment.get(name)
+                references[name] = segment.at(t) if segment is not None else self.held.get(name, np.zeros(4))
         return references

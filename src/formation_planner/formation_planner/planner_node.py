@@ -52,6 +52,8 @@ from fleet_common.validation import ConfigError
 from fleet_common.wire import Received, WrongFrame, odometry_reader, odometry_state, pose_layout
 from fleet_msgs.msg import ObserverAck
 
+from .command_interfaces import CommandInterfaces
+from .commands import FlightVolume, commands_from_spec
 from .fleet_planner import FleetPlanner
 from .mission import LeaderMission
 from .potential_field import FORMATION_DESCRIPTIONS, LIVE_FORMATION_RANGES, FormationParams, formation_with
@@ -79,6 +81,7 @@ class PlannerNode(Node):
         self._resume_where_asked(duration)
         self.diagnostics = DiagnosticsReporter(self)
         self.live.diagnostics = self.diagnostics  # applied changes announced there too
+        self.commands = CommandInterfaces(self, self.planner, self.diagnostics)
         self.gate = StartGate(self, wait_for_start)
         self._make_publishers()
         self._subscribe_odometry()
@@ -121,7 +124,12 @@ class PlannerNode(Node):
             spacing = values.pop('spacing') or None
             formation = FormationParams.from_counts(len(followers), spacing=spacing, **values)
         self.clock_model = SimClock.from_seconds(sample_time, planner_period)
-        self.planner = FleetPlanner(mission, self.leader, followers, formation, planner_period)
+        scheduled = commands_from_spec(yaml.safe_load(declare(
+            self, 'commands', '[]', 'commands scheduled on top of the mission (a run replayed), YAML list')))
+        volume = FlightVolume.from_dict(yaml.safe_load(declare(
+            self, 'flight_volume', '{}', 'the box every goal must lie in, YAML {low: [x, y, z], high: [x, y, z]}'))
+            or None)
+        self.planner = FleetPlanner(mission, self.leader, followers, formation, planner_period, scheduled, volume)
         # load the compiled kernels now, not on the first odometry
         mission.reference(0.0)
         state_from_odometry_numbers(odometry_array(np.zeros(12)))
@@ -151,6 +159,8 @@ class PlannerNode(Node):
             '{vehicle: [x, y, z, psi]}; its reference points take up from them')) or {}
         if resume_references:
             self.planner.resume({v: np.array(r, dtype=float) for v, r in resume_references.items()})
+        if resume_tick:
+            self.planner.catch_up(self.clock_model.time(resume_tick), resume_tick)
 
     def _make_publishers(self) -> None:
         qos = qos_for(self.mode)
@@ -263,7 +273,8 @@ class PlannerNode(Node):
             pose = self.pose_of(vehicle, odometry)
             valid[vehicle] = pose is not None
             poses[vehicle] = pose if pose is not None else np.zeros(4)
-        references = self.planner.update(self.clock_model.time(tick), poses, valid)
+        references = self.planner.update(self.clock_model.time(tick), poses, valid, tick=tick)
+        self.commands.after_plan(poses[self.leader], poses)
         self.publish(self.clock_model.stamp_ns(tick), references, clock=True)
         self.barrier.published(references)
         self._waiting_since = time.monotonic()
@@ -322,7 +333,8 @@ class PlannerNode(Node):
         ages = [now - taken[v][1] for v in self.vehicles if valid[v]]
         if ages:
             self.timing.used(max(ages))
-        references = self.planner.update(t, poses, valid)
+        references = self.planner.update(t, poses, valid, tick=round(t / self.clock_model.sample_time))
+        self.commands.after_plan(poses[self.leader], poses)
         self.publish(stamp, references, clock=False)
 
 

@@ -215,10 +215,12 @@ class DynamicsNode(Node):
         sent = self.odom_pub.wanted()  # on board often no one's: then only planner ticks' are encoded
         if sent or planner_tick:
             odometry = self.odom_wire.encode(stamp, self.last_odometry)
-            if sent:
-                self.odom_pub.publish(odometry)
+            # the planner's copy first: a process stopped between the two has then not shown
+            # the monitor an odometry the planner lacks (the monitor would name the planner)
             if planner_tick:
                 self.throttle_pub.publish(odometry)
+            if sent:
+                self.odom_pub.publish(odometry)
         if self.rotor_pub.wanted():  # unread and unrecorded, it cost a fifth of a tick
             speeds, _ = rotor_speeds_from_wrench(self.vehicle.params, self.vehicle.applied_input,
                                                  self.vehicle.inverse_mixer)

@@ -359,6 +359,7 @@ def run_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
                     'wall_time_s': wall,
                     'realtime_factor': (duration / wall) if wall else None})
     metrics['parameter_changes'] = record.meta.get('parameter_changes', [])
+    metrics['commands'] = record.meta.get('commands', [])
     for key in ('tick_latency_ms_median', 'tick_latency_ms_p99', 'message_counts', 'states_from_logs'):
         if key in record.meta:
             metrics[key] = record.meta[key]

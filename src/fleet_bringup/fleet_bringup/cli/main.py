@@ -68,11 +68,24 @@ def _changes_override(scenario, texts: Sequence[str]) -> dict[str, Any]:
                                   for c in changes]}
 
 
+def _commands_override(path: str | None) -> dict[str, Any]:
+    """A run's live commands (``--commands METRICS_JSON``) as a ``commands`` override."""
+    from formation_planner.commands import replayable
+    if path is None:
+        return {}
+    try:
+        applied = json.loads(Path(path).read_text()).get('commands', [])
+    except (OSError, json.JSONDecodeError, AttributeError) as error:
+        raise ConfigError(f'--commands: cannot read the commands of {path!r}: {error}') from None
+    return {'commands': replayable(applied)}
+
+
 def cmd_sim(args: argparse.Namespace) -> int:
     from fleet_bringup.scenario import load_scenario
     out = Path(args.out)
     # validate everything before running anything
     changes = _changes_override(load_scenario(args.scenario, args.duration, args.params), args.changes)
+    changes.update(_commands_override(args.commands))
     load_scenario(args.scenario, args.duration, args.params, changes)
     if not args.sweep:
         _, metrics = _sim_one((args.scenario, args.duration, args.params, changes, str(out), not args.quiet))
@@ -140,6 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument('--workers', type=int, default=os.cpu_count() or 1, help='parallel runs for --sweep')
     sim.add_argument('--set', action='append', default=[], metavar='T:NODE:NAME=VALUE', dest='changes',
                      help='schedule a parameter change, as fleet run --set (repeatable)')
+    sim.add_argument('--commands', metavar='METRICS_JSON',
+                     help="replay a run's live commands (its metrics.json `commands`) at their planner ticks")
     sim.add_argument('--quiet', action='store_true', help='no progress bar')
     sim.set_defaults(func=cmd_sim)
 
@@ -147,7 +162,7 @@ def build_parser() -> argparse.ArgumentParser:
     scenarios.set_defaults(func=cmd_scenarios)
 
     from fleet_bringup.analysis import formation_study
-    from fleet_bringup.cli import graph_tools, run_verb, topic_tools
+    from fleet_bringup.cli import cmd_verb, graph_tools, run_verb, topic_tools
     from fleet_bringup.record import bags
     from fleet_bringup.tune import tuning
     run_verb.add_run_parser(sub)
@@ -156,6 +171,7 @@ def build_parser() -> argparse.ArgumentParser:
     bags.add_parsers(sub)
     topic_tools.add_parser(sub)
     graph_tools.add_parsers(sub)
+    cmd_verb.add_parser(sub)
     return parser
 
 

@@ -177,6 +177,7 @@ def report_from_bag(bag: Path, out: Path, animation: str | None = None, animatio
     """metrics.json and figures from the bag alone (scenario from its custom data); with
     ``animation`` (gif or mp4) also OUT/animation.gif|mp4 (``fleet_bringup.analysis.animation``)."""
     from fleet_common.parameter_changes import change_from_status
+    from formation_planner.commands import command_from_status
 
     TYPESTORE = fleet_typestore()
     from fleet_bringup.analysis.report import write_report
@@ -189,7 +190,7 @@ def report_from_bag(bag: Path, out: Path, animation: str | None = None, animatio
     scenario = parse_scenario(yaml.safe_load(custom['fleet.scenario']))
     builder = RecordBuilder(scenario, custom.get('fleet.mode', 'lockstep'))
     wanted = {'odom', 'cmd_wrench', 'controller_state', 'reference_pose'}
-    changes = []
+    changes, commands = [], []
     with Reader(bag) as reader:
         connections = [c for c in reader.connections if c.topic.rsplit('/', 1)[-1] in wanted]
         for connection, _, raw in reader.messages(connections=connections):
@@ -198,12 +199,17 @@ def report_from_bag(bag: Path, out: Path, animation: str | None = None, animatio
         # the applied parameter changes (an empty list would read every connection)
         for connection, _, raw in reader.messages(connections=diagnostics) if diagnostics else ():
             for status in TYPESTORE.deserialize_cdr(raw, connection.msgtype).status:
-                change = change_from_status(status.name, {v.key: v.value for v in status.values})
+                values = {v.key: v.value for v in status.values}
+                change = change_from_status(status.name, values)
                 if change is not None:
                     changes.append(change)
+                command = command_from_status(status.name, values)
+                if command is not None:
+                    commands.append(command)
     wall = float(custom['fleet.wall_time_s']) if 'fleet.wall_time_s' in custom else None
     record = builder.build_record(wall)
     record.meta['parameter_changes'] = sorted(changes, key=lambda c: (c['time'], c['node'], c['name']))
+    record.meta['commands'] = sorted(commands, key=lambda c: c['tick'])
     metrics = write_report(record, scenario, out)
     if animation is not None:
         from fleet_bringup.analysis.animation import write_animation

@@ -68,7 +68,10 @@ def node_parameters(scenario: Scenario, mode: str, onboard: bool = False,
                'mission': yaml.safe_dump(mission, default_flow_style=True).strip(),
                'step_timeout': scenario.timeouts.step, 'stale_odometry': scenario.timeouts.stale_odometry,
                'wait_for_observers': True, 'wait_for_start': True,
-               'parameter_changes': schedule_text(changes_for('/planner', scenario.parameter_changes))}
+               'parameter_changes': schedule_text(changes_for('/planner', scenario.parameter_changes)),
+               'commands': yaml.safe_dump(list(scenario.source.get('commands') or []), default_flow_style=True).strip(),
+               'flight_volume': yaml.safe_dump(dict(scenario.source.get('flight_volume') or {}),
+                                               default_flow_style=True).strip()}
     if scenario.formation is not None:
         values = {item.name: getattr(scenario.formation, item.name) for item in fields(scenario.formation)}
         planner.update({f'formation.{name}': value if isinstance(value, (str, bool)) else float(value)

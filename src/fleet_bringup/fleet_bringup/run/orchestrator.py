@@ -29,6 +29,7 @@ from fleet_bringup.run.process_lifecycle import (
     child_environment,
     cpu_by_process,
     cpu_seconds,
+    logged_commands,
     logged_loop_timing,
     logged_parameter_changes,
     reserve_domain,
@@ -330,6 +331,7 @@ class FleetRun:
         options, nodes, out = self.options, self.nodes, self.out
         record = self.monitor.build_record(self.wall)
         record.meta['parameter_changes'] = logged_parameter_changes(nodes)
+        record.meta['commands'] = logged_commands(nodes)
         summary = {'exit_codes': self.codes, 'domain_id': self.domain, 'failure': self.failure,
                    'mode': options.mode, 'cpu_s': self.cpu, 'cpu_s_run': self.cpu_run, 'layout': options.layout,
                    'cpu_idle': options.cpu_idle, 'idle_spin_cpu_s_run': round(self.spin_run, 3),

@@ -128,6 +128,18 @@ def logged_parameter_changes(nodes: list[NodeProcess]) -> list[dict]:
     return sorted(found, key=lambda c: (c['time'], c['node'], c['name']))
 
 
+def logged_commands(nodes: list[NodeProcess]) -> list[dict]:
+    """The commands the planner applied, as it logged them, in order (a restarted
+    planner's log holds its predecessor's too: each is counted once)."""
+    from formation_planner.commands import commands_from_log
+    found: list[dict] = []
+    for node in nodes:  # the planner's process (one of a composed layout's)
+        with contextlib.suppress(OSError):
+            found.extend(commands_from_log(node.log_path.read_text(errors='replace')))
+    unique = {(c['tick'], json.dumps(c, sort_keys=True)): c for c in found}
+    return [unique[key] for key in sorted(unique, key=lambda k: k[0])]
+
+
 def write_pids(nodes: list[NodeProcess], out: Path) -> None:
     """pids.json: every node process of the run by name (restarts update it; the
     ``--cpu-idle spin`` helpers are in idle_spin_pids.json)."""

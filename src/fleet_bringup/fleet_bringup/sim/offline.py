@@ -42,7 +42,22 @@ def pose_of(state: np.ndarray) -> np.ndarray:
 
 def build_planner(scenario: Scenario) -> FleetPlanner:
     return FleetPlanner(scenario.mission, scenario.leader.name, [f.name for f in scenario.followers],
-                        scenario.formation, scenario.clock.planner_period_ticks * scenario.sample_time)
+                        scenario.formation, scenario.clock.planner_period_ticks * scenario.sample_time,
+                        scenario.commands, scenario.flight_volume)
+
+
+def leader_references(scenario: Scenario, planner: FleetPlanner, state: np.ndarray, ticks: int) -> np.ndarray:
+    """A leader-only fleet's references for ``ticks`` ticks (ticks, 4), one plan per
+    planner tick from the scenario's commands: they depend on time alone, given ``state``,
+    where the leader stands."""
+    clock, measured = scenario.clock, np.empty(12)
+    measured_state_into(state, np.empty(13), measured)
+    start = {scenario.leader.name: pose_of(measured)}
+    references = np.empty((ticks, 4))
+    for first in range(0, ticks, clock.planner_period_ticks):
+        references[first:first + clock.planner_period_ticks] = planner.update(clock.time(first), start,
+                                                                               tick=first)[scenario.leader.name]
+    return references
 
 
 def build_fleet(scenario: Scenario) -> Quadrotor:
@@ -142,8 +157,7 @@ def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = N
     if not scenario.followers:
         # the leader's references depend on time only: plan them all, then fly in long
         # stretches, split where a parameter changes
-        planner_ticks = np.arange(ticks) // period * period
-        references[0] = scenario.mission.references(times[planner_ticks])
+        references[0] = leader_references(scenario, planner, fleet.state[0], ticks)
         bounds = sorted({*range(0, ticks, PROGRESS_TICKS), *changes.ticks(clock, ticks), ticks})
         for first, stop in zip(bounds[:-1], bounds[1:]):
             changes.apply(clock.time(first))
@@ -160,7 +174,7 @@ def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = N
             for i, name in enumerate(names):
                 measured_state_into(fleet.state[i], numbers, measured)
                 poses[name] = pose_of(measured)
-            planned = planner.update(clock.time(first), poses)
+            planned = planner.update(clock.time(first), poses, tick=first)
             references[:, first:stop] = np.stack([planned[name] for name in names])[:, None, :]
             run_ticks(fleet, controller, times, clock.sample_time, first, stop, references, iae,
                       (states, commands, controller_states))
@@ -171,7 +185,8 @@ def simulate(scenario: Scenario, progress: Callable[[int, int], None] | None = N
                                      controller_states[i]) for i, v in enumerate(scenario.vehicles)}
     return RunRecord(scenario.name, clock.sample_time, records,
                      meta={'mode': 'offline', 'wall_time_s': wall, 'duration': ticks * clock.sample_time,
-                           'planner_period': period * clock.sample_time, 'parameter_changes': changes.applied})
+                           'planner_period': period * clock.sample_time, 'parameter_changes': changes.applied,
+                           'commands': planner.fleet.applied})
 
 
 class ParameterSchedule:

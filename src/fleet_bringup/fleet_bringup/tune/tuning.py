@@ -27,7 +27,7 @@ import yaml
 
 from fleet_bringup.analysis.metrics import formation_cost, run_metrics
 from fleet_bringup.scenario import Scenario, load_scenario
-from fleet_bringup.sim.offline import run_ticks, simulate, tick_times
+from fleet_bringup.sim.offline import build_planner, leader_references, run_ticks, simulate, tick_times
 from fleet_common.validation import ConfigError, require_mapping
 from fsmc_controller import ga
 from fsmc_controller.config import FsmcGains
@@ -65,8 +65,7 @@ def candidate_costs(scenario: Scenario, gene_names: list[str], population: np.nd
     clock = scenario.clock
     ticks = clock.ticks_for(scenario.duration)
     times = tick_times(clock, ticks)
-    planner_ticks = np.arange(ticks) // clock.planner_period_ticks * clock.planner_period_ticks
-    references = scenario.mission.references(times[planner_ticks])[None]
+    references = leader_references(scenario, build_planner(scenario), start, ticks)[None]
     iae = np.zeros(count)
     diverged = np.zeros(count, dtype=bool)
     run_ticks(vehicles, controller, times, clock.sample_time, 0, ticks, references, iae,

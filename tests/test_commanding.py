@@ -1,0 +1,150 @@
+"""A live fleet commanded from ROS: a plain rclpy client (the action with its feedback, a
+preemption, a refusal, /goal_pose, a landing to rest) and the FleetCommander, then the
+run's commands replayed offline to the same trajectories."""
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.action import ActionClient
+from rclpy.executors import SingleThreadedExecutor
+
+from fleet_bringup.commander import CommandRefused, FleetCommander
+from fleet_bringup.scenario import load_scenario
+from fleet_msgs.action import GoTo
+from fleet_msgs.srv import Land
+from helpers import BIN, OutputReader, assert_equals_offline, fleet, metrics
+from run_files import write_variant
+
+HOVER = [-1.0, 0.0, 2.0]  # the mission's one waypoint: the fleet takes off to it and waits
+VOLUME = {'low': [-6.0, -6.0, 0.0], 'high': [6.0, 6.0, 5.0]}
+
+
+class PlainClient:
+    """The test's own rclpy node: an action client, a service client and a publisher,
+    none of the project's helpers."""
+
+    def __init__(self, domain: int) -> None:
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'  # as every process of the suite
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node('plain_client', context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.go_to = ActionClient(self.node, GoTo, '/fleet/go_to')
+        self.land = self.node.create_client(Land, '/fleet/land')
+        self.goal_pose = self.node.create_publisher(PoseStamped, '/goal_pose', 10)
+        self.odometry = None
+        self.node.create_subscription(Odometry, '/uav0/odom_throttle', self._on_odometry, 10)
+
+    def _on_odometry(self, msg) -> None:
+        self.odometry = msg
+
+    def spin_until(self, future, timeout: float = 120.0):
+        self.executor.spin_until_future_complete(future, timeout_sec=timeout)
+        assert future.done(), 'no answer in time'
+        return future.result()
+
+    def send(self, x, y, z, feedback=None, speed=1.0):
+        goal = GoTo.Goal(speed=speed)
+        goal.position.x, goal.position.y, goal.position.z = x, y, z
+        assert self.go_to.wait_for_server(timeout_sec=60.0)
+        handle = self.spin_until(self.go_to.send_goal_async(
+            goal, feedback_callback=(lambda m: feedback.append(m.feedback)) if feedback is not None else None))
+        assert handle.accepted
+        return handle
+
+    def leader_position(self) -> np.ndarray:
+        p = self.odometry.pose.pose.position
+        return np.array([p.x, p.y, p.z])
+
+    def close(self) -> None:
+        self.node.destroy_node()
+        self.executor.shutdown()
+        rclpy.try_shutdown(context=self.context)
+
+
+def drive_with_a_plain_client(client: PlainClient) -> None:
+    feedback = []
+    result = client.spin_until(client.send(1.0, 0.0, 2.0, feedback).get_result_async()).result
+    assert result.reached and result.distance <= 0.05, result
+    distances = [f.distance_to_go for f in feedback]
+    assert len(distances) > 10 and distances[0] > 1.9 and min(distances) < 0.1, distances  # it came closer
+    assert all(np.isfinite(f.formation_error) for f in feedback)
+    # a new goal preempts the one in flight
+    first = client.send(4.0, 0.0, 2.0, speed=0.2)
+    second = client.send(1.0, 1.0, 2.0)
+    preempted = client.spin_until(first.get_result_async())
+    assert not preempted.result.reached and 'preempted' in preempted.result.message
+    assert client.spin_until(second.get_result_async()).result.reached
+    # refused: outside the flight volume, named; the leader stays where it was
+    refused = client.spin_until(client.send(1.0, 1.0, 9.0).get_result_async()).result
+    assert not refused.reached and 'go_to.position.z: 9.0 is outside the flight volume [0.0, 5.0]' in refused.message
+    # /goal_pose as RViz's 2D Goal Pose sends it: z = 0 keeps the current goal's height
+    goal = PoseStamped()
+    goal.header.frame_id = 'world'
+    goal.pose.position.x, goal.pose.orientation.w = -1.0, 1.0
+    client.goal_pose.publish(goal)
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline and np.linalg.norm(client.leader_position() - [-1.0, 0.0, 2.0]) > 0.05:
+        client.executor.spin_once(timeout_sec=0.1)
+    assert np.linalg.norm(client.leader_position() - [-1.0, 0.0, 2.0]) <= 0.05, client.leader_position()
+
+
+def drive_with_the_commander(domain: int) -> None:
+    with FleetCommander(domain, timeout=60.0) as commander:
+        with pytest.raises(CommandRefused, match='takeoff: the fleet is flying'):
+            commander.takeoff(2.0)
+        for x, y in [(0.0, -1.0), (-1.0, -1.0)]:
+            commander.go_to(x, y, 2.0, speed=1.0)
+            assert commander.wait(120.0).reached
+        assert commander.status()['leader'] == 'uav0' and commander.status()['goal']['done']
+        with pytest.raises(CommandRefused, match=r'formation.k_a out of range.*value: -1.0'):
+            commander.set_formation(k_a=-1.0)
+        commander.land(duration=3.0)
+        with pytest.raises(CommandRefused, match='land: the fleet is landing'):
+            commander.land()
+        commander.wait_landed(120.0)  # at rest on the ground
+
+
+def test_a_fleet_commanded_live_flies_and_its_offline_replay_is_identical(tmp_path, ros_env, processes):
+    scenario = write_variant(tmp_path, 'paper_formation', {'mission': {'waypoints': [{'time': 0, 'position': HOVER}]},
+                                                          'flight_volume': VOLUME})
+    out = tmp_path / 'run'
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '3000', '--out',
+                                        str(out), '--quiet', '--no-figures', '--processes', 'single',
+                                        '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env))
+    run.wait_until_flying()
+    domain = int(ros_env['ROS_DOMAIN_ID'])
+    client = PlainClient(domain)
+    try:
+        drive_with_a_plain_client(client)
+        drive_with_the_commander(domain)
+    finally:
+        client.close()
+    # the command line: the status, and a go-to the landed fleet refuses, named
+    code, said = fleet(['cmd', 'status', '--domain-id', str(domain)], ros_env, processes)
+    assert code == 0 and '"leader": "uav0"' in said, said
+    code, said = fleet(['cmd', 'go-to', '0', '0', '2', '--domain-id', str(domain)], ros_env, processes)
+    assert code == 1 and 'go_to: the fleet is land' in said and 'take off' in said, said
+    assert run.process.poll() is None, run.output  # a /goal_pose publisher is not an intruder
+    run.process.send_signal(signal.SIGINT)
+    code, output = run.finish()
+    assert code == 130, output
+    found = metrics(out)
+    sources = [c['source'] for c in found['commands']]
+    assert sources[:2] == ['mission', 'mission'] and {'action', 'goal_pose', 'service'} <= set(sources), sources
+    assert all(c['time'] == pytest.approx(c['tick'] * 0.002) and c['tick'] % 10 == 0 for c in found['commands'])
+    # the same commands at the same ticks, offline: the same trajectories
+    code, replayed = fleet(['sim', scenario, '--duration', str(found['duration']), '--commands', out / 'metrics.json',
+                            '--out', tmp_path / 'replay', '--quiet'], ros_env, processes)
+    assert code == 0, replayed
+    replay = load_scenario(scenario, duration=found['duration'], overrides={
+        'commands': [{**c['request'], 'time': c['time'], 'source': c['source']} for c in found['commands']
+                     if c['source'] != 'mission']})
+    assert_equals_offline(out, replay, tolerance=0.0)
+    assert metrics(tmp_path / 'replay')['commands'] == found['commands']

@@ -1,0 +1,134 @@
+"""formation_planner.commands and FleetPlanner's command path: a mission and live requests
+as the same commands, applied at planner ticks, refused by name."""
+import math
+
+import numpy as np
+import pytest
+
+from fleet_bringup.scenario import load_scenario
+from fleet_common.validation import ConfigError
+from formation_planner.commands import Command, FlightVolume, Segment, replayable
+from formation_planner.fleet_planner import FleetPlanner
+from formation_planner.potential_field import FormationParams
+
+GROUND = np.array([1.0, 2.0, 0.0, 0.0])
+
+
+def leader_only(commands=(), volume=None) -> FleetPlanner:
+    return FleetPlanner(None, 'uav0', [], None, 0.02, commands, volume)
+
+
+def fly(planner: FleetPlanner, t: float, poses=None) -> dict:
+    return planner.update(t, poses or {'uav0': GROUND}, tick=round(t / 0.002))
+
+
+@pytest.mark.parametrize('name', ['paper_formation', 'paper_single'])
+def test_a_mission_as_commands_gives_the_missions_references(name):
+    """One path: the waypoints (and sines) become a take-off and go-tos, whose references
+    at every planner tick equal the mission's own."""
+    scenario = load_scenario(name)
+    planner = FleetPlanner(scenario.mission, scenario.leader.name, [], None, 0.02)
+    for t in np.arange(0.0, scenario.duration, 0.02):
+        reference = planner.update(float(t), {scenario.leader.name: GROUND})[scenario.leader.name]
+        assert np.array_equal(reference, scenario.mission.reference(float(t))), t
+    kinds = [entry['request']['kind'] for entry in planner.fleet.applied]
+    assert kinds == ['takeoff'] + ['go_to'] * len(scenario.mission.waypoints)
+
+
+def test_without_a_mission_the_leader_waits_where_it_stands_for_a_takeoff():
+    planner = leader_only()
+    assert np.array_equal(fly(planner, 0.0)['uav0'], GROUND) and planner.fleet.phase == 'ground'
+    planner.command(Command('takeoff', height=2.0, duration=1.0, source='service'))
+    assert np.array_equal(fly(planner, 0.02)['uav0'], GROUND)  # the ramp starts at its tick
+    assert fly(planner, 0.52)['uav0'][2] == pytest.approx(1.0)
+    assert np.array_equal(fly(planner, 1.04)['uav0'], [1.0, 2.0, 2.0, 0.0])
+    assert planner.fleet.applied[0] == {'tick': 10, 'time': 0.02, 'source': 'service',
+                                        'request': {'kind': 'takeoff', 'height': 2.0, 'duration': 1.0, 'yaw': 0.0,
+                                                    'speed': 0.0}}
+
+
+def test_go_to_by_speed_and_a_land_to_rest():
+    planner = leader_only()
+    fly(planner, 0.0)
+    planner.command(Command('takeoff', height=2.0, source='service'))
+    fly(planner, 0.02)
+    planner.command(Command('go_to', position=(4.0, 6.0, 2.0), yaw=0.5, speed=2.5, source='action'))
+    fly(planner, 0.04)  # 5 m at 2.5 m/s: 2 s
+    assert np.allclose(fly(planner, 1.04)['uav0'], [2.5, 4.0, 2.0, 0.25])
+    assert np.array_equal(fly(planner, 2.04)['uav0'], [4.0, 6.0, 2.0, 0.5])
+    planner.command(Command('land', source='service'))  # no duration: 0.5 m/s, 4 s from 2 m
+    fly(planner, 2.06)
+    with pytest.raises(ConfigError, match='land: the fleet is landing'):
+        planner.command(Command('land', source='service'))
+    with pytest.raises(ConfigError, match='go_to: the fleet is landing'):
+        planner.command(Command('go_to', position=(0.0, 0.0, 1.0), source='action'))
+    assert np.array_equal(fly(planner, 6.06)['uav0'], [4.0, 6.0, 0.0, 0.5]) and planner.fleet.phase == 'landed'
+
+
+@pytest.mark.parametrize('command, message', [
+    (Command('go_to', position=(1.0, 1.0, 2.0), source='action'), 'go_to: the fleet is ground; take off first'),
+    (Command('land', source='service'), 'land: the fleet is ground'),
+    (Command('takeoff', vehicle='uav9', height=1.0, source='service'), "takeoff.vehicle: 'uav9' is not a vehicle"),
+])
+def test_a_request_the_fleet_cannot_take_is_refused_and_nothing_is_queued(command, message):
+    planner = leader_only()
+    fly(planner, 0.0)
+    with pytest.raises(ConfigError, match=message):
+        planner.command(command)
+    assert planner.live == [] and np.array_equal(fly(planner, 0.02)['uav0'], GROUND)
+
+
+@pytest.mark.parametrize('values, message', [
+    ({'kind': 'go_to', 'position': (math.nan, 0.0, 1.0)}, r'command go_to.position.x: expected a finite number, got nan'),
+    ({'kind': 'takeoff', 'height': -1.0}, r'command takeoff.height: must be > 0 m, got -1.0'),
+    ({'kind': 'go_to', 'position': (0.0, 0.0, 1.0), 'duration': -2.0}, r'command go_to.duration: must be >= 0'),
+    ({'kind': 'hover'}, r"command.kind: expected one of \['takeoff', 'land', 'go_to'\], got 'hover'"),
+])
+def test_a_malformed_request_is_refused_naming_the_field_and_the_value(values, message):
+    with pytest.raises(ConfigError, match=message):
+        Command(source='service', **values)
+
+
+def test_a_goal_outside_the_flight_volume_is_refused():
+    planner = leader_only(volume=FlightVolume((-5.0, -5.0, 0.0), (5.0, 5.0, 4.0)))
+    fly(planner, 0.0)
+    planner.command(Command('takeoff', height=2.0, source='service'))
+    fly(planner, 0.02)
+    with pytest.raises(ConfigError, match=r'go_to.position.z: 9.0 is outside the flight volume \[0.0, 4.0\]'):
+        planner.command(Command('go_to', position=(0.0, 0.0, 9.0), source='action'))
+
+
+def test_a_follower_lands_alone_out_of_the_formation_and_takes_off_into_it_again():
+    params = FormationParams.from_counts(2, radius=1.5)
+    planner = FleetPlanner(None, 'uav0', ['uav1', 'uav2'], params, 0.02)
+    poses = {'uav0': np.zeros(4), 'uav1': np.array([1.5, 0.0, 0.0, 0.0]), 'uav2': np.array([-1.5, 0.0, 0.0, 0.0])}
+    planner.update(0.0, poses)
+    planner.command(Command('takeoff', height=2.0, source='service'))
+    planner.update(0.02, poses)
+    planner.command(Command('land', vehicle='uav2', duration=1.0, source='service'))
+    landing_from = planner.update(0.04, poses)['uav2']
+    assert planner.fleet.follower_phase == {'uav1': 'flying', 'uav2': 'landing'}
+    assert np.array_equal(planner.update(1.06, poses)['uav2'], [*landing_from[:2], 0.0, landing_from[3]])
+    assert planner.fleet.follower_phase['uav2'] == 'landed'
+    planner.command(Command('takeoff', vehicle='uav2', height=2.0, source='service'))
+    rejoined = planner.update(1.08, poses)['uav2']  # its point starts again where it stands
+    assert planner.fleet.follower_phase['uav2'] == 'flying'
+    assert np.linalg.norm(rejoined[:3] - poses['uav2'][:3]) < 0.1
+
+
+def test_a_segment_ends_exactly_on_its_goal():
+    segment = Segment(1.0, np.array([0.0, 0.0, 0.0, 0.0]), np.array([0.1, 0.2, 0.3, 0.0]), 0.3)
+    assert segment.at(0.5).tolist() == [0.0, 0.0, 0.0, 0.0] and segment.at(1.3).tolist() == [0.1, 0.2, 0.3, 0.0]
+
+
+def test_replayed_commands_give_the_same_references():
+    planner = leader_only()
+    fly(planner, 0.0)
+    planner.command(Command('takeoff', height=2.0, duration=0.5, source='service'))
+    live = [fly(planner, t)['uav0'] for t in np.arange(0.02, 1.0, 0.02)]
+    planner.command(Command('go_to', position=(3.0, 1.0, 2.5), duration=0.7, source='action'))
+    live += [fly(planner, t)['uav0'] for t in np.arange(1.0, 2.0, 0.02)]
+    replay = leader_only([Command.from_dict(entry) for entry in replayable(planner.fleet.applied)])
+    fly(replay, 0.0)
+    again = [fly(replay, t)['uav0'] for t in [*np.arange(0.02, 1.0, 0.02), *np.arange(1.0, 2.0, 0.02)]]
+    assert all(np.array_equal(a, b) for a, b in zip(live, again))
