@@ -132,3 +132,16 @@ def test_replayed_commands_give_the_same_references():
     fly(replay, 0.0)
     again = [fly(replay, t)['uav0'] for t in [*np.arange(0.02, 1.0, 0.02), *np.arange(1.0, 2.0, 0.02)]]
     assert all(np.array_equal(a, b) for a, b in zip(live, again))
+
+
+def test_a_restarted_planner_catches_up_on_the_mission_without_logging_it_again():
+    """Restarted at tick 20 000 (t = 40 s) with no reference in force yet: the mission's
+    commands up to then are applied (not counted as new) and the leader is where the
+    mission has it."""
+    scenario = load_scenario('paper_formation')
+    planner = FleetPlanner(scenario.mission, 'uav0', [], None, 0.02)
+    planner.catch_up(40.0, 20000)
+    assert planner.caught_up == len(planner.fleet.applied) == 4  # the take-off and three steps
+    reference = planner.update(40.0, {'uav0': GROUND}, tick=20000)['uav0']
+    assert np.array_equal(reference, scenario.mission.reference(40.0))
+    assert len(planner.fleet.applied) == 4

@@ -1,5 +1,5 @@
-"""A single-threaded executor for plain callbacks (functions, not coroutines), with less
-work per wake-up: :class:`PlainCallbackExecutor`.
+"""A single-threaded executor for plain callbacks (functions, not coroutines; and the
+tasks an action server creates), with less work per wake-up: :class:`PlainCallbackExecutor`.
 
 rclpy's SingleThreadedExecutor wraps every callback in a Task and a coroutine and
 triggers its guard condition twice per callback, so each message costs one more pass

@@ -182,8 +182,12 @@ class CommandedFleet:
         return out[0]
 
     def commanded(self, t: float, references: Mapping[str, np.ndarray]) -> np.ndarray:
-        """Where the leader's commands have it at ``t`` (sines aside): a new segment starts there."""
-        return self.segment.at(t) if self.segment is not None else np.asarray(references[self.leader], dtype=float)
+        """Where the leader's commands have it at ``t`` (sines aside): a new segment starts there.
+        A restarted planner catching up on the mission has no reference in force yet; the
+        mission's steps do not depend on where they start."""
+        if self.segment is not None:
+            return self.segment.at(t)
+        return np.asarray(references.get(self.leader, np.zeros(4)), dtype=float)
 
     def flying(self, follower: str) -> bool:
         return self.follower_phase[follower] == 'flying'

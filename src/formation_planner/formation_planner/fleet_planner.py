@@ -25,7 +25,7 @@ class FleetPlanner:
         self.followers = tuple(followers)
         self.formation = (FormationPlanner(formation, len(self.followers), period)
                           if self.followers and formation is not None else None)
-        sines = mission._sine_table if mission is not None else np.zeros((0, 4))
+        sines = mission.sine_table if mission is not None else np.zeros((0, 4))
         self.fleet = CommandedFleet(leader, self.followers, volume or FlightVolume(), sines)
         # the mission's, then the scheduled ones (a replay's), each at its time; live ones queue
         self.scheduled = sorted([*commands_from_mission(mission), *commands], key=lambda c: c.time)

@@ -84,6 +84,11 @@ class LeaderMission:
             current = waypoint
         return current
 
+    @property
+    def sine_table(self) -> np.ndarray:
+        """The sines as :func:`mission_references` reads them (rows: axis, amplitude, omega, start)."""
+        return self._sine_table
+
     def step_times(self) -> list[float]:
         return [w.time for w in self.waypoints[1:]]
 
