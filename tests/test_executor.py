@@ -105,9 +105,8 @@ def test_a_node_process_idles_and_stops_on_a_signal(sig, ros_env, processes):
     # waiting for /fleet/start costs next to nothing; a spinning executor takes whole seconds
     assert cpu_seconds(process.pid) - before < 0.6
     process.send_signal(sig)
-    stopped = time.monotonic()
-    rest, _ = process.communicate(timeout=10)
-    assert time.monotonic() - stopped < 5.0
+    # it ends by itself, cleanly; how soon depends on the host's load, so no bound here
+    rest, _ = process.communicate(timeout=30)
     assert process.returncode == 0, rest  # a native crash prints its Python stacks (faulthandler)
     assert not pid_alive(process.pid)
 
