@@ -115,17 +115,22 @@ def log_line(t: float, node: str, name: str, old: Any, new: Any) -> str:
     return PARAMETER_LOG_PREFIX + json.dumps({'time': t, 'node': node, 'name': name, 'old': old, 'new': new})
 
 
-def changes_from_log(text: str) -> list[dict[str, Any]]:
-    """Every applied change a node log holds (its ``fleet-parameter`` lines)."""
+def logged_entries(text: str, prefix: str) -> list[dict[str, Any]]:
+    """The JSON of every ``PREFIX {json}`` line of a node log, in order (a torn line is skipped)."""
     found = []
     for line in text.splitlines():
-        index = line.find(PARAMETER_LOG_PREFIX)
+        index = line.find(prefix)
         if index >= 0:
             try:
-                found.append(json.loads(line[index + len(PARAMETER_LOG_PREFIX):]))
+                found.append(json.loads(line[index + len(prefix):]))
             except json.JSONDecodeError:
                 continue
     return found
+
+
+def changes_from_log(text: str) -> list[dict[str, Any]]:
+    """Every applied change a node log holds (its ``fleet-parameter`` lines)."""
+    return logged_entries(text, PARAMETER_LOG_PREFIX)
 
 
 def change_from_status(name: str, values: dict[str, str]) -> dict[str, Any] | None:

@@ -23,6 +23,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from fleet_common.parameter_changes import logged_entries
 from fleet_common.validation import ConfigError, require_mapping, require_vector
 
 from .mission import LeaderMission, mission_references
@@ -286,15 +287,7 @@ def log_line(entry: Mapping[str, Any]) -> str:
 
 def commands_from_log(text: str) -> list[dict[str, Any]]:
     """Every applied command a planner log holds, in order."""
-    found = []
-    for line in text.splitlines():
-        index = line.find(COMMAND_LOG_PREFIX)
-        if index >= 0:
-            try:
-                found.append(json.loads(line[index + len(COMMAND_LOG_PREFIX):]))
-            except json.JSONDecodeError:
-                continue
-    return found
+    return logged_entries(text, COMMAND_LOG_PREFIX)
 
 
 def command_from_status(name: str, values: Mapping[str, str]) -> dict[str, Any] | None:
