@@ -1,6 +1,6 @@
-"""A live fleet commanded from ROS: a plain rclpy client (the action with its feedback, a
-preemption, a refusal, /goal_pose, a landing to rest) and the FleetCommander, then the
-run's commands replayed offline to the same trajectories."""
+"""A live fleet with no mission, commanded from ROS: a plain rclpy client (a take-off, the
+action with its feedback, a preemption, refusals, /goal_pose) and the FleetCommander (a
+landing to rest), then the run's commands replayed offline to the same trajectories."""
 import os
 import signal
 import time
@@ -16,11 +16,11 @@ from rclpy.executors import SingleThreadedExecutor
 from fleet_bringup.commander import CommandRefused, FleetCommander
 from fleet_bringup.scenario import load_scenario
 from fleet_msgs.action import GoTo
-from fleet_msgs.srv import Land
+from fleet_msgs.srv import Land, Takeoff
 from helpers import BIN, OutputReader, assert_equals_offline, fleet, metrics
 from run_files import write_variant
 
-HOVER = [-1.0, 0.0, 2.0]  # the mission's one waypoint: the fleet takes off to it and waits
+HOVER = [-1.0, 0.0, 2.0]  # above where the leader stands: the take-off's goal
 VOLUME = {'low': [-6.0, -6.0, 0.0], 'high': [6.0, 6.0, 5.0]}
 
 
@@ -37,6 +37,7 @@ class PlainClient:
         self.executor.add_node(self.node)
         self.go_to = ActionClient(self.node, GoTo, '/fleet/go_to')
         self.land = self.node.create_client(Land, '/fleet/land')
+        self.takeoff = self.node.create_client(Takeoff, '/fleet/takeoff')
         self.goal_pose = self.node.create_publisher(PoseStamped, '/goal_pose', 10)
         self.odometry = None
         self.node.create_subscription(Odometry, '/uav0/odom_throttle', self._on_odometry, 10)
@@ -66,6 +67,20 @@ class PlainClient:
         self.node.destroy_node()
         self.executor.shutdown()
         rclpy.try_shutdown(context=self.context)
+
+
+def take_off_with_a_plain_client(client: PlainClient) -> None:
+    """On the ground (no mission) a go-to is refused; a take-off lifts the fleet."""
+    refused = client.spin_until(client.send(1.0, 0.0, 2.0).get_result_async()).result
+    assert not refused.reached and 'go_to: the fleet is on the ground; take off first' in refused.message, refused
+    assert client.takeoff.wait_for_service(timeout_sec=60.0)
+    answer = client.spin_until(client.takeoff.call_async(Takeoff.Request(height=HOVER[2], duration=2.0)))
+    assert answer.accepted, answer.message
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline and (client.odometry is None
+                                           or np.linalg.norm(client.leader_position() - HOVER) > 0.05):
+        client.executor.spin_once(timeout_sec=0.1)
+    assert np.linalg.norm(client.leader_position() - HOVER) <= 0.05, client.leader_position()
 
 
 def drive_with_a_plain_client(client: PlainClient) -> None:
@@ -105,6 +120,14 @@ def drive_with_the_commander(domain: int) -> None:
         assert commander.status()['leader'] == 'uav0' and commander.status()['goal']['done']
         with pytest.raises(CommandRefused, match=r'formation.k_a out of range.*value: -1.0'):
             commander.set_formation(k_a=-1.0)
+        with pytest.raises(CommandRefused, match=r"formation.followers: .*\['uav9'\] are not followers"):
+            commander.set_followers(['uav1', 'uav9'])
+        commander.set_followers(['uav1', 'uav2'])  # uav3 lands (4 s from 2 m); the two fly a 2-gon
+        with pytest.raises(CommandRefused, match='takeoff.vehicle: uav3 is landing'):
+            commander.set_followers(['uav1', 'uav2', 'uav3'])
+        commander.go_to(-1.0, 3.0, 2.0, speed=0.75)  # 5.3 s: uav3 is down before it arrives
+        assert commander.wait(120.0).reached
+        commander.set_followers(['uav1', 'uav2', 'uav3'])  # uav3 takes off into it again
         commander.land(duration=3.0)
         with pytest.raises(CommandRefused, match='land: the fleet is landing'):
             commander.land()
@@ -112,8 +135,7 @@ def drive_with_the_commander(domain: int) -> None:
 
 
 def test_a_fleet_commanded_live_flies_and_its_offline_replay_is_identical(tmp_path, ros_env, processes):
-    scenario = write_variant(tmp_path, 'paper_formation', {'mission': {'waypoints': [{'time': 0, 'position': HOVER}]},
-                                                          'flight_volume': VOLUME})
+    scenario = write_variant(tmp_path, 'paper_formation', {'mission': None, 'flight_volume': VOLUME})
     out = tmp_path / 'run'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '3000', '--out',
                                         str(out), '--quiet', '--no-figures', '--processes', 'single',
@@ -122,6 +144,7 @@ def test_a_fleet_commanded_live_flies_and_its_offline_replay_is_identical(tmp_pa
     domain = int(ros_env['ROS_DOMAIN_ID'])
     client = PlainClient(domain)
     try:
+        take_off_with_a_plain_client(client)
         drive_with_a_plain_client(client)
         drive_with_the_commander(domain)
     finally:
@@ -137,14 +160,15 @@ def test_a_fleet_commanded_live_flies_and_its_offline_replay_is_identical(tmp_pa
     assert code == 130, output
     found = metrics(out)
     sources = [c['source'] for c in found['commands']]
-    assert sources[:2] == ['mission', 'mission'] and {'action', 'goal_pose', 'service'} <= set(sources), sources
+    assert sources[0] == 'service' and {'action', 'goal_pose'} <= set(sources) and 'mission' not in sources, sources
+    by_parameter = [(c['request']['kind'], c['request']['vehicle']) for c in found['commands'] if c['source'] == 'parameter']
+    assert by_parameter == [('land', 'uav3'), ('takeoff', 'uav3')], by_parameter
     assert all(c['time'] == pytest.approx(c['tick'] * 0.002) and c['tick'] % 10 == 0 for c in found['commands'])
     # the same commands at the same ticks, offline: the same trajectories
     code, replayed = fleet(['sim', scenario, '--duration', str(found['duration']), '--commands', out / 'metrics.json',
                             '--out', tmp_path / 'replay', '--quiet'], ros_env, processes)
     assert code == 0, replayed
     replay = load_scenario(scenario, duration=found['duration'], overrides={
-        'commands': [{**c['request'], 'time': c['time'], 'source': c['source']} for c in found['commands']
-                     if c['source'] != 'mission']})
+        'commands': [{**c['request'], 'time': c['time'], 'source': c['source']} for c in found['commands']]})
     assert_equals_offline(out, replay, tolerance=0.0)
     assert metrics(tmp_path / 'replay')['commands'] == found['commands']

@@ -47,6 +47,27 @@ def test_without_a_mission_the_leader_waits_where_it_stands_for_a_takeoff():
                                                     'speed': 0.0}}
 
 
+def test_a_scenario_without_a_mission_rests_on_the_ground_until_its_takeoff():
+    """The whole fleet, offline: nothing moves before the take-off; then the leader
+    rises and the followers take up the formation around it; the holds lie between the
+    go-tos."""
+    from fleet_bringup.analysis.metrics import run_metrics
+    from fleet_bringup.sim.offline import simulate
+    scenario = load_scenario('paper_formation', duration=12.0, overrides={'mission': None, 'commands': [
+        {'kind': 'takeoff', 'time': 1.0, 'height': 2.0, 'duration': 1.0, 'source': 'service'},
+        {'kind': 'go_to', 'time': 6.0, 'position': [0.0, 0.0, 2.0], 'source': 'action'}]})
+    assert scenario.mission is None and scenario.step_times() == [6.0]
+    record = simulate(scenario)
+    before = record.leader.time < 1.0
+    for name, vehicle in record.vehicles.items():
+        start = np.array(scenario.vehicle(name).initial_position)
+        assert np.max(np.abs(vehicle.state[before, :3] - start)) < 1e-9, name  # at rest where it stands
+    assert record.vehicles['uav0'].state[-1, :3] == pytest.approx([0.0, 0.0, 2.0], abs=0.05)
+    found = run_metrics(record, scenario)
+    assert [h['start'] for h in found['holds']] == [0.0, 6.0]
+    assert found['max_final_leader_distance_error'] < 0.05  # in formation around the commanded goal
+
+
 def test_go_to_by_speed_and_a_land_to_rest():
     planner = leader_only()
     fly(planner, 0.0)
@@ -66,8 +87,8 @@ def test_go_to_by_speed_and_a_land_to_rest():
 
 
 @pytest.mark.parametrize('command, message', [
-    (Command('go_to', position=(1.0, 1.0, 2.0), source='action'), 'go_to: the fleet is ground; take off first'),
-    (Command('land', source='service'), 'land: the fleet is ground'),
+    (Command('go_to', position=(1.0, 1.0, 2.0), source='action'), 'go_to: the fleet is on the ground; take off first'),
+    (Command('land', source='service'), 'land: the fleet is on the ground'),
     (Command('takeoff', vehicle='uav9', height=1.0, source='service'), "takeoff.vehicle: 'uav9' is not a vehicle"),
 ])
 def test_a_request_the_fleet_cannot_take_is_refused_and_nothing_is_queued(command, message):
@@ -114,6 +135,33 @@ def test_a_follower_lands_alone_out_of_the_formation_and_takes_off_into_it_again
     rejoined = planner.update(1.08, poses)['uav2']  # its point starts again where it stands
     assert planner.fleet.follower_phase['uav2'] == 'flying'
     assert np.linalg.norm(rejoined[:3] - poses['uav2'][:3]) < 0.1
+
+
+def test_the_follower_set_lands_the_ones_left_out_and_reshapes_the_polygon_for_its_n():
+    params = FormationParams.from_counts(3, radius=1.5)
+    planner = FleetPlanner(None, 'uav0', ['uav1', 'uav2', 'uav3'], params, 0.02)
+    poses = {'uav0': np.array([0.0, 0.0, 2.0, 0.0]), **{f'uav{i}': np.array([1.5 * math.cos(a), 1.5 * math.sin(a), 2.0, 0.0])
+                                    for i, a in zip((1, 2, 3), (0.0, 2.1, 4.2))}}
+    planner.update(0.0, poses)
+    with pytest.raises(ConfigError, match='formation.followers: the fleet is on the ground'):
+        planner.set_members(['uav1'])
+    planner.command(Command('takeoff', height=2.0, source='service'))
+    planner.update(0.02, poses)
+    assert planner.members() == ['uav1', 'uav2', 'uav3']
+    for bad, message in ((['uav1', 'uav9'], r"\['uav9'\] are not followers"), (['uav1', 'uav1'], 'at most once')):
+        with pytest.raises(ConfigError, match=message):
+            planner.set_members(bad)
+    assert planner.live == []  # nothing queued by a refusal
+    planner.set_members(['uav1', 'uav2'])
+    planner.update(0.04, poses)
+    assert planner.fleet.follower_phase['uav3'] == 'landing' and planner.members() == ['uav1', 'uav2']
+    assert planner.formation.params.spacing == pytest.approx(3.0)  # Eq. 47, n = 2: d = 2 R
+    assert planner.fleet.applied[-1]['source'] == 'parameter' and planner.fleet.applied[-1]['request']['kind'] == 'land'
+    planner.update(8.0, poses)  # landed
+    planner.set_members(['uav1', 'uav2', 'uav3'])
+    planner.update(8.02, poses)
+    assert planner.members() == ['uav1', 'uav2', 'uav3']
+    assert planner.formation.params.spacing == pytest.approx(1.5 * math.sqrt(3.0))  # n = 3 again
 
 
 def test_a_segment_ends_exactly_on_its_goal():

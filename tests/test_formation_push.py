@@ -142,7 +142,7 @@ def test_a_leader_pushed_towards_a_follower_is_given_way(calm, blind):
     counterfactual = closest(record, 'uav0', ('uav1',), against=calm_record)
     print(f'uav0 pushed at uav1: closest {actual:.3f} m, counterfactual {counterfactual:.3f} m, '
           f'blind field {closest(blind_record, "uav0", ("uav1",)):.3f} m')
-    assert actual >= counterfactual + 0.05 and actual > closest(blind_record, 'uav0', ('uav1',))
+    assert actual >= counterfactual + 0.1 and actual > closest(blind_record, 'uav0', ('uav1',))
     assert_recovered(scenario, record, calm_record)
 
 

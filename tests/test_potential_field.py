@@ -193,6 +193,7 @@ def test_tracking_integral_learns_a_steady_offset_inside_its_window_only():
     ('max_lead', -0.5, 'max_lead'),
     ('measured_repulsion', -0.5, 'measured_repulsion'),
     ('measured_repulsion_reach', float('nan'), 'measured_repulsion_reach'),
+    ('measured_repulsion_lookahead', -0.1, 'measured_repulsion_lookahead'),
 ])
 def test_bad_reference_options_are_refused_by_name(key, value, message):
     with pytest.raises(ConfigError) as error:
@@ -234,7 +235,8 @@ def test_a_follower_not_yet_heard_from_starts_its_point_where_it_is_first_measur
 def _pair(**options) -> tuple[FormationPlanner, np.ndarray]:
     """Two followers settled on the circle R = 1.5 around the origin, d = 2.598 apart."""
     values = dict(radius=1.5, spacing=2.598, k_a=4.0, k_r=2.0, max_speed=10.0, tracking_integral=0.0,
-                  reference='gradient_flow', field_at='reference', leader_feedforward=False, measured_repulsion=0.0)
+                  reference='gradient_flow', field_at='reference', leader_feedforward=False, measured_repulsion=0.0,
+                  measured_repulsion_lookahead=0.0)
     values.update(options)
     planner = FormationPlanner(FormationParams(**values), 2, period=0.02)
     settled = np.array([[1.5, 0.0, 0.0, 0.0], [-1.5, 0.0, 0.0, 0.0]])
@@ -323,6 +325,20 @@ def test_the_measured_repulsion_moves_the_published_references_within_reach():
     planner, settled = _pair(measured_repulsion=5.0, measured_repulsion_reach=0.3)
     reference = planner.update(pushed, np.zeros(4))
     assert np.linalg.norm(reference[0] - pushed[0]) == pytest.approx(0.3)  # shortened to the reach
+
+
+def test_the_lookahead_sees_a_vehicle_closing_in_where_its_measured_velocity_takes_it():
+    moving = np.array([[1.5, 0.0, 0.0, 0.0], [-1.1, 0.0, 0.0, 0.0]])  # 0.4 m closer in one period
+    blind, settled = _pair(measured_repulsion=0.5)
+    assert np.allclose(blind.update(moving, np.zeros(4))[0], settled[0])  # r = 2.6: outside d less the band
+    ahead, settled = _pair(measured_repulsion=0.5, measured_repulsion_lookahead=0.02)  # one period ahead
+    reference = ahead.update(moving, np.zeros(4))
+    gap = 2.598 - SAFETY_BAND - 2.2  # seen at -0.7: r = 2.2
+    assert np.allclose(reference[0], settled[0] + [gap, 0, 0, 0])
+    # a follower not sensed in the last period is taken at rest
+    ahead, settled = _pair(measured_repulsion=0.5, measured_repulsion_lookahead=0.02)
+    ahead.update(np.array([settled[0], [np.nan] * 4]), np.zeros(4), valid=np.array([True, False]))
+    assert np.allclose(ahead.update(moving, np.zeros(4))[0], settled[0])
 
 
 def test_an_invalid_follower_keeps_its_offset_with_its_reference():

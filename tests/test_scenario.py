@@ -67,7 +67,7 @@ def mutate(path, value):
     (('sample_tim',), 0.001, 'sample_tim'),
     (('duration',), -5, 'duration: must be > 0, got -5.0'),
     (('planner_period',), 0.0213, 'planner_period: must be a whole multiple of sample_time 0.002, got 0.0213'),
-    (('mission',), KeyError, 'mission'),
+    (('mission', 'waypoints'), [], 'mission.waypoints: expected a non-empty list, got []'),
     (('vehicles', 0, 'initial_position'), [0, 0], 'vehicles[0].initial_position: expected 3 numbers, got [0, 0]'),
     (('vehicles', 2, 'perturbation'), {'x': {'offset': 'a'}},
      "vehicles[2].perturbation.x.offset: expected a number, got 'a'"),

@@ -13,7 +13,7 @@ script drives and waits on::
         fleet.wait_landed(60.0)
 
 Each call goes through the planner's interfaces (``/fleet/takeoff``, ``/fleet/land``,
-``/fleet/go_to``, its ``formation.*`` parameters); a refusal raises
+``/fleet/go_to``, its ``formation.*`` parameters, the follower set among them); a refusal raises
 :class:`CommandRefused` with the planner's message, which names the field and the value.
 """
 from __future__ import annotations
@@ -32,7 +32,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from fleet_msgs.action import GoTo
 from fleet_msgs.srv import Land, Takeoff
-from formation_planner.command_interfaces import GO_TO_ACTION, LAND_SERVICE, TAKEOFF_SERVICE
+from formation_planner.command_interfaces import FOLLOWERS_PARAMETER, GO_TO_ACTION, LAND_SERVICE, TAKEOFF_SERVICE
 
 
 class CommandRefused(RuntimeError):
@@ -153,11 +153,20 @@ class FleetCommander:
         live number of the field); CommandRefused with the planner's reason."""
         values = {**({'radius': radius} if radius is not None else {}),
                   **({'spacing': spacing} if spacing is not None else {}), **numbers}
-        client = self.node.create_client(SetParameters, '/planner/set_parameters')
-        request = SetParameters.Request(parameters=[
+        self._set_planner_parameters([
             Parameter(name=f'formation.{name}', value=ParameterValue(type=ParameterType.PARAMETER_DOUBLE,
                                                                      double_value=float(value)))
             for name, value in values.items()])
+
+    def set_followers(self, names: list[str]) -> None:
+        """The follower set (``formation.followers``): a follower left out lands, one added
+        takes off into the formation; CommandRefused with the planner's reason."""
+        self._set_planner_parameters([Parameter(name=FOLLOWERS_PARAMETER, value=ParameterValue(
+            type=ParameterType.PARAMETER_STRING_ARRAY, string_array_value=[str(n) for n in names]))])
+
+    def _set_planner_parameters(self, parameters: list[Parameter]) -> None:
+        client = self.node.create_client(SetParameters, '/planner/set_parameters')
+        request = SetParameters.Request(parameters=parameters)
         if not client.wait_for_service(timeout_sec=self.timeout):
             raise TimeoutError(f'/planner/set_parameters: not offered within {self.timeout:g} s')
         for result in self._spin_until(client.call_async(request), what='parameter answer').results:

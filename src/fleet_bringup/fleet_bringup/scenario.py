@@ -18,7 +18,7 @@ from fleet_common.parameter_changes import ParameterChange, changes_from_spec
 from fleet_common.timing import DEFAULT_COMMAND_TIMEOUT, DEFAULT_SAMPLE_TIME, DEFAULT_STALE_ODOMETRY, DEFAULT_STEP_TIMEOUT, SimClock
 from fleet_common.validation import ConfigError, dataclass_from, require_finite, require_mapping, require_positive, require_vector
 from fleet_display.scene import DisplayParams
-from formation_planner.commands import Command, FlightVolume, commands_from_spec
+from formation_planner.commands import Command, FlightVolume, commands_from_mission, commands_from_spec
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import FormationParams, formation_with
 from fsmc_controller.config import ControllerConfig
@@ -65,7 +65,7 @@ class Scenario:
     model: QuadrotorParams
     controller: ControllerConfig
     vehicles: tuple[VehicleSpec, ...]
-    mission: LeaderMission
+    mission: LeaderMission | None  # None: the fleet waits on the ground for a take-off
     formation: FormationParams | None
     timeouts: Timeouts
     source: Mapping[str, Any]
@@ -85,6 +85,12 @@ class Scenario:
     @property
     def followers(self) -> tuple[VehicleSpec, ...]:
         return tuple(v for v in self.vehicles if v.role == 'follower')
+
+    def step_times(self) -> list[float]:
+        """When the leader's goal steps after t = 0: its go-tos, the mission's and the
+        scheduled ones (the holds of metrics.json lie between)."""
+        goals = [*commands_from_mission(self.mission), *self.commands]
+        return sorted({c.time for c in goals if c.kind == 'go_to' and c.time > 0.0})
 
     def vehicle(self, name: str) -> VehicleSpec:
         for vehicle in self.vehicles:
@@ -265,9 +271,7 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
 
     vehicles = parse_vehicles(spec.get('vehicles'))
 
-    if 'mission' not in spec:
-        raise ConfigError('mission: missing; the leader needs waypoints')
-    mission = LeaderMission.from_dict(spec['mission'])
+    mission = LeaderMission.optional(spec.get('mission'))  # None: the fleet waits for a take-off
 
     formation = parse_formation(spec, vehicles)
 
@@ -281,7 +285,7 @@ def parse_scenario(spec: Mapping[str, Any]) -> Scenario:
         if command.vehicle and command.vehicle not in names:
             raise ConfigError(f'commands[{i}].vehicle: {command.vehicle!r} is not one of {sorted(names)}')
     flight_volume = FlightVolume.from_dict(spec.get('flight_volume'))
-    for i, waypoint in enumerate(mission.waypoints):
+    for i, waypoint in enumerate(mission.waypoints if mission is not None else ()):
         flight_volume.check(f'mission.waypoints[{i}].position', waypoint.position)
     return Scenario(name=name, description=str(spec.get('description', '')), duration=duration,
                     clock=clock, model=model, controller=controller, vehicles=tuple(vehicles),

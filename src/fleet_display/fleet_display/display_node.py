@@ -119,7 +119,7 @@ class DisplayNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('display', **kwargs)
         self.vehicles, self.leader, mission = declare_fleet(self)
-        mission = LeaderMission.from_dict(mission)
+        mission = LeaderMission.optional(mission)
         radius = declare(self, 'formation.radius', 0.0, 'R at the start, the circle drawn around the leader '
                          '[m]; 0: no formation. Follows the planner\'s formation.radius and spacing as they change',
                          value_range=(0.0, 1e3))

@@ -156,7 +156,7 @@ class Scene:
     Realtime (``lockstep=False``; :meth:`latest_frame`): the newest of each, whenever asked.
     """
 
-    def __init__(self, vehicles: Sequence[str], leader: str, mission: LeaderMission, radius: float | None,
+    def __init__(self, vehicles: Sequence[str], leader: str, mission: LeaderMission | None, radius: float | None,
                  params: DisplayParams, planner_period_ns: int, lockstep: bool = True) -> None:
         if leader not in vehicles:
             raise ConfigError(f'leader: {leader!r} is not in vehicles {list(vehicles)}')
@@ -222,7 +222,8 @@ class Scene:
         for vehicle in self.vehicles:
             self.trails[vehicle].append(poses[vehicle].position)
         circle = circle_points(poses[self.leader].position, self.radius) if self.radius is not None else None
-        waypoint = self.mission.waypoint_at(stamp_ns / NS_PER_S).position
+        waypoint = self.mission.waypoint_at(stamp_ns / NS_PER_S).position if self.mission is not None \
+            else references[self.leader]  # no mission: the leader's commanded reference
         return SceneFrame(stamp_ns=stamp_ns, bodies=dict(poses),
                           trails={v: padded_trail(self.trails[v], length) for v in self.vehicles},
                           references=dict(references), circle=circle,

@@ -1,6 +1,7 @@
 """The planner's command interfaces: ``/fleet/takeoff`` and ``/fleet/land`` (services),
-``/fleet/go_to`` (an action) and ``/goal_pose`` (as RViz's 2D Goal Pose and Foxglove
-publish it).
+``/fleet/go_to`` (an action), ``/goal_pose`` (as RViz's 2D Goal Pose and Foxglove
+publish it) and the live parameter ``formation.followers``, the follower set (a follower
+left out lands, one added takes off into the formation).
 
 Each request becomes a :class:`~formation_planner.commands.Command`, checked at once
 against the fleet as the commands already waiting leave it (a refusal names the field
@@ -16,17 +17,21 @@ import math
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.parameter import Parameter
 from rclpy.task import Future
 
+from fleet_common.ros_parameters import declare
 from fleet_common.state_odometry import euler_from_quaternion
 from fleet_common.validation import ConfigError
 from fleet_msgs.action import GoTo
 from fleet_msgs.srv import Land, Takeoff
 
-from .commands import ARRIVED, COMMAND_KIND, Command, log_line
+from .commands import ARRIVED, COMMAND_KIND, PHASE_WORDS, Command, log_line
 
 TAKEOFF_SERVICE, LAND_SERVICE, GO_TO_ACTION, GOAL_POSE_TOPIC = '/fleet/takeoff', '/fleet/land', '/fleet/go_to', '/goal_pose'
+FOLLOWERS_PARAMETER = 'formation.followers'
 WORLD_FRAME = 'world'
 
 
@@ -48,6 +53,31 @@ class CommandInterfaces:
                                    goal_callback=lambda goal: GoalResponse.ACCEPT,
                                    handle_accepted_callback=self.on_accepted,
                                    cancel_callback=lambda goal: CancelResponse.ACCEPT)
+        self.syncing = False  # the planner itself brings formation.followers up to date
+        if planner.followers:
+            declare(node, FOLLOWERS_PARAMETER, list(planner.followers), 'the follower set, live: a follower left '
+                    'out lands, one added takes off into the formation (d by Eq. 47 for its n)', read_only=False)
+            node.add_on_set_parameters_callback(self.on_set_followers)
+
+    def on_set_followers(self, parameters: list[Parameter]) -> SetParametersResult:
+        for parameter in parameters:
+            if parameter.name == FOLLOWERS_PARAMETER and not self.syncing:
+                try:
+                    self.planner.set_members(list(parameter.value or []))
+                except (ConfigError, TypeError) as error:
+                    self.diagnostics.report('refused_parameter', f'refused {FOLLOWERS_PARAMETER}: {error}')
+                    return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    def _sync_followers(self) -> None:
+        """formation.followers reads as the follower set the commands have left."""
+        members = self.planner.members()
+        if self.planner.followers and list(self.node.get_parameter(FOLLOWERS_PARAMETER).value or []) != members:
+            self.syncing = True
+            try:
+                self.node.set_parameters([Parameter(FOLLOWERS_PARAMETER, Parameter.Type.STRING_ARRAY, members)])
+            finally:
+                self.syncing = False
 
     def submit(self, command: Command) -> str | None:
         """Queue ``command`` for the next planner tick; the refusal's text, or None."""
@@ -130,7 +160,7 @@ class CommandInterfaces:
                 return result
             if self.planner.fleet.phase != 'flying':
                 goal_handle.abort()
-                result.message = f'the fleet is {self.planner.fleet.phase}'
+                result.message = f'the fleet is {PHASE_WORDS[self.planner.fleet.phase]}'
                 return result
             feedback = GoTo.Feedback(distance_to_go=distance, formation_error=error)
             goal_handle.publish_feedback(feedback)
@@ -148,7 +178,7 @@ class CommandInterfaces:
     def after_plan(self, leader_pose: np.ndarray, poses: dict) -> None:
         """Log the commands applied at this tick and wake the goals waiting on it."""
         self.leader_pose = np.asarray(leader_pose, dtype=float)
-        self.formation_error = formation_error(self.planner, poses)
+        self.formation_error = self.planner.formation_error(poses)
         applied = self.planner.fleet.applied
         for entry in applied[self.logged:]:
             self.node.get_logger().info(log_line(entry))
@@ -156,26 +186,10 @@ class CommandInterfaces:
             self.diagnostics.announce(COMMAND_KIND, f"{entry['request']['kind']} from {entry['source']} at "
                                       f"t = {entry['time']} s", values={'entry': json.dumps(entry)})
         self.logged = len(applied)
+        self._sync_followers()
         for command, reason in self.planner.refused:
             self.diagnostics.report(f'refused_{command.source}', f'refused {command.kind} at its tick: {reason}')
         self.planner.refused.clear()
         done, self.tick_done = self.tick_done, Future()
         done.set_result(True)
 
-
-def formation_error(planner, poses: dict) -> float:
-    """The worst |r - R| and neighbour |r_ij - d| of the flying followers (0 with none)."""
-    formation = planner.formation
-    flying = [name for name in planner.followers if planner.fleet.flying(name)]
-    if formation is None or not flying:
-        return 0.0
-    leader = np.asarray(poses[planner.leader], dtype=float)[:3]
-    params = formation.params
-    worst = max(abs(float(np.linalg.norm(np.asarray(poses[n], dtype=float)[:3] - leader)) - params.radius)
-                for n in flying)
-    for i, a in enumerate(flying):
-        for b in flying[i + 1:]:
-            r = float(np.linalg.norm(np.asarray(poses[a], dtype=float)[:3] - np.asarray(poses[b], dtype=float)[:3]))
-            if r < params.spacing * 1.5:  # neighbours: the polygon's sides, not its diagonals
-                worst = max(worst, abs(r - params.spacing))
-    return worst

@@ -29,10 +29,11 @@ from fleet_common.validation import ConfigError, require_mapping, require_vector
 from .mission import LeaderMission, mission_references
 
 KINDS = ('takeoff', 'land', 'go_to')
-SOURCES = ('mission', 'schedule', 'service', 'action', 'goal_pose')
+SOURCES = ('mission', 'schedule', 'service', 'action', 'goal_pose', 'parameter')
 LAND_SPEED = 0.5  # m/s: a land with no duration descends at this speed
 ARRIVED = 0.05  # m: the leader is at its goal within the formation's band
 COMMAND_LOG_PREFIX = 'fleet-command '
+PHASE_WORDS = {'ground': 'on the ground', 'flying': 'flying', 'landing': 'landing', 'landed': 'landed'}
 COMMAND_KIND = 'command'  # the /diagnostics entry of an applied command: <node>: command, value entry (JSON)
 
 
@@ -212,8 +213,8 @@ class CommandedFleet:
 
     def _go_to(self, command: Command, t: float, references: Mapping[str, np.ndarray]) -> None:
         if self.phase != 'flying':
-            raise ConfigError(f'go_to: the fleet is {self.phase}; take off first' if self.phase in ('ground', 'landed')
-                              else f'go_to: the fleet is {self.phase}; wait until it has landed, then take off')
+            raise ConfigError(f'go_to: the fleet is {PHASE_WORDS[self.phase]}; take off first' if self.phase in ('ground', 'landed')
+                              else f'go_to: the fleet is {PHASE_WORDS[self.phase]}; wait until it has landed, then take off')
         self.volume.check('go_to.position', command.position)
         start = self.commanded(t, references)
         goal = np.array([*command.position, command.yaw])
@@ -224,7 +225,7 @@ class CommandedFleet:
 
     def _fleet_takeoff(self, command: Command, t: float, references: Mapping[str, np.ndarray]) -> None:
         if self.phase not in ('ground', 'landed'):
-            raise ConfigError(f'takeoff: the fleet is {self.phase}; it takes off from the ground only')
+            raise ConfigError(f'takeoff: the fleet is {PHASE_WORDS[self.phase]}; it takes off from the ground only')
         start = self.commanded(t, references)
         goal = np.array([start[0], start[1], command.height, start[3]])
         self.volume.check('takeoff.height', goal[:3])
@@ -236,7 +237,7 @@ class CommandedFleet:
 
     def _fleet_land(self, command: Command, t: float, references: Mapping[str, np.ndarray]) -> None:
         if self.phase != 'flying':
-            raise ConfigError(f'land: the fleet is {self.phase}; it lands from flight only')
+            raise ConfigError(f'land: the fleet is {PHASE_WORDS[self.phase]}; it lands from flight only')
         self.segment = self._descent(t, self.commanded(t, references), command.duration)
         self.phase = 'landing'
         for follower in self.followers:
@@ -248,14 +249,14 @@ class CommandedFleet:
         phase = self.follower_phase[follower]
         if command.kind == 'land':
             if phase != 'flying':
-                raise ConfigError(f'land.vehicle: {follower} is {phase}; it lands from flight only')
+                raise ConfigError(f'land.vehicle: {follower} is {PHASE_WORDS[phase]}; it lands from flight only')
             self.follower_segment[follower] = self._descent(t, references[follower], command.duration)
             self.follower_phase[follower] = 'landing'
         else:
             if self.phase != 'flying':
-                raise ConfigError(f'takeoff.vehicle: {follower} joins a flying fleet only; the fleet is {self.phase}')
+                raise ConfigError(f'takeoff.vehicle: {follower} joins a flying fleet only; the fleet is {PHASE_WORDS[self.phase]}')
             if phase not in ('ground', 'landed'):
-                raise ConfigError(f'takeoff.vehicle: {follower} is {phase}; it takes off from the ground only')
+                raise ConfigError(f'takeoff.vehicle: {follower} is {PHASE_WORDS[phase]}; it takes off from the ground only')
             self.follower_phase[follower] = 'flying'
             self.rejoining.add(follower)
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from fleet_common.validation import ConfigError
 
-from .commands import Command, CommandedFleet, FlightVolume, commands_from_mission
+from .commands import PHASE_WORDS, Command, CommandedFleet, FlightVolume, commands_from_mission
 from .mission import LeaderMission
 from .potential_field import FormationParams, FormationPlanner, formation_with
 
@@ -25,6 +25,7 @@ class FleetPlanner:
         self.followers = tuple(followers)
         self.formation = (FormationPlanner(formation, len(self.followers), period)
                           if self.followers and formation is not None else None)
+        self.formed = len(self.followers)  # the n of Eq. 47 the formation's d is for
         sines = mission.sine_table if mission is not None else np.zeros((0, 4))
         self.fleet = CommandedFleet(leader, self.followers, volume or FlightVolume(), sines)
         # the mission's, then the scheduled ones (a replay's), each at its time; live ones queue
@@ -60,17 +61,58 @@ class FleetPlanner:
             raise ConfigError(f'formation.{name}: this fleet has no followers, so no formation')
         key = name.split('.', 1)[1] if name.startswith('formation.') else name
         params = self.formation.params
-        self.formation.params = formation_with(params, len(self.followers), key, value)
+        self.formation.params = formation_with(params, self.formed, key, value)
         return float(getattr(params, key))
 
-    def command(self, command: Command) -> None:
-        """A live command, applied at the next update (a planner tick). ConfigError naming
+    def command(self, *commands: Command) -> None:
+        """Live commands, applied at the next update (a planner tick). ConfigError naming
         the field and the value if the fleet, as the commands already waiting leave it,
-        refuses it; then nothing is queued."""
+        refuses one; then none is queued."""
         trial = copy.deepcopy(self.fleet)
-        for waiting in [*self.live, command]:
+        for waiting in [*self.live, *commands]:
             trial.apply(waiting, self.time, 0, self.last)
-        self.live.append(command)
+        self.live.extend(commands)
+
+    def members(self) -> list[str]:
+        """The follower set: the followers in the formation while the fleet flies; every
+        follower otherwise (a take-off lifts them all)."""
+        if self.fleet.phase != 'flying':
+            return list(self.followers)
+        return [name for name in self.followers if self.fleet.flying(name)]
+
+    def set_members(self, names: Sequence[str]) -> None:
+        """The follower set becomes ``names`` at the next update: each follower left out
+        lands, each one added takes off into the formation. ConfigError naming the value
+        (nothing queued) for a name that is no follower or while the fleet is not flying."""
+        wanted = list(names)
+        unknown = [name for name in wanted if name not in self.followers]
+        if unknown or len(set(wanted)) != len(wanted):
+            raise ConfigError(f'formation.followers: {wanted!r} must name each of {list(self.followers)} at most '
+                              f'once' + (f'; {unknown!r} are not followers' if unknown else ''))
+        if self.fleet.phase != 'flying' and set(wanted) != set(self.followers):
+            raise ConfigError(f'formation.followers: the fleet is {PHASE_WORDS[self.fleet.phase]}; the follower set '
+                              f'changes in flight only')
+        height = float(self.fleet.commanded(self.time, self.last)[2])
+        current = self.members()
+        self.command(*[Command('land', vehicle=name, source='parameter') for name in current if name not in wanted],
+                     *[Command('takeoff', vehicle=name, height=max(height, 0.1), source='parameter')
+                       for name in wanted if name not in current])
+
+    def formation_error(self, poses: Mapping[str, np.ndarray]) -> float:
+        """The worst |r - R| and neighbour |r_ij - d| of the flying followers (0 with none)."""
+        flying = [name for name in self.followers if self.fleet.flying(name)]
+        if self.formation is None or not flying:
+            return 0.0
+        leader = np.asarray(poses[self.leader], dtype=float)[:3]
+        params = self.formation.params
+        worst = max(abs(float(np.linalg.norm(np.asarray(poses[n], dtype=float)[:3] - leader)) - params.radius)
+                    for n in flying)
+        for i, a in enumerate(flying):
+            for b in flying[i + 1:]:
+                r = float(np.linalg.norm(np.asarray(poses[a], dtype=float)[:3] - np.asarray(poses[b], dtype=float)[:3]))
+                if r < params.spacing * 1.5:  # neighbours: the polygon's sides, not its diagonals
+                    worst = max(worst, abs(r - params.spacing))
+        return worst
 
     def _apply_due(self, t: float, tick: int) -> None:
         due = 0
@@ -114,6 +156,10 @@ class FleetPlanner:
             self.formation.initialised[self.followers.index(name)] = False
         fleet.rejoining.clear()
         in_formation = [fleet.flying(name) for name in self.followers]
+        flying = sum(in_formation)
+        if flying and flying != self.formed:  # the polygon of the followers in it: R stays, d by Eq. 47
+            self.formation.params = formation_with(self.formation.params, flying, 'radius', self.formation.params.radius)
+            self.formed = flying
         references = {}
         if any(in_formation):
             if not valid.get(self.leader, True) and self.last:

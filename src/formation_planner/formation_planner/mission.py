@@ -93,6 +93,12 @@ class LeaderMission:
         return [w.time for w in self.waypoints[1:]]
 
     @classmethod
+    def optional(cls, spec: Mapping[str, Any] | None, where: str = 'mission') -> 'LeaderMission | None':
+        """The mission of ``spec``, or None for none (absent or empty): the fleet then
+        waits on the ground for a take-off."""
+        return None if not spec else cls.from_dict(spec, where)
+
+    @classmethod
     def from_dict(cls, spec: Mapping[str, Any], where: str = 'mission') -> 'LeaderMission':
         require_mapping(where, spec, ('waypoints', 'sines'))
         waypoints = []

@@ -55,7 +55,7 @@ from fleet_msgs.msg import ObserverAck
 from .command_interfaces import CommandInterfaces
 from .commands import FlightVolume, commands_from_spec
 from .fleet_planner import FleetPlanner
-from .mission import LeaderMission
+from .mission import LeaderMission, mission_references
 from .potential_field import FORMATION_DESCRIPTIONS, LIVE_FORMATION_RANGES, FormationParams, formation_with
 
 # the paper's R; spacing 0 means "from R by Eq. 47"; the rest are FormationParams' own
@@ -67,7 +67,7 @@ class PlannerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__('planner', **kwargs)
         self.vehicles, self.leader, mission = declare_fleet(self)
-        mission = LeaderMission.from_dict(mission)
+        mission = LeaderMission.optional(mission)
         sample_time, planner_period = declare_timing(self)
         duration = declare(self, 'duration', 0.0, 'lockstep: stop after this much sim time [s], 0 = never')
         self.mode = declare(self, 'mode', 'lockstep', "'lockstep' (owns /clock) or 'realtime' (wall clock)")
@@ -106,7 +106,7 @@ class PlannerNode(Node):
         self.last_stamp_ns: dict[str, int] = {}
         self.repeats = BurstMeter(limit=40)  # each dynamics node re-sends at most at 4 Hz
 
-    def _make_planner(self, mission: LeaderMission, sample_time: float, planner_period: float) -> list[str]:
+    def _make_planner(self, mission: LeaderMission | None, sample_time: float, planner_period: float) -> list[str]:
         """The formation's parameters (the live ones through ``self.live``) and the
         planner; returns the followers."""
         values = {k: declare(self, f'formation.{k}', v, FORMATION_DESCRIPTIONS[k])
@@ -131,7 +131,7 @@ class PlannerNode(Node):
             or None)
         self.planner = FleetPlanner(mission, self.leader, followers, formation, planner_period, scheduled, volume)
         # load the compiled kernels now, not on the first odometry
-        mission.reference(0.0)
+        mission_references(np.zeros((1, 5)), np.zeros((0, 4)), np.zeros(1), np.empty((1, 4)))
         state_from_odometry_numbers(odometry_array(np.zeros(12)))
         return followers
 
@@ -260,7 +260,7 @@ class PlannerNode(Node):
     def check_formation_parameter(self, name: str, value: float) -> None:
         if self.planner.formation is None:
             raise ConfigError(f'{name}: this fleet has no followers, so no formation')
-        formation_with(self.planner.formation.params, len(self.planner.followers), name.split('.', 1)[1], value)
+        formation_with(self.planner.formation.params, self.planner.formed, name.split('.', 1)[1], value)
 
     def planner_parameter(self, name: str, value: float) -> float:
         return self.planner.set_formation_parameter(name, value)

@@ -124,7 +124,9 @@ class FormationParams:
     to each published reference the safety term of :func:`measured_repulsion_offsets`,
     the repulsion on the vehicles' measured positions, shortened so that it never takes
     a reference farther than ``measured_repulsion_reach`` [m] from its vehicle (a vehicle
-    knocked farther off is left to its own loop). ``leader_feedforward`` moves
+    knocked farther off is left to its own loop); it sees each vehicle where its velocity
+    measured over the last period takes it ``measured_repulsion_lookahead`` [s] ahead, so
+    a vehicle closing in fast is given way before it is near. ``leader_feedforward`` moves
     every point with the leader's measured displacement since the last planner tick, so a leader step
     translates the formation instead of reshaping it. ``tracking_integral`` [s] (0 = off)
     integrates each follower's reference-minus-measured error while it is inside
@@ -149,6 +151,7 @@ class FormationParams:
     max_lead: float = 0.0
     measured_repulsion: float = 0.5
     measured_repulsion_reach: float = 0.7
+    measured_repulsion_lookahead: float = 0.3
     leader_feedforward: bool = True
     tracking_integral: float = 1.0
 
@@ -165,6 +168,7 @@ class FormationParams:
         require_non_negative('max_lead', self.max_lead)
         require_non_negative('measured_repulsion', self.measured_repulsion)
         require_non_negative('measured_repulsion_reach', self.measured_repulsion_reach)
+        require_non_negative('measured_repulsion_lookahead', self.measured_repulsion_lookahead)
         if not isinstance(self.leader_feedforward, bool):
             raise ConfigError(f'leader_feedforward: expected true or false, got {self.leader_feedforward!r}')
         require_positive('radius', self.radius)
@@ -204,6 +208,7 @@ LIVE_FORMATION_RANGES: dict[str, tuple[float, float, str]] = {
     'heading_weight': (0.0, math.inf, '>= 0'), 'tracking_integral': (0.0, math.inf, '>= 0 (0 = off)'),
     'max_lead': (0.0, math.inf, '>= 0 (0 = off)'), 'measured_repulsion': (0.0, math.inf, '>= 0 (0 = off)'),
     'measured_repulsion_reach': (0.0, math.inf, '>= 0'),
+    'measured_repulsion_lookahead': (0.0, math.inf, '>= 0'),
 }
 FORMATION_DESCRIPTIONS: dict[str, str] = {
     'radius': 'R, distance of each follower to the leader (Eq. 47) [m]; a change sets d by Eq. 47',
@@ -219,6 +224,7 @@ FORMATION_DESCRIPTIONS: dict[str, str] = {
     'max_lead': "largest horizontal distance of a follower's reference point from its vehicle [m], 0 = off",
     'measured_repulsion': 'gain of the repulsion on measured positions, added to each reference (Eq. 67), 0 = off',
     'measured_repulsion_reach': "the measured repulsion never takes a reference farther than this from its vehicle [m]",
+    'measured_repulsion_lookahead': 'the measured repulsion sees each vehicle where its measured velocity takes it this far ahead [s]',
     'plane': "'3d' (Eqs. 55, 66 on x, y, z, psi) or 'horizontal' (x, y, psi and an altitude spring)",
     'reference': "how the force becomes the reference: 'gradient_flow' or 'second_order'",
     'field_at': "where the attraction (Eq. 64) is evaluated: 'reference' points or 'measured' poses",
@@ -297,6 +303,7 @@ class FormationPlanner:
         self.bias = np.zeros((followers, 4))
         self.offset = np.zeros((followers, 4))  # the measured repulsion, this period
         self.last_leader: np.ndarray | None = None
+        self.last_measured: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # for the lookahead
         # per follower: its point has started (two started at a placeholder pose would
         # coincide, and coincident points feel no repulsion)
         self.initialised = np.zeros(followers, dtype=bool)
@@ -308,6 +315,7 @@ class FormationPlanner:
         self.velocity[:] = 0.0
         self.bias[:] = 0.0
         self.last_leader = None
+        self.last_measured = None
         self.initialised[:] = True
 
     def _repulsion_poses(self, field_poses: np.ndarray, measured: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -319,6 +327,20 @@ class FormationPlanner:
         # measured positions with the points' headings: a yaw the vehicles wobble by must
         # not push the points' headings apart through Eq. 66's heading term
         return np.concatenate([measured[:, :3], points[:, 3:]], axis=1)
+
+    def _looked_ahead(self, positions: np.ndarray, leader: np.ndarray,
+                      sensed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The positions ``measured_repulsion_lookahead`` ahead at the velocity measured
+        over the last period; a vehicle not sensed in both periods is taken at rest."""
+        ahead = self.params.measured_repulsion_lookahead / self.period
+        seen, seen_leader = positions.copy(), leader.copy()
+        if ahead > 0.0 and self.last_measured is not None:
+            last_positions, last_leader, last_sensed = self.last_measured
+            both = sensed & last_sensed  # positions, the leader's and who was sensed, last period
+            seen[both] += ahead * (positions[both] - last_positions[both])
+            seen_leader += ahead * (leader - last_leader)
+        self.last_measured = positions.copy(), leader.copy(), sensed.copy()
+        return seen, seen_leader
 
     def update(self, follower_poses: np.ndarray, leader_pose: np.ndarray,
                valid: np.ndarray | None = None) -> np.ndarray:
@@ -365,7 +387,8 @@ class FormationPlanner:
         sensed = valid & self.initialised  # an invalid follower keeps its last offset with its reference
         self.offset[sensed] = 0.0
         if self.params.measured_repulsion > 0.0:
-            offsets = measured_repulsion_offsets(poses, leader_pose, self.params, sensed)
+            seen, seen_leader = self._looked_ahead(poses[:, :3], leader_pose[:3], sensed)
+            offsets = measured_repulsion_offsets(seen, seen_leader, self.params, sensed)
             # a vehicle already knocked off its reference is not asked to go farther (its
             # inner loop is then near its limit): the offset keeps its error within reach
             error = np.linalg.norm((self.reference + self.bias - poses)[:, :3], axis=1)

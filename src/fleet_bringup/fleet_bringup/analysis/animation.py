@@ -132,7 +132,8 @@ def write_animation(record: RunRecord, scenario: Scenario, path: Path, changes: 
         if radii is not None:
             ring = circle_points(leader.state[index, :3], value_at(radii, t))
             circle.set_data(ring[:, 0], ring[:, 1])
-        target = scenario.mission.waypoint_at(t).position
+        target = scenario.mission.waypoint_at(t).position if scenario.mission is not None \
+            else leader.reference[index, :3]  # no mission: the commanded goal's way
         waypoint.set_data([target[0]], [target[1]])
         title.set_text(f'{record.scenario}: t = {t:6.2f} s')
         return [line for kind_lines in artists.values() for line in kind_lines.values()] + [circle, waypoint, title]

@@ -100,7 +100,7 @@ def control_effort(record: VehicleRecord, hover_thrust: float) -> dict[str, floa
 
 def z_step_of(scenario: Scenario) -> tuple[float, float, float] | None:
     """(time, z before, z after) of the first change of the leader's z waypoint."""
-    waypoints = scenario.mission.waypoints
+    waypoints = scenario.mission.waypoints if scenario.mission is not None else ()
     for previous, current in zip(waypoints, waypoints[1:]):
         if current.position[2] != previous.position[2]:
             return current.time, previous.position[2], current.position[2]
@@ -272,7 +272,7 @@ def formation_metrics(record: RunRecord, scenario: Scenario) -> dict[str, Any]:
     metrics['max_final_pair_distance_error'] = max(
         (v['final_distance_error'] for v in metrics['pairs'].values() if v['neighbours']), default=0.0)
     end = float(np.nanmax(time)) if np.isfinite(time).any() else 0.0  # a record may end in unfilled ticks
-    steps = [t for t in scenario.mission.step_times() if t < end]
+    steps = [t for t in scenario.step_times() if t < end]
     r_errors = (leader_distance - formation.radius).T
     # one follower has no neighbours: no pair error (as max_final_pair_distance_error)
     d_errors = np.stack([pair_distance[p] - formation.spacing for p in pairs], axis=1) if pairs \

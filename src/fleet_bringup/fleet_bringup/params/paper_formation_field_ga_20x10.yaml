@@ -6,9 +6,9 @@ formation:
 meta:
   scenario: paper_formation
   optimizer: ga
-  best_formation_cost: 16.004427429967134
+  best_formation_cost: 15.985826395644631
   evaluations: 200
-  wall_time_s: 289.82798396
+  wall_time_s: 358.5907423460012
   population: 20
   generations: 10
   seed: 0

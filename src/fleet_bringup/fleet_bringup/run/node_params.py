@@ -62,7 +62,7 @@ def node_parameters(scenario: Scenario, mode: str, onboard: bool = False,
             'planner_period': planner_period, 'wait_for_start': True, 'onboard': onboard,
             'parameter_changes': schedule_text(changes_for(controller, scenario.parameter_changes)),
         }
-    mission = scenario.source['mission']
+    mission = scenario.source.get('mission') or {}  # {}: none, the fleet waits for a take-off
     planner = {**watched, 'planner_period': planner_period, 'duration': scenario.duration,
                'vehicles': [v.name for v in scenario.vehicles], 'leader': scenario.leader.name,
                'mission': yaml.safe_dump(mission, default_flow_style=True).strip(),

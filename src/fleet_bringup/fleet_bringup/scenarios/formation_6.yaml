@@ -40,6 +40,7 @@ formation:
   tracking_integral: 1.0  # s: removes a follower's steady tracking offset (constant disturbance)
   measured_repulsion: 0.5  # Eq. 67 on the measured positions, added to each reference (a safety term)
   measured_repulsion_reach: 0.7  # m: it never takes a reference farther than this from its vehicle
+  measured_repulsion_lookahead: 0.3  # s: it sees each vehicle where its measured velocity takes it
   k_a: 4.0               # 1/s; the paper gives no k_a or k_r: from the comparison in docs/formation-control.md
   k_r: 8.0
   max_speed: 1.5

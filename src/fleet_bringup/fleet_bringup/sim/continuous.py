@@ -23,6 +23,8 @@ def simulate_continuous(scenario: Scenario, times: np.ndarray, rtol: float = 1e-
     if scenario.followers:
         raise ValueError('the continuous reference covers single-vehicle scenarios')
     config = scenario.controller
+    if scenario.mission is None:
+        raise ValueError('the continuous reference follows a mission; this scenario has none')
     if config.fractional_method != 'oustaloup':
         raise ValueError('the continuous reference needs fractional_method: oustaloup')
     controller = FsmcController(scenario.model, config)
