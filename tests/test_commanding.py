@@ -14,11 +14,12 @@ from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
 
 from fleet_bringup.commander import CommandRefused, FleetCommander
+from fleet_bringup.record.run_record import RunRecord
 from fleet_bringup.scenario import load_scenario
 from fleet_msgs.action import GoTo
 from fleet_msgs.srv import Land, Takeoff
 from helpers import BIN, OutputReader, assert_equals_offline, fleet, metrics
-from run_files import write_variant
+from run_files import run_pids, write_variant
 
 HOVER = [-1.0, 0.0, 2.0]  # above where the leader stands: the take-off's goal
 VOLUME = {'low': [-6.0, -6.0, 0.0], 'high': [6.0, 6.0, 5.0]}
@@ -172,3 +173,43 @@ def test_a_fleet_commanded_live_flies_and_its_offline_replay_is_identical(tmp_pa
         'commands': [{**c['request'], 'time': c['time'], 'source': c['source']} for c in found['commands']]})
     assert_equals_offline(out, replay, tolerance=0.0)
     assert metrics(tmp_path / 'replay')['commands'] == found['commands']
+
+
+def test_a_restarted_planner_carries_on_with_the_live_commands_of_its_predecessor(tmp_path, ros_env, processes):
+    """The planner killed in the middle of a commanded go-to, with --restart: its successor
+    takes up the live take-off and go-to at their ticks and the leader arrives, its
+    reference never jumping; the bag holds the commands as metrics.json does."""
+    scenario = write_variant(tmp_path, 'paper_formation', {'mission': None, 'flight_volume': VOLUME})
+    out = tmp_path / 'run'
+    run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '3000', '--out',
+                                        str(out), '--quiet', '--no-figures', '--restart', '--display-rate', '0', '--record',
+                                        '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env))
+    run.wait_until_flying()
+    goal = np.array([3.0, 0.0, 2.0])
+    with FleetCommander(int(ros_env['ROS_DOMAIN_ID']), timeout=60.0) as commander:
+        commander.takeoff(2.0, duration=1.0)
+        commander.go_to(*goal, speed=0.4)  # 4 m: 10 s
+        deadline = time.monotonic() + 120.0
+        while time.monotonic() < deadline and commander.status()['position'][0] < -0.5:
+            time.sleep(0.05)  # polls the leader's odometry
+        first = run_pids(out)['/planner']
+        os.kill(first, signal.SIGKILL)
+        run.wait_for('restarting', 60.0)
+        deadline = time.monotonic() + 180.0
+        while time.monotonic() < deadline and np.linalg.norm(np.array(commander.status()['position']) - goal) > 0.05:
+            time.sleep(0.05)
+        assert np.linalg.norm(np.array(commander.status()['position']) - goal) <= 0.05, commander.status()
+    assert run_pids(out)['/planner'] != first
+    run.process.send_signal(signal.SIGINT)
+    code, output = run.finish()
+    assert code == 130, output
+    found = metrics(out)
+    assert found['run']['restarts'] == {'/planner': 1}
+    assert [(c['source'], c['request']['kind']) for c in found['commands']] == [('service', 'takeoff'),
+                                                                                  ('action', 'go_to')]
+    reference = RunRecord.load(out / 'trajectory.npz').vehicles['uav0'].reference
+    flown = reference[np.all(np.isfinite(reference), axis=1)]
+    assert np.max(np.linalg.norm(np.diff(flown[:, :3], axis=0), axis=1)) < 0.05  # 0.4 m/s: 8 mm per planner tick
+    code, said = fleet(['report', out / 'bag', '--out', tmp_path / 'report'], ros_env, processes)
+    assert code == 0, said
+    assert metrics(tmp_path / 'report')['commands'] == found['commands']

@@ -193,3 +193,24 @@ def test_a_restarted_planner_catches_up_on_the_mission_without_logging_it_again(
     reference = planner.update(40.0, {'uav0': GROUND}, tick=20000)['uav0']
     assert np.array_equal(reference, scenario.mission.reference(40.0))
     assert len(planner.fleet.applied) == 4
+
+
+def test_a_restarted_planner_takes_up_the_live_commands_of_its_predecessor_at_their_ticks():
+    """The live commands as the predecessor logged them (supervision.resume_arguments):
+    caught up at their own times, the restarted planner's leader goes on as if nothing
+    had happened, in the middle of a go-to by speed."""
+    first = leader_only()
+    fly(first, 0.0)
+    first.command(Command('takeoff', height=2.0, duration=2.0, source='service'))
+    fly(first, 1.0)
+    first.command(Command('go_to', position=(5.0, 2.0, 2.0), speed=1.0, source='action'))
+    for t in np.arange(3.02, 6.0, 0.02):
+        last = fly(first, float(t))
+    logged = [Command.from_dict({**e['request'], 'time': e['time'], 'source': e['source']}) for e in first.fleet.applied]
+    second = leader_only(commands=logged)
+    second.resume(last, held={'uav0': GROUND})
+    second.catch_up(6.0, 3000)
+    assert second.caught_up == 2 and second.fleet.phase == 'flying'
+    for t in (6.0, 6.5, 8.0, 9.0):
+        assert np.array_equal(fly(second, t)['uav0'], fly(first, t)['uav0']), t
+

@@ -38,18 +38,28 @@ class FleetPlanner:
         self.resumed_points = False
         self.held: dict[str, np.ndarray] = {}  # each vehicle's pose when first seen: where it stands
 
-    def resume(self, references: Mapping[str, np.ndarray]) -> None:
-        """A restarted planner takes up from the references last published (by vehicle)."""
+    def resume(self, references: Mapping[str, np.ndarray], held: Mapping[str, np.ndarray] | None = None) -> None:
+        """A restarted planner takes up from the references last published (by vehicle);
+        ``held``: where each vehicle stood at t = 0, the start of the commands' history."""
+        self.held.update({name: np.asarray(pose, dtype=float) for name, pose in (held or {}).items()})
         if self.formation is not None and all(name in references for name in self.followers):
             self.formation.resume(np.array([references[name] for name in self.followers]))
             self.resumed_points = True
         self.last = {name: np.asarray(value, dtype=float) for name, value in references.items()}
 
     def catch_up(self, t: float, tick: int) -> None:
-        """A restarted planner at planner time ``t``: the scheduled commands up to it, as
-        its predecessor applied them (counted in ``caught_up``, not applied again); resumed
+        """A restarted planner at planner time ``t``: the scheduled commands up to it (the
+        scenario's and those its predecessor took live), each at its own time as its
+        predecessor applied them (counted in ``caught_up``, not logged again); resumed
         reference points stay where they were."""
-        self._apply_due(t, tick)
+        history = {**self.last, **({self.leader: self.held[self.leader]} if self.leader in self.held else {})}
+        while self.scheduled and self.scheduled[0].time <= t + 1e-9:
+            command = self.scheduled.pop(0)
+            self.fleet.settle(command.time)
+            try:
+                self.fleet.apply(command, command.time, tick, history)
+            except ConfigError as error:
+                self.refused.append((command, str(error)))
         self.caught_up = len(self.fleet.applied)
         if self.resumed_points:
             self.fleet.rejoining.clear()

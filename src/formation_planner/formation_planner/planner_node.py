@@ -126,6 +126,9 @@ class PlannerNode(Node):
         self.clock_model = SimClock.from_seconds(sample_time, planner_period)
         scheduled = commands_from_spec(yaml.safe_load(declare(
             self, 'commands', '[]', 'commands scheduled on top of the mission (a run replayed), YAML list')))
+        scheduled += commands_from_spec(yaml.safe_load(declare(
+            self, 'resume_commands', '[]', 'a restarted planner: the live commands its predecessor applied, YAML list')),
+            'resume_commands')
         volume = FlightVolume.from_dict(yaml.safe_load(declare(
             self, 'flight_volume', '{}', 'the box every goal must lie in, YAML {low: [x, y, z], high: [x, y, z]}'))
             or None)
@@ -157,8 +160,11 @@ class PlannerNode(Node):
         resume_references = yaml.safe_load(declare(
             self, 'resume_references', '{}', 'a restarted planner: the references last published, YAML '
             '{vehicle: [x, y, z, psi]}; its reference points take up from them')) or {}
-        if resume_references:
-            self.planner.resume({v: np.array(r, dtype=float) for v, r in resume_references.items()})
+        resume_held = yaml.safe_load(declare(
+            self, 'resume_held', '{}', 'a restarted planner: where each vehicle stood at t = 0, YAML '
+            '{vehicle: [x, y, z, psi]}; the live commands of resume_commands start from there')) or {}
+        if resume_references or resume_held:
+            self.planner.resume({v: np.array(r, dtype=float) for v, r in resume_references.items()}, resume_held)
         if resume_tick:
             self.planner.catch_up(self.clock_model.time(resume_tick), resume_tick)
 

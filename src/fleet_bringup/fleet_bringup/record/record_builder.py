@@ -204,6 +204,15 @@ class RecordBuilder:
             time.sleep(0.05)
         return True
 
+    def start_poses(self) -> dict[str, np.ndarray]:
+        """Each vehicle's (x, y, z, psi) at tick 0, where its commands' history starts."""
+        found = {}
+        for vehicle, record in self.records.items():
+            state = record.state[0]
+            if np.all(np.isfinite(state)):
+                found[vehicle] = np.array([state[0], state[1], state[2], state[5]])
+        return found
+
     def references_before(self, tick: int) -> dict[str, np.ndarray]:
         """Each vehicle's newest reference from a planner tick before ``tick``: where a
         restarted planner's reference points take up, so a follower's reference does not

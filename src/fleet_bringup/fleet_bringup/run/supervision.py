@@ -13,7 +13,7 @@ from typing import Callable, Iterable
 import yaml
 
 from fleet_bringup.run.node_params import params_file_text
-from fleet_bringup.run.process_lifecycle import Interrupted, RunFailed, log_tail, start, write_pids
+from fleet_bringup.run.process_lifecycle import Interrupted, RunFailed, log_tail, logged_commands, start, write_pids
 from fleet_bringup.run.process_plan import NodeProcess, RunOptions
 from fleet_bringup.scenario import Scenario
 
@@ -43,7 +43,8 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
     """Lockstep: a restarted dynamics node carries on from the last odometry the fleet saw
     (its tick and state), a restarted planner from the first planner tick a vehicle has
     no reference for (:meth:`RecordBuilder.planner_resume`), so the clock resumes where it
-    stopped instead of at t = 0, and with its followers' reference points where they were.
+    stopped instead of at t = 0, with its followers' reference points where they were and
+    the live commands its predecessor applied.
     Both are read once the fleet has stopped at the dead node's tick and the monitor holds
     what was in flight (``RESUME_QUIET``)."""
     extra: list[str] = []
@@ -60,6 +61,13 @@ def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
                 if states:
                     values['resume_states'] = yaml.safe_dump(
                         {v: [float(x) for x in s] for v, s in states.items()}, default_flow_style=True).strip()
+                live = [{**c['request'], 'time': c['time'], 'source': c['source']} for c in logged_commands([node])
+                        if c['source'] not in ('mission', 'schedule') and c['tick'] <= tick]
+                if live:  # taken up again at their ticks, not lost with the planner
+                    values['resume_commands'] = yaml.safe_dump(live, default_flow_style=True).strip()
+                    values['resume_held'] = yaml.safe_dump({v: [float(x) for x in p] for v, p in
+                                                            monitor.builder.start_poses().items()},
+                                                           default_flow_style=True).strip()
                 references = monitor.builder.references_before(tick)
                 if references:
                     values['resume_references'] = yaml.safe_dump(
