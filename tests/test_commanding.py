@@ -1,6 +1,7 @@
 """A live fleet with no mission, commanded from ROS: a plain rclpy client (a take-off, the
 action with its feedback, a preemption, refusals, /goal_pose) and the FleetCommander (a
 landing to rest), then the run's commands replayed offline to the same trajectories."""
+import math
 import os
 import signal
 import time
@@ -8,6 +9,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.action import ActionClient
@@ -42,6 +44,9 @@ class PlainClient:
         self.goal_pose = self.node.create_publisher(PoseStamped, '/goal_pose', 10)
         self.odometry = None
         self.node.create_subscription(Odometry, '/uav0/odom_throttle', self._on_odometry, 10)
+        self.diagnostics: list[str] = []
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: self.diagnostics.extend(
+            s.message for s in m.status), 50)
 
     def _on_odometry(self, msg) -> None:
         self.odometry = msg
@@ -109,6 +114,21 @@ def drive_with_a_plain_client(client: PlainClient) -> None:
     while time.monotonic() < deadline and np.linalg.norm(client.leader_position() - [-1.0, 0.0, 2.0]) > 0.05:
         client.executor.spin_once(timeout_sec=0.1)
     assert np.linalg.norm(client.leader_position() - [-1.0, 0.0, 2.0]) <= 0.05, client.leader_position()
+    # a wrong frame and a NaN are refused on /diagnostics, naming the field and the value
+    # (one report per kind every 2 s: each is sent again until its report has come)
+    wrong_frame, not_finite = PoseStamped(), PoseStamped()
+    wrong_frame.header.frame_id, not_finite.header.frame_id = 'map', 'world'
+    wrong_frame.pose.position.x, not_finite.pose.position.y = 3.0, math.nan
+    expected = {"goal_pose.header.frame_id: expected 'world', got 'map'": wrong_frame,
+                'go_to.position.y: expected a finite number': not_finite}
+    deadline = time.monotonic() + 60.0
+    while expected and time.monotonic() < deadline:
+        client.goal_pose.publish(next(iter(expected.values())))
+        stop = time.monotonic() + 0.5
+        while time.monotonic() < stop:
+            client.executor.spin_once(timeout_sec=0.05)
+        expected = {text: msg for text, msg in expected.items() if not any(text in d for d in client.diagnostics)}
+    assert not expected, client.diagnostics
 
 
 def drive_with_the_commander(domain: int) -> None:
@@ -162,6 +182,7 @@ def test_a_fleet_commanded_live_flies_and_its_offline_replay_is_identical(tmp_pa
     found = metrics(out)
     sources = [c['source'] for c in found['commands']]
     assert sources[0] == 'service' and {'action', 'goal_pose'} <= set(sources) and 'mission' not in sources, sources
+    assert [c['request']['position'] for c in found['commands'] if c['source'] == 'goal_pose'] == [[-1.0, 0.0, 2.0]]
     by_parameter = [(c['request']['kind'], c['request']['vehicle']) for c in found['commands'] if c['source'] == 'parameter']
     assert by_parameter == [('land', 'uav3'), ('takeoff', 'uav3')], by_parameter
     assert all(c['time'] == pytest.approx(c['tick'] * 0.002) and c['tick'] % 10 == 0 for c in found['commands'])
