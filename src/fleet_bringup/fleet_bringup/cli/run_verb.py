@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from fleet_bringup.live import FOXGLOVE_PORT
 from fleet_bringup.run.idle_spin import CHOICES as IDLE_CHOICES
 from fleet_bringup.run.idle_spin import DEFAULT as IDLE_DEFAULT
 from fleet_bringup.run.process_plan import AFFINITIES, LAYOUTS, RECORD_COMPRESSIONS, RunOptions
@@ -45,6 +46,9 @@ def add_run_parser(sub) -> None:
     run.add_argument('--display-rate', type=float, metavar='HZ',
                      help="the display node's frames per second of sim time (/fleet/markers, <ns>/pose); 0: no "
                           "display node (default: the scenario's display.rate, 20)")
+    run.add_argument('--foxglove', nargs='?', type=int, const=FOXGLOVE_PORT, metavar='PORT',
+                     help=f'serve the Foxglove WebSocket protocol on 127.0.0.1:PORT (default {FOXGLOVE_PORT}; 0: any '
+                          'free port): every fleet topic, the nodes\' parameters, /goal_pose from the client')
     run.add_argument('--quiet', action='store_true', help='no progress bar')
     run.add_argument('--no-figures', action='store_false', dest='figures',
                      help='metrics.json and trajectory.npz only (`fleet report` draws the figures later from a bag)')
@@ -66,6 +70,6 @@ def cmd_run(args: argparse.Namespace) -> int:
                          affinity=args.cpu_affinity, cpu_idle=args.cpu_idle,
                          record_topics=args.topics.split(',') if args.topics else None,
                          record_compression=args.record_compression, allowed_publishers=args.allow_publisher,
-                         figures=args.figures)
+                         figures=args.figures, foxglove=args.foxglove)
     from fleet_bringup.run.orchestrator import run_fleet
     return run_fleet(options)

@@ -13,6 +13,7 @@ from pathlib import Path
 import yaml
 from rosbags.rosbag2 import Reader
 
+from fleet_bringup.live import FOXGLOVE_PORT
 from fleet_bringup.run.process_plan import RECORD_COMPRESSIONS
 from fleet_common.message_types import fleet_typestore, message_class
 from fleet_common.validation import ConfigError
@@ -119,11 +120,13 @@ DEFAULT_WAIT_FOR_ALL_ACKED_MS = 10_000
 
 
 def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for_subscribers: float = 0.0,
-         wait_for_all_acked_ms: int = DEFAULT_WAIT_FOR_ALL_ACKED_MS) -> int:
+         wait_for_all_acked_ms: int = DEFAULT_WAIT_FOR_ALL_ACKED_MS, foxglove: int | None = None) -> int:
     """Republish the bag's serialized messages with their original spacing (``/clock`` too);
     at the end, wait up to ``wait_for_all_acked_ms`` (0: for ever, < 0: not at all) until
     every reliable subscriber has acknowledged every message, so that what a busy reader
-    lost in transit is resent before the player's writers go."""
+    lost in transit is resent before the player's writers go. ``foxglove``: also serve them
+    on that port (``live.foxglove_server``), from when a Foxglove client first subscribes
+    until every client has left."""
     import rclpy
     from rclpy.duration import Duration
     from rclpy.qos import ReliabilityPolicy
@@ -134,12 +137,18 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
     use_fleet_dds_profile()  # a reliable reader that misses a sample gets it back within 50 ms
     rclpy.init()
     node = rclpy.create_node('fleet_bag_player')
-    published = 0
+    published, server = 0, None
     try:
         with Reader(bag) as reader:
             connections = [c for c in reader.connections if not topics or c.topic in topics]
             publishers = {c.id: node.create_publisher(message_class(c.msgtype), c.topic, _qos_from_offered(c))
                           for c in connections}
+            if foxglove is not None:
+                from fleet_bringup.live.foxglove_server import BagFoxgloveServer
+                server = BagFoxgloveServer(connections, foxglove)
+                print(f'foxglove: {server.url}; playing once a client subscribes', flush=True)
+                while not server.subscribed.wait(0.1):
+                    pass
             time.sleep(1.0)  # discovery
             deadline = time.monotonic() + wait_for_subscribers
             while time.monotonic() < deadline and any(p.get_subscription_count() == 0 for p in publishers.values()):
@@ -155,7 +164,13 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
                 if delay > 0:
                     time.sleep(delay)
                 publishers[connection.id].publish(bytes(raw))
+                if server is not None:
+                    server.log(connection.id, raw, timestamp)
                 published += 1
+            if server is not None:  # what the server still holds reaches its clients
+                print('foxglove: played; serving until every client has left', flush=True)
+                while not server.left.wait(0.1):
+                    pass
             if wait_for_all_acked_ms >= 0:
                 timeout = Duration(seconds=1e9) if wait_for_all_acked_ms == 0 else Duration(
                     nanoseconds=wait_for_all_acked_ms * 1_000_000)
@@ -167,6 +182,8 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
     except KeyboardInterrupt:
         pass
     finally:
+        if server is not None:
+            server.close()
         node.destroy_node()
         rclpy.try_shutdown()
     print(f'played {published} messages')
@@ -230,7 +247,7 @@ def cmd_bag(args: argparse.Namespace) -> int:
             print(f"Stamps:            {topic}: {found['duplicates']} duplicates, {found['gaps']} gaps")
         return 0
     return play(Path(args.bag), args.rate, args.topics.split(',') if args.topics else None, args.wait_for_subscribers,
-                args.wait_for_all_acked)
+                args.wait_for_all_acked, args.foxglove)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -305,6 +322,9 @@ def add_parsers(sub) -> None:
                         help='at the end, wait up to MS ms until every reliable subscriber has acknowledged every '
                              'message (0: for ever; as ros2 bag play, whose default, unlike this one\'s '
                              f'{DEFAULT_WAIT_FOR_ALL_ACKED_MS}, is not to wait; -1: do not wait)')
+    replay.add_argument('--foxglove', nargs='?', type=int, const=FOXGLOVE_PORT, metavar='PORT',
+                        help=f'also serve the Foxglove WebSocket protocol on 127.0.0.1:PORT (default {FOXGLOVE_PORT}; '
+                             '0: any free port), playing once a client subscribes')
     replay.set_defaults(func=cmd_bag)
 
     record = sub.add_parser('record', help='record topics of a running ROS 2 graph into a bag')

@@ -177,6 +177,7 @@ class FleetRun:
                                         daemon=True)
         self.spinner.start()
         self.recorder = None
+        self.foxglove = None
         self.exit_code, self.failure = 0, None
         self.started = time.monotonic()
         self.wall = 0.0
@@ -215,6 +216,8 @@ class FleetRun:
             write_json(out / 'idle_spin_pids.json', {f'cpu{cpu}': p.pid for cpu, p in zip(cpus, self.spinners)})
         if options.record:
             self._start_recorder()
+        if options.foxglove is not None:
+            self._start_foxglove()
         start_graph_watch(monitor, self.scenario, options, lambda: [n.pid for n in self.nodes])  # from the start
         for node in self.nodes:
             start(node, self.env)
@@ -258,6 +261,14 @@ class FleetRun:
             sample_ns = self.scenario.clock.sample_time_ns
             self.monitor.observer_progress = lambda: max(recorder.progress_ns() // sample_ns + 1, 0)
 
+    def _start_foxglove(self) -> None:
+        from fleet_bringup.live.foxglove_server import FoxgloveServer
+        from fleet_bringup.record.bag_recorder import scenario_topics
+        nodes = [name for node in self.nodes for name in node.name.split(',')]
+        self.foxglove = FoxgloveServer(self.context, scenario_topics(self.scenario), nodes, self.options.foxglove,
+                                       sim_time=self.options.mode == 'lockstep')
+        print(f'fleet: foxglove: {self.foxglove.url} (the Foxglove app: Open connection)', flush=True)
+
     def fly(self) -> None:
         """From the start to the end of the scenario, supervised (supervision.py)."""
         self.enter('flight')
@@ -296,6 +307,8 @@ class FleetRun:
             # a recorded run's cost includes writing its bag (with logs, the merge)
             self.bag_close = {'bag_close_wall_s': round(time.monotonic() - wall, 3),
                               'bag_close_cpu_s': round(time.thread_time() - cpu, 3)}
+        if self.foxglove is not None:
+            self.foxglove.close()
         self.stop_spinning.set()
         self.spinner.join(timeout=2.0)
         self.executor.shutdown(timeout_sec=1.0)

@@ -158,6 +158,7 @@ class RunOptions:
     affinity: str = 'vehicle'
     cpu_idle: str = IDLE_DEFAULT  # 'spin': keep idle CPUs awake (fleet_bringup.run.idle_spin)
     figures: bool = True  # False: the report without its figures (--no-figures)
+    foxglove: int | None = None  # the port of a live Foxglove server on 127.0.0.1 (0: any free one)
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
