@@ -12,6 +12,10 @@
   flying on as an orphan.
 * A crash in native code (SIGSEGV, SIGABRT) prints every thread's Python stack to stderr
   (``faulthandler``), which the run keeps in the node's log.
+* A process started from another Python environment with the ROS wheels inherits that
+  one's ``LD_LIBRARY_PATH`` and its bootstrap's done marker, so this interpreter's ROS
+  libraries (and the fleet's message packages) would not load: it starts itself again
+  with its own first (:func:`own_ros_library_path`).
 """
 from __future__ import annotations
 
@@ -20,11 +24,14 @@ import ctypes
 import faulthandler
 import os
 import signal
+import sys
+from pathlib import Path
 from typing import MutableMapping
 
 CPU_AFFINITY_VARIABLE = 'FLEET_CPU_AFFINITY'
 PARENT_PID_VARIABLE = 'FLEET_PARENT_PID'
 PR_SET_PDEATHSIG = 1  # linux/prctl.h
+BOOTSTRAP_DONE_VARIABLE = '_ROS_WHEELS_BOOTSTRAP_COMPLETE'  # set by the ROS wheels' start-up hook
 # set by `fleet run` for its node processes: once a node has shut down cleanly, the
 # interpreter's own teardown (about 0.6 s of CPU per process here) only delays the run's end
 FAST_EXIT_VARIABLE = 'FLEET_FAST_EXIT'
@@ -83,9 +90,27 @@ def stop_with_parent(environ: MutableMapping[str, str] | None = None) -> bool:
     return True
 
 
+def own_ros_library_path(environ: MutableMapping[str, str], prefix: str = sys.prefix) -> str | None:
+    """The ``LD_LIBRARY_PATH`` this interpreter's ROS wheels need (``prefix/lib`` and its
+    ``ros_*.libs`` first, the rest kept after them), or None if the path has them or the
+    wheels' start-up hook has not run (it then sets them itself)."""
+    parts = [part for part in environ.get('LD_LIBRARY_PATH', '').split(os.pathsep) if part]
+    lib = os.path.join(prefix, 'lib')
+    if not environ.get(BOOTSTRAP_DONE_VARIABLE) or lib in parts:
+        return None
+    site = Path(lib) / f'python{sys.version_info.major}.{sys.version_info.minor}' / 'site-packages'
+    ours = [lib] + sorted(str(d.resolve()) for d in site.glob('ros_*.libs') if d.is_dir())
+    return os.pathsep.join(ours + [part for part in parts if part not in ours])
+
+
 def prepare_process(environ: MutableMapping[str, str] | None = None) -> set[int] | None:
-    """One OpenBLAS thread, an end with the orchestrator, Python stacks on a native crash,
-    and the CPU affinity asked for; returns the CPUs pinned to."""
+    """This interpreter's ROS libraries, one OpenBLAS thread, an end with the
+    orchestrator, Python stacks on a native crash, and the CPU affinity asked for; returns
+    the CPUs pinned to."""
+    if environ is None:
+        library_path = own_ros_library_path(os.environ)
+        if library_path is not None:  # before anything is loaded: the same command, our libraries
+            os.execve(sys.executable, sys.orig_argv, {**os.environ, 'LD_LIBRARY_PATH': library_path})
     environ = os.environ if environ is None else environ
     faulthandler.enable()
     environ.setdefault('OPENBLAS_NUM_THREADS', '1')
