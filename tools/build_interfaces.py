@@ -1,5 +1,8 @@
-"""Builds the message packages of ``src/`` (fleet_msgs, tf2_msgs) into the venv, with the
-rosidl generators of the installable ROS wheels and the machine's CMake and compiler.
+"""Builds the message packages (``src/fleet_msgs``; ``interfaces/tf2_msgs`` only where no
+tf2_msgs is installed) into the venv, with the rosidl generators of the installable ROS
+wheels and the machine's CMake and compiler. tf2_msgs lives outside ``src/`` so that a
+colcon workspace over a ROS install never builds it: there it would hide the install's
+full tf2_msgs.
 
 Run by ``make setup`` with the venv's Python, after ``requirements-interfaces.txt`` is
 installed. The ROS wheels' exported CMake files name the paths of the machine that built
@@ -13,6 +16,7 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -21,7 +25,8 @@ from pathlib import Path
 
 import numpy
 
-PACKAGES = ('fleet_msgs', 'tf2_msgs')  # each a directory of src/
+REPO = Path(__file__).resolve().parent.parent
+PACKAGES = {'fleet_msgs': REPO / 'src', 'tf2_msgs': REPO / 'interfaces'}  # each in its directory
 # the wheel builder's Python headers and numpy headers, as the exported CMake files name them
 BUILDER_PYTHON_INCLUDE = re.compile(r'/opt/python/cp3\d+-cp3\d+/include/python3\.\d+')
 BUILDER_NUMPY_INCLUDE = re.compile(r'/opt/python/cp3\d+-cp3\d+/lib/python3\.\d+/site-packages/numpy/_core/include')
@@ -61,6 +66,9 @@ def build_package(source: Path, build_dir: Path, prefix: Path, jobs: int) -> Non
         ['cmake', '--install', str(build_dir)],
     )
     log = build_dir.parent / f'{source.name}.log'
+    cache = build_dir / 'CMakeCache.txt'
+    if cache.exists() and f'CMAKE_HOME_DIRECTORY:INTERNAL={source}\n' not in cache.read_text():
+        shutil.rmtree(build_dir)  # configured from a source directory the package has left
     build_dir.mkdir(parents=True, exist_ok=True)
     with log.open('w') as out:
         for command in steps:
@@ -70,6 +78,13 @@ def build_package(source: Path, build_dir: Path, prefix: Path, jobs: int) -> Non
                 tail = log.read_text().splitlines()[-25:]
                 raise SystemExit(f'build_interfaces: {source.name}: {command[0]} {command[1]} failed; '
                                  f'last lines of {log}:\n' + '\n'.join(tail))
+
+
+def installed_elsewhere(package: str, prefix: Path) -> bool:
+    """Whether ``package`` imports from outside ``prefix`` (a ROS install's own)."""
+    found = subprocess.run([sys.executable, '-c', f'import {package}; print({package}.__file__)'],
+                           capture_output=True, text=True)
+    return found.returncode == 0 and not Path(found.stdout.strip()).resolve().is_relative_to(prefix)
 
 
 def check_import() -> None:
@@ -84,8 +99,6 @@ def check_import() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--source', type=Path, default=Path(__file__).resolve().parent.parent / 'src',
-                        help='directory holding the message packages (default: the repo\'s src/)')
     parser.add_argument('--prefix', type=Path, default=Path(sys.prefix), help='install prefix (default: the venv)')
     parser.add_argument('--jobs', type=int, default=os.cpu_count() or 1)
     args = parser.parse_args(argv)
@@ -94,10 +107,15 @@ def main(argv: list[str] | None = None) -> int:
     python_include, numpy_include = local_include_dirs()
     changed = fix_exported_paths(prefix, python_include, numpy_include)
     print(f'build_interfaces: {len(changed)} exported CMake files pointed at this machine\'s include paths')
-    for name in PACKAGES:
-        build_package(args.source / name, prefix / 'build' / 'interfaces' / name, prefix, args.jobs)
+    built = []
+    for name, directory in PACKAGES.items():
+        if name == 'tf2_msgs' and installed_elsewhere(name, prefix):
+            print(f'build_interfaces: {name} is installed already; not built')
+            continue
+        build_package(directory / name, prefix / 'build' / 'interfaces' / name, prefix, args.jobs)
+        built.append(name)
     check_import()
-    print(f'build_interfaces: {", ".join(PACKAGES)} built and installed into {prefix} '
+    print(f'build_interfaces: {", ".join(built)} built and installed into {prefix} '
           f'in {time.monotonic() - started:.0f} s')
     return 0
 

@@ -29,6 +29,9 @@
   <exec_depend>domain_coordinator</exec_depend>
   <!-- rosbags is a PyPI package (pinned in requirements.txt) -->
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-foxglove-sdk-pip</exec_depend>
+  <exec_depend>fleet_msgs</exec_depend>
+  <exec_depend>tf2_msgs</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-mcap-pip</test_depend>
   <export>

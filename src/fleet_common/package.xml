@@ -19,6 +19,7 @@
   <exec_depend>python3-numba</exec_depend>
   <!-- rosbags is a PyPI package (pinned in requirements.txt): exact CDR templates (wire.py) -->
   <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>
