@@ -146,14 +146,16 @@ def test_a_bag_played_to_foxglove_sends_each_message_as_the_bag_holds_it(recorde
     assert code == 0 and 'played' in output, output
 
 
-def test_parameter_names_and_a_json_goal():
-    from geometry_msgs.msg import PoseStamped
-
-    from fleet_bringup.live.foxglove_server import fill_message, split_parameter_name
+def test_parameter_names_and_stamps():
+    from fleet_bringup.live.foxglove_server import cdr_stamp_ns, split_parameter_name, starts_with_stamp
+    from fleet_common.message_types import fleet_typestore
     assert split_parameter_name('/uav1/controller.fsmc.k_z') == ('/uav1/controller', 'fsmc.k_z')
     with pytest.raises(ValueError, match="parameter 'k_z': expected <node>.<name>"):
         split_parameter_name('k_z')
-    goal = fill_message(PoseStamped(), {'header': {'frame_id': 'world'}, 'pose': {'position': {'x': 1, 'z': 2.5}}})
-    assert (goal.header.frame_id, goal.pose.position.x, goal.pose.position.z) == ('world', 1.0, 2.5)
-    with pytest.raises(ValueError, match='pose.positon: not a field of Pose'):
-        fill_message(PoseStamped(), {'pose': {'positon': {}}})
+    from nav_msgs.msg import Odometry
+    from rclpy.serialization import serialize_message
+    message = Odometry()
+    message.header.stamp.sec, message.header.stamp.nanosec = 12, 340
+    assert starts_with_stamp(fleet_typestore(), 'nav_msgs/msg/Odometry')
+    assert not starts_with_stamp(fleet_typestore(), 'visualization_msgs/msg/MarkerArray')
+    assert cdr_stamp_ns(serialize_message(message)) == 12_000_000_340

@@ -9,6 +9,21 @@ from fleet_bringup.cli.topic_tools import TopicError, fill_message
 from helpers import BIN, OutputReader, RosProbe, fleet, fleets
 
 
+def test_fill_message_takes_now_for_a_time_and_auto_for_a_header():
+    from builtin_interfaces.msg import Time
+    from geometry_msgs.msg import PoseStamped
+    from std_msgs.msg import Header
+
+    def now():
+        return Time(sec=7, nanosec=5)
+    header = fill_message(Header(), {'stamp': 'now', 'frame_id': 'world'}, now=now)
+    assert (header.stamp.sec, header.stamp.nanosec, header.frame_id) == (7, 5, 'world')
+    pose = fill_message(PoseStamped(), {'header': 'auto'}, now=now)
+    assert (pose.header.stamp.sec, pose.header.frame_id) == (7, '')
+    with pytest.raises(TopicError, match=r'header\.: expected a mapping of fields, got .auto.'):
+        fill_message(PoseStamped(), {'header': 'auto'})  # without a clock, auto is not a header
+
+
 def test_fill_message_sets_nested_fields_and_names_a_bad_one():
     from geometry_msgs.msg import PoseStamped
     msg = fill_message(PoseStamped(), {'header': {'frame_id': 'world'}, 'pose': {'position': {'z': 2}}})
@@ -64,6 +79,15 @@ def test_param_node_and_topic_verbs_on_a_live_run(tmp_path, ros_env, processes):
     assert code == 0, out
     dumped = yaml.safe_load(dump.read_text())['/uav1/controller']['ros__parameters']
     assert dumped['fsmc']['k_z'] == 3.0 and dumped['sample_time'] == 0.002
+    # param load: each value set in turn, a read-only one refused with its reason
+    loaded = tmp_path / 'load.yaml'
+    loaded.write_text(yaml.safe_dump({'/uav1/controller': {'ros__parameters': {'fsmc': {'k_z': 4},
+                                                                               'sample_time': 0.01}}}))
+    code, out = fleet(['param', 'load', '/uav1/controller', loaded, *domain], ros_env, processes)
+    assert code == 1 and 'Set parameter fsmc.k_z successful' in out and 'Set parameter sample_time failed' in out \
+        and 'read-only' in out, out
+    code, out = fleet(['param', 'get', '/uav1/controller', 'fsmc.k_z', *domain], ros_env, processes)
+    assert 'Double value is: 4.0' in out, out
 
     probe = RosProbe(ros_env)
     try:
@@ -87,3 +111,14 @@ def test_param_node_and_topic_verbs_on_a_live_run(tmp_path, ros_env, processes):
     assert code == 0 and 'Double value is: 3.0' in out, out
     controller.send_signal(signal.SIGINT)
     assert controller.wait(timeout=20) == 0
+
+
+def test_a_params_file_gives_the_nodes_values_flattened():
+    from fleet_bringup.cli.graph_tools import parameters_for
+    from fleet_bringup.cli.topic_tools import TopicError
+    document = {'/**': {'ros__parameters': {'use_sim_time': True}},
+                'uav1/controller': {'ros__parameters': {'fsmc': {'k_z': 4.0, 'k_phi': 5.0}}},
+                '/planner': {'ros__parameters': {'formation': {'radius': 2.0}}}}
+    assert parameters_for('/uav1/controller', document) == {'use_sim_time': True, 'fsmc.k_z': 4.0, 'fsmc.k_phi': 5.0}
+    with pytest.raises(TopicError, match='no ros__parameters for /uav2/controller'):
+        parameters_for('/uav2/controller', {'/planner': document['/planner']})

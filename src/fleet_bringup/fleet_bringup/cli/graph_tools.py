@@ -73,6 +73,29 @@ def typed_value(text: str, type_id: int) -> Any:
     return value
 
 
+def parameters_for(node: str, document: Any) -> dict[str, Any]:
+    """The ``ros__parameters`` of ``node`` in a params YAML document (its full name, its
+    name without the leading /, or ``/**``), nested mappings flattened to dotted names."""
+    if not isinstance(document, dict):
+        raise TopicError(f'params file: expected a mapping of node names, got {document!r}')
+    found: dict[str, Any] = {}
+
+    def flatten(prefix: str, values: Any) -> None:
+        for key, value in values.items():
+            if isinstance(value, dict):
+                flatten(f'{prefix}{key}.', value)
+            else:
+                found[f'{prefix}{key}'] = value
+
+    for key in ('/**', node.lstrip('/'), node):
+        section = document.get(key)
+        if isinstance(section, dict) and isinstance(section.get('ros__parameters'), dict):
+            flatten('', section['ros__parameters'])
+    if not found:
+        raise TopicError(f'params file: no ros__parameters for {node} (nor for /**)')
+    return found
+
+
 def cmd_param(args: argparse.Namespace, client: GraphClient) -> int:
     from rclpy.parameter import Parameter
     params = ParameterClient(client, args.node, args.timeout)
@@ -95,6 +118,17 @@ def cmd_param(args: argparse.Namespace, client: GraphClient) -> int:
             print(f'Setting parameter failed: {result.reason}', file=sys.stderr)
             return 1
         print('Set parameter successful')
+    elif args.param_command == 'load':
+        wanted = parameters_for(args.node, yaml.safe_load(Path(args.file).read_text()))
+        descriptors = dict(zip(wanted, params.descriptors(list(wanted))))
+        failed = 0
+        for name, value in wanted.items():  # one at a time, as ros2 param load: each answer printed
+            result = params.call(params.client.set_parameters(
+                [Parameter(name, value=typed_value(yaml.safe_dump(value), descriptors[name].type))])).results[0]
+            print(f'Set parameter {name} successful' if result.successful
+                  else f'Set parameter {name} failed: {result.reason}')
+            failed += not result.successful
+        return 1 if failed else 0
     elif args.param_command == 'describe':
         for descriptor in params.descriptors(args.names):
             print(describe_text(descriptor))
@@ -178,6 +212,9 @@ def add_parsers(sub) -> None:
     setter.add_argument('node')
     setter.add_argument('name')
     setter.add_argument('value', help='YAML value, e.g. 3.0')
+    load = common(param_sub.add_parser('load', help="set the node's values of a params YAML (as param dump writes)"))
+    load.add_argument('node')
+    load.add_argument('file')
     describe = common(param_sub.add_parser('describe', help='type, description, range, read-only'))
     describe.add_argument('node')
     describe.add_argument('names', nargs='+')

@@ -180,11 +180,57 @@ def cmd_echo(args, client: GraphClient) -> int:
                 else f'{data}\n'
             print(text + '---', flush=True)
 
-    client.node.create_subscription(kind, args.topic, on_message, client.qos_for(args.topic))
+    client.node.create_subscription(kind, args.topic, on_message, qos_from_args(args, client.qos_for(args.topic)))
     _run_until(client, lambda: args.once and received[0] > 0, args.timeout)
     if args.once and not received[0]:
         print(f'fleet topic echo: no message on {args.topic} within {args.timeout} s', file=sys.stderr)
         return 1
+    return 0
+
+
+QOS_POLICIES = {'reliability': ('system_default', 'reliable', 'best_effort'),
+                'durability': ('system_default', 'transient_local', 'volatile'),
+                'history': ('system_default', 'keep_last', 'keep_all')}
+
+
+def qos_from_args(args, default):
+    """``default`` (or ``--qos-profile``) with ``--qos-depth``, ``--qos-history``,
+    ``--qos-reliability``, ``--qos-durability`` applied, as ros2 topic echo / pub take them."""
+    import copy
+
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPresetProfiles, ReliabilityPolicy
+    profile = copy.copy(QoSPresetProfiles.get_from_short_key(args.qos_profile) if args.qos_profile else default)
+    policies = {'reliability': ReliabilityPolicy, 'durability': DurabilityPolicy, 'history': HistoryPolicy}
+    for name, policy in policies.items():
+        chosen = getattr(args, f'qos_{name}')
+        if chosen is not None:
+            setattr(profile, name, policy[chosen.upper()])
+    if args.qos_depth is not None:
+        profile.depth = args.qos_depth
+    return profile
+
+
+QOS_PROFILES = ('system_default', 'sensor_data', 'services_default', 'parameters', 'parameter_events',
+                'action_status_default', 'best_available')  # rclpy.qos.QoSPresetProfiles' short keys
+
+
+def add_qos_arguments(parser) -> None:
+    parser.add_argument('--qos-profile', choices=QOS_PROFILES,
+                        help='a QoS preset to start from (default: echo matches the publishers, pub is reliable)')
+    parser.add_argument('--qos-depth', type=int, help='queue depth')
+    for name, choices in QOS_POLICIES.items():
+        parser.add_argument(f'--qos-{name}', choices=choices, help=f'{name} policy')
+
+
+def cmd_type(args, client: GraphClient) -> int:
+    print(client.wait_for_topic(args.topic, args.timeout))
+    return 0
+
+
+def cmd_find(args, client: GraphClient) -> int:
+    for name, types in sorted(client.topics(timeout=args.timeout).items()):
+        if args.type in types:
+            print(name)
     return 0
 
 
@@ -267,9 +313,11 @@ def _bytes(value: float) -> str:
     return f'{value:.2f} MB'
 
 
-def fill_message(msg, data: Any, where: str = ''):
+def fill_message(msg, data: Any, where: str = '', now=None):
     """Set the fields of ``msg`` from a mapping (nested messages as nested mappings);
-    an unknown field is refused by name."""
+    an unknown field is refused by name. As in ``ros2 topic pub``, with ``now`` (a
+    builtin_interfaces/Time factory) a Time field given as ``now`` is the time now and a
+    Header given as ``auto`` has that stamp and an empty frame."""
     if not isinstance(data, dict):
         raise TopicError(f'{where or "message"}: expected a mapping of fields, got {data!r}')
     fields = msg.get_fields_and_field_types()
@@ -277,8 +325,11 @@ def fill_message(msg, data: Any, where: str = ''):
         if name not in fields:
             raise TopicError(f'{where}{name}: no such field (fields: {", ".join(fields)})')
         current = getattr(msg, name)
-        if hasattr(current, 'get_fields_and_field_types'):
-            fill_message(current, value, f'{where}{name}.')
+        kind = fields[name]
+        if now is not None and (kind, value) in (('builtin_interfaces/Time', 'now'), ('std_msgs/Header', 'auto')):
+            setattr(current, 'stamp', now()) if kind == 'std_msgs/Header' else setattr(msg, name, now())
+        elif hasattr(current, 'get_fields_and_field_types'):
+            fill_message(current, value, f'{where}{name}.', now)
         else:
             try:
                 setattr(msg, name, float(value) if isinstance(current, float) and isinstance(value, int) else value)
@@ -295,9 +346,13 @@ def cmd_pub(args, client: GraphClient) -> int:
         data = yaml.safe_load(args.values) if args.values else {}
     except yaml.YAMLError as error:
         raise TopicError(f'values: not valid YAML: {error}') from None
-    msg = fill_message(kind(), data or {})
-    publisher = client.node.create_publisher(kind, args.topic, QoSProfile(depth=10,
-                                                                          reliability=ReliabilityPolicy.RELIABLE))
+    def now():
+        return client.node.get_clock().now().to_msg()
+
+    msg = fill_message(kind(), data or {}, now=now)
+    refresh = any(text in (args.values or '') for text in ('now', 'auto'))  # a stamp per message
+    publisher = client.node.create_publisher(kind, args.topic, qos_from_args(args, QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.RELIABLE)))
     deadline = time.monotonic() + args.wait_matching
     while publisher.get_subscription_count() == 0 and time.monotonic() < deadline:
         client.executor.spin_once(timeout_sec=0.05)
@@ -308,6 +363,8 @@ def cmd_pub(args, client: GraphClient) -> int:
         signal.signal(sig, lambda s, f: stop.append(s))
     next_time = time.monotonic()
     while not stop and (times is None or sent < times):
+        if refresh:
+            msg = fill_message(kind(), data or {}, now=now)
         publisher.publish(msg)
         sent += 1
         print(f'publishing #{sent}: {message_to_dict(msg)}', flush=True)
@@ -334,7 +391,8 @@ def run_on_graph(handler, args: argparse.Namespace, tool: str) -> int:
 
 
 def cmd_topic(args: argparse.Namespace) -> int:
-    handlers = {'list': cmd_list, 'info': cmd_info, 'echo': cmd_echo, 'hz': cmd_hz, 'bw': cmd_bw, 'pub': cmd_pub}
+    handlers = {'list': cmd_list, 'info': cmd_info, 'echo': cmd_echo, 'hz': cmd_hz, 'bw': cmd_bw, 'pub': cmd_pub,
+                'type': cmd_type, 'find': cmd_find}
     return run_on_graph(handlers[args.topic_command], args, 'topic')
 
 
@@ -351,6 +409,12 @@ def add_parser(sub) -> None:
     listing.add_argument('-t', '--show-types', action='store_true')
     listing.add_argument('-c', '--count-topics', action='store_true')
     listing.add_argument('--timeout', type=float, default=5.0, help='discovery time limit [s]')
+    kind = common(topic_sub.add_parser('type', help="a topic's type"))
+    kind.add_argument('topic')
+    kind.add_argument('--timeout', type=float, default=5.0, help='discovery time limit [s]')
+    find = common(topic_sub.add_parser('find', help='the topics of a type'))
+    find.add_argument('type', help='e.g. nav_msgs/msg/Odometry')
+    find.add_argument('--timeout', type=float, default=5.0, help='discovery time limit [s]')
     info = common(topic_sub.add_parser('info', help='type, publishers and subscriptions'))
     info.add_argument('topic')
     info.add_argument('-v', '--verbose', action='store_true')
@@ -362,6 +426,7 @@ def add_parser(sub) -> None:
     echo.add_argument('--csv', action='store_true')
     echo.add_argument('--timeout', type=float, help='stop after S seconds')
     echo.add_argument('--discovery', type=float, default=5.0)
+    add_qos_arguments(echo)
     hz = common(topic_sub.add_parser('hz', help='publishing rate (sim time when /clock exists)'))
     hz.add_argument('topic')
     hz.add_argument('--window', type=int, default=10000)
@@ -378,7 +443,9 @@ def add_parser(sub) -> None:
     pub = common(topic_sub.add_parser('pub', help='publish a message given as YAML (once or at a rate)'))
     pub.add_argument('topic')
     pub.add_argument('type', help='message type, e.g. geometry_msgs/msg/PoseStamped')
-    pub.add_argument('values', nargs='?', help="YAML mapping of fields, e.g. \"{pose: {position: {z: 2.0}}}\"")
+    pub.add_argument('values', nargs='?', help="YAML mapping of fields, e.g. \"{header: auto, pose: {position: {z: "
+                     "2.0}}}\" (a Time given as now, a Header as auto: stamped now, as ros2 topic pub)")
+    add_qos_arguments(pub)
     pub.add_argument('--once', action='store_true', help='publish one message and exit')
     pub.add_argument('-r', '--rate', type=float, default=1.0, help='messages per second (default 1)')
     pub.add_argument('-t', '--times', type=int, help='publish this many messages, then exit')

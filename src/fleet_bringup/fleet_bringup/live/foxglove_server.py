@@ -32,6 +32,7 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
+from fleet_bringup.cli.topic_tools import TopicError, fill_message
 from fleet_bringup.live import FOXGLOVE_PORT
 from fleet_common.message_types import fleet_typestore, message_class
 
@@ -67,20 +68,6 @@ def split_parameter_name(full: str) -> tuple[str, str]:
     if not node.startswith('/') or not dot or not name:
         raise ValueError(f'parameter {full!r}: expected <node>.<name>, e.g. /uav1/controller.fsmc.k_z')
     return node, name
-
-
-def fill_message(message, values: Mapping[str, Any], where: str = ''):
-    """``message`` with the fields of ``values`` (a JSON object) set, nested ones too;
-    ValueError naming an unknown field."""
-    for key, value in values.items():
-        if key not in message.get_fields_and_field_types():
-            raise ValueError(f'{where}{key}: not a field of {type(message).__name__}')
-        if isinstance(value, Mapping):
-            fill_message(getattr(message, key), value, f'{where}{key}.')
-        else:
-            current = getattr(message, key)
-            setattr(message, key, float(value) if isinstance(current, float) else type(current)(value))
-    return message
 
 
 class FoxgloveServer(ServerListener):
@@ -264,7 +251,7 @@ class FoxgloveServer(ServerListener):
                 self.publishers[topic].publish(message)
             else:
                 self.publishers[topic].publish(bytes(data))
-        except (ValueError, TypeError) as error:
+        except (TopicError, ValueError) as error:
             self._status(f'{topic}: {error}; not published')
 
 

@@ -119,14 +119,39 @@ PLAY_SETTLE_S = 0.5
 DEFAULT_WAIT_FOR_ALL_ACKED_MS = 10_000
 
 
+class ClockPublisher:
+    """``/clock`` at ``hz`` wall-clock rate during a playback, from the bag's time."""
+
+    def __init__(self, node, hz: float, rate: float) -> None:
+        from rosgraph_msgs.msg import Clock
+        if hz <= 0:
+            raise ConfigError(f'--clock: must be > 0 Hz, got {hz!r}')
+        self.message, self.period, self.rate = Clock(), 1.0 / hz, rate
+        self.publisher = node.create_publisher(Clock, '/clock', 10)
+        self.next = 0.0  # the wall time of the next tick (set at each start)
+
+    def publish_until(self, due: float, start_wall: float, start_bag: int) -> bool:
+        """Publish the clock tick due before ``due`` (sleeping until it); False if none is."""
+        if self.next >= due:
+            return False
+        time.sleep(max(0.0, self.next - time.monotonic()))
+        bag_ns = start_bag + int(max(self.next - start_wall, 0.0) * self.rate * 1e9)
+        self.message.clock.sec, self.message.clock.nanosec = divmod(bag_ns, 1_000_000_000)
+        self.publisher.publish(self.message)
+        self.next += self.period
+        return True
+
+
 def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for_subscribers: float = 0.0,
-         wait_for_all_acked_ms: int = DEFAULT_WAIT_FOR_ALL_ACKED_MS, foxglove: int | None = None) -> int:
+         wait_for_all_acked_ms: int = DEFAULT_WAIT_FOR_ALL_ACKED_MS, foxglove: int | None = None,
+         loop: bool = False, clock_hz: float | None = None) -> int:
     """Republish the bag's serialized messages with their original spacing (``/clock`` too);
     at the end, wait up to ``wait_for_all_acked_ms`` (0: for ever, < 0: not at all) until
     every reliable subscriber has acknowledged every message, so that what a busy reader
     lost in transit is resent before the player's writers go. ``foxglove``: also serve them
     on that port (``live.foxglove_server``), from when a Foxglove client first subscribes
-    until every client has left."""
+    until every client has left. ``loop``: again from the start until Ctrl-C. ``clock_hz``:
+    ``/clock`` from the bag's time at that rate, instead of the bag's own ``/clock``."""
     import rclpy
     from rclpy.duration import Duration
     from rclpy.qos import ReliabilityPolicy
@@ -140,7 +165,8 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
     published, server = 0, None
     try:
         with Reader(bag) as reader:
-            connections = [c for c in reader.connections if not topics or c.topic in topics]
+            connections = [c for c in reader.connections if (not topics or c.topic in topics)
+                           and not (clock_hz and c.topic == '/clock')]
             publishers = {c.id: node.create_publisher(message_class(c.msgtype), c.topic, _qos_from_offered(c))
                           for c in connections}
             if foxglove is not None:
@@ -157,16 +183,25 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
                 # our writers have matched; a volatile reader drops what arrives before it
                 # has matched us in turn, which DDS does a moment later in its own process
                 time.sleep(PLAY_SETTLE_S)
-            start_wall, start_bag = time.monotonic(), None
-            for connection, timestamp, raw in reader.messages(connections=connections):
-                start_bag = timestamp if start_bag is None else start_bag
-                delay = start_wall + (timestamp - start_bag) / 1e9 / rate - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
-                publishers[connection.id].publish(bytes(raw))
-                if server is not None:
-                    server.log(connection.id, raw, timestamp)
-                published += 1
+            clock = ClockPublisher(node, clock_hz, rate) if clock_hz else None
+            while True:
+                start_wall, start_bag = time.monotonic(), None
+                if clock is not None:
+                    clock.next = start_wall
+                for connection, timestamp, raw in reader.messages(connections=connections):
+                    start_bag = timestamp if start_bag is None else start_bag
+                    due = start_wall + (timestamp - start_bag) / 1e9 / rate
+                    while clock is not None and clock.publish_until(due, start_wall, start_bag):
+                        pass
+                    delay = due - time.monotonic()
+                    if delay > 0:
+                        time.sleep(delay)
+                    publishers[connection.id].publish(bytes(raw))
+                    if server is not None:
+                        server.log(connection.id, raw, timestamp)
+                    published += 1
+                if not loop:
+                    break
             if server is not None:  # what the server still holds reaches its clients
                 print('foxglove: played; serving until every client has left', flush=True)
                 while not server.left.wait(0.1):
@@ -247,7 +282,7 @@ def cmd_bag(args: argparse.Namespace) -> int:
             print(f"Stamps:            {topic}: {found['duplicates']} duplicates, {found['gaps']} gaps")
         return 0
     return play(Path(args.bag), args.rate, args.topics.split(',') if args.topics else None, args.wait_for_subscribers,
-                args.wait_for_all_acked, args.foxglove)
+                args.wait_for_all_acked, args.foxglove, args.loop, args.clock)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -322,6 +357,10 @@ def add_parsers(sub) -> None:
                         help='at the end, wait up to MS ms until every reliable subscriber has acknowledged every '
                              'message (0: for ever; as ros2 bag play, whose default, unlike this one\'s '
                              f'{DEFAULT_WAIT_FOR_ALL_ACKED_MS}, is not to wait; -1: do not wait)')
+    replay.add_argument('-l', '--loop', action='store_true', help='play again from the start until Ctrl-C')
+    replay.add_argument('--clock', nargs='?', type=float, const=40.0, metavar='HZ',
+                        help="publish /clock from the bag's time at HZ (default 40, as ros2 bag play), instead of "
+                             "the bag's own /clock (a realtime run's bag has none)")
     replay.add_argument('--foxglove', nargs='?', type=int, const=FOXGLOVE_PORT, metavar='PORT',
                         help=f'also serve the Foxglove WebSocket protocol on 127.0.0.1:PORT (default {FOXGLOVE_PORT}; '
                              '0: any free port), playing once a client subscribes')
