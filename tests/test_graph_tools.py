@@ -5,7 +5,7 @@ import pytest
 import yaml
 from std_msgs.msg import String
 
-from fleet_bringup.cli.topic_tools import TopicError, fill_message
+from fleet_bringup.cli.message_text import TopicError, fill_message
 from helpers import BIN, OutputReader, RosProbe, fleet, fleets
 
 
@@ -115,7 +115,7 @@ def test_param_node_and_topic_verbs_on_a_live_run(tmp_path, ros_env, processes):
 
 def test_a_params_file_gives_the_nodes_values_flattened():
     from fleet_bringup.cli.graph_tools import parameters_for
-    from fleet_bringup.cli.topic_tools import TopicError
+    from fleet_bringup.cli.message_text import TopicError
     document = {'/**': {'ros__parameters': {'use_sim_time': True}},
                 'uav1/controller': {'ros__parameters': {'fsmc': {'k_z': 4.0, 'k_phi': 5.0}}},
                 '/planner': {'ros__parameters': {'formation': {'radius': 2.0}}}}

@@ -32,7 +32,7 @@ from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
-from fleet_bringup.cli.topic_tools import TopicError, fill_message
+from fleet_bringup.cli.message_text import TopicError, fill_message
 from fleet_bringup.live import FOXGLOVE_PORT
 from fleet_common.message_types import fleet_typestore, message_class
 

@@ -153,8 +153,6 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
     until every client has left. ``loop``: again from the start until Ctrl-C. ``clock_hz``:
     ``/clock`` from the bag's time at that rate, instead of the bag's own ``/clock``."""
     import rclpy
-    from rclpy.duration import Duration
-    from rclpy.qos import ReliabilityPolicy
 
     from fleet_common.dds_profile import use_fleet_dds_profile
     if rate <= 0:
@@ -162,7 +160,7 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
     use_fleet_dds_profile()  # a reliable reader that misses a sample gets it back within 50 ms
     rclpy.init()
     node = rclpy.create_node('fleet_bag_player')
-    published, server = 0, None
+    published, server = [0], None
     try:
         with Reader(bag) as reader:
             connections = [c for c in reader.connections if (not topics or c.topic in topics)
@@ -185,35 +183,14 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
                 time.sleep(PLAY_SETTLE_S)
             clock = ClockPublisher(node, clock_hz, rate) if clock_hz else None
             while True:
-                start_wall, start_bag = time.monotonic(), None
-                if clock is not None:
-                    clock.next = start_wall
-                for connection, timestamp, raw in reader.messages(connections=connections):
-                    start_bag = timestamp if start_bag is None else start_bag
-                    due = start_wall + (timestamp - start_bag) / 1e9 / rate
-                    while clock is not None and clock.publish_until(due, start_wall, start_bag):
-                        pass
-                    delay = due - time.monotonic()
-                    if delay > 0:
-                        time.sleep(delay)
-                    publishers[connection.id].publish(bytes(raw))
-                    if server is not None:
-                        server.log(connection.id, raw, timestamp)
-                    published += 1
+                _play_once(reader.messages(connections=connections), publishers, rate, clock, server, published)
                 if not loop:
                     break
             if server is not None:  # what the server still holds reaches its clients
                 print('foxglove: played; serving until every client has left', flush=True)
                 while not server.left.wait(0.1):
                     pass
-            if wait_for_all_acked_ms >= 0:
-                timeout = Duration(seconds=1e9) if wait_for_all_acked_ms == 0 else Duration(
-                    nanoseconds=wait_for_all_acked_ms * 1_000_000)
-                for publisher in publishers.values():
-                    if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE \
-                            and not publisher.wait_for_all_acked(timeout):
-                        print(f'{publisher.topic_name}: not acknowledged by every subscriber within '
-                              f'{wait_for_all_acked_ms} ms', file=sys.stderr)
+            _wait_for_acks(publishers.values(), wait_for_all_acked_ms)
     except KeyboardInterrupt:
         pass
     finally:
@@ -221,8 +198,41 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
             server.close()
         node.destroy_node()
         rclpy.try_shutdown()
-    print(f'played {published} messages')
+    print(f'played {published[0]} messages')
     return 0
+
+
+def _play_once(messages, publishers: dict, rate: float, clock, server, published: list[int]) -> None:
+    """Each message at its bag time's offset from the first (divided by ``rate``), with the
+    clock's ticks in between; ``published[0]`` counts them."""
+    start_wall, start_bag = time.monotonic(), None
+    if clock is not None:
+        clock.next = start_wall
+    for connection, timestamp, raw in messages:
+        start_bag = timestamp if start_bag is None else start_bag
+        due = start_wall + (timestamp - start_bag) / 1e9 / rate
+        while clock is not None and clock.publish_until(due, start_wall, start_bag):
+            pass
+        delay = due - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+        publishers[connection.id].publish(bytes(raw))
+        if server is not None:
+            server.log(connection.id, raw, timestamp)
+        published[0] += 1
+
+
+def _wait_for_acks(publishers, wait_ms: int) -> None:
+    """Up to ``wait_ms`` (0: for ever, < 0: not at all) until every reliable subscriber has
+    acknowledged every message."""
+    from rclpy.duration import Duration
+    from rclpy.qos import ReliabilityPolicy
+    if wait_ms < 0:
+        return
+    timeout = Duration(seconds=1e9) if wait_ms == 0 else Duration(nanoseconds=wait_ms * 1_000_000)
+    for publisher in publishers:
+        if publisher.qos_profile.reliability == ReliabilityPolicy.RELIABLE and not publisher.wait_for_all_acked(timeout):
+            print(f'{publisher.topic_name}: not acknowledged by every subscriber within {wait_ms} ms', file=sys.stderr)
 
 
 def report_from_bag(bag: Path, out: Path, animation: str | None = None, animation_speed: float = 5.0) -> dict:
