@@ -32,12 +32,12 @@ $(STAMP): requirements.txt requirements-interfaces.txt requirements-colcon.txt t
 
 # the fast layer: the linter, then the tests that neither start processes nor join a ROS graph
 check: setup
-	$(BIN)/ruff check src tests tools
+	$(BIN)/ruff check --no-cache src tests tools
 	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=300 -m "not ros"
 
 # two at a time (pytest-xdist), then the wall-clock (serial) tests alone; both always run
 test: setup
-	$(BIN)/ruff check src tests tools
+	$(BIN)/ruff check --no-cache src tests tools
 	@status=0; \
 	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=20 -n 2 --dist worksteal -m "not serial" \
 		|| status=$$?; \

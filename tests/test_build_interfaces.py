@@ -37,9 +37,10 @@ def test_no_exported_file_of_the_venv_names_the_wheel_builders_paths(tool):
 
 
 def test_the_generated_messages_are_installed_with_their_definitions():
+    from tf2_msgs.msg import TFMessage
+
     from fleet_common.message_types import message_definition
     from fleet_msgs.msg import ControllerState
-    from tf2_msgs.msg import TFMessage
     assert 'geometry_msgs/TransformStamped[] transforms' in message_definition('tf2_msgs', 'TFMessage').read_text()
     assert message_definition('fleet_msgs', 'ControllerState').read_text() == (
         Path(__file__).resolve().parent.parent / 'src/fleet_msgs/msg/ControllerState.msg').read_text()

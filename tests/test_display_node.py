@@ -6,6 +6,7 @@ import math
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from fleet_bringup.record.bag_recorder import TYPESTORE
@@ -14,7 +15,6 @@ from fleet_common.wire import transforms_layout
 from fleet_display.display_node import build_markers, markers_layout
 from fleet_display.scene import DisplayParams, Scene, slot_numbers
 from formation_planner.mission import LeaderMission
-from tf2_msgs.msg import TFMessage
 
 VEHICLES = ['uav0', 'uav1', 'uav2', 'uav3']
 PERIOD_NS = 50_000_000  # the paper formation's display: 20 Hz

@@ -15,9 +15,9 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import PoseStamped, TransformStamped, WrenchStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import JointState
+from tf2_msgs.msg import TFMessage
 
 from fleet_msgs.msg import ControllerState
-from tf2_msgs.msg import TFMessage
 
 from .state_odometry import OdometryFields, euler_from_quaternion, quaternion_from_euler
 from .timing import NS_PER_S, split_stamp

@@ -33,6 +33,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import qos_profile_parameter_events
 from std_msgs.msg import ColorRGBA
+from tf2_msgs.msg import TFMessage
 from visualization_msgs.msg import Marker, MarkerArray
 
 from fleet_common.executor import BatchedSubscriptions
@@ -47,7 +48,6 @@ from fleet_common.wire import POSE_FIELDS, WireLayout, odometry_reader, pose_lay
 from fleet_display.scene import DisplayParams, MarkerSlot, Scene, SceneFrame, slot_numbers
 from formation_planner.mission import LeaderMission
 from formation_planner.potential_field import formation_radius
-from tf2_msgs.msg import TFMessage
 
 MARKERS_TOPIC = '/fleet/markers'
 TF_TOPIC = '/tf'
