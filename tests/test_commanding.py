@@ -204,6 +204,7 @@ def test_a_restarted_planner_carries_on_with_the_live_commands_of_its_predecesso
     out = tmp_path / 'run'
     run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '3000', '--out',
                                         str(out), '--quiet', '--no-figures', '--restart', '--display-rate', '0', '--record',
+                                        '--processes', 'per-vehicle',
                                         '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env))
     run.wait_until_flying()
     goal = np.array([3.0, 0.0, 2.0])

@@ -158,7 +158,8 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
     if rate <= 0:
         raise ConfigError(f'--rate: must be > 0, got {rate!r}')
     use_fleet_dds_profile()  # a reliable reader that misses a sample gets it back within 50 ms
-    rclpy.init()
+    # Ctrl-C is a KeyboardInterrupt here: rclpy's own handler would shut the context under a publish
+    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     node = rclpy.create_node('fleet_bag_player')
     published, server = [0], None
     try:
