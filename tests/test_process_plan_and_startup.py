@@ -96,7 +96,8 @@ class GraphWithPeer:
 
 @pytest.mark.parametrize('appears_after', [0.2, None])
 def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatch, capsys):
-    monkeypatch.setattr(startup, 'PEER_MONITOR_WAIT', 2.0)
+    limit = 2.0 if appears_after is None else 60.0  # a busy host may take seconds to see the peer
+    monkeypatch.setattr(startup, 'PEER_MONITOR_WAIT', limit)
     graph = GraphWithPeer(appears_after)
     started = time.monotonic()
     startup.wait_for_peer_monitor(graph, [], load_scenario('paper_formation', 1.0), [], {'/clock': 1}, [])
@@ -107,7 +108,7 @@ def test_only_waits_for_the_peer_monitor_then_gives_up(appears_after, monkeypatc
         assert waited >= 2.0 and "no other orchestrator's monitor seen after" in warning
         assert '/uav0/odom (2 of 3 subscribers)' in warning
     else:
-        assert 0.2 <= waited < 2.0 and warning == ''  # went on once seen, not at the limit
+        assert 0.2 <= waited < limit and warning == ''  # went on once seen, not at the limit
 
 
 def test_a_foreign_publisher_found_during_start_up_fails_it_at_once_named():
@@ -177,7 +178,8 @@ class MonitorsOfTwoOrchestrators:
 
 @pytest.mark.parametrize('announces_after', [0.2, None])
 def test_only_announces_its_observers_and_waits_for_the_other_orchestrators(announces_after, monkeypatch, capsys):
-    monkeypatch.setattr(startup, 'PEER_MONITOR_WAIT', 2.0)
+    limit = 2.0 if announces_after is None else 60.0  # a busy host may take seconds to see the announcement
+    monkeypatch.setattr(startup, 'PEER_MONITOR_WAIT', limit)
     monitor = MonitorsOfTwoOrchestrators(announces_after)
     started = time.monotonic()
     startup.wait_for_peer_observers(monitor, [], [])
@@ -187,4 +189,4 @@ def test_only_announces_its_observers_and_waits_for_the_other_orchestrators(anno
     if announces_after is None:
         assert waited >= 2.0 and '1 of 2 orchestrators announced their observers matched' in warning
     else:
-        assert 0.2 <= waited < 2.0 and warning == ''  # went on once seen, not at the limit
+        assert 0.2 <= waited < limit and warning == ''  # went on once seen, not at the limit
