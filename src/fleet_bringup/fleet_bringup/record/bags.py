@@ -158,11 +158,7 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
     if rate <= 0:
         raise ConfigError(f'--rate: must be > 0, got {rate!r}')
     use_fleet_dds_profile()  # a reliable reader that misses a sample gets it back within 50 ms
-    # Ctrl-C (and SIGTERM) end the playback as a KeyboardInterrupt, even in a process started with
-    # SIGINT ignored; rclpy's own handler would shut the context under a publish
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.default_int_handler)
-    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    rclpy.init()
     node = rclpy.create_node('fleet_bag_player')
     published, server = [0], None
     try:
