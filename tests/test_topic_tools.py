@@ -92,7 +92,7 @@ def test_bag_play_loops_and_publishes_its_clock(recorded, ros_env, processes, pr
     from rosgraph_msgs.msg import Clock
     clocks, odometry = probe.listen(Clock, '/clock'), probe.listen(Odometry, '/uav1/odom')
     player = processes.start([str(BIN / 'fleet'), 'bag', 'play', str(recorded / 'bag'), '--loop', '--clock', '50',
-                              '--rate', '4', '--topics', '/uav1/odom,/clock', '--wait-for-subscribers', '30'],
+                              '--rate', '0.5', '--topics', '/uav1/odom,/clock', '--wait-for-subscribers', '30'],
                              ros_env)
 
     def stamp(m):

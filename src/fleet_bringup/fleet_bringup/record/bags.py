@@ -191,8 +191,9 @@ def play(bag: Path, rate: float = 1.0, topics: list[str] | None = None, wait_for
                 while not server.left.wait(0.1):
                     pass
             _wait_for_acks(publishers.values(), wait_for_all_acked_ms)
-    except KeyboardInterrupt:
-        pass
+    except (KeyboardInterrupt, Exception) as error:  # Ctrl-C, or a publish under the context it ended
+        if not isinstance(error, KeyboardInterrupt) and rclpy.ok():
+            raise
     finally:
         if server is not None:
             server.close()
