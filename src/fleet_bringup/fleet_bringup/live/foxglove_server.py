@@ -28,10 +28,10 @@ from foxglove.websocket import Capability, Parameter, ServerListener, StatusLeve
 from rcl_interfaces.srv import GetParameters, ListParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter as RosParameter
-from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 
+from fleet_bringup.cli.graph_tools import parameter_value
 from fleet_bringup.cli.message_text import TopicError, fill_message
 from fleet_bringup.live import FOXGLOVE_PORT
 from fleet_common.message_types import fleet_typestore, message_class
@@ -177,7 +177,7 @@ class FoxgloveServer(ServerListener):
         lister, getter, _ = self.clients[node]
         names = names if names is not None else list(self._call(lister, ListParameters.Request()).result.names)
         values = self._call(getter, GetParameters.Request(names=names)).values
-        return [Parameter(f'{node}.{name}', value=parameter_value_to_python(value))
+        return [Parameter(f'{node}.{name}', value=parameter_value(value))
                 for name, value in zip(names, values) if value.type != 0]
 
     def on_get_parameters(self, client, param_names: list[str], request_id: str | None = None) -> list:
