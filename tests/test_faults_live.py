@@ -200,12 +200,15 @@ def test_planner_rejects_bad_odometry_and_holds_the_follower(ros_env, processes,
     # a flood of a planner tick's odometry: its references are re-sent at most ~40 times a second
     before = len(references)
     started = time.monotonic()
-    for _ in range(400):
-        odom['uav1'].publish(odometry('uav1', 40 * MS, (3.0, 3.0, 1.0)))
-    assert probe.spin_until(lambda: reported_exactly(diagnostics, '/planner: flood_uav1'), 10)
+
+    def flood() -> bool:  # bursts of 20 until reported: the planner's reader is best effort and may drop some
+        for _ in range(20):
+            odom['uav1'].publish(odometry('uav1', 40 * MS, (3.0, 3.0, 1.0)))
+        return reported_exactly(diagnostics, '/planner: flood_uav1')
+    assert probe.spin_until(flood, 30)
     probe.spin_until(lambda: False, 0.3)
     elapsed = time.monotonic() - started
-    assert len(references) - before <= 40 * math.ceil(elapsed), elapsed  # of 400
+    assert len(references) - before <= 40 * math.ceil(elapsed), elapsed
     assert node.poll() is None
 
 

@@ -275,7 +275,7 @@ def test_a_new_process_that_publishes_at_once_is_named(nameless, tmp_path, ros_e
     if nameless:
         stranger_env[FASTDDS_PROFILES_FILE_VARIABLE] = str(NAMELESS_PROFILE)
     stranger = OutputReader(processes.start([sys.executable, FOREIGN_PROCESS, topic], stranger_env))
-    stranger.wait_for('matched ', 60)
+    stranger.wait_for('gid ', 60)  # the run may name it and end before any reader of the fleet matches it
     created, gid = (next(line for _, line in stranger.lines if line.startswith(word)).split()[1]
                     for word in ('created ', 'gid '))
     created = float(created)
