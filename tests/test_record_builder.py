@@ -35,11 +35,24 @@ def test_after_a_complete_planner_tick_the_next_one():
     assert builder.planner_resume() == (30, {})
 
 
-def test_a_tick_published_to_some_vehicles_only_is_planned_again_from_the_record():
+def odometry_until(builder: RecordBuilder, names: list[str], ticks: range) -> None:
+    for index, name in enumerate(names):
+        for tick in ticks:
+            state = initial_state((float(index), float(tick), 1.0))
+            builder.on_odom(name, odometry_message(odometry_from_state(state), SCENARIO.clock.stamp_ns(tick),
+                                                   f'{name}/base_link'))
+
+
+@pytest.mark.parametrize('recorded', ['those that got it', 'every vehicle'])
+def test_a_tick_published_to_some_vehicles_only_is_planned_again_from_the_record(recorded):
     """Killed between its publishes of tick 20: two vehicles got theirs and moved on (their
-    odometry of tick 20 will not come again), two wait at tick 20."""
-    references = {name: [0, 10, 20] if name in VEHICLES[:2] else [0, 10] for name in VEHICLES}
+    odometry of tick 20 will not come again), two wait at tick 20. The record may hold the
+    references the two waiting ones never got (a reliable copy in flight when the planner
+    died): their own progress decides, not the record's references."""
+    references = {name: [0, 10, 20] if recorded == 'every vehicle' or name in VEHICLES[:2] else [0, 10]
+                  for name in VEHICLES}
     builder = builder_with(references, list(range(21)))
+    odometry_until(builder, VEHICLES[:2], range(21, 31))
     tick, states = builder.planner_resume()
     assert tick == 20
     assert sorted(states) == sorted(VEHICLES)
@@ -53,11 +66,7 @@ def test_odometry_past_a_planner_tick_counts_as_its_reference_not_yet_received()
     theirs): the restart plans tick 20 from the record only if someone still waits there."""
     references = {name: [0, 10] for name in VEHICLES}
     builder = builder_with(references, list(range(21)))
-    for index, name in enumerate(VEHICLES[:2]):
-        for tick in range(21, 26):
-            state = initial_state((float(index), float(tick), 1.0))
-            builder.on_odom(name, odometry_message(odometry_from_state(state), SCENARIO.clock.stamp_ns(tick),
-                                                   f'{name}/base_link'))
+    odometry_until(builder, VEHICLES[:2], range(21, 26))
     tick, states = builder.planner_resume()
     assert tick == 20 and sorted(states) == sorted(VEHICLES)
     everyone_past = builder_with(references, list(range(31)))

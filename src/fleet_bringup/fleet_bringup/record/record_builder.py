@@ -172,21 +172,22 @@ class RecordBuilder:
     def planner_resume(self) -> tuple[int, dict[str, np.ndarray]] | None:
         """Where a restarted planner takes up (None: at the start), read once the fleet
         has stopped at the dead planner's last tick: the first planner tick some vehicle
-        needs a reference for. A vehicle needs the first planner tick it has no reference
-        for and none it has moved beyond (odometry past a planner tick proves that
-        vehicle got its reference, even one this record has not received). If others
-        are past that tick already (the planner died between its publishes of that tick),
-        also every vehicle's recorded state at that tick: those ahead will not send that
-        odometry again."""
+        needs a reference for. Only a vehicle's own progress proves it got a reference: a
+        controller state of tick t, that of the planner tick before t; odometry of tick n,
+        that of the planner tick before n. A reference this record holds does not: the
+        planner may have died before that vehicle's copy arrived. If others are past that
+        tick already (the planner died between its publishes of that tick), also every
+        vehicle's recorded state at that tick: those ahead will not send that odometry
+        again."""
         if not any(self.references.values()):
             return None
         period = self.clock_model.planner_period_ticks
         needed = []
-        for name, references in self.references.items():
-            referenced = max(references, default=-period) + period
-            newest = max(self.progress[name]['odom'], self.progress[name]['controller_state'])
-            moved_beyond = -(-newest // period) * period if newest >= 0 else 0  # the planner tick at or after it
-            needed.append(max(referenced, moved_beyond))
+        for name in self.references:
+            odom, state = self.progress[name]['odom'], self.progress[name]['controller_state']
+            after_odom = -(-odom // period) * period if odom >= 0 else 0  # the planner tick at or after it
+            after_state = (state // period + 1) * period if state >= 0 else 0  # the one after it
+            needed.append(max(after_odom, after_state))
         resume = min(needed)
         if max(needed) <= resume or resume >= self.ticks:
             return resume, {}
