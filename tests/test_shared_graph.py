@@ -161,7 +161,8 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
         if stage == 'start-up':
             stranger_publishes()  # timed from the nodes' start below: it comes before the monitor
         run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode',
-                                            mode, '--out', str(tmp_path / 'run'), '--quiet', '--no-figures', '--domain-id',
+                                            mode, *(['--processes', 'single'] if mode == 'lockstep' else []),
+                                            '--out', str(tmp_path / 'run'), '--quiet', '--no-figures', '--domain-id',
                                             ros_env['ROS_DOMAIN_ID'], '--allow-publisher', '/steering'], ros_env))
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         if stage == 'flight':
