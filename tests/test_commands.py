@@ -214,3 +214,36 @@ def test_a_restarted_planner_takes_up_the_live_commands_of_its_predecessor_at_th
     for t in (6.0, 6.5, 8.0, 9.0):
         assert np.array_equal(fly(second, t)['uav0'], fly(first, t)['uav0']), t
 
+
+
+def test_a_live_go_to_takes_the_fleet_over_from_the_mission_and_replays_so():
+    """/goal_pose in the middle of the paper mission: the leader goes to the goal and stays
+    there (the mission's next waypoints, at 20 s and on, are dropped), and the replay of
+    the applied commands gives the same references."""
+    scenario = load_scenario('paper_formation')
+    live = FleetPlanner(scenario.mission, 'uav0', [], None, 0.02)
+    references = [live.update(float(t), {'uav0': GROUND})['uav0'] for t in np.arange(0.0, 10.0, 0.02)]
+    live.command(Command('go_to', position=(0.5, 0.5, 3.0), source='goal_pose'))
+    references += [live.update(float(t), {'uav0': GROUND})['uav0'] for t in np.arange(10.0, 40.0, 0.02)]
+    assert np.array_equal(references[-1], [0.5, 0.5, 3.0, 0.0])  # not the mission's waypoint of 20 s
+    assert [(e['source'], e['request']['kind']) for e in live.fleet.applied] == [
+        ('mission', 'takeoff'), ('mission', 'go_to'), ('goal_pose', 'go_to')]
+    assert live.scheduled == [] and live.plan_ended == (10.0, 'goal_pose', len(scenario.mission.waypoints) - 1)
+    replay = FleetPlanner(scenario.mission, 'uav0', [], None, 0.02,
+                          [Command.from_dict(entry) for entry in replayable(live.fleet.applied)])
+    again = [replay.update(float(t), {'uav0': GROUND})['uav0'] for t in np.arange(0.0, 40.0, 0.02)]
+    assert all(np.array_equal(a, b) for a, b in zip(references, again))
+
+
+def test_a_goal_just_before_a_mission_step_no_longer_flips_the_leader():
+    """A /goal_pose step back (to 0.5, 0.5) 0.32 s before the mission's step to (2, 2):
+    followed by that step against its motion, the leader rolled past 70 degrees and fell.
+    The goal now ends the mission, and the fleet holds at the goal (offline)."""
+    from fleet_bringup.sim.offline import simulate
+    goal = {'kind': 'go_to', 'position': [0.5, 0.5, 3.0], 'time': 19.68, 'source': 'goal_pose'}
+    scenario = load_scenario('paper_formation', 30.0, overrides={'commands': [goal]})
+    record = simulate(scenario)
+    leader = record.vehicles['uav0'].state
+    assert np.max(np.abs(leader[:, 3:5])) < math.radians(30)  # roll and pitch
+    assert np.allclose(leader[-1, :3], [0.5, 0.5, 3.0], atol=0.01)
+    assert not any(np.any(~np.isfinite(v.state)) for v in record.vehicles.values())

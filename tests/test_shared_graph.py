@@ -128,6 +128,9 @@ def test_a_writers_gid_carries_the_low_bits_of_its_process_id(rclpy_context):
         node.destroy_node()
 
 
+LAYOUT = {'lockstep': ['--processes', 'single'], 'realtime': []}  # realtime: its default, per-vehicle
+
+
 @pytest.mark.parametrize('mode, vehicle, stage', [('lockstep', 'uav1', 'flight'), ('realtime', 'uav0', 'flight'),
                                                    ('lockstep', 'uav1', 'start-up')])
 def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehicle, stage, tmp_path, ros_env,
@@ -160,9 +163,8 @@ def test_a_foreign_publisher_on_a_reference_topic_ends_the_run_named(mode, vehic
     try:
         if stage == 'start-up':
             stranger_publishes()  # timed from the nodes' start below: it comes before the monitor
-        run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode',
-                                            mode, *(['--processes', 'single'] if mode == 'lockstep' else []),
-                                            '--out', str(tmp_path / 'run'), '--quiet', '--no-figures', '--domain-id',
+        run = OutputReader(processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '60', '--mode', mode,
+                                            *LAYOUT[mode], '--out', str(tmp_path / 'run'), '--quiet', '--no-figures', '--domain-id',
                                             ros_env['ROS_DOMAIN_ID'], '--allow-publisher', '/steering'], ros_env))
         diagnostics = probe.listen(DiagnosticArray, '/diagnostics', DIAGNOSTICS_QOS)
         if stage == 'flight':

@@ -186,6 +186,11 @@ class CommandInterfaces:
             self.diagnostics.announce(COMMAND_KIND, f"{entry['request']['kind']} from {entry['source']} at "
                                       f"t = {entry['time']} s", values={'entry': json.dumps(entry)})
         self.logged = len(applied)
+        if self.planner.plan_ended is not None:
+            t, source, dropped = self.planner.plan_ended
+            self.node.get_logger().info(f"the scenario's mission ends at t = {t:.3f} s: a command from {source} "
+                                        f'took the fleet over ({dropped} scheduled commands dropped)')
+            self.planner.plan_ended = None
         self._sync_followers()
         for command, reason in self.planner.refused:
             self.diagnostics.report(f'refused_{command.source}', f'refused {command.kind} at its tick: {reason}')

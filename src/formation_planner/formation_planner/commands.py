@@ -30,6 +30,8 @@ from .mission import LeaderMission, mission_references
 
 KINDS = ('takeoff', 'land', 'go_to')
 SOURCES = ('mission', 'schedule', 'service', 'action', 'goal_pose', 'parameter')
+PLAN_SOURCES = ('mission', 'schedule')  # the scenario's own commands
+LIVE_SOURCES = ('service', 'action', 'goal_pose')  # a live one to the fleet ends them
 LAND_SPEED = 0.5  # m/s: a land with no duration descends at this speed
 ARRIVED = 0.05  # m: the leader is at its goal within the formation's band
 COMMAND_LOG_PREFIX = 'fleet-command '

@@ -12,7 +12,7 @@ import numpy as np
 
 from fleet_common.validation import ConfigError
 
-from .commands import PHASE_WORDS, Command, CommandedFleet, FlightVolume, commands_from_mission
+from .commands import LIVE_SOURCES, PHASE_WORDS, PLAN_SOURCES, Command, CommandedFleet, FlightVolume, commands_from_mission
 from .mission import LeaderMission
 from .potential_field import FormationParams, FormationPlanner, formation_with
 
@@ -37,6 +37,7 @@ class FleetPlanner:
         self.caught_up = 0  # applied commands a restarted planner's predecessor applied
         self.resumed_points = False
         self.held: dict[str, np.ndarray] = {}  # each vehicle's pose when first seen: where it stands
+        self.plan_ended: tuple[float, str, int] | None = None  # (time, source, commands dropped)
 
     def resume(self, references: Mapping[str, np.ndarray], held: Mapping[str, np.ndarray] | None = None) -> None:
         """A restarted planner takes up from the references last published (by vehicle);
@@ -56,10 +57,7 @@ class FleetPlanner:
         while self.scheduled and self.scheduled[0].time <= t + 1e-9:
             command = self.scheduled.pop(0)
             self.fleet.settle(command.time)
-            try:
-                self.fleet.apply(command, command.time, tick, history)
-            except ConfigError as error:
-                self.refused.append((command, str(error)))
+            self._apply(command, command.time, tick, history)
         self.caught_up = len(self.fleet.applied)
         if self.resumed_points:
             self.fleet.rejoining.clear()
@@ -132,10 +130,24 @@ class FleetPlanner:
         commands += self.live
         self.live = []
         for command in commands:
-            try:
-                self.fleet.apply(command, t, tick, self.last)
-            except ConfigError as error:  # refused at its tick (checked when it came): nothing changes
-                self.refused.append((command, str(error)))
+            self._apply(command, t, tick, self.last)
+
+    def _apply(self, command: Command, t: float, tick: int, references: Mapping[str, np.ndarray]) -> None:
+        """Apply ``command``; a refusal at its tick (it was checked when it came) changes
+        nothing. A live command to the fleet (service, action, /goal_pose) takes it over
+        from the scenario: the mission's and the scenario's scheduled commands still to
+        come are dropped (its next waypoint would undo the goal, and a step back against
+        the motion a goal started can flip the leader)."""
+        try:
+            self.fleet.apply(command, t, tick, references)
+        except ConfigError as error:
+            self.refused.append((command, str(error)))
+            return
+        if command.source in LIVE_SOURCES and not command.vehicle:
+            plan = [c for c in self.scheduled if c.source in PLAN_SOURCES]
+            if plan:
+                self.scheduled = [c for c in self.scheduled if c.source not in PLAN_SOURCES]
+                self.plan_ended = (t, command.source, len(plan))
 
     def update(self, t: float, poses: Mapping[str, np.ndarray],
                valid: Mapping[str, bool] | None = None, tick: int = 0) -> dict[str, np.ndarray]:
