@@ -24,6 +24,7 @@ from helpers import (
     signal_and_time_the_stop,
     synthetic_odometry,
 )
+from run_files import write_variant
 
 WALL_KEYS = {'wall_time_s', 'realtime_factor', 'tick_latency_ms_median', 'tick_latency_ms_p99', 'run'}
 
@@ -214,7 +215,10 @@ def test_a_stalled_lockstep_is_recorded_without_its_resends(tmp_path, ros_env, p
     published, their repeats counted apart."""
     out = tmp_path / 'run'
     ready = probe.listen(String, READY_TOPIC, READY_QOS)  # whose start gate has opened
-    process = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '6', '--out', str(out),
+    # the stop is not to be named: a step timeout far from the 2 s (the controller's backlog
+    # after it takes seconds on a busy host)
+    scenario = write_variant(tmp_path, 'paper_formation', {'timeouts.step': 30.0})
+    process = processes.start([str(BIN / 'fleet'), 'run', str(scenario), '--duration', '6', '--out', str(out),
                                '--quiet', '--no-figures', '--record', '--domain-id', ros_env['ROS_DOMAIN_ID']], ros_env)
     # stopped before its dynamics node flies, the controller would stall nothing to resend
     assert probe.spin_until(lambda: any(m.data == '/uav1/dynamics' for m in ready), 90)
