@@ -173,8 +173,8 @@ class RecordBuilder:
         """Where a restarted planner takes up (None: at the start), read once the fleet
         has stopped at the dead planner's last tick: the first planner tick some vehicle
         needs a reference for. Only a vehicle's own progress proves it got a reference: a
-        controller state of tick t, that of the planner tick before t; odometry of tick n,
-        that of the planner tick before n. A reference this record holds does not: the
+        controller state of tick t, that of the planner tick at or before t; odometry of
+        tick n, that of the planner tick before n. A reference this record holds does not: the
         planner may have died before that vehicle's copy arrived. If others are past that
         tick already (the planner died between its publishes of that tick), also every
         vehicle's recorded state at that tick: those ahead will not send that odometry
