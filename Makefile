@@ -35,13 +35,15 @@ check: setup
 	$(BIN)/ruff check --no-cache src tests tools
 	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=300 -m "not ros"
 
-# two at a time (pytest-xdist), then the wall-clock (serial) tests alone; both always run
+# two at a time (pytest-xdist), then the wall-clock (serial) tests alone; both always run.
+# PYTEST_ARGS adds options to both, e.g. `make test PYTEST_ARGS="--durations=0"`
+PYTEST_ARGS ?=
 test: setup
 	$(BIN)/ruff check --no-cache src tests tools
 	@status=0; \
-	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=20 -n 2 --dist worksteal -m "not serial" \
+	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=20 -n 2 --dist worksteal -m "not serial" $(PYTEST_ARGS) \
 		|| status=$$?; \
-	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=10 -m serial || status=$$?; \
+	$(BIN)/python -m pytest tests -q -ra -p no:cacheprovider --timeout=900 --durations=10 -m serial $(PYTEST_ARGS) || status=$$?; \
 	exit $$status
 
 demo: setup
