@@ -91,7 +91,8 @@ def test_reaching_condition_holds_outside_boundary_layer_with_bounded_disturbanc
     config = ControllerConfig(sample_time=h, fsmc=FsmcGains(alpha=0.5))
     controller = FsmcController(PARAMS, config)
     start = initial_state((0.0, 0.0, 0.0))
-    start[8] = 2.0  # e_z = 0, e_z' = 2 m/s: s_z starts at 2
+    controller.step(start, np.zeros(4))  # its filters start at rest here
+    start[8] = 2.0  # then a kick: e_z = 0, e_z' = 2 m/s, so s_z starts at 2
     disturbance = Perturbation.from_dict({'z': {'offset': -0.3, 'amplitude': 0.2, 'period': 0.5}})
     vehicle = Quadrotor(PARAMS, start, disturbance)
     record = []
@@ -192,45 +193,64 @@ def test_first_sample_at_a_non_trivial_state_by_hand_from_the_papers_equations()
     """Every output of one controller sample, computed here from Eqs. 14-44 with plain
     arithmetic (no function of the controller), at a state that moves on every axis.
 
-    The reference is the vehicle's own pose, so the reference filters start there at
-    rest (x_d = x, x_d' = x_d'' = 0) and the errors are the velocities; the attitude
-    differentiator starts at 0; Grunwald-Letnikov's first sample is D^a f = h^-a f(0)."""
+    The filters start where the vehicle is, moving as it moves (x_d = x, x_d' = x'; the
+    attitude differentiator at (phi, theta) with their rates), so the errors and the
+    surfaces are zero and every command comes from the reference accelerations
+    x_d'' = w^2 (r - x) - 2 zeta w x' towards a reference off the pose."""
     h, alpha = 0.001, 0.4
     gains = FsmcGains(lambda_z=3.0, lambda_phi=2.0, lambda_theta=1.5, lambda_psi=4.0, rho_z=1.5, rho_phi=2.5,
                       rho_theta=0.7, rho_psi=1.2, k_z=2.0, k_phi=1.5, k_theta=3.0, k_psi=5.0, alpha=alpha)
     pd = PdGains(kp_x=30.0, kd_x=6.0, kp_y=20.0, kd_y=4.0)
-    config = ControllerConfig(sample_time=h, fsmc=gains, pd=pd, fractional_method='grunwald_letnikov')
+    config = ControllerConfig(sample_time=h, fsmc=gains, pd=pd, fractional_method='grunwald_letnikov',
+                              reference_bandwidth=(3.0, 2.0, 4.0, 5.0))
     state = np.array([0.3, -0.4, 2.0, 0.1, -0.05, 0.2, 0.05, -0.04, 0.08, 0.04, -0.03, 0.025])
     x, y, z, phi, theta, psi, vx, vy, vz, p, q, r = state
-    u, diag = FsmcController(PARAMS, config).step(state, np.array([x, y, z, psi]))
-    m, g, eps, scale = PARAMS.mass, PARAMS.gravity, gains.eps, h ** -alpha
-
-    def sgn(s):
-        return s / (abs(s) + eps)
-
-    # z: e_z = 0, e_z' = vz (Eqs. 14-15); s_z (Eq. 16); P_z (Eq. 33); u1 (Eq. 32)
-    s_z = vz + gains.lambda_z * scale * 0.0 + gains.rho_z * 0.0
-    p_z = 0.0 - gains.lambda_z * scale * vz - gains.rho_z * vz - gains.k_z * sgn(s_z)
+    offset = np.array([0.1, -0.15, 0.5, 0.1])
+    u, diag = FsmcController(PARAMS, config).step(state, np.array([x, y, z, psi]) + offset)
+    m, g = PARAMS.mass, PARAMS.gravity
+    # the reference filters (Eqs. 14-15's x_d): zeta = 1
+    x_dd, y_dd, z_dd, psi_dd = (wn ** 2 * d - 2.0 * wn * v for wn, d, v in
+                                zip(config.reference_bandwidth, offset, (vx, vy, vz, r)))
+    # z: e_z = e_z' = 0, so s_z = 0 (Eq. 16) and P_z = z_d'' (Eq. 33); u1 (Eq. 32)
+    p_z = z_dd
     u1 = m / (math.cos(phi) * math.cos(theta)) * (p_z + g)
-    # x-y PD (Eqs. 37-39), turned into the heading frame
-    a_x, a_y = -pd.kd_x * vx, -pd.kd_y * vy
-    theta_d = math.atan((math.cos(psi) * a_x + math.sin(psi) * a_y) / (p_z + g))
-    phi_d = -math.atan((-math.sin(psi) * a_x + math.cos(psi) * a_y) / (p_z + g))
-    # attitude (Eqs. 40-44): the differentiator at 0 gives angle_d = 0, angle_d'' = w^2 angle_d_raw
-    w = config.attitude_filter_bandwidth
-    expected = [u1]
-    for angle, rate, lam, rho, k, inertia, acc in (
-            (phi, p, gains.lambda_phi, gains.rho_phi, gains.k_phi, PARAMS.inertia[0], w ** 2 * phi_d),
-            (theta, q, gains.lambda_theta, gains.rho_theta, gains.k_theta, PARAMS.inertia[1], w ** 2 * theta_d),
-            (0.0, r, gains.lambda_psi, gains.rho_psi, gains.k_psi, PARAMS.inertia[2], 0.0)):
-        s = rate + lam * scale * angle + rho * angle
-        expected.append(inertia * (acc - lam * scale * rate - rho * rate - k * sgn(s)))
-    assert diag['s_z'] == pytest.approx(s_z, rel=1e-12)
-    assert diag['e_phi'] == pytest.approx(phi, rel=1e-12) and diag['e_x'] == 0.0
+    # x-y PD (Eqs. 37-39) on zero errors: a = x_d'', turned into the heading frame
+    theta_d = math.atan((math.cos(psi) * x_dd + math.sin(psi) * y_dd) / (p_z + g))
+    phi_d = -math.atan((-math.sin(psi) * x_dd + math.cos(psi) * y_dd) / (p_z + g))
+    # attitude (Eqs. 40-44), surfaces zero: u = I angle_d'', the differentiator's acceleration
+    w, zeta = config.attitude_filter_bandwidth, config.attitude_filter_damping
+    expected = [u1,
+                PARAMS.inertia[0] * (w ** 2 * (phi_d - phi) - 2.0 * zeta * w * p),
+                PARAMS.inertia[1] * (w ** 2 * (theta_d - theta) - 2.0 * zeta * w * q),
+                PARAMS.inertia[2] * psi_dd]
+    assert [diag[f's_{a}'] for a in ('z', 'phi', 'theta', 'psi')] == [0.0] * 4
+    assert diag['e_phi'] == 0.0 and diag['e_x'] == 0.0 and diag['x_d'] == x
     assert not diag['saturated'].any(), u
     assert u == pytest.approx(np.array(expected), rel=1e-10, abs=1e-12)
     assert abs(u[0] - PARAMS.hover_thrust) > 1.0 and min(abs(u[1:])) > 0.01  # nothing trivial
     assert abs(theta_d) > 0.01 and abs(phi_d) > 0.01
+
+
+def test_a_controller_started_in_flight_keeps_the_vehicle_on_its_path():
+    """A controller that starts on a moving, tilted vehicle (a restarted controller node)
+    flies it on with the references of an uninterrupted run: within 0.3 m of that run's
+    path and tilted less than 0.8 rad over the next 2 s, for each vehicle of the paper
+    formation started afresh at several instants of the assembly and the hold."""
+    from fleet_bringup.scenario import load_scenario
+    from fleet_bringup.sim.offline import simulate
+    scenario = load_scenario('paper_formation', duration=6.0)
+    record = simulate(scenario)
+    h = scenario.controller.sample_time
+    for name, vehicle in record.vehicles.items():
+        for start in (10, 100, 186, 250, 400, 1000):
+            controller = FsmcController(scenario.model, scenario.controller)
+            flown = Quadrotor(scenario.model, vehicle.state[start].copy())
+            tilt = deviation = 0.0
+            for k in range(start, start + 1000):
+                flown.advance(k * h, h, controller.step(flown.state, vehicle.reference[k])[0])
+                tilt = max(tilt, abs(flown.state[3]), abs(flown.state[4]))
+                deviation = max(deviation, float(np.linalg.norm(flown.state[:3] - vehicle.state[k + 1, :3])))
+            assert deviation < 0.3 and tilt < 0.8, (name, start, deviation, tilt)
 
 
 def test_altitude_surface_follows_its_analytic_reaching_law_as_h_shrinks():
@@ -250,7 +270,8 @@ def test_altitude_surface_follows_its_analytic_reaching_law_as_h_shrinks():
     for h in (0.001, 0.0005, 0.00025):
         controller = FsmcController(PARAMS, ControllerConfig(sample_time=h, fsmc=gains))
         start = initial_state((0.0, 0.0, 1.0))
-        start[8] = s0  # e_z = 0, e_z' = s0
+        controller.step(start, np.array([0.0, 0.0, 1.0, 0.0]))  # its filters start at rest here
+        start[8] = s0  # then a kick: e_z = 0, e_z' = s0
         vehicle = Quadrotor(PARAMS, start)
         record = []
         fly(controller, vehicle, lambda t: np.array([0.0, 0.0, 1.0, 0.0]), 0.4, h, record)

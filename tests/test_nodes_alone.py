@@ -138,12 +138,20 @@ def test_planner_node_alone(ros_env, processes, probe):
                      'mission:="{waypoints: [{time: 0, position: [1, 2, 3], yaw: 0.5}]}"'], ros_env)
     odom = probe.publisher(Odometry, '/uav0/odom_throttle')  # lockstep: planner ticks' odometry only
 
-    def send():
-        odom.publish(odometry_message(odometry_from_state(initial_state((0.0, 0.0, 0.0))), 0, 'uav0/base_link'))
-        return bool(references)
+    def answered(tick: int) -> bool:  # repeated until the planner's reference for it is here
+        odom.publish(odometry_message(odometry_from_state(initial_state((0.0, 0.0, 0.0))), tick * MS,
+                                      'uav0/base_link'))
+        return any(stamp_ns_of(r.header.stamp) == tick * MS for r in references)
 
-    assert probe.spin_until(send, 40), 'no reference from the planner node'
+    assert probe.spin_until(lambda: answered(0), 40), 'no reference from the planner node'
     pose = references[0].pose
     assert (pose.position.x, pose.position.y, pose.position.z) == (1.0, 2.0, 3.0)
     assert 2 * math.atan2(pose.orientation.z, pose.orientation.w) == pytest.approx(0.5)
-    assert probe.spin_until(lambda: clock, 10) and stamp_ns_of(clock[0].clock) == 0
+    # /clock goes out once per planner tick, not re-sent: one sent before the probe's
+    # reader matched is lost to it, so the planner is stepped on until one arrives
+    tick = 0
+    while not clock and tick < 100:
+        tick += 1
+        assert probe.spin_until(lambda t=tick: answered(t), 20), f'no reference for tick {tick}'
+    stamps = [stamp_ns_of(message.clock) for message in clock]
+    assert stamps and stamps == sorted(set(stamps)) and set(stamps) <= {t * MS for t in range(tick + 1)}, stamps

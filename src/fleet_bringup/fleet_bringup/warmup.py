@@ -1,19 +1,30 @@
 """Compile every kernel once (``make setup`` runs this): numba caches the machine code
-beside the sources, so the first node processes of a fresh clone load it in about 0.3 s
-instead of each compiling it at once (about 10-20 s apiece on two shared cores)."""
+(in ``fleet_common.jit.kernel_cache_dir``), so the first node processes of a fresh clone
+load it in about 0.3 s instead of each compiling it at once (about 10-20 s apiece on two
+shared cores). The caches of earlier sources are removed."""
 from __future__ import annotations
 
 from fleet_common.process_setup import prepare_process
 
 prepare_process()  # first: one OpenBLAS thread and the CPU affinity, before any thread starts
 
+import shutil
 import time
 
 import numpy as np
 
 
+def remove_stale_caches() -> None:
+    from fleet_common.jit import kernel_cache_dir
+    current = kernel_cache_dir()
+    for stale in current.parent.iterdir() if current is not None and current.parent.is_dir() else ():
+        if stale != current and stale.is_dir():
+            shutil.rmtree(stale)
+
+
 def main() -> None:
     started = time.perf_counter()
+    remove_stale_caches()
     from fleet_bringup.scenario import load_scenario
     from fleet_bringup.sim.offline import simulate
     from fleet_bringup.tune.tuning import candidate_costs

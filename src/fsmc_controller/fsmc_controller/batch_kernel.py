@@ -75,12 +75,13 @@ def controller_member_step(b, states, references, arrays, commands, diag, scratc
     for i in range(4):
         finite = finite and math.isfinite(reference[i])
     if finite and not arrays.initialised[b]:
-        # start the filtered reference where the vehicle is, at rest: a first reference
-        # far away is then approached smoothly, not as a step
+        # start the filtered reference and the attitude differentiator where the vehicle
+        # is, moving as it moves (bumpless): a first reference far away is approached
+        # smoothly, and a controller (re)started in flight kicks no torque
         ref.value[b, 0], ref.value[b, 1], ref.value[b, 2], ref.value[b, 3] = state[0], state[1], state[2], state[5]
-        ref.rate[b, :] = 0.0
-        att.value[b, :] = 0.0
-        att.rate[b, :] = 0.0
+        ref.rate[b, 0], ref.rate[b, 1], ref.rate[b, 2], ref.rate[b, 3] = state[6], state[7], state[8], state[11]
+        att.value[b, 0], att.value[b, 1] = state[3], state[4]
+        att.rate[b, 0], att.rate[b, 1] = state[9], state[10]
         arrays.initialised[b] = True
     channels, u_raw = scratch.channels, scratch.u_raw
     ok = finite
