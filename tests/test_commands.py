@@ -7,7 +7,7 @@ import pytest
 
 from fleet_bringup.scenario import load_scenario
 from fleet_common.validation import ConfigError
-from formation_planner.commands import Command, FlightVolume, Segment, replayable
+from formation_planner.commands import LIVE_GOAL_SPEED, Command, FlightVolume, Segment, replayable
 from formation_planner.fleet_planner import FleetPlanner
 from formation_planner.potential_field import FormationParams
 
@@ -222,23 +222,24 @@ def test_a_live_go_to_takes_the_fleet_over_from_the_mission_and_replays_so():
     the applied commands gives the same references."""
     scenario = load_scenario('paper_formation')
     live = FleetPlanner(scenario.mission, 'uav0', [], None, 0.02)
-    references = [live.update(float(t), {'uav0': GROUND})['uav0'] for t in np.arange(0.0, 10.0, 0.02)]
+    times = np.arange(2000) * 0.02  # the planner's tick times, as the replay has them
+    references = [live.update(float(t), {'uav0': GROUND})['uav0'] for t in times[:500]]
     live.command(Command('go_to', position=(0.5, 0.5, 3.0), source='goal_pose'))
-    references += [live.update(float(t), {'uav0': GROUND})['uav0'] for t in np.arange(10.0, 40.0, 0.02)]
+    references += [live.update(float(t), {'uav0': GROUND})['uav0'] for t in times[500:]]
     assert np.array_equal(references[-1], [0.5, 0.5, 3.0, 0.0])  # not the mission's waypoint of 20 s
     assert [(e['source'], e['request']['kind']) for e in live.fleet.applied] == [
         ('mission', 'takeoff'), ('mission', 'go_to'), ('goal_pose', 'go_to')]
     assert live.scheduled == [] and live.plan_ended == (10.0, 'goal_pose', len(scenario.mission.waypoints) - 1)
     replay = FleetPlanner(scenario.mission, 'uav0', [], None, 0.02,
                           [Command.from_dict(entry) for entry in replayable(live.fleet.applied)])
-    again = [replay.update(float(t), {'uav0': GROUND})['uav0'] for t in np.arange(0.0, 40.0, 0.02)]
+    again = [replay.update(float(t), {'uav0': GROUND})['uav0'] for t in times]
     assert all(np.array_equal(a, b) for a, b in zip(references, again))
 
 
 def test_a_goal_just_before_a_mission_step_no_longer_flips_the_leader():
-    """A /goal_pose step back (to 0.5, 0.5) 0.32 s before the mission's step to (2, 2):
+    """A /goal_pose back (to 0.5, 0.5) 0.32 s before the mission's step to (2, 2):
     followed by that step against its motion, the leader rolled past 70 degrees and fell.
-    The goal now ends the mission, and the fleet holds at the goal (offline)."""
+    The goal ends the mission, and the fleet holds at the goal (offline)."""
     from fleet_bringup.sim.offline import simulate
     goal = {'kind': 'go_to', 'position': [0.5, 0.5, 3.0], 'time': 19.68, 'source': 'goal_pose'}
     scenario = load_scenario('paper_formation', 30.0, overrides={'commands': [goal]})
@@ -247,3 +248,21 @@ def test_a_goal_just_before_a_mission_step_no_longer_flips_the_leader():
     assert np.max(np.abs(leader[:, 3:5])) < math.radians(30)  # roll and pitch
     assert np.allclose(leader[-1, :3], [0.5, 0.5, 3.0], atol=0.01)
     assert not any(np.any(~np.isfinite(v.state)) for v in record.vehicles.values())
+
+
+def test_two_quick_live_goals_in_opposite_directions_move_at_the_live_speed_and_do_not_flip_the_leader():
+    """Two /goal_pose clicks 0.32 s apart, 4 m either way: as steps they flipped the
+    leader; with neither duration nor speed a live goal moves at LIVE_GOAL_SPEED (offline)."""
+    from fleet_bringup.sim.offline import simulate
+    goals = [{'kind': 'go_to', 'position': [4.0, 2.0, 3.0], 'time': 30.0, 'source': 'goal_pose'},
+             {'kind': 'go_to', 'position': [-2.0, 2.0, 3.0], 'time': 30.32, 'source': 'goal_pose'}]
+    scenario = load_scenario('paper_formation', 45.0, overrides={'commands': goals})
+    record = simulate(scenario)
+    leader = record.vehicles['uav0']
+    after = leader.time >= 30.0  # (the mission's step at 20 s tilts it to 57 degrees)
+    assert np.max(np.abs(leader.state[after, 3:5])) < math.radians(15)  # roll and pitch
+    assert np.allclose(leader.state[-1, :3], [-2.0, 2.0, 3.0], atol=0.01)
+    # the reference moves at 1 m/s from where the first goal had taken it
+    at = np.searchsorted(leader.time, [31.0, 32.0, 33.0])
+    travelled = np.linalg.norm(np.diff(leader.reference[at, :3], axis=0), axis=1)
+    assert travelled == pytest.approx([LIVE_GOAL_SPEED] * 2, rel=1e-9)

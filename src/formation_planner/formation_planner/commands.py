@@ -33,6 +33,9 @@ SOURCES = ('mission', 'schedule', 'service', 'action', 'goal_pose', 'parameter')
 PLAN_SOURCES = ('mission', 'schedule')  # the scenario's own commands
 LIVE_SOURCES = ('service', 'action', 'goal_pose')  # a live one to the fleet ends them
 LAND_SPEED = 0.5  # m/s: a land with no duration descends at this speed
+# m/s: a live go-to with neither duration nor speed moves at this speed (two step goals
+# in opposite directions 0.32 s apart flipped the leader); a waypoint stays a step
+LIVE_GOAL_SPEED = 1.0
 ARRIVED = 0.05  # m: the leader is at its goal within the formation's band
 COMMAND_LOG_PREFIX = 'fleet-command '
 PHASE_WORDS = {'ground': 'on the ground', 'flying': 'flying', 'landing': 'landing', 'landed': 'landed'}
@@ -220,9 +223,11 @@ class CommandedFleet:
         self.volume.check('go_to.position', command.position)
         start = self.commanded(t, references)
         goal = np.array([*command.position, command.yaw])
-        duration = command.duration
-        if duration == 0.0 and command.speed > 0.0:
-            duration = float(np.linalg.norm(goal[:3] - start[:3])) / command.speed
+        duration, speed = command.duration, command.speed
+        if duration == 0.0 and speed == 0.0 and command.source in LIVE_SOURCES:
+            speed = LIVE_GOAL_SPEED
+        if duration == 0.0 and speed > 0.0:
+            duration = float(np.linalg.norm(goal[:3] - start[:3])) / speed
         self.segment = Segment(t, start, goal, duration)
 
     def _fleet_takeoff(self, command: Command, t: float, references: Mapping[str, np.ndarray]) -> None:
