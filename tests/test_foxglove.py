@@ -140,7 +140,10 @@ def test_a_bag_played_to_foxglove_sends_each_message_as_the_bag_holds_it(recorde
     player = OutputReader(process)
     player.wait_for('foxglove: ws://127.0.0.1:', 120.0)
     line = player.output[player.output.index('foxglove: ws://'):].splitlines()[0]
-    got = asyncio.run(watch_bag(line.split()[1].rstrip(';'), '/uav1/odom', len(held)))
+    try:
+        got = asyncio.run(watch_bag(line.split()[1].rstrip(';'), '/uav1/odom', len(held)))
+    except (websockets.exceptions.ConnectionClosed, TimeoutError) as error:
+        raise AssertionError(f'{error!r}; the player said:\n{player.output}') from error
     assert got == held  # every message, its bytes and its bag time
     code, output = player.finish(timeout=120)
     assert code == 0 and 'played' in output, output

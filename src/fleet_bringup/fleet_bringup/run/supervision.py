@@ -33,10 +33,13 @@ def check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str
         raise RunFailed(f'node {node.name} (pid {node.pid}) exited with code {code}; log tail:\n{log_tail(node)}')
 
 
-# wall s without progress after which a lockstep fleet is taken as stopped (over two of the
-# dynamics' 0.25 s resend periods), and how long a restart waits for it
-RESUME_QUIET = 0.6
-RESUME_QUIET_TIMEOUT = 5.0
+# wall s without progress after which a lockstep fleet is taken as stopped, and how long a
+# restart waits for it. A vehicle that got the dead planner's last reference may not show
+# it for a while: on board, its states reach the monitor once per planner period, and a
+# process starved on a loaded host can show nothing for over 0.6 s; a planner resumed a
+# period behind such a vehicle stalls the fleet
+RESUME_QUIET = 2.0
+RESUME_QUIET_TIMEOUT = 8.0
 
 
 def resume_arguments(node: NodeProcess, monitor, params_dir: Path) -> list[str]:
