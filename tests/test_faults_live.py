@@ -161,6 +161,24 @@ def test_restarted_planner_plans_a_half_published_tick_from_the_recorded_states(
     assert node.poll() is None
 
 
+def test_restarted_planner_takes_a_vehicle_already_past_its_tick_as_proof_and_plans_on(ros_env, processes, probe):
+    """Its predecessor sent tick 20's reference to the leader before dying, but the monitor
+    had not seen the leader move on, so the restart resumes at 20 with no recorded state:
+    the leader waits at 30, the follower at 20. The leader's odometry of 30 stands in for
+    its 20, and both ticks are planned."""
+    references = probe.listen(PoseStamped, '/uav1/reference_pose')
+    node = processes.start(planner_args('lockstep') + ['-p', 'resume_tick:=20'], ros_env)
+    odom = {v: probe.publisher(Odometry, f'/{v}/odom_throttle') for v in ('uav0', 'uav1')}
+
+    def planned(tick: int, leader_tick: int) -> bool:  # re-sent while waiting, as a dynamics node does
+        odom['uav0'].publish(odometry('uav0', leader_tick * MS, (0.0, 0.0, 1.0)))
+        odom['uav1'].publish(odometry('uav1', tick * MS, (2.0, 0.0, 1.0)))
+        return tick * MS in stamps(references)
+    assert probe.spin_until(lambda: planned(20, 30), 40), 'tick 20 was not planned'
+    assert probe.spin_until(lambda: planned(30, 30), 20), 'tick 30 was not planned'
+    assert node.poll() is None
+
+
 def test_planner_rejects_bad_odometry_and_holds_the_follower(ros_env, processes, probe):
     references = probe.listen(PoseStamped, '/uav1/reference_pose')
     leader_references = probe.listen(PoseStamped, '/uav0/reference_pose')

@@ -162,3 +162,10 @@ def test_parameter_names_and_stamps():
     assert starts_with_stamp(fleet_typestore(), 'nav_msgs/msg/Odometry')
     assert not starts_with_stamp(fleet_typestore(), 'visualization_msgs/msg/MarkerArray')
     assert cdr_stamp_ns(serialize_message(message)) == 12_000_000_340
+
+
+def test_the_bag_server_sends_its_time_once_per_step_of_it():
+    from fleet_bringup.live.foxglove_server import TimeBroadcast
+    times = TimeBroadcast(step_ns=10)
+    assert [t for t in (0, 2, 4, 9, 10, 11, 25, 26, 35, 36) if times.due(t)] == [0, 10, 25, 35]
+    assert times.due(0)  # played again (--loop): from the start

@@ -73,11 +73,26 @@ def test_planner_barrier_needs_every_vehicle():
     assert barrier.on_odometry('a', CLOCK.stamp_ns(0), 1) == 'repeat'
     assert barrier.on_odometry('z', CLOCK.stamp_ns(10), 1) == 'unexpected'  # not a vehicle of the fleet
     assert barrier.on_odometry('a', CLOCK.stamp_ns(20), 1) == 'unexpected'  # a planner tick not reached
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(30), 1) == 'unexpected'
     assert barrier.on_odometry('a', CLOCK.stamp_ns(10) + 1, 1) == 'unexpected'  # off the tick grid
     barrier.on_odometry('a', CLOCK.stamp_ns(10), 1)
     barrier.on_odometry('b', CLOCK.stamp_ns(10), 1)
     barrier.published('refs10')
     assert barrier.finished
+
+
+def test_a_resumed_barrier_takes_a_vehicle_one_tick_ahead_at_its_first_tick_only():
+    """The dead planner sent tick 20's reference to 'a' only: 'a' waits at 30, 'b' at 20."""
+    barrier = PlannerBarrier(CLOCK, ('a', 'b'), ticks=100, tick=20, resumed_at=20)
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(40), 'a40') == 'unexpected'  # two ahead
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(30), 'a30') == 'collecting'
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(30), 'a30') == 'unexpected'  # its stand-in is taken
+    assert barrier.on_odometry('b', CLOCK.stamp_ns(20), 'b20') == 'ready'
+    assert barrier.poses == {'a': 'a30', 'b': 'b20'}
+    barrier.published('refs20')
+    assert barrier.on_odometry('a', CLOCK.stamp_ns(30), 'a30') == 'collecting'  # sent again while it waits
+    assert barrier.on_odometry('b', CLOCK.stamp_ns(40), 'b40') == 'unexpected'  # past the first tick: never
+    assert barrier.on_odometry('b', CLOCK.stamp_ns(30), 'b30') == 'ready'
 
 
 def test_burst_meter_counts_a_sliding_window():

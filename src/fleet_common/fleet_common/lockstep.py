@@ -93,13 +93,19 @@ class PlannerBarrier:
     vehicles: tuple[str, ...]
     ticks: int
     tick: int = 0  # the planner tick being collected
+    resumed_at: int = -1  # a restarted planner's first tick
     poses: dict[str, Any] = field(default_factory=dict)
     done: dict[int, Any] = field(default_factory=dict)  # last published outputs
 
     def on_odometry(self, vehicle: str, stamp_ns: int, pose: Any) -> str:
         """'ready' (all poses for this planner tick), 'collecting', 'repeat', 'ignore'
         (between planner ticks, or long past) or 'unexpected' (off the tick grid, an unknown
-        vehicle, or a planner tick this barrier has not reached)."""
+        vehicle, or a planner tick this barrier has not reached).
+
+        At the tick a restarted planner resumed at (``resumed_at``), a vehicle one planner
+        tick ahead holds this tick's reference already: the dead planner sent it. That
+        pose stands in for the one it will not send again (the next one it sends again
+        while it waits). Anywhere else no vehicle can be ahead of the barrier."""
         tick = self.clock.tick_of(stamp_ns)
         if tick is None or vehicle not in self.vehicles:
             return 'unexpected'
@@ -107,7 +113,8 @@ class PlannerBarrier:
             return 'ignore'
         if tick < self.tick:
             return 'repeat' if tick in self.done else 'ignore'
-        if tick > self.tick:
+        if tick > self.tick and (self.tick != self.resumed_at or vehicle in self.poses
+                                 or tick != self.tick + self.clock.planner_period_ticks):
             return 'unexpected'
         self.poses[vehicle] = pose
         return 'ready' if len(self.poses) == len(self.vehicles) else 'collecting'

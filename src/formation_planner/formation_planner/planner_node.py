@@ -145,7 +145,8 @@ class PlannerNode(Node):
         resume_tick = declare(self, 'resume_tick', 0, 'a restarted planner: the planner tick to resume at')
         if resume_tick % self.clock_model.planner_period_ticks:
             raise ValueError(f'resume_tick: must be a planner tick, got {resume_tick!r}')
-        self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks, tick=resume_tick)
+        self.barrier = PlannerBarrier(self.clock_model, tuple(self.vehicles), ticks, tick=resume_tick,
+                                      resumed_at=resume_tick if resume_tick else -1)
         # the fleet's recorded states at resume_tick, when the planner died between its
         # publishes of that tick: the vehicles that got theirs have moved on
         resume_states = yaml.safe_load(declare(self, 'resume_states', '{}', "a restarted planner: the fleet's "

@@ -37,6 +37,11 @@ from fleet_bringup.live import FOXGLOVE_PORT
 from fleet_common.message_types import fleet_typestore, message_class
 
 HOST = '127.0.0.1'  # never another address
+# the server's time goes out at most once per this much of it: each is a control message,
+# and a client behind by the SDK's queue (1024) of them is disconnected
+TIME_STEP_NS = 10_000_000
+# a bag's messages a client may fall behind by before the oldest is dropped (SDK: 1024)
+BAG_BACKLOG = 100_000
 CLIENT_TOPICS = {'/goal_pose': 'geometry_msgs/msg/PoseStamped'}  # what a client may publish
 CALL_TIMEOUT = 5.0  # s for a node's parameter service to answer
 
@@ -255,6 +260,20 @@ class FoxgloveServer(ServerListener):
             self._status(f'{topic}: {error}; not published')
 
 
+class TimeBroadcast:
+    """Which times to send: the first, then one at least ``step_ns`` after the last sent
+    (or earlier: a bag played again starts over)."""
+
+    def __init__(self, step_ns: int = TIME_STEP_NS) -> None:
+        self.step_ns, self.last_ns = step_ns, None
+
+    def due(self, time_ns: int) -> bool:
+        if self.last_ns is not None and 0 <= time_ns - self.last_ns < self.step_ns:
+            return False
+        self.last_ns = time_ns
+        return True
+
+
 class BagFoxgloveServer(ServerListener):
     """``fleet bag play --foxglove``: the bag's topics as channels with the schemas the bag
     holds, each message logged at its bag time (the server's time, too)."""
@@ -266,7 +285,8 @@ class BagFoxgloveServer(ServerListener):
         self.subscriptions = 0
         self.lock = threading.Lock()
         self.server = foxglove.start_server(name='fleet bag', host=HOST, port=port, capabilities=[Capability.Time],
-                                            server_listener=self)
+                                            server_listener=self, message_backlog_size=BAG_BACKLOG)
+        self.times = TimeBroadcast()
         self.url = f'ws://{HOST}:{self.server.port}'
 
     def on_subscribe(self, client, channel) -> None:
@@ -282,7 +302,8 @@ class BagFoxgloveServer(ServerListener):
                 self.left.set()
 
     def log(self, connection_id: int, raw: bytes, timestamp: int) -> None:
-        self.server.broadcast_time(timestamp)
+        if self.times.due(timestamp):
+            self.server.broadcast_time(timestamp)
         self.channels[connection_id].log(bytes(raw), log_time=timestamp)
 
     def close(self) -> None:

@@ -36,8 +36,9 @@ def check_processes(nodes: list[NodeProcess], options: RunOptions, env: dict[str
 # wall s without progress after which a lockstep fleet is taken as stopped, and how long a
 # restart waits for it. A vehicle that got the dead planner's last reference may not show
 # it for a while: on board, its states reach the monitor once per planner period, and a
-# process starved on a loaded host can show nothing for over 0.6 s; a planner resumed a
-# period behind such a vehicle stalls the fleet
+# process starved on a loaded host can show nothing for over 0.6 s. A planner resumed a
+# period behind such a vehicle plans that tick from the vehicle's next pose instead of its
+# recorded one (PlannerBarrier.resumed_at)
 RESUME_QUIET = 2.0
 RESUME_QUIET_TIMEOUT = 8.0
 
