@@ -12,7 +12,8 @@ from nav_msgs.msg import Odometry
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import String
 
-from fleet_common.qos import LOCKSTEP_QOS, READY_QOS, READY_TOPIC, with_depth
+from fleet_common.messages import stamp_ns_of
+from fleet_common.qos import CLOCK_QOS, LOCKSTEP_QOS, READY_QOS, READY_TOPIC, with_depth
 from helpers import (
     BIN,
     RosProbe,
@@ -281,34 +282,46 @@ def test_an_outside_recorder_beside_a_recorded_run_gets_every_message_once_it_ha
     """`fleet record` joins a recorded lockstep run in flight (the run's own bag comes from
     its nodes' publication logs, so the outside recorder is the only DDS reader of these
     topics besides the fleet's own): every message it holds is the run's, the same bytes,
-    and from at most 1 s (simulated) after its first message on it holds every tick's.
-    While DDS completes the match of a new reader, a burst of samples can miss it (as with
+    and from at most 1 s (simulated) after its first message on it holds every tick's, to
+    the run's Ctrl-C, 3 s (simulated) after it first received both topics. While DDS
+    completes the match of a new reader, a burst of samples can miss it (as with
     `ros2 bag record`). Serial: the fleet does not wait for an outside reader, which
     keeps up only on a host not loaded by another test."""
-    from helpers import OutputReader
+    from helpers import OutputReader, RosProbe
     topics = ('/uav1/odom', '/uav1/controller_state')
     out = tmp_path / 'run'
-    # 30 s of flight: several times what the recorder needs to start
-    run = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '30', '--out', str(out),
+    run = processes.start([str(BIN / 'fleet'), 'run', 'paper_formation', '--duration', '600', '--out', str(out),
                            '--quiet', '--processes', 'single', '--no-figures', '--record', '--domain-id',
                            ros_env['ROS_DOMAIN_ID']], ros_env)
     reader = OutputReader(run)
     reader.wait_for('flying')
     outside = OutputReader(processes.start([str(BIN / 'fleet'), 'record', *topics, '--out', str(tmp_path / 'outside')],
                                            ros_env))
-    outside.wait_for('fleet record: recording', 120)
-    assert reader.process.poll() is None, 'the run ended before the recorder joined it:\n' + reader.output
-    code, output = reader.process.wait(timeout=600), reader.output
-    assert code == 0, output
+    probe = RosProbe(ros_env)
+    try:
+        clock = probe.listen(Clock, '/clock', CLOCK_QOS)
+        for topic in topics:
+            outside.wait_for(f'fleet record: receiving {topic}', 120)
+        assert probe.spin_until(lambda: clock, 60)
+        received_at = stamp_ns_of(clock[-1].clock)
+        assert probe.spin_until(lambda: stamp_ns_of(clock[-1].clock) > received_at + 3_000_000_000, 120)
+    finally:
+        probe.close()
+    run.send_signal(signal.SIGINT)
+    code, output = reader.finish(timeout=300)
+    assert code == 130, output
     outside = outside.process
     outside.send_signal(signal.SIGINT)
     outside.wait(timeout=60)
     assert outside.returncode == 130
     ours, theirs = stamped_messages(out / 'bag', topics), stamped_messages(tmp_path / 'outside', topics)
     for topic in topics:
-        joined = min(theirs[topic])
+        joined, last = min(theirs[topic]), max(theirs[topic])
         assert len(theirs[topic]) >= 500, (topic, len(theirs[topic]))  # it joined in flight, a second or more
         assert joined > min(ours[topic]), topic
         assert all(ours[topic].get(stamp) == data for stamp, data in theirs[topic].items()), topic
+        # to the end: what the run sent as Ctrl-C stopped it may be in flight when it ends
+        assert max(ours[topic]) - last <= 100_000_000, (topic, max(ours[topic]), last)
+        ours[topic] = {stamp: data for stamp, data in ours[topic].items() if stamp <= last}
         complete_from = joined_in_full(ours[topic], theirs[topic])
         assert complete_from is not None and complete_from - joined <= JOIN_TRANSIENT_NS, (topic, joined, complete_from)

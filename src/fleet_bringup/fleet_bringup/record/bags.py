@@ -339,10 +339,13 @@ def cmd_record(args: argparse.Namespace) -> int:
     executor.add_node(recorder.node)
     print(f'fleet record: recording {len(recorder.subscribed)} topic(s) to {args.out}',
           flush=True)
-    started = time.monotonic()
+    started, receiving = time.monotonic(), set()
     try:
         while not stop and (args.duration is None or time.monotonic() - started < args.duration):
             executor.spin_once(timeout_sec=0.1)
+            for topic in sorted(set(recorder.counts) - receiving):  # its first message is here
+                receiving.add(topic)
+                print(f'fleet record: receiving {topic}', flush=True)
     finally:
         recorder.close()
         executor.shutdown(timeout_sec=1.0)
