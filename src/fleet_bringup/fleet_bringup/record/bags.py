@@ -299,8 +299,7 @@ def cmd_bag(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     metrics = report_from_bag(Path(args.bag), Path(args.out), args.animation_format if args.animation else None,
                               args.animation_speed)
-    print(json.dumps({k: metrics.get(k) for k in ('iae', 'max_final_leader_distance_error',
-                                                   'max_final_pair_distance_error')}))
+    print(json.dumps({k: metrics.get(k) for k in ('iae', 'max_final_leader_distance_error', 'max_final_pair_distance_error')}))
     print(f'report written to {args.out}/metrics.json')
     return 0
 
@@ -337,8 +336,7 @@ def cmd_record(args: argparse.Namespace) -> int:
                            compression=args.record_compression)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(recorder.node)
-    print(f'fleet record: recording {len(recorder.subscribed)} topic(s) to {args.out}',
-          flush=True)
+    print(f'fleet record: recording {len(recorder.subscribed)} topic(s) to {args.out}', flush=True)
     started, receiving = time.monotonic(), set()
     try:
         while not stop and (args.duration is None or time.monotonic() - started < args.duration):
@@ -385,8 +383,7 @@ def add_parsers(sub) -> None:
     record.add_argument('--out', required=True, help='bag directory to create')
     record.add_argument('--domain-id', type=int)
     record.add_argument('--duration', type=float, help='stop after this many seconds')
-    record.add_argument('--discovery', type=float, default=10.0,
-                        help='seconds to wait for the topics to appear (default 10)')
+    record.add_argument('--discovery', type=float, default=10.0, help='seconds to wait for the topics to appear (default 10)')
     record.add_argument('--record-compression', choices=RECORD_COMPRESSIONS, default='zstd',
                         help="the bag's MCAP chunks: zstd (default) or none")
     record.set_defaults(func=cmd_record)
