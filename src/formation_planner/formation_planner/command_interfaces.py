@@ -45,6 +45,7 @@ class CommandInterfaces:
         self.logged = planner.caught_up  # applied commands already logged (a restart: by its predecessor)
         self.tick_done = Future()
         self.active = None  # the go-to goal being flown
+        self.reporting = None  # the goal whose command was applied: its feedback goes out every tick
         self.leader_pose, self.formation_error = np.zeros(4), 0.0  # as of the last planner tick
         node.create_service(Takeoff, TAKEOFF_SERVICE, self.on_takeoff)
         node.create_service(Land, LAND_SERVICE, self.on_land)
@@ -145,12 +146,13 @@ class CommandInterfaces:
             goal_handle.abort()
             result.message = refusal
             return result
+        self.reporting = goal_handle
         while True:
             await self.tick_done
             if goal_handle is not self.active or not goal_handle.is_active:
                 result.message = 'preempted by a newer goal'
                 return result
-            distance, error = self.progress()
+            distance = self.progress()[0]
             result.distance = distance
             if goal_handle.is_cancel_requested:
                 here = self.planner.fleet.commanded(self.planner.time, self.planner.last)
@@ -162,8 +164,6 @@ class CommandInterfaces:
                 goal_handle.abort()
                 result.message = f'the fleet is {PHASE_WORDS[self.planner.fleet.phase]}'
                 return result
-            feedback = GoTo.Feedback(distance_to_go=distance, formation_error=error)
-            goal_handle.publish_feedback(feedback)
             segment = self.planner.fleet.segment
             if segment is not None and segment.done(self.planner.time) and distance <= ARRIVED:
                 goal_handle.succeed()
@@ -195,6 +195,12 @@ class CommandInterfaces:
         for command, reason in self.planner.refused:
             self.diagnostics.report(f'refused_{command.source}', f'refused {command.kind} at its tick: {reason}')
         self.planner.refused.clear()
+        # feedback from here, not from the goal's task: that one runs when the executor
+        # gets to it, which on a loaded host can be a few times per goal
+        goal = self.reporting
+        if goal is not None and goal is self.active and goal.is_active:
+            distance, error = self.progress()
+            goal.publish_feedback(GoTo.Feedback(distance_to_go=distance, formation_error=error))
         done, self.tick_done = self.tick_done, Future()
         done.set_result(True)
 
